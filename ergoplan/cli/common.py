@@ -1,0 +1,78 @@
+"""What several commands share: the consoles, JSON output, progress bars and atomic writes."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from ..errors import InputError
+
+err_console = Console(stderr=True, highlight=False)
+out_console = Console(highlight=False)
+
+STATE = {"debug": False}
+
+
+def print_json(document) -> None:
+    """One JSON document on stdout."""
+    sys.stdout.write(json.dumps(document, indent=2, sort_keys=False, default=_jsonable) + "\n")
+    sys.stdout.flush()
+
+
+def _jsonable(value):
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot serialize {type(value).__name__}")
+
+
+def warn(message: str, quiet: bool = False) -> None:
+    if not quiet:
+        err_console.print(f"[yellow]warning:[/] {message}", soft_wrap=True)
+
+
+def show_progress(quiet: bool) -> bool:
+    """Bars only on a terminal and never with --quiet."""
+    return not quiet and err_console.is_terminal
+
+
+@contextmanager
+def progress_bar(description: str, total: float, quiet: bool):
+    """A rich progress bar on stderr (or nothing); yields update(done, text)."""
+    if not show_progress(quiet):
+        yield lambda done, text="": None
+        return
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=err_console,
+                  transient=False) as progress:
+        task = progress.add_task(description, total=total, info="")
+        yield lambda done, text="": progress.update(task, completed=done, info=text)
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write to a temporary file beside the target, then rename: never a half-written file."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def output_path(path: Path) -> Path:
+    """An output path whose folder exists."""
+    path = Path(path)
+    if not path.parent.exists():
+        raise InputError(f"{path}: the folder {path.parent} does not exist")
+    return path

@@ -1,0 +1,54 @@
+"""The `ergoplan` command: one module per subcommand; typed errors are caught once, here."""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from ..errors import EXIT_INTERRUPTED, ErgoplanError
+from . import common
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Plan, check and deliver multi-robot ergodic surface micro-patterning jobs.")
+
+
+@app.callback()
+def _options(debug: bool = typer.Option(False, "--debug", help="Show tracebacks of errors.")) -> None:
+    common.STATE["debug"] = debug
+
+
+def _register() -> None:
+    from . import check, density  # noqa: F401  (commands register on import)
+
+
+def run(argv: list[str] | None = None) -> int:
+    """Console entry point: exit codes as documented in the README."""
+    _register()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    common.STATE["debug"] = "--debug" in argv
+    try:
+        code = app(args=argv, prog_name="ergoplan", standalone_mode=False)
+        sys.exit(code if isinstance(code, int) else 0)
+    except ErgoplanError as error:
+        if common.STATE["debug"]:
+            raise
+        for line in error.problems:
+            common.err_console.print(f"ergoplan: {line}", markup=False, soft_wrap=True)
+        sys.exit(error.exit_code)
+    except KeyboardInterrupt:
+        common.err_console.print("ergoplan: interrupted", markup=False)
+        sys.exit(EXIT_INTERRUPTED)
+    except typer.Exit as done:
+        sys.exit(done.exit_code)
+    except Exception as exc:  # click usage errors and friends
+        import click
+
+        if isinstance(exc, click.exceptions.Abort):
+            common.err_console.print("ergoplan: interrupted", markup=False)
+            sys.exit(EXIT_INTERRUPTED)
+        if isinstance(exc, click.ClickException):
+            common.err_console.print(f"ergoplan: {exc.format_message()}", markup=False, soft_wrap=True)
+            sys.exit(exc.exit_code)
+        raise
+    return 0

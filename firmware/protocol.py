@@ -1,0 +1,309 @@
+"""The host <-> robot link protocol: versions, message ids, framing and payloads (no I/O).
+
+Frame: SYNC (2 bytes 0xA5 0x5A), msg_id u8, payload length u16, payload, crc32 u32 of the bytes
+from msg_id to the end of the payload; little-endian. `encode_frame` builds one, `FrameDecoder`
+finds them in a byte stream and resynchronises after noise or a bad CRC.
+
+Every request gets exactly one reply (FIX, the localization feed, gets none). Upload:
+HELLO -> HELLO_REPLY (fw version, protocol version, robot id, state, faults, armed plan id);
+BEGIN(plan id, size, sha256) -> ACK(0, offset to resume from) | ERR;
+CHUNK(seq, offset, crc32, data) -> ACK(seq, next offset) | NAK(seq, expected offset, reason);
+COMMIT(sha256) -> OK | ERR (the robot arms the plan only when OK).
+Run: START(delay_ms) -> OK | ERR; STOP -> OK (always); LOG_REQ(offset, max_len) -> LOG_DATA.
+"""
+import struct
+
+try:
+    from micropython import const
+except ImportError:  # CPython
+    def const(x):
+        return x
+
+from ergofw import planfile
+
+FIRMWARE_VERSION = (0, 1, 0)
+PROTOCOL_VERSION = const(1)
+PLAN_FORMAT_VERSION = planfile.FORMAT_VERSION
+
+SYNC = b"\xa5\x5a"
+FRAME_HEAD_FMT = "<2sBH"
+FRAME_HEAD_SIZE = const(5)
+FRAME_CRC_SIZE = const(4)
+MAX_PAYLOAD = const(2048)
+CHUNK_SIZE = const(1024)  # default data bytes per CHUNK, fits MAX_PAYLOAD with its head
+MAX_PLAN_ID = const(64)
+
+# requests (host -> robot)
+HELLO = const(0x01)
+BEGIN = const(0x02)
+CHUNK = const(0x03)
+COMMIT = const(0x04)
+START = const(0x05)
+STOP = const(0x06)
+LOG_REQ = const(0x07)
+FIX = const(0x08)
+# replies (robot -> host)
+HELLO_REPLY = const(0x81)
+ACK = const(0x83)
+NAK = const(0x84)
+LOG_DATA = const(0x87)
+OK = const(0x90)
+ERR = const(0x91)
+
+NAMES = {HELLO: "HELLO", BEGIN: "BEGIN", CHUNK: "CHUNK", COMMIT: "COMMIT", START: "START",
+         STOP: "STOP", LOG_REQ: "LOG_REQ", FIX: "FIX", HELLO_REPLY: "HELLO_REPLY", ACK: "ACK",
+         NAK: "NAK", LOG_DATA: "LOG_DATA", OK: "OK", ERR: "ERR"}
+
+# error / NAK reason codes (shared with store.StoreError.code)
+E_BAD_CRC = const(1)
+E_BAD_OFFSET = const(2)
+E_SHA256 = const(3)
+E_ROBOT_ID = const(4)
+E_VERSION = const(5)
+E_FORMAT = const(6)
+E_SIZE = const(7)
+E_STATE = const(8)
+E_NO_PLAN = const(9)
+E_UNKNOWN_MSG = const(10)
+E_PAYLOAD = const(11)
+E_STORAGE = const(12)
+E_NO_UPLOAD = const(13)
+
+ERROR_NAMES = {E_BAD_CRC: "bad crc", E_BAD_OFFSET: "bad offset", E_SHA256: "sha256 mismatch",
+               E_ROBOT_ID: "wrong robot id", E_VERSION: "unknown plan format version",
+               E_FORMAT: "bad plan file", E_SIZE: "size mismatch", E_STATE: "not allowed now",
+               E_NO_PLAN: "no plan armed", E_UNKNOWN_MSG: "unknown message",
+               E_PAYLOAD: "malformed payload", E_STORAGE: "storage error",
+               E_NO_UPLOAD: "no upload in progress"}
+
+# robot states reported in HELLO_REPLY
+S_IDLE = const(0)      # no plan armed
+S_ARMED = const(1)     # plan armed, not running
+S_WAITING = const(2)   # START received, waiting for its delay
+S_RUNNING = const(3)
+S_DONE = const(4)
+S_FAULT = const(5)
+
+
+class ProtocolError(ValueError):
+    """A payload that does not decode as its message says."""
+
+
+def _crc32(data):
+    return planfile.crc32(data)
+
+
+def encode_frame(msg_id, payload=b""):
+    """One frame around payload."""
+    n = len(payload)
+    if n > MAX_PAYLOAD:
+        raise ProtocolError("payload of %d bytes exceeds %d" % (n, MAX_PAYLOAD))
+    body = struct.pack("<BH", msg_id, n) + bytes(payload)
+    return SYNC + body + struct.pack("<I", _crc32(body))
+
+
+class FrameDecoder:
+    """Incremental frame finder: `feed(data)` returns the complete frames [(msg_id, payload)].
+
+    Bytes before a SYNC, frames with a bad CRC and impossible lengths are dropped and counted in
+    `errors`; decoding then resumes at the next SYNC.
+    """
+
+    def __init__(self):
+        self._buf = b""
+        self.errors = 0
+
+    def feed(self, data):
+        buf = self._buf + bytes(data)
+        out = []
+        pos = 0
+        while True:
+            i = buf.find(SYNC, pos)
+            if i < 0:
+                # keep a trailing first SYNC byte, it may start the next frame
+                pos = len(buf) - 1 if len(buf) > pos and buf[-1] == SYNC[0] else len(buf)
+                break
+            pos = i
+            if len(buf) - pos < FRAME_HEAD_SIZE:
+                break
+            msg_id, n = struct.unpack_from("<BH", buf, pos + 2)
+            if n > MAX_PAYLOAD:
+                self.errors += 1
+                pos += 2
+                continue
+            total = FRAME_HEAD_SIZE + n + FRAME_CRC_SIZE
+            if len(buf) - pos < total:
+                break
+            body = buf[pos + 2:pos + FRAME_HEAD_SIZE + n]
+            crc = struct.unpack_from("<I", buf, pos + FRAME_HEAD_SIZE + n)[0]
+            if crc != _crc32(body):
+                self.errors += 1
+                pos += 2
+                continue
+            out.append((msg_id, body[3:]))
+            pos += total
+        self._buf = buf[pos:]
+        return out
+
+
+def _str_field(s):
+    b = s.encode() if isinstance(s, str) else bytes(s)
+    if len(b) > MAX_PLAN_ID:
+        raise ProtocolError("plan id longer than %d bytes" % MAX_PLAN_ID)
+    return struct.pack("<B", len(b)) + b
+
+
+def _get_str(payload, off):
+    if off >= len(payload):
+        raise ProtocolError("payload ends before a string field")
+    n = payload[off]
+    s = bytes(payload[off + 1:off + 1 + n])
+    if len(s) != n:
+        raise ProtocolError("string field truncated")
+    return s.decode(), off + 1 + n
+
+
+def _unpack(fmt, payload, off=0):
+    if len(payload) < off + struct.calcsize(fmt):
+        raise ProtocolError("payload of %d bytes too short for %s" % (len(payload), fmt))
+    return struct.unpack_from(fmt, payload, off)
+
+
+# --- HELLO
+def encode_hello():
+    return struct.pack("<H", PROTOCOL_VERSION)
+
+
+def decode_hello(payload):
+    """-> host protocol version (0 if the host sent none)."""
+    return _unpack("<H", payload)[0] if len(payload) >= 2 else 0
+
+
+def encode_hello_reply(robot_id, plan_id, state=S_IDLE, faults=0, fw_version=FIRMWARE_VERSION):
+    return struct.pack("<BBBBHHH", fw_version[0], fw_version[1], fw_version[2], state,
+                       PROTOCOL_VERSION, robot_id, faults) + _str_field(plan_id)
+
+
+def decode_hello_reply(payload):
+    """-> (fw_version (a, b, c), protocol_version, robot_id, state, faults, plan_id str)."""
+    a, b, c, state, proto, robot_id, faults = _unpack("<BBBBHHH", payload)
+    plan_id, _ = _get_str(payload, 10)
+    return (a, b, c), proto, robot_id, state, faults, plan_id
+
+
+# --- BEGIN
+def encode_begin(plan_id, total_size, sha256):
+    if len(sha256) != 32:
+        raise ProtocolError("sha256 must be 32 bytes")
+    return struct.pack("<I32s", total_size, bytes(sha256)) + _str_field(plan_id)
+
+
+def decode_begin(payload):
+    """-> (plan_id, total_size, sha256 bytes)."""
+    size, sha = _unpack("<I32s", payload)
+    plan_id, _ = _get_str(payload, 36)
+    return plan_id, size, sha
+
+
+# --- CHUNK
+def encode_chunk(seq, offset, data):
+    return struct.pack("<III", seq, offset, _crc32(data)) + bytes(data)
+
+
+def decode_chunk(payload):
+    """-> (seq, offset, crc32, data); the crc is checked by the receiver (see `chunk_ok`)."""
+    seq, offset, crc = _unpack("<III", payload)
+    return seq, offset, crc, bytes(payload[12:])
+
+
+def chunk_ok(data, crc):
+    return _crc32(data) == crc
+
+
+def encode_ack(seq, offset):
+    return struct.pack("<II", seq, offset)
+
+
+def decode_ack(payload):
+    """-> (seq, next_offset)."""
+    return _unpack("<II", payload)
+
+
+def encode_nak(seq, offset, reason):
+    return struct.pack("<IIB", seq, offset, reason)
+
+
+def decode_nak(payload):
+    """-> (seq, expected_offset, reason)."""
+    return _unpack("<IIB", payload)
+
+
+# --- COMMIT, START, STOP
+def encode_commit(sha256):
+    return struct.pack("<32s", bytes(sha256))
+
+
+def decode_commit(payload):
+    return _unpack("<32s", payload)[0]
+
+
+def encode_start(delay_ms):
+    return struct.pack("<I", delay_ms)
+
+
+def decode_start(payload):
+    return _unpack("<I", payload)[0]
+
+
+def encode_stop():
+    return b""
+
+
+# --- OK / ERR
+def encode_ok(message=""):
+    return message.encode()
+
+
+def decode_ok(payload):
+    return bytes(payload).decode()
+
+
+def encode_err(code, message=""):
+    return struct.pack("<B", code) + message.encode()[:200]
+
+
+def decode_err(payload):
+    """-> (code, message)."""
+    code = _unpack("<B", payload)[0]
+    return code, bytes(payload[1:]).decode()
+
+
+# --- logs
+def encode_log_req(offset, max_len=CHUNK_SIZE):
+    return struct.pack("<IH", offset, max_len)
+
+
+def decode_log_req(payload):
+    """-> (offset, max_len)."""
+    return _unpack("<IH", payload)
+
+
+def encode_log_data(offset, total, data):
+    return struct.pack("<II", offset, total) + bytes(data)
+
+
+def decode_log_data(payload):
+    """-> (offset, total_size, data)."""
+    offset, total = _unpack("<II", payload)
+    return offset, total, bytes(payload[8:])
+
+
+# --- localization fix
+def encode_fix(x_mm, y_mm, heading_rad, age_ms=0):
+    """A pose fix: where the robot centre was age_ms before this message was sent."""
+    return struct.pack("<fffH", x_mm, y_mm, heading_rad, age_ms)
+
+
+def decode_fix(payload):
+    """-> (x_mm, y_mm, heading_rad, age_ms)."""
+    return _unpack("<fffH", payload)

@@ -1,0 +1,1 @@
+"""JSON Schemas shipped with ergoplan (job spec, plan manifest)."""

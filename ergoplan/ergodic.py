@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+_CHUNK = 16384
+
 
 @dataclass(frozen=True)
 class FourierBasis:
@@ -47,20 +49,40 @@ class FourierBasis:
 
 
 def axis_cosines(values_mm: np.ndarray, K: int, length_mm: float) -> np.ndarray:
-    """cos(k pi v / L) for k = 0..K-1: shape (n, K)."""
+    """cos(k pi v / L) for k = 0..K-1: shape (n, K).
+
+    One cosine per value, the rest by the Chebyshev recurrence cos(k t) = 2 cos t cos((k-1) t) - cos((k-2) t),
+    several times faster than K cosines and accurate to a few ulp times k.
+    """
     values = np.asarray(values_mm, dtype=float).reshape(-1)
-    return np.cos(np.outer(values, np.arange(K) * (np.pi / length_mm)))
+    table = np.empty((K, len(values)))
+    table[0] = 1.0
+    if K > 1:
+        table[1] = np.cos(values * (np.pi / length_mm))
+        twice = 2.0 * table[1]
+        for k in range(2, K):
+            np.multiply(twice, table[k - 1], out=table[k])
+            table[k] -= table[k - 2]
+    return table.T
 
 
 def coefficient_sums(points_mm: np.ndarray, basis: FourierBasis, weights: np.ndarray | None = None
                      ) -> np.ndarray:
-    """sum_t w_t F_k(x_t): the running sum that streaming accumulators add to. Shape (K, K)."""
+    """sum_t w_t F_k(x_t): the running sum that streaming accumulators add to. Shape (K, K).
+
+    Points go through in chunks that keep the cosine tables in cache (about twice as fast for 10^6 points).
+    """
     points = np.asarray(points_mm, dtype=float).reshape(-1, 2)
-    cx = axis_cosines(points[:, 0], basis.K, basis.width_mm)
-    cy = axis_cosines(points[:, 1], basis.K, basis.height_mm)
-    if weights is not None:
-        cx = cx * np.broadcast_to(np.asarray(weights, dtype=float), (len(points),))[:, None]
-    return (cx.T @ cy) / basis.h_k
+    w = None if weights is None else np.broadcast_to(np.asarray(weights, dtype=float), (len(points),))
+    total = np.zeros((basis.K, basis.K))
+    for start in range(0, len(points), _CHUNK):
+        chunk = points[start:start + _CHUNK]
+        cx = axis_cosines(chunk[:, 0], basis.K, basis.width_mm)
+        cy = axis_cosines(chunk[:, 1], basis.K, basis.height_mm)
+        if w is not None:
+            cx = cx * w[start:start + _CHUNK, None]
+        total += cx.T @ cy
+    return total / basis.h_k
 
 
 def point_coefficients(points_mm: np.ndarray, basis: FourierBasis) -> np.ndarray:

@@ -1,0 +1,173 @@
+"""Bumps: stop at once, then the paper's de-correlation protocol, then rejoin the plan.
+
+The interrupt handler (`BumpMonitor.hit`) only stops the wheels and sets a flag: no allocation.
+`Recovery` then runs from the control task: back off from the contact, turn to a new heading drawn
+uniformly from the half plane pointing away from the contact (for a frontal contact, away from the
+current heading, as in the paper), drive that way briefly, and hand back to the tracker, which
+rejoins the plan. Headings come from a per-robot seeded xorshift generator, so robots that collide
+together draw independent directions, and a run is reproducible in the simulator.
+"""
+import math
+
+try:
+    from micropython import const
+except ImportError:  # CPython
+    def const(x):
+        return x
+
+MASK32 = const(0xFFFFFFFF)
+
+# recovery phases
+P_IDLE = const(0)
+P_BACKOFF = const(1)
+P_TURN = const(2)
+P_ESCAPE = const(3)
+
+
+def mix32(h):
+    """MurmurHash3's 32-bit finaliser: spreads nearby seeds (robot ids) apart."""
+    h &= MASK32
+    h ^= h >> 16
+    h = (h * 0x85EBCA6B) & MASK32
+    h ^= h >> 13
+    h = (h * 0xC2B2AE35) & MASK32
+    h ^= h >> 16
+    return h
+
+
+class XorShift32:
+    """Marsaglia's xorshift32 (13, 17, 5): same numbers under CPython and MicroPython."""
+
+    def __init__(self, seed):
+        s = mix32(seed)
+        self.state = s if s else 0x9E3779B9
+
+    def next_u32(self):
+        x = self.state
+        x ^= (x << 13) & MASK32
+        x ^= x >> 17
+        x ^= (x << 5) & MASK32
+        self.state = x
+        return x
+
+    def uniform(self):
+        """A float in [0, 1) with 24 random bits."""
+        return (self.next_u32() >> 8) * (1.0 / 16777216.0)
+
+
+def robot_rng(robot_id, seed=0):
+    """The generator of robot robot_id for a run seed: distinct, reproducible streams."""
+    return XorShift32(mix32(robot_id * 0x9E3779B1 + 0x632BE5AB) ^ mix32(seed + 0x5BD1E995))
+
+
+def escape_heading(rng, contact_world_rad):
+    """A heading uniform over the open half plane facing away from the contact direction."""
+    return _wrap(contact_world_rad + 0.5 * math.pi + math.pi * rng.uniform())
+
+
+def _wrap(a):
+    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+class BumpMonitor:
+    """Collects switch hits from interrupts. `switch_angles_rad[i]`: direction of switch i's
+    contact in the robot frame (0 = straight ahead, counter-clockwise positive)."""
+
+    def __init__(self, switch_angles_rad, stop_wheels):
+        self.switch_angles_rad = switch_angles_rad
+        self._stop = stop_wheels
+        self.pending = False
+        self.mask = 0
+        self.hits = 0
+
+    def hit(self, index):
+        """Interrupt context: stop the wheels, note the switch. Nothing else."""
+        self._stop()
+        self.mask |= 1 << index
+        self.pending = True
+        self.hits += 1
+
+    def handler(self, index):
+        """A `Pin.irq` callback for switch index (built once, at setup, outside the interrupt)."""
+        def _irq(pin):
+            self.hit(index)
+        return _irq
+
+    def take(self):
+        """-> contact direction in the robot frame of the switches hit since the last take, or None."""
+        if not self.pending:
+            return None
+        mask = self.mask
+        self.mask = 0
+        self.pending = False
+        cx = 0.0
+        cy = 0.0
+        for i in range(len(self.switch_angles_rad)):
+            if mask & (1 << i):
+                cx += math.cos(self.switch_angles_rad[i])
+                cy += math.sin(self.switch_angles_rad[i])
+        if cx == 0.0 and cy == 0.0:
+            return 0.0
+        return math.atan2(cy, cx)
+
+
+class Recovery:
+    """The de-correlation manoeuvre as a state machine stepped by the control task."""
+
+    def __init__(self, rng, backoff_ms=400, backoff_mm_s=40.0, escape_ms=800, escape_mm_s=60.0,
+                 turn_rad_s=2.0, turn_tol_rad=0.08, turn_timeout_ms=3000):
+        self.rng = rng
+        self.backoff_ms = backoff_ms
+        self.backoff_mm_s = backoff_mm_s
+        self.escape_ms = escape_ms
+        self.escape_mm_s = escape_mm_s
+        self.turn_rad_s = turn_rad_s
+        self.turn_tol_rad = turn_tol_rad
+        self.turn_timeout_ms = turn_timeout_ms
+        self.phase = P_IDLE
+        self.heading = 0.0
+        self.contact = 0.0
+        self._backoff_dir = -1.0
+        self._elapsed = 0
+        self.count = 0
+
+    def active(self):
+        return self.phase != P_IDLE
+
+    def start(self, contact_robot_rad, heading_rad):
+        """A new contact at contact_robot_rad (robot frame) while heading heading_rad (world)."""
+        self.contact = _wrap(heading_rad + contact_robot_rad)
+        self.heading = escape_heading(self.rng, self.contact)
+        self._backoff_dir = -1.0 if math.cos(contact_robot_rad) >= 0.0 else 1.0
+        self.phase = P_BACKOFF
+        self._elapsed = 0
+        self.count += 1
+        return self.heading
+
+    def step(self, dt_ms, heading_rad):
+        """-> (v, w) to apply for the next dt_ms; the phase returns to P_IDLE when done."""
+        self._elapsed += dt_ms
+        if self.phase == P_BACKOFF:
+            if self._elapsed < self.backoff_ms:
+                return self._backoff_dir * self.backoff_mm_s, 0.0
+            self.phase = P_TURN
+            self._elapsed = 0
+        if self.phase == P_TURN:
+            err = _wrap(self.heading - heading_rad)
+            if abs(err) > self.turn_tol_rad and self._elapsed < self.turn_timeout_ms:
+                w = 4.0 * err
+                if w > self.turn_rad_s:
+                    w = self.turn_rad_s
+                elif w < -self.turn_rad_s:
+                    w = -self.turn_rad_s
+                return 0.0, w
+            self.phase = P_ESCAPE
+            self._elapsed = 0
+        if self.phase == P_ESCAPE:
+            if self._elapsed < self.escape_ms:
+                return self.escape_mm_s, 2.0 * _wrap(self.heading - heading_rad)
+            self.phase = P_IDLE
+        return 0.0, 0.0

@@ -1,0 +1,123 @@
+"""Robot configuration: defaults here, overrides from /config.json on the robot.
+
+`load(path)` merges the JSON object in path over DEFAULTS and validates it: an unknown key or a
+value of the wrong type is an error that names the key, the expected type and the value found
+(all problems at once). Units are in the names. Pins are ESP32-S3 GPIO numbers (XIAO labels:
+D0=1, D1=2, D2=3, D3=4, D4=5, D5=6, D8=7, D9=8, D10=9; the user LED is 21, active low).
+"""
+import json
+
+DEFAULTS = {
+    "robot_id": 1,
+    "seed": 0,                    # run seed mixed with robot_id for the bump generator
+    # body (match the job's robot model)
+    "wheel_base_mm": 60.0,
+    "max_wheel_mm_s": 100.0,
+    "tool_offset_mm": [0.0, 0.0],  # tool point (forward, left) of the robot centre
+    # control
+    "control_hz": 50,
+    "bandwidth_rad_s": 2.0,
+    "damping": 0.7,
+    "v_ref_mm_s": 30.0,
+    "min_gain_fraction": 0.3,
+    "max_catchup": 0.5,           # plan clock at most 1.5x the wall clock while behind
+    "catchup_time_ms": 2000,
+    "hold_slow_mm": 6.0,          # plan clock slows from this error ...
+    "hold_mm": 12.0,              # ... and holds from this one
+    "rejoin_mm": 15.0,            # error above which the robot drives back to the plan
+    "rejoin_speed_mm_s": 40.0,
+    "rejoin_turn_gain": 3.0,
+    "rejoin_timeout_ms": 15000,
+    # localization
+    "loc_latency_ms": 60,         # camera + radio delay added to every fix's own age
+    "fix_gain": 1.0,              # 1 = take the (predicted) fix as is
+    "loc_timeout_ms": 500,
+    "require_localization": True,
+    # faults
+    "track_limit_mm": 40.0,
+    "fault_retry_ms": 2000,
+    "max_retries": 5,
+    # dimpling
+    "dimple_rate_hz": 2.0,
+    "tolerance_mm": 3.0,
+    "region_margin_mm": 0.0,
+    "tool_pulse_ms": 60,
+    # bumps (de-correlation protocol)
+    "bump_angles_deg": [35.0, -35.0],   # contact direction of each switch, robot frame
+    "backoff_ms": 400,
+    "backoff_mm_s": 40.0,
+    "escape_ms": 800,
+    "escape_mm_s": 50.0,
+    "turn_rad_s": 2.0,
+    # pins and drivers
+    "motor_left_pins": [1, 2],    # H-bridge IN1, IN2 (e.g. DRV8833)
+    "motor_right_pins": [3, 4],
+    "motor_invert": [False, True],
+    "pwm_freq_hz": 20000,
+    "min_duty": 0.08,             # duty that just overcomes static friction
+    "tool_pin": 5,
+    "tool_active_high": True,
+    "bump_pins": [7, 8],          # to ground when pressed, internal pull-up
+    "led_pin": 21,
+    # link and files
+    "link": "usb",                # "usb" (the USB serial port) or "tcp"
+    "tcp_port": 3333,
+    "wifi_ssid": "",
+    "wifi_password": "",
+    "store_dir": "/plans",
+    "log_dir": "/logs",
+    "pose_log_ms": 100,
+}
+
+
+class ConfigError(ValueError):
+    pass
+
+
+def _type_ok(default, value):
+    if isinstance(default, bool):
+        return isinstance(value, bool)
+    if isinstance(default, float):
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, int):
+        return isinstance(value, int) and not isinstance(value, bool)
+    if isinstance(default, list):
+        return isinstance(value, list) and len(value) == len(default) and all(
+            _type_ok(d, v) for d, v in zip(default, value))
+    return isinstance(value, type(default))
+
+
+class Config:
+    """Attribute access to the merged settings: cfg.robot_id, cfg.wheel_base_mm, ..."""
+
+    def __init__(self, overrides=None):
+        values = dict(DEFAULTS)
+        problems = []
+        for key, value in (overrides or {}).items():
+            if key not in DEFAULTS:
+                problems.append("unknown setting %r (allowed: %s)" % (key, ", ".join(sorted(DEFAULTS))))
+            elif not _type_ok(DEFAULTS[key], value):
+                problems.append("setting %r: expected %s like %r, found %r"
+                                % (key, type(DEFAULTS[key]).__name__, DEFAULTS[key], value))
+            else:
+                values[key] = float(value) if isinstance(DEFAULTS[key], float) else value
+        if problems:
+            raise ConfigError("; ".join(problems))
+        for key, value in values.items():
+            setattr(self, key, value)
+
+
+def load(path="/config.json"):
+    """Config from the JSON file at path (defaults alone if the file is missing)."""
+    try:
+        with open(path) as f:
+            text = f.read()
+    except OSError:
+        return Config()
+    try:
+        overrides = json.loads(text)
+    except ValueError as e:
+        raise ConfigError("%s: not valid JSON (%s)" % (path, e))
+    if not isinstance(overrides, dict):
+        raise ConfigError("%s: expected a JSON object" % path)
+    return Config(overrides)

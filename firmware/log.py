@@ -1,0 +1,158 @@
+"""The as-built log: what the robot did, compact, written as it goes; and its decoder.
+
+Little-endian. A header (LOG_HEADER_FMT "<4sHHHH32s", 44 bytes): magic b"ERGL", version
+(LOG_VERSION), header_len, entry_len (16), robot_id, sha256 of the plan that was run (zeros if
+unknown). Then entries (ENTRY_FMT "<BBhIff", 16 bytes each): kind u8, flags u8, aux i16, t_ms
+u32 (ms since START's delay ended), a, b float32:
+
+    KIND_POSE    flags = run mode (MODE_*), aux = heading * 10000 (rad), a, b = x_mm, y_mm
+                 (estimated robot centre)
+    KIND_DIMPLE  flags = DIMPLE_* bits, aux = 0, a, b = estimated tool point x_mm, y_mm
+    KIND_EVENT   flags = EV_* code, aux = argument (fault bits, ...), a, b = robot x_mm, y_mm
+
+A power cut can leave a partial last entry: the decoder ignores it and reports it.
+"""
+import struct
+
+try:
+    from micropython import const
+except ImportError:  # CPython
+    def const(x):
+        return x
+
+LOG_MAGIC = b"ERGL"
+LOG_VERSION = const(1)
+LOG_HEADER_FMT = "<4sHHHH32s"
+LOG_HEADER_SIZE = const(44)
+ENTRY_FMT = "<BBhIff"
+ENTRY_SIZE = const(16)
+HEADING_SCALE = 10000.0
+
+KIND_POSE = const(1)
+KIND_DIMPLE = const(2)
+KIND_EVENT = const(3)
+
+# KIND_POSE flags: the executive's mode
+MODE_IDLE = const(0)
+MODE_TRACK = const(1)
+MODE_REJOIN = const(2)
+MODE_RECOVER = const(3)
+MODE_FAULT = const(4)
+MODE_DONE = const(5)
+
+# KIND_DIMPLE flags
+DIMPLE_REJOINING = const(1)  # fired while rejoining after a recovery or a fault
+
+# KIND_EVENT codes
+EV_START = const(1)
+EV_STOP = const(2)
+EV_DONE = const(3)
+EV_BUMP = const(4)       # aux = heading drawn, * 10000
+EV_FAULT = const(5)      # aux = fault bits now set
+EV_FAULT_CLEAR = const(6)
+EV_RECOVERED = const(7)
+
+
+class LogWriter:
+    """Appends entries to a binary stream through a fixed RAM buffer (no allocation per entry)."""
+
+    def __init__(self, stream, robot_id, plan_sha256=b"", buffer_entries=32):
+        self.stream = stream
+        self._buf = bytearray(ENTRY_SIZE * buffer_entries)
+        self._cap = buffer_entries
+        self._n = 0
+        self.entries = 0
+        sha = bytes(plan_sha256)[:32]
+        sha = sha + b"\x00" * (32 - len(sha))
+        stream.write(struct.pack(LOG_HEADER_FMT, LOG_MAGIC, LOG_VERSION, LOG_HEADER_SIZE, ENTRY_SIZE,
+                                 robot_id, sha))
+
+    def _put(self, kind, flags, aux, t_ms, a, b):
+        if aux > 32767:
+            aux = 32767
+        elif aux < -32768:
+            aux = -32768
+        struct.pack_into(ENTRY_FMT, self._buf, self._n * ENTRY_SIZE, kind, flags & 0xFF, aux,
+                         t_ms & 0xFFFFFFFF, a, b)
+        self._n += 1
+        self.entries += 1
+        if self._n >= self._cap:
+            self.flush()
+
+    def pose(self, t_ms, x_mm, y_mm, heading_rad, mode):
+        self._put(KIND_POSE, mode, int(heading_rad * HEADING_SCALE), t_ms, x_mm, y_mm)
+
+    def dimple(self, t_ms, x_mm, y_mm, flags=0):
+        self._put(KIND_DIMPLE, flags, 0, t_ms, x_mm, y_mm)
+
+    def event(self, t_ms, code, arg=0, x_mm=0.0, y_mm=0.0):
+        self._put(KIND_EVENT, code, arg, t_ms, x_mm, y_mm)
+
+    def flush(self):
+        if self._n:
+            self.stream.write(memoryview(self._buf)[:self._n * ENTRY_SIZE])
+            self._n = 0
+        if hasattr(self.stream, "flush"):
+            self.stream.flush()
+
+    def close(self):
+        self.flush()
+        self.stream.close()
+
+
+class LogFormatError(ValueError):
+    pass
+
+
+class AsBuiltLog:
+    """A decoded log: lists of tuples, in file order.
+
+    poses   (t_ms, x_mm, y_mm, heading_rad, mode)
+    dimples (t_ms, x_mm, y_mm, flags)
+    events  (t_ms, code, arg, x_mm, y_mm)
+    """
+
+    def __init__(self, robot_id, version, plan_sha256):
+        self.robot_id = robot_id
+        self.version = version
+        self.plan_sha256 = plan_sha256
+        self.poses = []
+        self.dimples = []
+        self.events = []
+        self.trailing_bytes = 0   # a partial last entry (power cut while writing)
+        self.unknown_entries = 0  # entries of a kind this decoder does not know (skipped)
+
+
+def decode_log(data):
+    """AsBuiltLog from the bytes of a log file; raises LogFormatError if it is not one."""
+    if len(data) < LOG_HEADER_SIZE:
+        raise LogFormatError("log shorter than its %d-byte header" % LOG_HEADER_SIZE)
+    magic, version, header_len, entry_len, robot_id, sha = struct.unpack_from(LOG_HEADER_FMT, data, 0)
+    if magic != LOG_MAGIC:
+        raise LogFormatError("not an ergoplan log: magic %r, expected %r" % (magic, LOG_MAGIC))
+    if version != LOG_VERSION:
+        raise LogFormatError("log version %d, this decoder reads %d" % (version, LOG_VERSION))
+    if header_len < LOG_HEADER_SIZE or entry_len < ENTRY_SIZE:
+        raise LogFormatError("log header_len %d / entry_len %d too small" % (header_len, entry_len))
+    out = AsBuiltLog(robot_id, version, bytes(sha))
+    off = header_len
+    n = len(data)
+    while off + entry_len <= n:
+        kind, flags, aux, t_ms, a, b = struct.unpack_from(ENTRY_FMT, data, off)
+        if kind == KIND_POSE:
+            out.poses.append((t_ms, a, b, aux / HEADING_SCALE, flags))
+        elif kind == KIND_DIMPLE:
+            out.dimples.append((t_ms, a, b, flags))
+        elif kind == KIND_EVENT:
+            out.events.append((t_ms, flags, aux, a, b))
+        else:
+            out.unknown_entries += 1
+        off += entry_len
+    out.trailing_bytes = n - off
+    return out
+
+
+def read_log(path):
+    """decode_log of the file at path."""
+    with open(path, "rb") as f:
+        return decode_log(f.read())

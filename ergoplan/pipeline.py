@@ -1,0 +1,153 @@
+"""job -> density -> planning problem -> planner -> plan files: the one-way flow that `compile` runs."""
+
+from __future__ import annotations
+
+import math
+import platform
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+
+import numpy as np
+
+from . import __version__
+from .density import Density, compile_density
+from .ergodic import FourierBasis, coefficient_sums, density_coefficients, ergodic_metric, heterogeneity
+from .job import Job
+from .plan import CONVENTION, RobotPlan, build_plan_files, make_records, region_geojson
+from .planners.base import PlanningProblem, PlanResult, RobotModel
+from .region import signed_distance_field
+
+SDF_CELL_MM_MAX = 2.0
+SDF_CELLS = 250
+
+
+@dataclass(frozen=True)
+class CompiledPlan:
+    """Everything compile produced, in memory, before it is written."""
+
+    manifest: dict
+    files: dict[str, bytes]
+    result: PlanResult
+    density: Density
+    basis: FourierBasis
+    build_info: dict
+
+
+def sdf_cell_mm(width_mm: float, height_mm: float) -> float:
+    """Distance-field resolution: fine enough for the margin, coarse enough for a small CasADi table."""
+    return min(SDF_CELL_MM_MAX, max(width_mm, height_mm) / SDF_CELLS) if max(width_mm, height_mm) <= 500 \
+        else max(width_mm, height_mm) / SDF_CELLS
+
+
+def build_problem(job: Job, density: Density) -> PlanningProblem:
+    """The planner's whole input, as arrays: no YAML, no files."""
+    wp = job.workpiece
+    basis = FourierBasis(job.plan.fourier_terms, wp.width_mm, wp.height_mm)
+    phi_k = density_coefficients(density.values, basis)
+    sdf = signed_distance_field(density.region, wp.width_mm, wp.height_mm, sdf_cell_mm(wp.width_mm, wp.height_mm))
+    r = job.robots
+    robot = RobotModel(r.wheel_base_mm, r.max_wheel_speed_mm_s, r.max_accel_mm_s2, r.diameter_mm, r.tool_offset_mm)
+    return PlanningProblem(
+        width_mm=wp.width_mm, height_mm=wp.height_mm, basis=basis, phi_k=phi_k, sdf=sdf, robot=robot,
+        start_poses=np.array(r.start, dtype=float), duration_s=job.dimpling.duration_s,
+        timestep_s=job.plan.timestep_s, horizon_s=job.plan.horizon_s, execute_s=job.plan.execute_s,
+        rate_hz=job.dimpling.rate_hz, communication=job.plan.communication, seed=job.plan.seed)
+
+
+def planner_for(method: str):
+    if method == "ergodic":
+        from .planners.ergodic import plan
+    elif method == "smc":
+        from .planners.smc import plan
+    else:
+        from .planners.raster import plan
+    return plan
+
+
+def plan_metrics(result: PlanResult, basis: FourierBasis, phi_k: np.ndarray, timestep_s: float) -> dict:
+    """Ergodic metric of the dimples and of the time-weighted trajectories (collective), heterogeneity."""
+    traj_sums, dimple_sums, robots = [], [], []
+    n_dimples = 0
+    for index, traj in enumerate(result.trajectories):
+        c_traj = coefficient_sums(traj.tool_xy, basis)
+        traj_sums.append(c_traj / max(len(traj.tool_xy), 1))
+        d = traj.dimples[:, 1:3]
+        n_dimples += len(d)
+        c_dimp = coefficient_sums(d, basis) if len(d) else np.zeros_like(phi_k)
+        dimple_sums.append(c_dimp)
+        robots.append({"id": index + 1, "dimples": int(len(d)),
+                       "ergodic_metric_dimples": ergodic_metric(c_dimp / len(d), phi_k, basis) if len(d) else None,
+                       "ergodic_metric_trajectory": ergodic_metric(traj_sums[-1], phi_k, basis)})
+    all_dimples = sum(dimple_sums) / n_dimples if n_dimples else None
+    traj_mean = np.mean(traj_sums, axis=0)
+    return {
+        "ergodic_metric_dimples": ergodic_metric(all_dimples, phi_k, basis) if n_dimples else None,
+        "ergodic_metric_trajectory": ergodic_metric(traj_mean, phi_k, basis),
+        "heterogeneity": heterogeneity(np.stack(traj_sums), basis),
+        "dimples": int(n_dimples),
+        "per_robot": robots,
+    }
+
+
+def compile_job(job: Job, method: str | None = None, progress=None) -> CompiledPlan:
+    """Plan a validated job and build its files in memory (nothing is written here)."""
+    import casadi
+
+    density = compile_density(job)
+    problem = build_problem(job, density)
+    method = method or job.plan.method
+    started = time.perf_counter()
+    result = planner_for(method)(problem, progress=progress)
+    wall_s = time.perf_counter() - started
+    step_ms = int(round(job.plan.timestep_s * 1000))
+    robots = []
+    for index, traj in enumerate(result.trajectories):
+        records = make_records(traj.t_s, traj.pose, traj.speed_mm_s, traj.turn_rad_s, traj.tool_on)
+        d = traj.dimples
+        dimples = np.column_stack([np.round(d[:, 0] * 1000.0), d[:, 1], d[:, 2]]) if len(d) else np.zeros((0, 3))
+        robots.append(RobotPlan(index + 1, records, dimples))
+    metrics = plan_metrics(result, problem.basis, problem.phi_k, job.plan.timestep_s)
+    budget = job.budget()
+    metrics["area_coverage"] = (metrics["dimples"] * math.pi * job.dimpling.dimple_diameter_mm ** 2 / 4
+                                / budget.safe_area_mm2)
+    import json
+
+    manifest_base = {
+        "ergoplan_version": __version__,
+        "casadi_version": casadi.__version__,
+        "job": {"name": job.name, "hash": job.job_hash, "resolved": json.loads(job.resolved)},
+        "domain": {"width_mm": job.workpiece.width_mm, "height_mm": job.workpiece.height_mm,
+                   "origin": "lower-left corner, x right, y up",
+                   "units": {"length": "mm", "time_in_files": "ms", "angle": "rad"}},
+        "safe_region": region_geojson(density.region),
+        "fourier": {"K": job.plan.fourier_terms, "convention": CONVENTION},
+        "timestep_ms": step_ms,
+        "method": result.method,
+        "communication": problem.communication,
+        "seed": job.plan.seed,
+        "dimpling": {"rate_hz": job.dimpling.rate_hz, "dimple_diameter_mm": job.dimpling.dimple_diameter_mm},
+        "robot_model": {"diameter_mm": job.robots.diameter_mm, "wheel_base_mm": job.robots.wheel_base_mm,
+                        "max_wheel_speed_mm_s": job.robots.max_wheel_speed_mm_s,
+                        "max_accel_mm_s2": job.robots.max_accel_mm_s2,
+                        "tool_offset_mm": list(job.robots.tool_offset_mm)},
+        "acceptance": json.loads(job.resolved)["acceptance"],
+        "metrics": _rounded(metrics),
+        "solver": {"solves": int(result.stats.solves), "failures": int(result.stats.failures)},
+    }
+    manifest, files = build_plan_files(manifest_base, robots, density.values, step_ms, density.region)
+    build_info = {"created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                  "wall_s": round(wall_s, 3), "solver_wall_s": round(float(result.stats.wall_s), 3),
+                  "host": platform.node(), "python": platform.python_version(), "plan_id": manifest["plan_id"]}
+    return CompiledPlan(manifest, files, result, density, problem.basis, build_info)
+
+
+def _rounded(value):
+    """Metrics in the manifest at 12 significant digits: stable text across platforms' last bits."""
+    if isinstance(value, float):
+        return float(f"{value:.12g}")
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_rounded(v) for v in value]
+    return value

@@ -1,0 +1,375 @@
+"""What every planner takes and returns: the robot, the problem, the trajectories and the result.
+
+A planner is a function `plan(problem, progress=None) -> PlanResult`. It never reads a job file:
+the caller (the compile command, or a test through `problem_from_polygons`) resolves the job into a
+`PlanningProblem` first. Shared kinematics (the differential drive integrated exactly over a step,
+the tool point, dimples along the executed path) live here so every planner emits the same records.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..ergodic import (FourierBasis, coefficient_sums, density_coefficients, ergodic_metric,
+                       heterogeneity, point_coefficients, trajectory_coefficients)
+from ..region import SignedDistanceField, effective_tool_region, signed_distance_field
+
+COMMUNICATION_MODES = ("full", "none")
+
+Progress = Callable[[float, float, float], None]
+
+
+class PlanningError(ValueError):
+    """The problem cannot be planned as given (e.g. a robot starts with its tool in a hole)."""
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A differential-drive robot: a disc of `diameter_mm` with its tool at `tool_offset_mm`
+    (x forward, y left, in the robot frame, from the wheel-axle centre)."""
+
+    wheel_base_mm: float
+    max_wheel_speed_mm_s: float
+    max_accel_mm_s2: float
+    diameter_mm: float
+    tool_offset_mm: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        problems = [f"{name} must be positive, got {getattr(self, name)!r}"
+                    for name in ("wheel_base_mm", "max_wheel_speed_mm_s", "max_accel_mm_s2",
+                                 "diameter_mm") if not getattr(self, name) > 0]
+        if len(tuple(self.tool_offset_mm)) != 2:
+            problems.append(f"tool_offset_mm must be (x, y), got {self.tool_offset_mm!r}")
+        if problems:
+            raise ValueError("RobotModel: " + "; ".join(problems))
+        object.__setattr__(self, "tool_offset_mm", tuple(float(v) for v in self.tool_offset_mm))
+
+    @property
+    def radius_mm(self) -> float:
+        return self.diameter_mm / 2.0
+
+
+@dataclass(frozen=True)
+class PlanningProblem:
+    """Everything a planner needs, resolved from the job.
+
+    Fields beyond the contract in docs/interfaces.md (all with defaults):
+    - `min_separation_mm`: centre-to-centre distance robots try to keep (soft, penalized);
+      None means one body diameter plus 2 mm.
+    - `sdf_cell_mm`: cell of the spline table the ergodic planner builds from `sdf` (coarser is
+      faster to build and compile; the planner measures the table's error and adds it to its margin);
+      None means `sdf.cell_mm`.
+    - `region`: the exact effective tool region (shapely geometry), optional. When given, the planner
+      calibrates its distance-field margin against it and checks emitted waypoints with exact distances.
+    """
+
+    width_mm: float
+    height_mm: float
+    basis: FourierBasis
+    phi_k: np.ndarray
+    sdf: SignedDistanceField
+    robot: RobotModel
+    start_poses: np.ndarray
+    duration_s: float
+    timestep_s: float = 0.2
+    horizon_s: float = 2.0
+    execute_s: float = 1.0
+    rate_hz: float = 3.9
+    communication: str = "full"
+    seed: int = 0
+    min_separation_mm: float | None = None
+    sdf_cell_mm: float | None = None
+    region: object | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        poses = np.array(self.start_poses, dtype=float)
+        problems = []
+        if poses.ndim != 2 or poses.shape[1] != 3 or len(poses) < 1:
+            problems.append(f"start_poses must be (N, 3) [x_mm, y_mm, heading_rad], got shape {poses.shape}")
+        for name in ("width_mm", "height_mm", "duration_s", "timestep_s", "horizon_s", "execute_s",
+                     "rate_hz"):
+            if not getattr(self, name) > 0:
+                problems.append(f"{name} must be positive, got {getattr(self, name)!r}")
+        if self.communication not in COMMUNICATION_MODES:
+            problems.append(f"communication must be one of {COMMUNICATION_MODES}, got {self.communication!r}")
+        if self.timestep_s > 0:
+            for name in ("horizon_s", "execute_s"):
+                steps = getattr(self, name) / self.timestep_s
+                if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+                    problems.append(f"{name} must be a whole number of timesteps ({self.timestep_s} s), "
+                                    f"got {getattr(self, name)!r}")
+            if self.execute_s > self.horizon_s + 1e-9:
+                problems.append(f"execute_s ({self.execute_s}) must not exceed horizon_s ({self.horizon_s})")
+        if np.shape(self.phi_k) != (self.basis.K, self.basis.K):
+            problems.append(f"phi_k must be ({self.basis.K}, {self.basis.K}), got {np.shape(self.phi_k)}")
+        if (self.basis.width_mm, self.basis.height_mm) != (self.width_mm, self.height_mm):
+            problems.append("basis domain differs from the workpiece")
+        if problems:
+            raise ValueError("PlanningProblem: " + "; ".join(problems))
+        poses.setflags(write=False)
+        object.__setattr__(self, "start_poses", poses)
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.start_poses)
+
+    @property
+    def steps(self) -> int:
+        """Waypoint steps in the whole run."""
+        return int(round(self.duration_s / self.timestep_s))
+
+    @property
+    def horizon_steps(self) -> int:
+        return int(round(self.horizon_s / self.timestep_s))
+
+    @property
+    def execute_steps(self) -> int:
+        return int(round(self.execute_s / self.timestep_s))
+
+    @property
+    def separation_mm(self) -> float:
+        return self.robot.diameter_mm + 2.0 if self.min_separation_mm is None else self.min_separation_mm
+
+
+@dataclass(frozen=True)
+class RobotTrajectory:
+    """One robot's timed records; the command on record i is held until record i + 1."""
+
+    t_s: np.ndarray          # (M,)
+    pose: np.ndarray         # (M, 3) centre x_mm, y_mm, heading_rad
+    tool_xy: np.ndarray      # (M, 2)
+    speed_mm_s: np.ndarray   # (M,)
+    turn_rad_s: np.ndarray   # (M,)
+    tool_on: np.ndarray      # (M,) bool
+    dimples: np.ndarray      # (D, 3) t_s, x_mm, y_mm
+
+
+@dataclass(frozen=True)
+class SolverStats:
+    solves: int
+    failures: int
+    wall_s: float
+    fallbacks_shift: int = 0   # failed solves answered by the previous plan's tail
+    fallbacks_stop: int = 0    # failed solves answered by braking to a stop
+    mean_iterations: float = 0.0
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """The planner's output. Coefficient arrays are per robot, (N, K, K): time-history coefficients
+    (tool-on time average of F_k at the tool point) and dimple coefficients (plain average over the
+    robot's dimples), tracked separately while planning."""
+
+    trajectories: tuple
+    stats: SolverStats
+    method: str
+    trajectory_coefficients: np.ndarray | None = field(default=None, repr=False)
+    dimple_coefficients: np.ndarray | None = field(default=None, repr=False)
+
+
+# ----------------------------------------------------------------------------------------- kinematics
+
+def sinc_half(a: np.ndarray) -> np.ndarray:
+    """sin(a)/a for |a| <= ~1 by its Taylor series (the CasADi side uses the same polynomial)."""
+    a2 = a * a
+    return 1.0 - a2 / 6.0 + a2 * a2 / 120.0 - a2 * a2 * a2 / 5040.0
+
+
+def step_pose(pose: np.ndarray, wheels: np.ndarray, dt_s: float, wheel_base_mm: float) -> np.ndarray:
+    """Exact arc of a differential drive holding wheel speeds (vL, vR) for dt_s.
+    pose (..., 3), wheels (..., 2) -> (..., 3)."""
+    pose = np.asarray(pose, dtype=float)
+    wheels = np.asarray(wheels, dtype=float)
+    v = 0.5 * (wheels[..., 0] + wheels[..., 1])
+    w = (wheels[..., 1] - wheels[..., 0]) / wheel_base_mm
+    half = 0.5 * w * dt_s
+    chord = v * dt_s * sinc_half(half)
+    mid = pose[..., 2] + half
+    return np.stack([pose[..., 0] + chord * np.cos(mid), pose[..., 1] + chord * np.sin(mid),
+                     pose[..., 2] + w * dt_s], axis=-1)
+
+
+def tool_point(pose: np.ndarray, tool_offset_mm: tuple[float, float]) -> np.ndarray:
+    pose = np.asarray(pose, dtype=float)
+    ox, oy = tool_offset_mm
+    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    return np.stack([pose[..., 0] + c * ox - s * oy, pose[..., 1] + s * ox + c * oy], axis=-1)
+
+
+def body_speeds(wheels: np.ndarray, wheel_base_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    wheels = np.asarray(wheels, dtype=float)
+    return 0.5 * (wheels[..., 0] + wheels[..., 1]), (wheels[..., 1] - wheels[..., 0]) / wheel_base_mm
+
+
+def wheel_speeds(trajectory: RobotTrajectory, robot: RobotModel) -> np.ndarray:
+    """(M, 2) left and right wheel speeds of the records' commands."""
+    half = 0.5 * trajectory.turn_rad_s * robot.wheel_base_mm
+    return np.stack([trajectory.speed_mm_s - half, trajectory.speed_mm_s + half], axis=-1)
+
+
+def tool_step_length_mm(wheels: np.ndarray, dt_s: float, robot: RobotModel) -> np.ndarray:
+    """Arc length the tool point travels in one step (it moves on a circle about the ICR)."""
+    v, w = body_speeds(wheels, robot.wheel_base_mm)
+    ox, oy = robot.tool_offset_mm
+    return dt_s * np.hypot(v - w * oy, w * ox)
+
+
+def max_sagitta_mm(robot: RobotModel, dt_s: float, samples: int = 81) -> float:
+    """Largest bulge of a one-step arc of the robot centre beyond its chord, over all wheel speeds."""
+    vmax = robot.max_wheel_speed_mm_s
+    g = np.linspace(-vmax, vmax, samples)
+    wl, wr = np.meshgrid(g, g)
+    v, w = body_speeds(np.stack([wl, wr], -1), robot.wheel_base_mm)
+    theta = np.abs(w) * dt_s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        radius = np.where(theta > 1e-12, np.abs(v) * dt_s / np.maximum(theta, 1e-12), np.inf)
+        sag = np.where(theta > 1e-12, radius * (1 - np.cos(np.minimum(theta, np.pi) / 2)), 0.0)
+    return float(np.nanmax(sag))
+
+
+# ------------------------------------------------------------------------------------- start checks
+
+def check_start(problem: PlanningProblem, required_mm: float = 0.0) -> np.ndarray:
+    """Reject starts no planner can use; return the start tool points (N, 2).
+
+    A robot's body must be on the workpiece and its tool point inside the effective tool region
+    (a tool point in a hole, or outside the safe region, is a PlanningError naming the robot)."""
+    poses = problem.start_poses
+    r = problem.robot.radius_mm
+    tools = tool_point(poses, problem.robot.tool_offset_mm)
+    dist = problem.sdf.sample(tools)
+    problems = []
+    for i, (pose, tool, d) in enumerate(zip(poses, tools, dist)):
+        if not (r <= pose[0] <= problem.width_mm - r and r <= pose[1] <= problem.height_mm - r):
+            problems.append(f"robot {i}: body centre ({pose[0]:.1f}, {pose[1]:.1f}) mm is not on the "
+                            f"workpiece (must be within [{r:g}, {problem.width_mm - r:g}] x "
+                            f"[{r:g}, {problem.height_mm - r:g}] mm for a {problem.robot.diameter_mm:g} mm body)")
+        elif d < required_mm:
+            where = "inside a hole or outside the safe region" if d < 0 else "too close to the region's edge"
+            problems.append(f"robot {i}: tool point ({tool[0]:.1f}, {tool[1]:.1f}) mm is {where} "
+                            f"(signed distance {d:.2f} mm, needs >= {required_mm:.2f} mm)")
+    if problems:
+        raise PlanningError("infeasible start: " + "; ".join(problems))
+    return tools
+
+
+# ------------------------------------------------------------------------------- records and dimples
+
+def dimple_times(t_start_s: float, t_end_s: float, rate_hz: float) -> np.ndarray:
+    """Dimple instants n / rate_hz (phase fixed at t = 0 for the whole run) in [t_start, t_end)."""
+    n0 = int(np.ceil(t_start_s * rate_hz - 1e-9))
+    n1 = int(np.ceil(t_end_s * rate_hz - 1e-9))
+    return np.arange(n0, n1) / rate_hz
+
+
+def dimples_on_path(t_s: np.ndarray, pose: np.ndarray, wheels: np.ndarray, tool_on: np.ndarray,
+                    rate_hz: float, robot: RobotModel) -> np.ndarray:
+    """Dimples (D, 3) [t_s, x, y] at the constant rate, where the record's tool flag is on; positions
+    on the exact arc of the held command (the executed path, not the chord)."""
+    if len(t_s) < 2:
+        return np.zeros((0, 3))
+    times = dimple_times(t_s[0], t_s[-1], rate_hz)
+    idx = np.clip(np.searchsorted(t_s, times, side="right") - 1, 0, len(t_s) - 2)
+    keep = tool_on[idx]
+    times, idx = times[keep], idx[keep]
+    dt = times - t_s[idx]
+    # exact arc over the partial step: scale the held wheel speeds by dt (step_pose with dt_s=1)
+    poses = step_pose(pose[idx], wheels[idx] * dt[:, None], 1.0, robot.wheel_base_mm)
+    xy = tool_point(poses, robot.tool_offset_mm)
+    return np.column_stack([times, xy]) if len(times) else np.zeros((0, 3))
+
+
+def make_trajectory(dt_s: float, poses: np.ndarray, wheels: np.ndarray, tool_on: np.ndarray,
+                    rate_hz: float, robot: RobotModel) -> RobotTrajectory:
+    """Records from executed poses (M, 3), the wheel commands held after each (M-1, 2) and the tool
+    flag per record (M,). The last record holds a zero command."""
+    m = len(poses)
+    t_s = np.arange(m) * dt_s
+    cmd = np.zeros((m, 2))
+    cmd[:-1] = wheels
+    v, w = body_speeds(cmd, robot.wheel_base_mm)
+    tool_on = np.asarray(tool_on, dtype=bool).copy()
+    dimples = dimples_on_path(t_s, poses, cmd, tool_on, rate_hz, robot)
+    return RobotTrajectory(t_s=t_s, pose=np.asarray(poses, float), tool_xy=tool_point(poses, robot.tool_offset_mm),
+                           speed_mm_s=v, turn_rad_s=w, tool_on=tool_on, dimples=dimples)
+
+
+def result_coefficients(trajectories: Sequence[RobotTrajectory], basis: FourierBasis, dt_s: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-robot (N, K, K) tool-on time-history coefficients and dimple coefficients."""
+    K = basis.K
+    traj, dimp = [], []
+    for tr in trajectories:
+        on = tr.tool_on[:-1]
+        pts = tr.tool_xy[1:][on]   # step i contributes its end point, as in the planners' sums
+        traj.append(coefficient_sums(pts, basis) / max(len(pts), 1) if len(pts) else np.zeros((K, K)))
+        dimp.append(point_coefficients(tr.dimples[:, 1:], basis) if len(tr.dimples) else np.zeros((K, K)))
+    return np.array(traj), np.array(dimp)
+
+
+@dataclass(frozen=True)
+class PlanMetrics:
+    """Collective figures of a result: the dimple-set and trajectory metrics and heterogeneity."""
+
+    dimple_metric: float
+    trajectory_metric: float
+    heterogeneity: float
+    dimples: int
+
+
+def plan_metrics(result: PlanResult, problem: PlanningProblem) -> PlanMetrics:
+    basis = problem.basis
+    all_dimples = np.concatenate([t.dimples[:, 1:] for t in result.trajectories]) \
+        if result.trajectories else np.zeros((0, 2))
+    dimple_metric = ergodic_metric(point_coefficients(all_dimples, basis), problem.phi_k, basis) \
+        if len(all_dimples) else float("nan")
+    paths, dts = [], []
+    for tr in result.trajectories:
+        on = tr.tool_on[:-1]
+        paths.append(tr.tool_xy[1:][on])
+    path = np.concatenate(paths) if paths else np.zeros((0, 2))
+    traj_metric = ergodic_metric(trajectory_coefficients(path, problem.timestep_s, basis), problem.phi_k, basis) \
+        if len(path) else float("nan")
+    het = heterogeneity(result.trajectory_coefficients, basis) if result.trajectory_coefficients is not None else 0.0
+    return PlanMetrics(dimple_metric, traj_metric, het, int(len(all_dimples)))
+
+
+# ------------------------------------------------------------------------------------ test problems
+
+def default_start_poses(n: int, width_mm: float, height_mm: float, inset_mm: float) -> np.ndarray:
+    """n robots spread around the workpiece corners then edges, facing counter-clockwise along it."""
+    corners = [(inset_mm, inset_mm, 0.0), (width_mm - inset_mm, inset_mm, np.pi / 2),
+               (width_mm - inset_mm, height_mm - inset_mm, np.pi), (inset_mm, height_mm - inset_mm, -np.pi / 2)]
+    mids = [(width_mm / 2, inset_mm, 0.0), (width_mm - inset_mm, height_mm / 2, np.pi / 2),
+            (width_mm / 2, height_mm - inset_mm, np.pi), (inset_mm, height_mm / 2, -np.pi / 2)]
+    poses = (corners + mids) * (n // 8 + 1)
+    return np.array(poses[:n], dtype=float)
+
+
+def problem_from_polygons(width_mm: float, height_mm: float, safe_polygon, holes=(), margin_mm: float = 2.0,
+                          density: np.ndarray | None = None, K: int = 8, robot: RobotModel | None = None,
+                          start_poses=None, n_robots: int = 1, duration_s: float = 10.0,
+                          timestep_s: float = 0.2, horizon_s: float = 2.0, execute_s: float = 1.0,
+                          rate_hz: float = 3.9, communication: str = "full", seed: int = 0,
+                          sdf_grid_mm: float = 2.0, **extra) -> PlanningProblem:
+    """A PlanningProblem from plain polygons, for tests and benchmarks (no job file).
+
+    `density` is a (ny, nx) non-negative grid on the cell-centred workpiece grid (uniform if None);
+    `holes` a sequence of polygons; start poses default to `default_start_poses`."""
+    robot = robot or RobotModel(29.6, 75.0, 200.0, 75.0, (0.0, 0.0))
+    region = effective_tool_region(safe_polygon, list(holes), margin_mm, width_mm, height_mm,
+                                   robot.diameter_mm, robot.tool_offset_mm)
+    sdf = signed_distance_field(region, width_mm, height_mm, sdf_grid_mm)
+    basis = FourierBasis(K, width_mm, height_mm)
+    if density is None:
+        density = np.ones((50, 50))
+    phi_k = density_coefficients(density, basis)
+    if start_poses is None:
+        start_poses = default_start_poses(n_robots, width_mm, height_mm, robot.radius_mm + 25.0)
+    return PlanningProblem(width_mm=width_mm, height_mm=height_mm, basis=basis, phi_k=phi_k, sdf=sdf,
+                           robot=robot, start_poses=np.asarray(start_poses, float), duration_s=duration_s,
+                           timestep_s=timestep_s, horizon_s=horizon_s, execute_s=execute_s, rate_hz=rate_hz,
+                           communication=communication, seed=seed, region=region, **extra)

@@ -1,0 +1,317 @@
+"""The run: plan, estimator, tracker, dimpler, bump recovery and faults stepped together.
+
+Pure logic (no `machine`): main.py steps it from the control task with the hardware's clock and
+actuators, the simulator steps it with a simulated clock and plant. One `step(now_ms)` per control
+period returns the wheel speeds to apply.
+
+Modes while running: TRACK (the tracking law, dimpling allowed), REJOIN (far from the plan: drive
+back to where the plan clock holds, tool off), RECOVER (bump de-correlation manoeuvre, tool off),
+FAULT (wheels stopped, tool off, until the fault clears). A fault or a bump never loses the
+plan's place: the plan clock stops while the robot is away and catches up (bounded) afterwards.
+"""
+import math
+import os
+
+from ergofw import planfile
+from ergofw import protocol
+from ergofw import region as region_mod
+from ergofw import tracking
+from ergofw import dimpler as dimpler_mod
+from ergofw import bump
+from ergofw import faults as faults_mod
+from ergofw import log as log_mod
+from ergofw import clock
+
+LOG_FILE = "run.log"
+PREV_LOG_FILE = "run.prev"
+REJOIN_FLAG_MS = 2000  # dimples this soon after a rejoin are flagged DIMPLE_REJOINING
+
+
+class Executive:
+    """actuators: object with set_wheels(left_mm_s, right_mm_s), stop_wheels(), fire_tool(now_ms),
+    tool_off(). store: a store.PlanStore. log_dir: folder for run.log (None: no log)."""
+
+    def __init__(self, cfg, store, actuators, log_dir=None, ticks_diff=clock.ticks_diff):
+        self.cfg = cfg
+        self.store = store
+        self.act = actuators
+        self.log_dir = log_dir
+        self.ticks_diff = ticks_diff
+        self.gains = tracking.Gains(cfg.bandwidth_rad_s, cfg.damping, cfg.v_ref_mm_s, cfg.min_gain_fraction)
+        self.estimator = tracking.PoseEstimator(cfg.loc_latency_ms, cfg.fix_gain)
+        self.plan_clock = tracking.PlanClock(cfg.max_catchup, cfg.catchup_time_ms, cfg.hold_slow_mm,
+                                             cfg.hold_mm, cfg.wheel_base_mm, cfg.max_wheel_mm_s)
+        self.faults = faults_mod.FaultMonitor(cfg.loc_timeout_ms, cfg.track_limit_mm, cfg.fault_retry_ms,
+                                              cfg.max_retries, cfg.require_localization)
+        angles = [a * math.pi / 180.0 for a in cfg.bump_angles_deg]
+        self.bumps = bump.BumpMonitor(angles, actuators.stop_wheels)
+        self.rng = bump.robot_rng(cfg.robot_id, cfg.seed)
+        self.recovery = bump.Recovery(self.rng, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms,
+                                      cfg.escape_mm_s, cfg.turn_rad_s)
+        self.reader = None
+        self.region = None
+        self.dimpler = None
+        self.log = None
+        self.state = protocol.S_IDLE
+        self.mode = log_mod.MODE_IDLE
+        self.start_at = 0
+        self.end_ms = 0
+        self.run_ms = 0
+        self.error_mm = 0.0
+        self.ref = None
+        self._last_step = None
+        self._last_pose_log = 0
+        self._rejoin_since = 0
+        self._rejoined_at = None
+        self._fault_bits_logged = 0
+        self.load_plan()
+
+    # --- plan
+    def load_plan(self):
+        """(Re)open the armed plan; state IDLE if there is none or it does not read."""
+        self.close_plan()
+        self.faults.set(faults_mod.F_NO_PLAN | faults_mod.F_PLAN_READ, False)
+        if not self.store.has_plan():
+            self.faults.set(faults_mod.F_NO_PLAN)
+            self.state = protocol.S_IDLE
+            return False
+        try:
+            self.reader = self.store.open_armed()
+        except Exception:
+            self.faults.set(faults_mod.F_PLAN_READ)
+            self.state = protocol.S_IDLE
+            return False
+        cfg = self.cfg
+        self.region = region_mod.Region(self.reader.rings, cfg.region_margin_mm)
+        self.dimpler = dimpler_mod.Dimpler(cfg.dimple_rate_hz, cfg.tolerance_mm, self.region,
+                                           self.act.fire_tool)
+        self.end_ms = self.reader.end_ms()
+        self.state = protocol.S_ARMED
+        return True
+
+    def close_plan(self):
+        if self.reader is not None:
+            self.reader.stream.close()
+            self.reader = None
+
+    def busy(self):
+        return self.state == protocol.S_RUNNING or self.state == protocol.S_WAITING
+
+    # --- commands
+    def start(self, now_ms, delay_ms):
+        """Arm the run to begin delay_ms after now_ms; returns a protocol.E_* code or 0."""
+        if self.busy():
+            return protocol.E_STATE
+        if self.reader is None and not self.load_plan():
+            return protocol.E_NO_PLAN
+        self.start_at = clock.ticks_add(now_ms, delay_ms) if delay_ms else now_ms
+        self.state = protocol.S_WAITING
+        return 0
+
+    def stop(self, now_ms):
+        """Always works: wheels and tool off, the run ends, the log is closed."""
+        self.act.stop_wheels()
+        self.act.tool_off()
+        if self.busy():
+            self._event(log_mod.EV_STOP)
+        self._close_log()
+        self.mode = log_mod.MODE_IDLE
+        self.state = protocol.S_ARMED if self.reader is not None else protocol.S_IDLE
+        self.estimator.set_command(now_ms, 0.0, 0.0)
+
+    def on_fix(self, now_ms, x_mm, y_mm, heading_rad, age_ms=0):
+        """A localization fix of the robot centre as it was age_ms ago."""
+        if self.estimator.fixes == 0:
+            self.estimator.reset(x_mm, y_mm, heading_rad, now_ms)
+            self.estimator.last_fix_ms = now_ms
+            self.estimator.fixes = 1
+        else:
+            self.estimator.fix(now_ms, x_mm, y_mm, heading_rad, age_ms, self.ticks_diff)
+
+    # --- the run
+    def _begin_run(self, now_ms):
+        self.state = protocol.S_RUNNING
+        self.mode = log_mod.MODE_TRACK
+        self.plan_clock.reset(0)
+        self.faults.reset()
+        self.dimpler.reset()
+        self.reader.index_at(0)
+        self._last_step = now_ms
+        self._last_pose_log = -self.cfg.pose_log_ms
+        self._rejoined_at = None
+        self._fault_bits_logged = 0
+        self.bumps.take()
+        if self.estimator.fixes == 0:
+            r = self.reader.record(0)  # no localization yet: assume the planned start pose
+            self.estimator.reset(r[1], r[2], r[3], now_ms)
+        self._open_log()
+        self._event(log_mod.EV_START)
+
+    def step(self, now_ms):
+        """One control period: returns (left_mm_s, right_mm_s) (already applied to actuators)."""
+        td = self.ticks_diff
+        dt = 0 if self._last_step is None else td(now_ms, self._last_step)
+        if dt < 0:
+            dt = 0
+        elif dt > 200:
+            dt = 200  # a stall (flash write, GC) must not make the plan clock jump
+        self._last_step = now_ms
+        self.estimator.propagate(now_ms, td)
+        if self.state == protocol.S_WAITING and td(now_ms, self.start_at) >= 0:
+            self._begin_run(now_ms)
+            dt = 0
+        if self.state != protocol.S_RUNNING:
+            self.estimator.set_command(now_ms, 0.0, 0.0)
+            self.act.set_wheels(0.0, 0.0)
+            return 0.0, 0.0
+        cfg = self.cfg
+        self.run_ms = td(now_ms, self.start_at)
+        x, y, th = self.estimator.pose()
+
+        contact = self.bumps.take()
+        if contact is not None:
+            heading = self.recovery.start(contact, th)
+            self.mode = log_mod.MODE_RECOVER
+            self.faults.set(faults_mod.F_BUMP)
+            self._event(log_mod.EV_BUMP, int(heading * log_mod.HEADING_SCALE))
+
+        if self.plan_clock.t_ms >= self.end_ms:
+            self._finish(now_ms)
+            return 0.0, 0.0
+        ref = tracking.reference(self.reader, int(self.plan_clock.t_ms))
+        self.ref = ref
+        ex = ref[0] - x
+        ey = ref[1] - y
+        err = math.sqrt(ex * ex + ey * ey)
+        self.error_mm = err
+
+        bad = (self.mode == log_mod.MODE_TRACK and err > cfg.track_limit_mm) or (
+            self.mode == log_mod.MODE_REJOIN and td(now_ms, self._rejoin_since) > cfg.rejoin_timeout_ms)
+        bits = self.faults.update(now_ms, self.estimator.last_fix_ms, bad, td,
+                                  err < 0.5 * cfg.track_limit_mm)
+        self._log_faults(bits)
+
+        v = 0.0
+        w = 0.0
+        if self.faults.stopped():
+            if self.mode != log_mod.MODE_RECOVER:
+                self.mode = log_mod.MODE_FAULT
+            self.recovery.phase = bump.P_IDLE
+            self.faults.set(faults_mod.F_BUMP, False)
+        else:
+            if self.mode == log_mod.MODE_FAULT:
+                self._enter_rejoin(now_ms)
+            if self.mode == log_mod.MODE_RECOVER:
+                v, w = self.recovery.step(dt, th)
+                if not self.recovery.active():
+                    self.faults.set(faults_mod.F_BUMP, False)
+                    self._event(log_mod.EV_RECOVERED)
+                    self._enter_rejoin(now_ms)
+            if self.mode == log_mod.MODE_REJOIN:
+                if err < 0.5 * cfg.rejoin_mm:
+                    self.mode = log_mod.MODE_TRACK
+                    self._rejoined_at = now_ms
+                else:
+                    v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
+            if self.mode == log_mod.MODE_TRACK:
+                if err > cfg.rejoin_mm:
+                    self._enter_rejoin(now_ms)
+                    v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
+                else:
+                    v, w = tracking.track((x, y, th), ref, self.gains)
+            if self.mode == log_mod.MODE_TRACK or self.mode == log_mod.MODE_REJOIN:
+                self.plan_clock.update(self.run_ms, err, dt, ref[3], ref[4])
+        v, w = tracking.saturate(v, w, cfg.wheel_base_mm, cfg.max_wheel_mm_s)
+        if self.bumps.pending:
+            v = w = 0.0  # a bump arrived during this step: keep the wheels stopped
+        self.estimator.set_command(now_ms, v, w)
+        vl, vr = tracking.wheel_speeds(v, w, cfg.wheel_base_mm)
+        self.act.set_wheels(vl, vr)
+
+        # dimpling, on the estimated and the planned tool points
+        ox, oy = cfg.tool_offset_mm
+        tx, ty = tracking.tool_point(x, y, th, ox, oy)
+        rx, ry = tracking.tool_point(ref[0], ref[1], ref[2], ox, oy)
+        terr = math.sqrt((tx - rx) ** 2 + (ty - ry) ** 2)
+        flags = 0
+        if self._rejoined_at is not None and td(now_ms, self._rejoined_at) < REJOIN_FLAG_MS:
+            flags = log_mod.DIMPLE_REJOINING
+        self.dimpler.log = self.log
+        self.dimpler.update(now_ms, self.run_ms, dt, bool(ref[5] & planfile.REC_TOOL_ON), terr, (tx, ty),
+                            self.plan_clock.rate, self.mode != log_mod.MODE_TRACK or self.faults.stopped(),
+                            flags)
+        if self.log is not None and self.run_ms - self._last_pose_log >= cfg.pose_log_ms:
+            self._last_pose_log = self.run_ms
+            self.log.pose(self.run_ms, x, y, th, self.mode)
+        return vl, vr
+
+    def _enter_rejoin(self, now_ms):
+        self.mode = log_mod.MODE_REJOIN
+        self._rejoin_since = now_ms
+
+    def _finish(self, now_ms):
+        self.act.stop_wheels()
+        self.act.tool_off()
+        self.estimator.set_command(now_ms, 0.0, 0.0)
+        self.mode = log_mod.MODE_DONE
+        self._event(log_mod.EV_DONE)
+        self._close_log()
+        self.state = protocol.S_DONE
+
+    def _log_faults(self, bits):
+        stop_bits = bits & faults_mod.STOP_MASK
+        if stop_bits != self._fault_bits_logged:
+            if stop_bits:
+                self.act.stop_wheels()
+                self.act.tool_off()
+                self._event(log_mod.EV_FAULT, stop_bits)
+            else:
+                self._event(log_mod.EV_FAULT_CLEAR)
+            self._fault_bits_logged = stop_bits
+
+    def reported_state(self):
+        if self.state == protocol.S_RUNNING and self.faults.stopped():
+            return protocol.S_FAULT
+        return self.state
+
+    # --- log file
+    def log_path(self):
+        if self.log_dir is None:
+            return None
+        return self.log_dir.rstrip("/") + "/" + LOG_FILE
+
+    def _open_log(self):
+        self._close_log()
+        path = self.log_path()
+        if path is None:
+            return
+        prev = self.log_dir.rstrip("/") + "/" + PREV_LOG_FILE
+        try:
+            try:
+                os.remove(prev)
+            except OSError:
+                pass
+            try:
+                os.rename(path, prev)
+            except OSError:
+                pass
+            self.log = log_mod.LogWriter(open(path, "wb"), self.cfg.robot_id, self.store.armed_sha256())
+        except OSError:
+            self.log = None
+
+    def _close_log(self):
+        if self.log is not None:
+            try:
+                self.log.close()
+            except OSError:
+                pass
+            self.log = None
+
+    def flush_log(self):
+        if self.log is not None:
+            self.log.flush()
+
+    def _event(self, code, arg=0):
+        if self.log is not None:
+            x, y, _th = self.estimator.pose()
+            self.log.event(self.run_ms, code, arg, x, y)

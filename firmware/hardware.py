@@ -1,0 +1,97 @@
+"""The only module that touches `machine`: motors, tool, bump switches, LED.
+
+Motors: one H-bridge per wheel (DRV8833-style, two PWM inputs per motor, slow decay), speed in
+mm/s mapped linearly to duty with `min_duty` added to overcome static friction. Tool: a digital
+output pulsed for `tool_pulse_ms` per dimple (the cam-flexure driver). Bump switches: inputs
+with pull-ups, falling-edge interrupts into bump.BumpMonitor.hit.
+"""
+import machine
+
+from ergofw import clock
+
+DUTY_MAX = 65535
+
+
+class Motor:
+    def __init__(self, pin_a, pin_b, freq_hz, invert=False):
+        self.a = machine.PWM(machine.Pin(pin_a, machine.Pin.OUT), freq=freq_hz, duty_u16=0)
+        self.b = machine.PWM(machine.Pin(pin_b, machine.Pin.OUT), freq=freq_hz, duty_u16=0)
+        self.invert = invert
+
+    def set(self, fraction):
+        """fraction in [-1, 1] of full speed; sign is direction."""
+        if self.invert:
+            fraction = -fraction
+        if fraction > 1.0:
+            fraction = 1.0
+        elif fraction < -1.0:
+            fraction = -1.0
+        d = int(abs(fraction) * DUTY_MAX)
+        if fraction >= 0.0:
+            self.b.duty_u16(0)
+            self.a.duty_u16(d)
+        else:
+            self.a.duty_u16(0)
+            self.b.duty_u16(d)
+
+    def stop(self):
+        """Interrupt-safe: two register writes, no allocation."""
+        self.a.duty_u16(0)
+        self.b.duty_u16(0)
+
+
+class Hardware:
+    """Implements the actuator interface the executive expects."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.left = Motor(cfg.motor_left_pins[0], cfg.motor_left_pins[1], cfg.pwm_freq_hz, cfg.motor_invert[0])
+        self.right = Motor(cfg.motor_right_pins[0], cfg.motor_right_pins[1], cfg.pwm_freq_hz, cfg.motor_invert[1])
+        self.tool = machine.Pin(cfg.tool_pin, machine.Pin.OUT)
+        self._tool_on = 1 if cfg.tool_active_high else 0
+        self.tool.value(1 - self._tool_on)
+        self._tool_off_at = None
+        self.bump_pins = [machine.Pin(p, machine.Pin.IN, machine.Pin.PULL_UP) for p in cfg.bump_pins]
+        self.led = machine.Pin(cfg.led_pin, machine.Pin.OUT)
+        self.led.value(1)  # active low: off
+        self.max_wheel = cfg.max_wheel_mm_s
+        self.min_duty = cfg.min_duty
+        self.stop_wheels = self._stop  # bound once, so the interrupt does not allocate it
+
+    def _stop(self):
+        self.left.stop()
+        self.right.stop()
+
+    def _fraction(self, speed_mm_s):
+        if speed_mm_s == 0.0:
+            return 0.0
+        f = abs(speed_mm_s) / self.max_wheel
+        f = self.min_duty + (1.0 - self.min_duty) * f
+        return f if speed_mm_s > 0.0 else -f
+
+    def set_wheels(self, left_mm_s, right_mm_s):
+        self.left.set(self._fraction(left_mm_s))
+        self.right.set(self._fraction(right_mm_s))
+
+    def fire_tool(self, now_ms):
+        self.tool.value(self._tool_on)
+        self._tool_off_at = clock.ticks_add(now_ms, self.cfg.tool_pulse_ms)
+
+    def tool_off(self):
+        self.tool.value(1 - self._tool_on)
+        self._tool_off_at = None
+
+    def service(self, now_ms):
+        """End a tool pulse when due (called every control period)."""
+        if self._tool_off_at is not None and clock.ticks_diff(now_ms, self._tool_off_at) >= 0:
+            self.tool_off()
+
+    def attach_bumps(self, monitor):
+        for i, pin in enumerate(self.bump_pins):
+            pin.irq(trigger=machine.Pin.IRQ_FALLING, handler=monitor.handler(i))
+
+    def bump_pressed(self, index):
+        return self.bump_pins[index].value() == 0
+
+    def set_led(self, on):
+        self.led.value(0 if on else 1)

@@ -1,0 +1,130 @@
+"""The robot's side of the link: protocol requests -> store / executive -> replies.
+
+`LinkHandler.handle(msg_id, payload)` is pure dispatch (the virtual robot on the host and the
+tests call it directly); `serve(reader, writer, handler)` runs it over any asyncio stream pair
+(TCP on Wi-Fi, the USB serial port), under MicroPython's asyncio and CPython's alike.
+"""
+import asyncio
+
+from ergofw import protocol
+from ergofw import store as store_mod
+from ergofw import clock
+
+
+class LinkHandler:
+    def __init__(self, robot_id, store, executive=None, ticks_ms=clock.ticks_ms):
+        self.robot_id = robot_id
+        self.store = store
+        self.exe = executive
+        self.ticks_ms = ticks_ms
+
+    def _state(self):
+        if self.exe is not None:
+            return self.exe.reported_state(), self.exe.faults.bits
+        return (protocol.S_ARMED if self.store.has_plan() else protocol.S_IDLE), 0
+
+    def _busy(self):
+        return self.exe is not None and self.exe.busy()
+
+    def handle(self, msg_id, payload):
+        """-> (reply_id, reply_payload), or None for messages without a reply (FIX)."""
+        try:
+            return self._handle(msg_id, payload)
+        except protocol.ProtocolError as e:
+            return protocol.ERR, protocol.encode_err(protocol.E_PAYLOAD, str(e))
+        except store_mod.StoreError as e:
+            if msg_id == protocol.CHUNK:
+                seq = protocol.decode_chunk(payload)[0]
+                return protocol.NAK, protocol.encode_nak(seq, e.offset, e.code)
+            return protocol.ERR, protocol.encode_err(e.code, str(e))
+        except OSError as e:
+            return protocol.ERR, protocol.encode_err(protocol.E_STORAGE, "storage: %s" % (e,))
+
+    def _handle(self, msg_id, payload):
+        P = protocol
+        if msg_id == P.FIX:
+            if self.exe is not None:
+                x, y, th, age = P.decode_fix(payload)
+                self.exe.on_fix(self.ticks_ms(), x, y, th, age)
+            return None
+        if msg_id == P.HELLO:
+            state, faults = self._state()
+            return P.HELLO_REPLY, P.encode_hello_reply(self.robot_id, self.store.armed_plan_id(), state, faults)
+        if msg_id == P.STOP:
+            if self.exe is not None:
+                self.exe.stop(self.ticks_ms())
+            return P.OK, P.encode_ok("stopped")
+        if msg_id == P.START:
+            delay = P.decode_start(payload)
+            if self.exe is None:
+                return P.ERR, P.encode_err(P.E_STATE, "no executive")
+            code = self.exe.start(self.ticks_ms(), delay)
+            if code:
+                return P.ERR, P.encode_err(code, P.ERROR_NAMES.get(code, ""))
+            return P.OK, P.encode_ok("starting in %d ms" % delay)
+        if msg_id == P.LOG_REQ:
+            return self._log(payload)
+        if msg_id in (P.BEGIN, P.CHUNK, P.COMMIT) and self._busy():
+            if msg_id == P.CHUNK:
+                seq = P.decode_chunk(payload)[0]
+                return P.NAK, P.encode_nak(seq, 0, P.E_STATE)
+            return P.ERR, P.encode_err(P.E_STATE, "running: send STOP before uploading")
+        if msg_id == P.BEGIN:
+            plan_id, size, sha = P.decode_begin(payload)
+            return P.ACK, P.encode_ack(0, self.store.begin(plan_id, size, sha))
+        if msg_id == P.CHUNK:
+            seq, offset, crc, data = P.decode_chunk(payload)
+            return P.ACK, P.encode_ack(seq, self.store.write_chunk(offset, data, crc))
+        if msg_id == P.COMMIT:
+            sha = P.decode_commit(payload)
+            if self.exe is not None:
+                self.exe.close_plan()
+            try:
+                plan_id = self.store.commit(sha)
+            finally:
+                if self.exe is not None:
+                    self.exe.load_plan()
+            return P.OK, P.encode_ok(plan_id)
+        return P.ERR, P.encode_err(P.E_UNKNOWN_MSG, "message id 0x%02x" % msg_id)
+
+    def _log(self, payload):
+        P = protocol
+        offset, max_len = P.decode_log_req(payload)
+        max_len = min(max_len, P.CHUNK_SIZE)
+        path = self.exe.log_path() if self.exe is not None else None
+        if path is None:
+            return P.LOG_DATA, P.encode_log_data(offset, 0, b"")
+        self.exe.flush_log()
+        try:
+            with open(path, "rb") as f:
+                f.seek(0, 2)
+                total = f.tell()
+                f.seek(min(offset, total))
+                data = f.read(max_len) if offset < total else b""
+        except OSError:
+            total = 0
+            data = b""
+        return P.LOG_DATA, P.encode_log_data(offset, total, data)
+
+
+async def serve(reader, writer, handler, idle_timeout_s=None):
+    """Answer frames from reader on writer until the stream closes."""
+    decoder = protocol.FrameDecoder()
+    try:
+        while True:
+            if idle_timeout_s is None:
+                data = await reader.read(512)
+            else:
+                data = await asyncio.wait_for(reader.read(512), idle_timeout_s)
+            if not data:
+                break
+            for msg_id, payload in decoder.feed(data):
+                reply = handler.handle(msg_id, payload)
+                if reply is not None:
+                    writer.write(protocol.encode_frame(reply[0], reply[1]))
+                    await writer.drain()
+    finally:
+        try:
+            writer.close()
+        except Exception:
+            pass

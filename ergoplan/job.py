@@ -284,8 +284,9 @@ def _fill_defaults(data: dict, schema: dict, node: dict | None = None) -> dict:
 
 # ---------------------------------------------------------------- load
 
-def load_job(path: str | os.PathLike, overrides: dict | None = None) -> Job:
-    """Load, validate and resolve a job file. `overrides` maps dotted fields to values (CLI flags)."""
+def load_job(path: str | os.PathLike, overrides: dict | None = None, drop_start: bool = False) -> Job:
+    """Load, validate and resolve a job file. `overrides` maps dotted fields to values (CLI flags);
+    `drop_start` forgets the job's start poses (when the robot count is overridden) for the default spread."""
     path = Path(path)
     filename = path.name
     if not path.is_file():
@@ -298,6 +299,8 @@ def load_job(path: str | os.PathLike, overrides: dict | None = None) -> Job:
     data, located, problems = _load_yaml(text, filename)
     if not isinstance(data, dict):
         raise JobError([f"{filename}:1:1: a job is a mapping of fields (version, name, workpiece, ...)"])
+    if drop_start and isinstance(data.get("robots"), dict):
+        data["robots"].pop("start", None)
     for dotted, value in (overrides or {}).items():
         if value is None:
             continue
@@ -307,6 +310,8 @@ def load_job(path: str | os.PathLike, overrides: dict | None = None) -> Job:
             node = node.setdefault(part, {}) if isinstance(node, dict) else node
         if isinstance(node, dict):
             node[leaf] = value
+            if dotted == "dimpling.duration_s":
+                node.pop("area_coverage", None)
     problems += _schema_problems(data, located, filename)
     if problems:
         raise JobError(problems)

@@ -52,7 +52,8 @@ def build_problem(job: Job, density: Density) -> PlanningProblem:
         width_mm=wp.width_mm, height_mm=wp.height_mm, basis=basis, phi_k=phi_k, sdf=sdf, robot=robot,
         start_poses=np.array(r.start, dtype=float), duration_s=job.dimpling.duration_s,
         timestep_s=job.plan.timestep_s, horizon_s=job.plan.horizon_s, execute_s=job.plan.execute_s,
-        rate_hz=job.dimpling.rate_hz, communication=job.plan.communication, seed=job.plan.seed)
+        rate_hz=job.dimpling.rate_hz, communication=job.plan.communication, seed=job.plan.seed,
+        region=density.region)
 
 
 def planner_for(method: str):

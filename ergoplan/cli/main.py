@@ -19,7 +19,7 @@ def _options(debug: bool = typer.Option(False, "--debug", help="Show tracebacks 
 
 
 def _register() -> None:
-    from . import check, density  # noqa: F401  (commands register on import)
+    from . import check, compile, density  # noqa: F401  (commands register on import)
 
 
 def run(argv: list[str] | None = None) -> int:

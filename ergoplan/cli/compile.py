@@ -1,0 +1,114 @@
+"""`ergoplan compile JOB`: plan a job and write its plan folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from ..errors import SolverError
+from ..job import load_job
+from ..planners.base import PlanningError
+from ..plan import write_plan_folder
+from ..pipeline import compile_job
+from .common import err_console, out_console, print_json, progress_bar, warn
+from .main import app
+
+
+def _verify_hook():
+    """The verify stage, when it is installed (it lands separately)."""
+    try:
+        from ..verify import verify_compiled, write_report
+    except ImportError:
+        return None
+    return verify_compiled, write_report
+
+
+@app.command("compile")
+def compile_command(
+        job_file: Path = typer.Argument(..., help="The job YAML file."),
+        output: Path = typer.Option(None, "-o", "--output", help="Plan folder (default: <job name>.plan)."),
+        comm: str = typer.Option(None, "--comm", help="Communication: full or none (overrides the job)."),
+        seed: int = typer.Option(None, "--seed", help="Random seed (overrides the job)."),
+        robots: int = typer.Option(None, "--robots", help="Number of robots (overrides the job; default starts)."),
+        duration: float = typer.Option(None, "--duration", help="Robot time in s (overrides the job)."),
+        method: str = typer.Option(None, "--method", help="Planner: ergodic, smc or raster (overrides the job)."),
+        fourier_terms: int = typer.Option(None, "--fourier-terms", "-K", help="K per axis (overrides the job)."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing plan folder."),
+        no_verify: bool = typer.Option(False, "--no-verify", help="Skip the verification checks at the end."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or messages on stderr."),
+        json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+) -> None:
+    """Plan decentralized ergodic trajectories and write one timed waypoint file per robot plus a manifest."""
+    overrides = {"plan.communication": comm, "plan.seed": seed, "plan.method": method,
+                 "plan.fourier_terms": fourier_terms, "dimpling.duration_s": duration}
+    if robots is not None:
+        overrides["robots.count"] = robots
+    job = load_job(job_file, overrides=overrides, drop_start=robots is not None)
+    folder = Path(output) if output else Path(f"{job.name}.plan")
+    if folder.exists() and not overwrite:
+        from ..errors import InputError
+        raise InputError(f"{folder}: already exists (use --overwrite to replace it)")
+    for message in job.warnings:
+        warn(message, quiet)
+    total = job.dimpling.duration_s
+    with progress_bar(f"compile {job.name}", total, quiet) as update:
+        def progress(done_s, total_s, metric):
+            update(done_s, f"E = {metric:.4g}" if metric == metric else "")
+        try:
+            compiled = compile_job(job, method=method, progress=progress)
+        except PlanningError as error:
+            from ..errors import InputError
+            raise InputError(f"{job.source.name}: {error}") from None
+        except RuntimeError as error:
+            raise SolverError(f"the planner failed: {error}") from None
+    write_plan_folder(folder, compiled.files, compiled.build_info, overwrite)
+    summary = _summary(compiled, folder)
+    hook = None if no_verify else _verify_hook()
+    verdict = None
+    if hook:
+        verify_compiled, write_report = hook
+        report = verify_compiled(folder, job)
+        write_report(report, folder / "report")
+        verdict = report
+        summary["verify"] = report.to_json() if hasattr(report, "to_json") else None
+    if json_output:
+        print_json(summary)
+    elif not quiet:
+        _print_table(summary)
+        if verdict is not None and hasattr(verdict, "passed"):
+            status = "[green]all checks pass[/]" if verdict.passed else "[red]some checks fail[/]"
+            err_console.print(f"verify: {status} (ergoplan verify {folder} for the table; report in "
+                              f"{folder / 'report'})")
+    if verdict is not None and hasattr(verdict, "passed") and not verdict.passed:
+        raise typer.Exit(1)
+
+
+def _summary(compiled, folder: Path) -> dict:
+    m = compiled.manifest
+    metrics = m["metrics"]
+    return {"plan": str(folder), "plan_id": m["plan_id"], "job": m["job"]["name"], "method": m["method"],
+            "communication": m["communication"],
+            "robots": [{"id": r["id"], "records": r["records"], "dimples": r["dimples"],
+                        "duration_ms": r["duration_ms"]} for r in m["robots"]],
+            "dimples": metrics["dimples"], "area_coverage": metrics["area_coverage"],
+            "ergodic_metric_dimples": metrics["ergodic_metric_dimples"],
+            "ergodic_metric_trajectory": metrics["ergodic_metric_trajectory"],
+            "heterogeneity": metrics["heterogeneity"], "solves": m["solver"]["solves"],
+            "solver_failures": m["solver"]["failures"], "wall_s": compiled.build_info["wall_s"]}
+
+
+def _print_table(s: dict) -> None:
+    table = Table(title=f"plan {s['plan']} ({s['plan_id']}): {s['method']}, communication {s['communication']}",
+                  title_justify="left")
+    for column in ("robot", "records", "dimples", "duration"):
+        table.add_column(column, justify="right")
+    for r in s["robots"]:
+        table.add_row(str(r["id"]), f"{r['records']:,}", f"{r['dimples']:,}", f"{r['duration_ms'] / 1000:g} s")
+    out_console.print(table)
+    fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
+    out_console.print(f"dimples {s['dimples']:,}  area coverage {s['area_coverage']:.3%}  "
+                      f"ergodic metric: dimples {fmt(s['ergodic_metric_dimples'])}, trajectory "
+                      f"{fmt(s['ergodic_metric_trajectory'])}  heterogeneity {fmt(s['heterogeneity'])}  "
+                      f"solves {s['solves']:,} ({s['solver_failures']} failed)  wall {s['wall_s']:.1f} s")

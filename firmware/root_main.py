@@ -1,0 +1,3 @@
+from ergofw.main import main
+
+main()

@@ -226,7 +226,7 @@ def decode_header(data):
         raise PlanFormatError(E_MAGIC, "not a plan file: magic %r, expected %r" % (f[0], MAGIC))
     if f[1] != FORMAT_VERSION:
         raise PlanFormatError(E_VERSION, "plan format version %d, this firmware reads %d" % (f[1], FORMAT_VERSION))
-    if crc32(data[:HEADER_CRC_OFFSET]) != f[12]:
+    if crc32(data[:HEADER_CRC_OFFSET]) != f[11]:
         raise PlanFormatError(E_HEADER_CRC, "plan header CRC mismatch")
     h = Header(*f[1:])
     if h.header_len < HEADER_SIZE or h.record_len < RECORD_SIZE:

@@ -3,13 +3,14 @@
 import cv2
 import numpy as np
 import pytest
+from pathlib import Path
 import yaml
 from shapely.geometry import Point
 
 from ergoplan.density import compile_density
 from ergoplan.job import load_job
 
-from conftest import JOBS
+JOBS = Path(__file__).resolve().parent.parent / "jobs"
 
 
 def job_with(tmp_path, target, polygon=((0, 0), (400, 0), (400, 200), (0, 200)), holes=()):

@@ -8,12 +8,13 @@ import zlib
 import cv2
 import numpy as np
 import pytest
+from pathlib import Path
 import yaml
 
 from ergoplan.errors import JobError
 from ergoplan.job import load_job
 
-from conftest import JOBS
+JOBS = Path(__file__).resolve().parent.parent / "jobs"
 
 SHIPPED = sorted(JOBS.glob("*.yaml"))
 

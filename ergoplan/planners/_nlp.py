@@ -1,0 +1,349 @@
+"""The receding-horizon NLP of one robot, built once with CasADi and solved many times with IPOPT.
+
+Transcription: multiple shooting over n = horizon/timestep steps; per stage t the wheel speeds
+u_t = (vL, vR), held for the step, and the state x_{t+1} = (x, y, heading) after it, integrated by the
+exact arc of a differential drive (sin(a)/a by its Taylor series, error < 1e-7 relative). The decision
+vector is interleaved by stage, [u_0, x_1, u_1, x_2, ..., u_{n-1}, x_n, s], so the KKT matrix is banded
+and a warm start is a shift by whole stages; s holds one separation slack per peer.
+
+Parameters (set per solve, never rebuilt): x0, the previous applied control u_prev (for the
+acceleration limit across solves), the residual offset P (K x K) of the known coefficient sums, and the
+peers' predicted centres. Constraint bounds that change between solves (the entry phase's relaxed
+barrier) are IPOPT's lbg, also per solve.
+
+Cost (all terms dimensionless):
+
+    J = sum_k Lambda_k r_k^2 + w_du sum_t |u_t - u_{t-1}|^2 / (a dt)^2 + w_sep sum_j s_j
+    r_k = P_k + (1/n) sum_{t=1..n} F_k(p_t),   P_k = (S_k - phi_k M) / T_h
+
+where S are the known time-weighted coefficient sums (own history, plus in `full` mode the peers'
+histories and predicted horizons), M their total time plus the horizon T_h, and p_t the tool point.
+r_k is (c_k - phi_k) M / T_h: the collective coefficients' error scaled by elapsed/horizon time, so the
+horizon's pull on the metric does not fade as the history grows (the plain metric's sensitivity to
+the next 2 s falls like 1/t^2).
+
+Hard constraints: dynamics; wheel speed bounds; wheel acceleration |u_t - u_{t-1}| <= a dt; the
+robot centre in the workpiece shrunk by the body radius and the largest one-step arc bulge; and on the
+tool point with h = spline distance - m0 (m0 covers the distance table's measured error):
+
+    h(p_{t+1}) >= (1 - gamma) h(p_t)                          (discrete CBF)
+    h(p_t) >= l_t / 2,  h(p_{t+1}) >= l_t / 2                  (path between waypoints)
+
+with l_t the tool's arc length over the step: every point of the arc is within l_t / 2 of an end, and
+the distance is 1-Lipschitz, so the continuous path keeps distance >= 0 to the region's boundary.
+Separation: |c_t - q_jt|^2 / d^2 + s_j >= 1 for each peer j, s_j >= 0 penalized.
+
+The Hessian of the Lagrangian is assembled from its known structure: the ergodic cost is a weighted
+sum of squares of residuals that are sums of per-point terms, so its Hessian in the tool points is
+(2/n^2) J^T Lambda J (dense, computed from separable cosine tables in O(n^2 K^2)) plus 2x2 per-point
+blocks (2/n) sum_k Lambda_k r_k grad^2 F_k(p_t); the constraints' Hessians are stage-local and come from
+CasADi's AD.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import shapely
+
+from .base import PlanningProblem, max_sagitta_mm
+
+NX, NU = 3, 2
+
+
+@dataclass(frozen=True)
+class NlpSettings:
+    """Tuning of the horizon NLP; the defaults are the measured ones for the reference job."""
+
+    gamma: float = 0.3               # CBF decay per step
+    w_du: float = 1e-3               # wheel-speed change penalty (per (a dt)^2)
+    w_sep: float = 100.0             # separation slack penalty
+    max_iter: int = 40
+    tol: float = 1e-4
+    hessian: str = "structured"      # 'structured' | 'ad'
+    jit: bool = False
+    spline_safety_mm: float = 0.25   # added to the measured table error
+
+
+def sinc_series(a):
+    a2 = a * a
+    return 1.0 - a2 / 6.0 + a2 * a2 / 120.0 - a2 * a2 * a2 / 5040.0
+
+
+def _resampled_table(problem: PlanningProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cell-centre coordinates and values of the planner's distance table (possibly coarser)."""
+    sdf = problem.sdf
+    cell = problem.sdf_cell_mm or sdf.cell_mm
+    if abs(cell - sdf.cell_mm) < 1e-12:
+        return sdf.grid_x(), sdf.grid_y(), sdf.values
+    x_lo, x_hi = sdf.grid_x()[0], sdf.grid_x()[-1]
+    y_lo, y_hi = sdf.grid_y()[0], sdf.grid_y()[-1]
+    gx = np.arange(x_lo, x_hi + 1e-9, cell)
+    gy = np.arange(y_lo, y_hi + 1e-9, cell)
+    X, Y = np.meshgrid(gx, gy)
+    values = sdf.sample(np.column_stack([X.ravel(), Y.ravel()])).reshape(X.shape)
+    return gx, gy, values
+
+
+def distance_spline(problem: PlanningProblem):
+    """Cubic B-spline of the distance table (control points = samples at cell centres, which
+    reproduces linear functions exactly) as a CasADi Function p (2,) -> distance (mm)."""
+    gx, gy, values = _resampled_table(problem)
+    hx, hy = gx[1] - gx[0], gy[1] - gy[0]
+    kx = list(gx[0] + (np.arange(len(gx) + 4) - 2) * hx)
+    ky = list(gy[0] + (np.arange(len(gy) + 4) - 2) * hy)
+    p = ca.MX.sym("p", 2)
+    expr = ca.bspline(p, ca.DM(np.ascontiguousarray(values).ravel()), [kx, ky], [3, 3], 1, {})
+    return ca.Function("distance", [p], [expr]), min(hx, hy)
+
+
+def exact_signed_distance(region, points: np.ndarray) -> np.ndarray:
+    points = np.asarray(points, float).reshape(-1, 2)
+    if region is None or region.is_empty:
+        return np.full(len(points), -np.inf)
+    d = shapely.distance(shapely.points(points), region.boundary)
+    inside = shapely.contains_xy(region, points[:, 0], points[:, 1])
+    return np.where(inside, d, -d)
+
+
+def calibrate_margin(problem: PlanningProblem, spline: ca.Function, safety_mm: float) -> float:
+    """m0: the largest overestimate of the true distance by the spline near the boundary, plus a
+    safety. True distance: the exact region when the problem carries it, else the raster field less
+    0.75 cell (its rasterization error)."""
+    sdf = problem.sdf
+    step = 0.5 * min(sdf.cell_mm, problem.sdf_cell_mm or sdf.cell_mm)
+    r = problem.robot.radius_mm
+    xs = np.arange(r, problem.width_mm - r + 1e-9, step)
+    ys = np.arange(r, problem.height_mm - r + 1e-9, step)
+    X, Y = np.meshgrid(xs, ys)
+    pts = np.column_stack([X.ravel(), Y.ravel()])
+    coarse = sdf.sample(pts)
+    band = pts[(coarse > -3.0) & (coarse < 12.0)]
+    if len(band) == 0:
+        return safety_mm + sdf.cell_mm
+    approx = np.asarray(spline.map(len(band))(band.T)).ravel()
+    if problem.region is not None:
+        truth = exact_signed_distance(problem.region, band)
+    else:
+        truth = sdf.sample(band) - 0.75 * sdf.cell_mm
+    return float(max(0.0, np.max(approx - truth)) + safety_mm)
+
+
+class HorizonNlp:
+    """One robot model's horizon problem; `solve` is called every replanning instant."""
+
+    def __init__(self, problem: PlanningProblem, settings: NlpSettings = NlpSettings()):
+        self.problem, self.settings = problem, settings
+        robot = problem.robot
+        n, dt = problem.horizon_steps, problem.timestep_s
+        self.n, self.dt = n, dt
+        self.n_peers = problem.n_robots - 1
+        K = problem.basis.K
+        self.K = K
+        self.spline, self.table_cell_mm = distance_spline(problem)
+        self.m0 = calibrate_margin(problem, self.spline, settings.spline_safety_mm)
+        self.sagitta_mm = max_sagitta_mm(robot, dt)
+        a_dt = robot.max_accel_mm_s2 * dt
+        self.a_dt = a_dt
+        ox, oy = robot.tool_offset_mm
+        b = robot.wheel_base_mm
+
+        # ---- symbols
+        stage = NU + NX
+        nw = n * stage + self.n_peers
+        w = ca.MX.sym("w", nw)
+        x0 = ca.MX.sym("x0", NX)
+        u_prev = ca.MX.sym("u_prev", NU)
+        P = ca.MX.sym("P", K, K)
+        peers = ca.MX.sym("peers", 2 * n * max(self.n_peers, 1))
+        params = ca.vertcat(x0, u_prev, ca.vec(P), peers)
+        self.n_params = params.numel()
+
+        us = [w[t * stage: t * stage + NU] for t in range(n)]
+        xs = [w[t * stage + NU: (t + 1) * stage] for t in range(n)]
+        slack = w[n * stage:]
+
+        def tool(x):
+            c, s = ca.cos(x[2]), ca.sin(x[2])
+            if ox == 0.0 and oy == 0.0:
+                return x[0:2]
+            return ca.vertcat(x[0] + c * ox - s * oy, x[1] + s * ox + c * oy)
+
+        def step(x, u):
+            v = 0.5 * (u[0] + u[1])
+            om = (u[1] - u[0]) / b
+            half = 0.5 * om * dt
+            chord = v * dt * sinc_series(half)
+            return ca.vertcat(x[0] + chord * ca.cos(x[2] + half), x[1] + chord * ca.sin(x[2] + half),
+                              x[2] + om * dt)
+
+        def arc_length(u):
+            v = 0.5 * (u[0] + u[1])
+            om = (u[1] - u[0]) / b
+            return dt * ca.sqrt((v - om * oy) ** 2 + (om * ox) ** 2 + 1e-6)
+
+        d2 = problem.separation_mm ** 2
+        gamma = settings.gamma
+        g, x_prev, u_last = [], x0, u_prev
+        p_prev = tool(x0)
+        h_prev = self.spline(p_prev) - self.m0
+        tools, du_cost = [], 0
+        for t in range(n):
+            u, x = us[t], xs[t]
+            p = tool(x)
+            h = self.spline(p) - self.m0
+            ell = arc_length(u)
+            g.append(x - step(x_prev, u))                    # dynamics (3)
+            g.append(u - u_last)                             # acceleration (2)
+            g.append(ca.vertcat(h - (1 - gamma) * h_prev,    # CBF
+                                h - 0.5 * ell,               # path, end point
+                                h_prev - 0.5 * ell))         # path, start point
+            for j in range(self.n_peers):
+                q = peers[2 * (j * n + t): 2 * (j * n + t) + 2]
+                g.append(ca.sumsqr(x[0:2] - q) / d2 + slack[j])
+            du_cost += ca.sumsqr(u - u_last) / a_dt ** 2
+            tools.append(p)
+            x_prev, u_last, p_prev, h_prev = x, u, p, h
+        self.g_block = NX + NU + 3 + self.n_peers
+        g = ca.vertcat(*g)
+
+        tools_m = ca.horzcat(*tools).T                       # (n, 2)
+        ax = ca.DM(np.arange(K) * np.pi / problem.width_mm).T
+        ay = ca.DM(np.arange(K) * np.pi / problem.height_mm).T
+        hinv = ca.DM(1.0 / problem.basis.h_k)
+        lam = ca.DM(problem.basis.lambda_k)
+        cx = ca.cos(ca.mtimes(tools_m[:, 0], ax))            # (n, K)
+        cy = ca.cos(ca.mtimes(tools_m[:, 1], ay))
+        R = P + ca.mtimes(cx.T, cy) * hinv / n
+        f_erg = ca.sum1(ca.sum2(lam * R * R))
+        f_rest = settings.w_du * du_cost + (settings.w_sep * ca.sum1(slack) if self.n_peers else 0)
+        f = f_erg + f_rest
+
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.max_iter": settings.max_iter, "ipopt.tol": settings.tol,
+                "ipopt.acceptable_tol": 1e-3, "ipopt.acceptable_iter": 3,
+                "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
+                "ipopt.warm_start_mult_bound_push": 1e-6, "ipopt.warm_start_slack_bound_push": 1e-6,
+                "ipopt.mu_init": 1e-3, "ipopt.linear_solver": "mumps"}
+        if settings.hessian == "structured":
+            opts["hess_lag"] = self._structured_hessian(w, params, f_rest, g, tools_m, cx, cy, R,
+                                                        ax, ay, hinv, lam)
+        if settings.jit:
+            opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}})
+        self.solver = ca.nlpsol("horizon", "ipopt", {"x": w, "p": params, "f": f, "g": g}, opts)
+        self.nw, self.ng = nw, g.numel()
+        self.traj_fun = ca.Function("traj", [w], [ca.horzcat(*us).T, ca.horzcat(*xs).T])
+
+        # ---- bounds
+        vmax = robot.max_wheel_speed_mm_s
+        r = robot.radius_mm + self.sagitta_mm
+        lbx, ubx = np.empty(nw), np.empty(nw)
+        for t in range(n):
+            o = t * stage
+            lbx[o:o + NU], ubx[o:o + NU] = -vmax, vmax
+            lbx[o + NU:o + stage] = [r, r, -np.inf]
+            ubx[o + NU:o + stage] = [problem.width_mm - r, problem.height_mm - r, np.inf]
+        lbx[n * stage:], ubx[n * stage:] = 0.0, np.inf
+        self.lbx, self.ubx = lbx, ubx
+        block_lb = np.r_[np.zeros(NX), -a_dt * np.ones(NU), 0.0, 0.0, 0.0, np.ones(self.n_peers)]
+        block_ub = np.r_[np.zeros(NX), a_dt * np.ones(NU), np.inf, np.inf, np.inf, np.inf * np.ones(self.n_peers)]
+        self.lbg_normal = np.tile(block_lb, n)
+        self.ubg = np.tile(block_ub, n)
+
+    # ------------------------------------------------------------------------------- hessian
+
+    def _structured_hessian(self, w, params, f_rest, g, tools_m, cx, cy, R, ax, ay, hinv, lam):
+        """hess_lag(x, p, lam_f, lam_g) from the cost's known structure plus AD for the rest."""
+        n = self.n
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", g.numel())
+        sx = -ca.sin(ca.mtimes(tools_m[:, 0], ax)) * ca.repmat(ax, n, 1)     # d cx / d px
+        sy = -ca.sin(ca.mtimes(tools_m[:, 1], ay)) * ca.repmat(ay, n, 1)
+        cxx = -cx * ca.repmat(ax * ax, n, 1)                                  # d2 cx / d px2
+        cyy = -cy * ca.repmat(ay * ay, n, 1)
+        Wt = lam * hinv * hinv
+        M = lam * R * hinv
+        # Gauss-Newton block: G_ab[s, t] = sum_k W (A[s] A[t]) (B[s] B[t]), via Khatri-Rao rows
+        ii = [s for s in range(n) for _ in range(n)]
+        jj = [t for _ in range(n) for t in range(n)]
+
+        def gram(A, B):
+            AA = A[ii, :] * A[jj, :]
+            BB = B[ii, :] * B[jj, :]
+            return ca.reshape(ca.sum2(ca.mtimes(AA, Wt) * BB), n, n)
+
+        Gxx = gram(sx, cy)
+        Gyy = gram(cx, sy)
+        AX = sx[ii, :] * cx[jj, :]
+        BY = cy[ii, :] * sy[jj, :]
+        Gxy = ca.reshape(ca.sum2(ca.mtimes(AX, Wt) * BY), n, n)          # [s, t] = <j_x,s , j_y,t>
+        scale = 2.0 / n ** 2
+        dxx = (2.0 / n) * ca.sum2(ca.mtimes(cxx, M) * cy)
+        dyy = (2.0 / n) * ca.sum2(ca.mtimes(cx, M) * cyy)
+        dxy = (2.0 / n) * ca.sum2(ca.mtimes(sx, M) * sy)
+        Hpp = ca.blockcat([[scale * Gxx + ca.diag(dxx), scale * Gxy + ca.diag(dxy)],
+                           [scale * Gxy.T + ca.diag(dxy), scale * Gyy + ca.diag(dyy)]])
+        # tool points (x_1..x_n, y_1..y_n) as functions of w: with zero offset a selection of w
+        p_flat = ca.vertcat(tools_m[:, 0], tools_m[:, 1])
+        Tj = ca.jacobian(p_flat, w)
+        H = ca.mtimes([Tj.T, Hpp, Tj])
+        ox, oy = self.problem.robot.tool_offset_mm
+        if ox != 0.0 or oy != 0.0:
+            gp = ca.MX.sym("gp", 2 * n)
+            grad_p = (2.0 / n) * ca.vertcat(ca.sum2(ca.mtimes(sx, M) * cy), ca.sum2(ca.mtimes(cx, M) * sy))
+            curv = ca.Function("curv", [w, gp], [ca.hessian(ca.dot(gp, p_flat), w)[0]])
+            H = H + curv(w, grad_p)
+        L_rest = lam_f * f_rest + ca.dot(lam_g, g)
+        H_rest, _ = ca.hessian(L_rest, w)
+        H_all = lam_f * H + H_rest
+        H_all = ca.triu(H_all)
+        return ca.Function("nlp_hess_l", [w, params, lam_f, lam_g], [H_all],
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+
+    # ------------------------------------------------------------------------------- solving
+
+    def params(self, x0, u_prev, P, peers) -> np.ndarray:
+        peers = np.asarray(peers, float).reshape(-1)
+        if self.n_peers == 0:
+            peers = np.zeros(2 * self.n)
+        return np.concatenate([np.asarray(x0, float), np.asarray(u_prev, float),
+                               np.asarray(P, float).ravel(order="F"), peers])
+
+    def lbg(self, cbf_lb: float, path_lb: float) -> np.ndarray:
+        lbg = self.lbg_normal.copy()
+        o = NX + NU
+        lbg[o::self.g_block] = cbf_lb
+        lbg[o + 1::self.g_block] = path_lb
+        lbg[o + 2::self.g_block] = path_lb
+        return lbg
+
+    def solve(self, params: np.ndarray, w0: np.ndarray, lam_x0: np.ndarray, lam_g0: np.ndarray,
+              lbg: np.ndarray):
+        sol = self.solver(x0=w0, p=params, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=self.ubg,
+                          lam_x0=lam_x0, lam_g0=lam_g0)
+        stats = self.solver.stats()
+        return (np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel(),
+                np.asarray(sol["lam_g"]).ravel(), stats["return_status"], stats["iter_count"])
+
+    def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Controls (n, 2) and states (n, 3) of a decision vector."""
+        stage = NU + NX
+        body = np.asarray(w[: self.n * stage]).reshape(self.n, stage)
+        return body[:, :NU].copy(), body[:, NU:].copy()
+
+    def pack(self, controls: np.ndarray, states: np.ndarray, slack: np.ndarray | None = None) -> np.ndarray:
+        body = np.hstack([controls, states]).ravel()
+        s = np.zeros(self.n_peers) if slack is None else slack
+        return np.concatenate([body, s])
+
+    def shift_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Shift stage blocks by k, repeating the last block (the shifted warm start)."""
+        stage = NU + NX
+        n = self.n
+        lx = lam_x[: n * stage].reshape(n, stage)
+        lx = np.vstack([lx[k:], np.repeat(lx[-1:], k, axis=0)]).ravel()
+        lg = lam_g.reshape(n, self.g_block)
+        lg = np.vstack([lg[k:], np.repeat(lg[-1:], k, axis=0)]).ravel()
+        return np.concatenate([lx, lam_x[n * stage:]]), lg

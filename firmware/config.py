@@ -58,6 +58,7 @@ DEFAULTS = {
     "tool_pin": 5,
     "tool_active_high": True,
     "bump_pins": [7, 8],          # to ground when pressed, internal pull-up
+    "bump_hard_irq": True,        # hard interrupt: the wheels stop within microseconds
     "led_pin": 21,
     # link and files
     "link": "usb",                # "usb" (the USB serial port) or "tcp"

@@ -140,6 +140,8 @@ class Executive:
         self._last_pose_log = -self.cfg.pose_log_ms
         self._rejoined_at = None
         self._fault_bits_logged = 0
+        self.ref = None
+        self.error_mm = 0.0
         self.bumps.take()
         if self.estimator.fixes == 0:
             r = self.reader.record(0)  # no localization yet: assume the planned start pose
@@ -175,6 +177,11 @@ class Executive:
             self.faults.set(faults_mod.F_BUMP)
             self._event(log_mod.EV_BUMP, int(heading * log_mod.HEADING_SCALE))
 
+        if self.mode == log_mod.MODE_TRACK and self.ref is not None:
+            # the plan time moves only while tracking: it waits while the robot rejoins
+            self.plan_clock.update(self.run_ms, self.error_mm, dt, self.ref[3], self.ref[4])
+        else:
+            self.plan_clock.rate = 0.0
         if self.plan_clock.t_ms >= self.end_ms:
             self._finish(now_ms)
             return 0.0, 0.0
@@ -194,8 +201,7 @@ class Executive:
         v = 0.0
         w = 0.0
         if self.faults.stopped():
-            if self.mode != log_mod.MODE_RECOVER:
-                self.mode = log_mod.MODE_FAULT
+            self.mode = log_mod.MODE_FAULT  # a recovery in progress is abandoned; rejoin after
             self.recovery.phase = bump.P_IDLE
             self.faults.set(faults_mod.F_BUMP, False)
         else:
@@ -219,8 +225,6 @@ class Executive:
                     v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
                 else:
                     v, w = tracking.track((x, y, th), ref, self.gains)
-            if self.mode == log_mod.MODE_TRACK or self.mode == log_mod.MODE_REJOIN:
-                self.plan_clock.update(self.run_ms, err, dt, ref[3], ref[4])
         v, w = tracking.saturate(v, w, cfg.wheel_base_mm, cfg.max_wheel_mm_s)
         if self.bumps.pending:
             v = w = 0.0  # a bump arrived during this step: keep the wheels stopped

@@ -88,7 +88,7 @@ class Hardware:
 
     def attach_bumps(self, monitor):
         for i, pin in enumerate(self.bump_pins):
-            pin.irq(trigger=machine.Pin.IRQ_FALLING, handler=monitor.handler(i))
+            pin.irq(trigger=machine.Pin.IRQ_FALLING, handler=monitor.handler(i), hard=self.cfg.bump_hard_irq)
 
     def bump_pressed(self, index):
         return self.bump_pins[index].value() == 0

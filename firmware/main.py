@@ -89,7 +89,9 @@ async def run(cfg, hw):
 
 
 def main():
+    import micropython
     from ergofw import hardware
+    micropython.alloc_emergency_exception_buf(100)  # report errors raised in the bump interrupt
     cfg = config.load()
     hw = hardware.Hardware(cfg)
     if hw.bump_pressed(0):

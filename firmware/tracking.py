@@ -132,7 +132,8 @@ def reference(reader, t_ms):
 class PlanClock:
     """Plan time in ms that catches up a bounded amount and waits for the robot when it is far.
 
-    `update(now_ms_since_start, error_mm, dt_ms, ff_speed, ff_turn)` -> rate used this step.
+    `update(schedule_ms, error_mm, dt_ms, ff_speed, ff_turn)` advances the plan time over the
+    dt_ms that just passed (schedule_ms: run time now) and returns the rate it used.
     """
 
     def __init__(self, max_catchup=0.5, catchup_time_ms=2000, slow_mm=10.0, hold_mm=25.0,
@@ -168,8 +169,12 @@ class PlanClock:
             rate = 0.0
         elif error_mm > self.slow_mm:
             rate *= (self.hold_mm - error_mm) / (self.hold_mm - self.slow_mm)
+        t = self.t_ms + rate * dt_ms
+        if lag >= 0.0 and t > schedule_ms:
+            t = schedule_ms  # caught up: never run ahead of the schedule
+            rate = (t - self.t_ms) / dt_ms if dt_ms > 0 else 1.0
         self.rate = rate
-        self.t_ms += rate * dt_ms
+        self.t_ms = t
         return rate
 
 

@@ -18,8 +18,19 @@ def _options(debug: bool = typer.Option(False, "--debug", help="Show tracebacks 
     common.STATE["debug"] = debug
 
 
+COMMAND_MODULES = (
+    "check",
+    "density",
+    "compile",
+)
+
+
 def _register() -> None:
-    from . import check, compile, density  # noqa: F401  (commands register on import)
+    """Import every command module; each registers its commands on `app`."""
+    import importlib
+
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"{__package__}.{name}")
 
 
 def run(argv: list[str] | None = None) -> int:

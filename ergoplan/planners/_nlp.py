@@ -62,7 +62,9 @@ class NlpSettings:
     w_sep: float = 100.0             # separation slack penalty
     max_iter: int = 40
     tol: float = 1e-4
-    hessian: str = "structured"      # 'structured' | 'ad'
+    hessian: str = "structured"      # 'structured' | 'gauss-newton' | 'ad'
+    solver: str = "ipopt"            # 'ipopt' | 'sqpmethod'
+    qpsol: str = "qpoases"
     jit: bool = False
     spline_safety_mm: float = 0.25   # added to the measured table error
 
@@ -221,19 +223,9 @@ class HorizonNlp:
         f_rest = settings.w_du * du_cost + (settings.w_sep * ca.sum1(slack) if self.n_peers else 0)
         f = f_erg + f_rest
 
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                "ipopt.max_iter": settings.max_iter, "ipopt.tol": settings.tol,
-                "ipopt.acceptable_tol": 1e-3, "ipopt.acceptable_iter": 3,
-                "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
-                "ipopt.warm_start_mult_bound_push": 1e-6, "ipopt.warm_start_slack_bound_push": 1e-6,
-                "ipopt.mu_init": 1e-3, "ipopt.linear_solver": "mumps"}
-        if settings.hessian == "structured":
-            opts["hess_lag"] = self._structured_hessian(w, params, f_rest, g, tools_m, cx, cy, R,
-                                                        ax, ay, hinv, lam)
-        if settings.jit:
-            opts.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}})
-        self.solver = ca.nlpsol("horizon", "ipopt", {"x": w, "p": params, "f": f, "g": g}, opts)
         self.nw, self.ng = nw, g.numel()
+        hess_parts = (w, params, f_rest, g, tools_m, cx, cy, R, ax, ay, hinv, lam)
+        self.solver = self._make_solver(w, params, f, g, hess_parts)
         self.traj_fun = ca.Function("traj", [w], [ca.horzcat(*us).T, ca.horzcat(*xs).T])
 
         # ---- bounds
@@ -252,10 +244,44 @@ class HorizonNlp:
         self.lbg_normal = np.tile(block_lb, n)
         self.ubg = np.tile(block_ub, n)
 
+    def _make_solver(self, w, params, f, g, hess_parts):
+        st = self.settings
+        nlp = {"x": w, "p": params, "f": f, "g": g}
+        fopts = {}
+        if st.jit:
+            fopts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
+        if st.solver == "ipopt":
+            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                    "ipopt.max_iter": st.max_iter, "ipopt.tol": st.tol,
+                    "ipopt.acceptable_tol": 1e-3, "ipopt.acceptable_iter": 3,
+                    "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
+                    "ipopt.warm_start_mult_bound_push": 1e-6, "ipopt.warm_start_slack_bound_push": 1e-6,
+                    "ipopt.mu_init": 1e-3}
+        else:
+            opts = {"print_time": False, "print_header": False, "print_iteration": False,
+                    "print_status": False, "max_iter": st.max_iter, "tol_pr": st.tol, "tol_du": st.tol,
+                    "qpsol": st.qpsol, "error_on_fail": False, "hessian_approximation": "exact"}
+            qopts = {"error_on_fail": False}
+            if st.qpsol == "qpoases":
+                qopts.update({"printLevel": "none", "sparse": True})
+            elif st.qpsol == "qrqp":
+                qopts.update({"print_iter": False, "print_header": False, "print_info": False})
+            opts["qpsol_options"] = qopts
+            if st.hessian == "ad":
+                opts["convexify_strategy"] = "regularize"
+        if st.hessian != "ad":
+            opts["hess_lag"] = self._structured_hessian(*hess_parts, gauss_newton=st.hessian == "gauss-newton",
+                                                        fopts=fopts)
+        opts.update(fopts)
+        return ca.nlpsol("horizon", st.solver, nlp, opts)
+
     # ------------------------------------------------------------------------------- hessian
 
-    def _structured_hessian(self, w, params, f_rest, g, tools_m, cx, cy, R, ax, ay, hinv, lam):
-        """hess_lag(x, p, lam_f, lam_g) from the cost's known structure plus AD for the rest."""
+    def _structured_hessian(self, w, params, f_rest, g, tools_m, cx, cy, R, ax, ay, hinv, lam,
+                            gauss_newton=False, fopts=None):
+        """hess_lag(x, p, lam_f, lam_g) from the cost's known structure plus AD for the rest.
+        With `gauss_newton` the curvature of the residuals and of the constraints is dropped,
+        leaving a positive semi-definite matrix (for SQP)."""
         n = self.n
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", g.numel())
@@ -283,24 +309,30 @@ class HorizonNlp:
         dxx = (2.0 / n) * ca.sum2(ca.mtimes(cxx, M) * cy)
         dyy = (2.0 / n) * ca.sum2(ca.mtimes(cx, M) * cyy)
         dxy = (2.0 / n) * ca.sum2(ca.mtimes(sx, M) * sy)
-        Hpp = ca.blockcat([[scale * Gxx + ca.diag(dxx), scale * Gxy + ca.diag(dxy)],
-                           [scale * Gxy.T + ca.diag(dxy), scale * Gyy + ca.diag(dyy)]])
+        if gauss_newton:
+            Hpp = ca.blockcat([[scale * Gxx, scale * Gxy], [scale * Gxy.T, scale * Gyy]])
+        else:
+            Hpp = ca.blockcat([[scale * Gxx + ca.diag(dxx), scale * Gxy + ca.diag(dxy)],
+                               [scale * Gxy.T + ca.diag(dxy), scale * Gyy + ca.diag(dyy)]])
         # tool points (x_1..x_n, y_1..y_n) as functions of w: with zero offset a selection of w
         p_flat = ca.vertcat(tools_m[:, 0], tools_m[:, 1])
         Tj = ca.jacobian(p_flat, w)
         H = ca.mtimes([Tj.T, Hpp, Tj])
         ox, oy = self.problem.robot.tool_offset_mm
-        if ox != 0.0 or oy != 0.0:
+        if (ox != 0.0 or oy != 0.0) and not gauss_newton:
             gp = ca.MX.sym("gp", 2 * n)
             grad_p = (2.0 / n) * ca.vertcat(ca.sum2(ca.mtimes(sx, M) * cy), ca.sum2(ca.mtimes(cx, M) * sy))
             curv = ca.Function("curv", [w, gp], [ca.hessian(ca.dot(gp, p_flat), w)[0]])
             H = H + curv(w, grad_p)
-        L_rest = lam_f * f_rest + ca.dot(lam_g, g)
-        H_rest, _ = ca.hessian(L_rest, w)
-        H_all = lam_f * H + H_rest
-        H_all = ca.triu(H_all)
+        if gauss_newton:
+            H_rest, _ = ca.hessian(lam_f * f_rest, w)
+            H_all = lam_f * H + H_rest + 1e-6 * ca.DM.eye(w.numel())
+        else:
+            H_rest, _ = ca.hessian(lam_f * f_rest + ca.dot(lam_g, g), w)
+            H_all = lam_f * H + H_rest
+        H_all = ca.triu(H_all) if self.settings.solver == "ipopt" else H_all
         return ca.Function("nlp_hess_l", [w, params, lam_f, lam_g], [H_all],
-                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"], fopts or {})
 
     # ------------------------------------------------------------------------------- solving
 

@@ -116,8 +116,9 @@ def make_config(**over):
 
 
 def run(exe, plant, act, duration_ms, period_ms=20, fix_every_ms=None, latency_ms=0, start_ms=1000,
-        on_step=None, fix_noise_mm=0.0, rng=None):
-    """Step the executive and the plant; feeds delayed fixes of the true pose if asked.
+        on_step=None, fix_noise_mm=0.0, rng=None, sender_knows_age=True):
+    """Step the executive and the plant; feeds fixes of the true pose latency_ms old if asked
+    (sender_knows_age False: the fix says age 0, only the configured latency compensates).
 
     Returns per-step samples (now, plant x, y, th, exe.ref, exe.mode).
     """
@@ -134,7 +135,8 @@ def run(exe, plant, act, duration_ms, period_ms=20, fix_every_ms=None, latency_m
                 h = past[-1]
                 nx = fix_noise_mm * rng.gauss(0, 1) if fix_noise_mm else 0.0
                 ny = fix_noise_mm * rng.gauss(0, 1) if fix_noise_mm else 0.0
-                exe.on_fix(now, h[1] + nx, h[2] + ny, h[3], now - h[0] - exe.cfg.loc_latency_ms)
+                age = now - h[0] - exe.cfg.loc_latency_ms if sender_knows_age else 0
+                exe.on_fix(now, h[1] + nx, h[2] + ny, h[3], age)
         left, right = exe.step(now)
         if on_step is not None:
             on_step(now, exe, plant, act)

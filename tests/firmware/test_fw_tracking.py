@@ -120,4 +120,4 @@ def test_plan_clock_catches_up_within_limits_and_holds_when_far():
     assert pc.update(3000, 20.0, 20, 30.0, 0.0) == 0.0  # far from the plan: wait
     assert 0.0 < pc.update(3000, 7.5, 20, 30.0, 0.0) < 1.5
     pc.reset(1000)
-    assert pc.update(1000, 0.0, 20) == 1.0  # on schedule: real time
+    assert pc.update(1020, 0.0, 20) == 1.0 and pc.t_ms == 1020  # on schedule: real time

@@ -1,0 +1,287 @@
+"""Decentralized receding-horizon ergodic planner (Abraham & Murphey 2018), run offline.
+
+Every `execute_s` (a round) each robot solves its horizon NLP (planners/_nlp.py) for its own wheel
+speeds over `horizon_s`, executes the first `execute_s`, and the next round starts. Rounds are
+synchronous: in round r every robot sees its peers' histories and plans as of the end of round r-1, so
+the result does not depend on the order (or the process) in which a round's robots are solved.
+
+Known coefficients (paper eq. 2, with F~_k the robots' average):
+- `full`: the collective tool-on history of all robots plus the peers' latest planned horizons (the
+  part overlapping this robot's horizon);
+- `none`: the robot's own history only.
+Both use the same NLP; only its parameter P changes.
+
+Every emitted step is checked before it is accepted: wheel limits, acceleration (also across solves),
+body on the workpiece, and, with the tool on, the tool point's exact distance to the region boundary
+at least half the step's arc length at both ends (so the continuous path stays inside). A failed solve
+or a rejected step falls back to the previous plan's tail, then to braking; if even braking is not
+provably safe the tool is lifted for that round (counted; not expected in practice).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from ..ergodic import coefficient_sums, ergodic_metric
+from ._nlp import HorizonNlp, NlpSettings, exact_signed_distance
+from .base import (PlanningProblem, PlanResult, Progress, SolverStats, check_start, make_trajectory,
+                   result_coefficients, step_pose, tool_point, tool_step_length_mm)
+
+METHOD = "ergodic"
+ACCEPT_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
+                 "Search_Direction_Becomes_Too_Small"}
+
+
+@dataclass(frozen=True)
+class ErgodicSettings:
+    """Planner options: the NLP's tuning and how many worker processes solve a round's robots."""
+
+    nlp: NlpSettings = field(default_factory=NlpSettings)
+    workers: int = 1
+
+
+@dataclass
+class _Warm:
+    w: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+
+
+class _Checker:
+    """Clips commands to the limits, simulates them exactly, and decides whether a segment is safe."""
+
+    def __init__(self, problem: PlanningProblem, nlp: HorizonNlp):
+        self.problem = problem
+        self.robot = problem.robot
+        self.dt = problem.timestep_s
+        self.a_dt = nlp.a_dt
+        self.vmax = problem.robot.max_wheel_speed_mm_s
+        self.lo = problem.robot.radius_mm + nlp.sagitta_mm
+        self.hi = np.array([problem.width_mm, problem.height_mm]) - self.lo
+        self.region = problem.region
+        self.raster_err = 0.75 * problem.sdf.cell_mm
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        if self.region is not None:
+            return exact_signed_distance(self.region, points)
+        return self.problem.sdf.sample(points) - self.raster_err
+
+    def clip(self, u_prev: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        out = np.empty_like(controls)
+        last = u_prev
+        for t, u in enumerate(controls):
+            u = np.clip(u, last - self.a_dt, last + self.a_dt)
+            last = out[t] = np.clip(u, -self.vmax, self.vmax)
+        return out
+
+    def simulate(self, x0: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        states = np.empty((len(controls), 3))
+        x = x0
+        for t, u in enumerate(controls):
+            x = states[t] = step_pose(x, u, self.dt, self.robot.wheel_base_mm)
+        return states
+
+    def safe(self, x0: np.ndarray, controls: np.ndarray, states: np.ndarray, tool_on: bool) -> bool:
+        eps = 1e-6
+        if np.any(states[:, :2] < self.lo - 1e-3) or np.any(states[:, :2] > self.hi + 1e-3):
+            return False
+        if not tool_on:
+            return True
+        tools = tool_point(np.vstack([x0, states]), self.robot.tool_offset_mm)
+        d = self.distance(tools)
+        half = 0.5 * tool_step_length_mm(controls, self.dt, self.robot)
+        return bool(np.all(d[:-1] >= half - eps) and np.all(d[1:] >= half - eps))
+
+
+# --------------------------------------------------------------------------- per-process solver pool
+
+_WORKER_NLP: HorizonNlp | None = None
+
+
+def _worker_init(problem: PlanningProblem, settings: NlpSettings) -> None:
+    global _WORKER_NLP
+    _WORKER_NLP = HorizonNlp(problem, settings)
+
+
+def _worker_solve(args):
+    return _WORKER_NLP.solve(*args)
+
+
+def plan(problem: PlanningProblem, progress: Progress | None = None,
+         settings: ErgodicSettings | None = None) -> PlanResult:
+    """Plan every robot's trajectory for `problem.duration_s`; see the module docstring."""
+    settings = settings or ErgodicSettings()
+    wall0 = time.perf_counter()
+    check_start(problem, 0.0)
+    nlp = HorizonNlp(problem, settings.nlp)
+    checker = _Checker(problem, nlp)
+    pool = None
+    if settings.workers > 1 and problem.n_robots > 1:
+        pool = ProcessPoolExecutor(max_workers=settings.workers, initializer=_worker_init,
+                                   initargs=(problem, settings.nlp))
+    try:
+        result = _run(problem, progress, nlp, checker, pool, settings)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    trajectories, counts = result
+    traj_c, dimple_c = result_coefficients(trajectories, problem.basis, problem.timestep_s)
+    stats = SolverStats(solves=counts["solves"], failures=counts["failures"],
+                        wall_s=time.perf_counter() - wall0, fallbacks_shift=counts["shift"],
+                        fallbacks_stop=counts["stop"],
+                        mean_iterations=counts["iters"] / max(counts["solves"], 1))
+    return PlanResult(trajectories=tuple(trajectories), stats=stats, method=METHOD,
+                      trajectory_coefficients=traj_c, dimple_coefficients=dimple_c)
+
+
+def _run(problem, progress, nlp: HorizonNlp, checker: _Checker, pool, settings):
+    N, n, E, dt = problem.n_robots, problem.horizon_steps, problem.execute_steps, problem.timestep_s
+    K, basis, phi = problem.basis.K, problem.basis, np.asarray(problem.phi_k, float)
+    total = problem.steps
+    T_h = n * dt
+    gamma = settings.nlp.gamma
+    robot = problem.robot
+
+    poses = np.zeros((N, total + 1, 3))
+    poses[:, 0] = problem.start_poses
+    wheels = np.zeros((N, total, 2))
+    tool_on = np.zeros((N, total + 1), dtype=bool)
+    hist_sum = np.zeros((N, K, K))
+    hist_time = np.zeros(N)
+    u_prev = np.zeros((N, 2))
+    plan_u = [None] * N                    # current plan per robot: controls (n, 2) from round start
+    plan_x = [None] * N                    # and states (n, 3) after each step
+    warm: list[_Warm | None] = [None] * N
+    counts = {"solves": 0, "failures": 0, "shift": 0, "stop": 0, "iters": 0}
+
+    rounds = -(-total // E)
+    for rnd in range(rounds):
+        k0 = rnd * E
+        steps = min(E, total - k0)
+        x_now = poses[:, k0].copy()
+
+        # ---- what each robot knows (from the end of the previous round)
+        on_now = np.zeros(N, dtype=bool)
+        tools_now = tool_point(x_now, robot.tool_offset_mm)
+        h_plan = np.asarray(nlp.spline.map(N)(tools_now.T)).ravel() - nlp.m0
+        d_true = checker.distance(tools_now)
+        ell_prev = tool_step_length_mm(u_prev, dt, robot)
+        on_now = (h_plan >= 0.5 * ell_prev) & (d_true >= 0.5 * ell_prev)
+        pred_centres = np.repeat(x_now[:, None, :2], n, axis=1)
+        pred_sum = np.zeros((N, K, K))
+        pred_time = np.zeros(N)
+        for j in range(N):
+            if plan_x[j] is not None:
+                tail = plan_x[j][E:]
+                pred_centres[j, :len(tail)] = tail[:, :2]
+                pred_centres[j, len(tail):] = tail[-1, :2] if len(tail) else x_now[j, :2]
+                if on_now[j] and len(tail):
+                    pred_sum[j] = dt * coefficient_sums(tool_point(tail, robot.tool_offset_mm), basis)
+                    pred_time[j] = dt * len(tail)
+
+        jobs = []
+        for i in range(N):
+            if problem.communication == "full":
+                S = hist_sum.sum(0) + pred_sum.sum(0) - pred_sum[i]
+                M = hist_time.sum() + pred_time.sum() - pred_time[i] + T_h
+            else:
+                S, M = hist_sum[i], hist_time[i] + T_h
+            P = (S - phi * M) / T_h
+            peers = np.delete(pred_centres, i, axis=0)
+            params = nlp.params(x_now[i], u_prev[i], P, peers)
+            if on_now[i]:
+                lbg = nlp.lbg(0.0, 0.0)
+            else:
+                lbg = nlp.lbg(gamma * min(h_plan[i], 0.0) - 1e-3, -1e9)
+            if warm[i] is None:
+                w0 = _cold_start(nlp, checker, x_now[i], u_prev[i])
+                lam_x0, lam_g0 = np.zeros(nlp.nw), np.zeros(nlp.ng)
+            else:
+                w0, lam_x0, lam_g0 = warm[i].w, warm[i].lam_x, warm[i].lam_g
+            jobs.append((params, w0, lam_x0, lam_g0, lbg))
+
+        if pool is not None:
+            outs = list(pool.map(_worker_solve, jobs))
+        else:
+            outs = [nlp.solve(*job) for job in jobs]
+
+        # ---- execute: accept the solution's first steps, or fall back
+        for i in range(N):
+            w, lam_x, lam_g, status, iters = outs[i]
+            counts["solves"] += 1
+            counts["iters"] += iters
+            ctrl, _ = nlp.split(w)
+            accepted = False
+            if status in ACCEPT_STATUS and np.all(np.isfinite(w)):
+                cmd = checker.clip(u_prev[i], ctrl)
+                states = checker.simulate(x_now[i], cmd)
+                if checker.safe(x_now[i], cmd[:steps], states[:steps], on_now[i]):
+                    accepted = True
+                    plan_u[i], plan_x[i] = cmd, states
+                    shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
+                    shifted_x = checker.simulate(states[E - 1], shifted_u) if E < n else None
+                    if shifted_x is not None:
+                        lx, lg = nlp.shift_multipliers(lam_x, lam_g, E)
+                        warm[i] = _Warm(nlp.pack(shifted_u, shifted_x, w[nlp.n * 5:]), lx, lg)
+                    else:
+                        warm[i] = None
+            tool = bool(on_now[i])
+            if not accepted:
+                counts["failures"] += 1
+                cmd, states, tool = _fallback(checker, plan_u[i], plan_x[i], x_now[i], u_prev[i], E, n,
+                                              tool, counts)
+                plan_u[i], plan_x[i] = cmd, states
+                warm[i] = None
+            wheels[i, k0:k0 + steps] = cmd[:steps]
+            poses[i, k0 + 1:k0 + steps + 1] = states[:steps]
+            tool_on[i, k0:k0 + steps] = tool
+            u_prev[i] = cmd[steps - 1]
+            if tool:
+                pts = tool_point(states[:steps], robot.tool_offset_mm)
+                hist_sum[i] += dt * coefficient_sums(pts, basis)
+                hist_time[i] += dt * steps
+        if progress is not None:
+            done = (k0 + steps) * dt
+            metric = ergodic_metric(hist_sum.sum(0) / hist_time.sum(), phi, basis) \
+                if hist_time.sum() > 0 else float("nan")
+            progress(done, problem.duration_s, metric)
+
+    # last record: tool flag as it would be for a next step
+    tools_end = tool_point(poses[:, -1], robot.tool_offset_mm)
+    tool_on[:, -1] = tool_on[:, -2] & (checker.distance(tools_end) >= 0) if total > 0 else False
+    trajectories = [make_trajectory(dt, poses[i], wheels[i], tool_on[i], problem.rate_hz, robot)
+                    for i in range(N)]
+    return trajectories, counts
+
+
+def _cold_start(nlp: HorizonNlp, checker: _Checker, x0: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+    """Initial guess for a robot's first solve: ease forward at a moderate speed."""
+    target = 0.5 * checker.vmax
+    ctrl = np.array([np.minimum(u_prev + checker.a_dt * (t + 1), target) for t in range(nlp.n)])
+    ctrl = checker.clip(u_prev, ctrl)
+    return nlp.pack(ctrl, checker.simulate(x0, ctrl))
+
+
+def _fallback(checker: _Checker, plan_u, plan_x, x0, u_prev, E, n, tool_on, counts):
+    """A safe action when a solve fails: the previous plan's tail, else braking, else braking with
+    the tool lifted. Returns controls (n, 2), states (n, 3) and the tool flag."""
+    if plan_u is not None and len(plan_u) >= 2 * E:
+        cmd = checker.clip(u_prev, np.vstack([plan_u[E:], np.repeat(plan_u[-1:], E, axis=0)]))
+        states = checker.simulate(x0, cmd)
+        if checker.safe(x0, cmd[:E], states[:E], tool_on):
+            counts["shift"] += 1
+            return cmd, states, tool_on
+    cmd = np.empty((n, 2))
+    last = u_prev
+    for t in range(n):
+        last = cmd[t] = np.sign(last) * np.maximum(np.abs(last) - checker.a_dt, 0.0)
+    states = checker.simulate(x0, cmd)
+    counts["stop"] += 1
+    if checker.safe(x0, cmd[:E], states[:E], tool_on):
+        return cmd, states, tool_on
+    counts["lifted"] = counts.get("lifted", 0) + 1
+    return cmd, states, False

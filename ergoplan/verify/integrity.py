@@ -1,0 +1,300 @@
+"""Integrity: is this folder the plan its manifest says it is, made from the job given?
+
+Every problem is a named failed check (exit 1): a manifest that does not validate, a file whose size
+or SHA-256 differs, a binary that does not decode (header, region or records CRC), a CSV twin that
+differs from the binary, robot ids that repeat or disagree, a plan_id that does not match the
+content, a job hash that differs from `--job`, a format version this reader does not know.
+A folder that is not a plan at all (no directory, no manifest.json, a manifest of another format)
+is an InputError (exit 2).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+
+from ergofw import planfile
+
+from .. import plan as plan_mod
+from ..errors import InputError
+from ..plan import RobotPlan, decode_binary, decode_csv, decode_dimples, sha256
+from .model import Check, Where, failed, gate, skip
+
+KNOWN_FORMAT_VERSIONS = (plan_mod.FORMAT_VERSION,)
+PLAN_ID_EXCLUDED = ("format", "format_version", "plan_id", "robots", "target")
+
+
+@lru_cache(maxsize=None)
+def manifest_schema() -> dict:
+    """The plan-manifest schema shipped with the package (draft-07)."""
+    return json.loads(resources.files("ergoplan.schemas").joinpath("plan-manifest.schema.json").read_text())
+
+
+@dataclass(frozen=True)
+class OpenedPlan:
+    """What could be read from the folder, and the integrity checks that reading produced."""
+
+    folder: Path
+    manifest: dict | None
+    robots: tuple[RobotPlan, ...]        # those whose binary decoded, in manifest order
+    target: np.ndarray | None
+    step_ms: int
+    checks: tuple[Check, ...]
+    usable: bool                          # enough is readable for the safety and coverage checks
+
+
+def looks_like_plan(folder: Path) -> dict | None:
+    """The manifest's raw text parsed, or None if it is damaged; InputError if the folder is no plan."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: not a plan folder (no such directory)")
+    path = folder / "manifest.json"
+    if not path.is_file():
+        raise InputError(f"{folder}: not a plan folder (no manifest.json)")
+    try:
+        manifest = json.loads(path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        if not any(folder.glob("robot-*.bin")):
+            raise InputError(f"{path}: not valid JSON, and no robot files beside it: not a plan folder") from None
+        return None
+    if not isinstance(manifest, dict) or manifest.get("format") != plan_mod.FORMAT_NAME:
+        raise InputError(f"{path}: not an ergoplan plan manifest (format is not {plan_mod.FORMAT_NAME!r})")
+    return manifest
+
+
+def open_plan(folder: Path, job=None) -> OpenedPlan:
+    """Read everything verifiable from a plan folder; every problem becomes a failed check."""
+    folder = Path(folder)
+    manifest = looks_like_plan(folder)
+    checks: list[Check] = []
+    if manifest is None:
+        checks.append(failed("integrity.manifest", "manifest.json is not valid JSON (damaged?)",
+                             (Where(file="manifest.json"),)))
+        return OpenedPlan(folder, None, (), None, 0, tuple(checks), False)
+
+    version = manifest.get("format_version")
+    if version not in KNOWN_FORMAT_VERSIONS:
+        checks.append(failed("integrity.format-version",
+                             f"format_version {version!r} is not one this ergoplan reads "
+                             f"({', '.join(map(str, KNOWN_FORMAT_VERSIONS))})", (Where(file="manifest.json"),)))
+        return OpenedPlan(folder, manifest, (), None, 0, tuple(checks), False)
+
+    validator = jsonschema.Draft7Validator(manifest_schema())
+    errors = sorted(validator.iter_errors(manifest), key=lambda e: [str(p) for p in e.absolute_path])
+    problems = [f"{'.'.join(map(str, e.absolute_path)) or '(top level)'}: {e.message}" for e in errors]
+    checks.append(_count_check("integrity.manifest", problems, "manifest validates against "
+                               "plan-manifest.schema.json", [Where(file="manifest.json", note=p) for p in problems]))
+    if problems:
+        return OpenedPlan(folder, manifest, (), None, 0, tuple(checks), False)
+
+    step_ms = int(manifest["timestep_ms"])
+    entries = manifest["robots"]
+    file_problems: list[Where] = []
+    blobs: dict[str, bytes] = {}
+    listed = [f for e in entries for f in e["files"].values()] + [
+        {"name": manifest["target"]["name"], "sha256": manifest["target"]["sha256"], "bytes": None}]
+    for spec in listed:
+        name = spec["name"]
+        path = folder / name
+        if not path.is_file():
+            file_problems.append(Where(file=name, note="missing"))
+            continue
+        data = path.read_bytes()
+        blobs[name] = data
+        if spec.get("bytes") is not None and len(data) != spec["bytes"]:
+            file_problems.append(Where(file=name, note=f"{len(data)} bytes, the manifest says {spec['bytes']}"))
+        elif sha256(data) != spec["sha256"]:
+            file_problems.append(Where(file=name, note="SHA-256 differs from the manifest"))
+    checks.append(_count_check("integrity.files", [w.note for w in file_problems],
+                               f"{len(listed)} files: sizes and SHA-256 match the manifest", file_problems))
+
+    # ids: unique, and the file names carry them
+    ids = [e["id"] for e in entries]
+    id_problems = [Where(robots=(i,), note="id appears more than once") for i in sorted(set(ids)) if ids.count(i) > 1]
+    for e in entries:
+        for kind, name in plan_mod.robot_files(e["id"]).items():
+            if e["files"][kind]["name"] != name:
+                id_problems.append(Where(robots=(e["id"],), file=e["files"][kind]["name"],
+                                         note=f"{kind} file should be named {name}"))
+
+    # binaries: decode with every CRC, header agrees with the manifest entry
+    robots: list[RobotPlan] = []
+    bin_problems: list[Where] = []
+    csv_problems: list[Where] = []
+    dimple_problems: list[Where] = []
+    region_rings = plan_mod._ring_list(_region(manifest))
+    for e in entries:
+        rid = e["id"]
+        name = e["files"]["binary"]["name"]
+        if name not in blobs:
+            bin_problems.append(Where(robots=(rid,), file=name, note="missing"))
+            continue
+        data = blobs[name]
+        try:
+            header = planfile.decode_header(data[:planfile.HEADER_SIZE])
+            head_id, head_step, rings, records = decode_binary(data)
+        except planfile.PlanFormatError as exc:
+            bin_problems.append(Where(robots=(rid,), file=name, note=f"does not decode: {exc}"))
+            continue
+        notes = []
+        if header.file_size != len(data):
+            notes.append(f"{len(data) - header.file_size} bytes after the records")
+        if head_id != rid:
+            id_problems.append(Where(robots=(rid,), file=name, note=f"header says robot {head_id}"))
+        if head_step != step_ms:
+            notes.append(f"step {head_step} ms, the manifest says {step_ms} ms")
+        if len(records) != e["records"]:
+            notes.append(f"{len(records)} records, the manifest says {e['records']}")
+        t = records["t_ms"].astype(np.int64)
+        if len(t) > 1 and np.any(np.diff(t) <= 0):
+            notes.append("record times are not increasing")
+        duration = int(t[-1] + step_ms - t[0]) if len(t) else 0
+        if duration != e["duration_ms"]:
+            notes.append(f"lasts {duration} ms, the manifest says {e['duration_ms']} ms")
+        if not _same_rings(rings, region_rings):
+            notes.append("its safe region differs from the manifest's")
+        values = np.stack([records[k] for k in ("x_mm", "y_mm", "heading_rad", "speed_mm_s", "turn_rad_s")])
+        if not np.all(np.isfinite(values)):
+            notes.append("records hold NaN or infinite values")
+        bin_problems.extend(Where(robots=(rid,), file=name, note=n) for n in notes)
+
+        csv_name = e["files"]["csv"]["name"]
+        if csv_name in blobs:
+            try:
+                twin = decode_csv(blobs[csv_name])
+                if len(twin) != len(records):
+                    csv_problems.append(Where(robots=(rid,), file=csv_name,
+                                              note=f"{len(twin)} rows, the binary has {len(records)} records"))
+                else:
+                    bad = _record_mismatch(twin, records)
+                    if len(bad):
+                        csv_problems.append(Where(robots=(rid,), file=csv_name, t_s=float(records["t_ms"][bad[0]]) / 1000,
+                                                  note=f"{len(bad)} rows differ from the binary (first: row {bad[0] + 1})"))
+            except (ValueError, UnicodeDecodeError) as exc:
+                csv_problems.append(Where(robots=(rid,), file=csv_name, note=f"does not decode: {exc}"))
+        else:
+            csv_problems.append(Where(robots=(rid,), file=csv_name, note="missing"))
+
+        dim_name = e["files"]["dimples"]["name"]
+        dimples = np.zeros((0, 3))
+        if dim_name in blobs:
+            try:
+                dimples = decode_dimples(blobs[dim_name])
+                if dimples.shape[1:] != (3,) or not np.all(np.isfinite(dimples)):
+                    raise ValueError("rows are not t_ms,x_mm,y_mm numbers")
+                if len(dimples) != e["dimples"]:
+                    dimple_problems.append(Where(robots=(rid,), file=dim_name,
+                                                 note=f"{len(dimples)} dimples, the manifest says {e['dimples']}"))
+                if len(dimples) > 1 and np.any(np.diff(dimples[:, 0]) < 0):
+                    dimple_problems.append(Where(robots=(rid,), file=dim_name, note="dimple times go backwards"))
+            except (ValueError, UnicodeDecodeError) as exc:
+                dimple_problems.append(Where(robots=(rid,), file=dim_name, note=f"does not decode: {exc}"))
+                dimples = np.zeros((0, 3))
+        else:
+            dimple_problems.append(Where(robots=(rid,), file=dim_name, note="missing"))
+        robots.append(RobotPlan(rid, records, dimples))
+
+    checks.append(_count_check("integrity.robot-ids", [w.note for w in id_problems],
+                               f"{len(ids)} robots: ids unique, in their file names and binary headers", id_problems))
+    checks.append(_count_check("integrity.binary", [w.note for w in bin_problems],
+                               "every binary decodes (header, region and records CRC) and agrees with the manifest",
+                               bin_problems))
+    checks.append(_count_check("integrity.csv-twin", [w.note for w in csv_problems],
+                               "every CSV twin holds exactly the binary's records", csv_problems))
+    checks.append(_count_check("integrity.dimple-files", [w.note for w in dimple_problems],
+                               "every dimple file decodes, with the count the manifest gives", dimple_problems))
+
+    # target grid
+    target, target_notes = None, []
+    tname = manifest["target"]["name"]
+    if tname in blobs:
+        try:
+            target = np.load(io.BytesIO(blobs[tname]), allow_pickle=False).astype(np.float64)
+            if list(target.shape) != list(manifest["target"]["shape"]):
+                target_notes.append(f"shape {list(target.shape)}, the manifest says {manifest['target']['shape']}")
+            if target.ndim != 2 or not np.all(np.isfinite(target)) or target.min() < 0 or target.sum() <= 0:
+                target_notes.append("not a finite, non-negative 2-D density with positive mass")
+                target = None
+        except (ValueError, OSError) as exc:
+            target_notes.append(f"does not load: {exc}")
+    else:
+        target_notes.append("missing")
+    checks.append(_count_check("integrity.target", target_notes, "target density grid loads and matches the manifest",
+                               [Where(file=tname, note=n) for n in target_notes]))
+
+    # plan_id: the manifest's own content, the binaries and the target, as the writer derived it
+    if all(e["files"]["binary"]["name"] in blobs for e in entries) and tname in blobs:
+        expected = plan_id_of(manifest, {e["id"]: blobs[e["files"]["binary"]["name"]] for e in entries}, blobs[tname])
+        ok = expected == manifest["plan_id"]
+        checks.append(Check("integrity.plan-id", 0.0 if ok else 1.0, 0.0, "problems", ok,
+                            f"plan_id {manifest['plan_id']} matches the content" if ok else
+                            f"plan_id {manifest['plan_id']} does not match the content ({expected}): the manifest "
+                            "or a binary was changed after compile", None, "<=",
+                            () if ok else (Where(file="manifest.json", note=f"content gives {expected}"),)))
+    else:
+        checks.append(failed("integrity.plan-id", "cannot recompute the plan_id: files are missing", figure=1,
+                             threshold=0, unit="problems"))
+
+    checks.append(job_hash_check(manifest, job))
+    usable = target is not None and len(robots) > 0
+    return OpenedPlan(folder, manifest, tuple(robots), target, step_ms, tuple(checks), usable)
+
+
+def job_hash_check(manifest: dict, job) -> Check:
+    if job is None:
+        return skip("integrity.job-hash", f"job {manifest['job']['name']!r}: not compared (give --job JOB.yaml)")
+    ok = job.job_hash == manifest["job"]["hash"]
+    detail = (f"made from {job.source.name} ({job.job_hash[:12]})" if ok else
+              f"made from a different job: {job.source.name} hashes to {job.job_hash[:12]}, "
+              f"the plan says {manifest['job']['hash'][:12]} (job {manifest['job']['name']!r})")
+    return Check("integrity.job-hash", 0.0 if ok else 1.0, 0.0, "problems", ok, detail, None, "<=",
+                 () if ok else (Where(file=str(job.source), note="job hash differs"),))
+
+
+def plan_id_of(manifest: dict, binaries: dict[int, bytes], target_bytes: bytes) -> str:
+    """The content-derived plan_id, computed as plan.build_plan_files does."""
+    base = {k: v for k, v in manifest.items() if k not in PLAN_ID_EXCLUDED}
+    digest = hashlib.sha256(json.dumps(base, sort_keys=True).encode())
+    for rid in sorted(binaries):
+        digest.update(binaries[rid])
+    digest.update(target_bytes)
+    return digest.hexdigest()[:16]
+
+
+def _count_check(name: str, problems: list[str], ok_detail: str, items) -> Check:
+    n = len(problems)
+    detail = ok_detail if n == 0 else f"{n} problem{'s' * (n != 1)}: " + "; ".join(
+        (w.describe() if isinstance(w, Where) else str(w)) for w in list(items)[:4]) + (" ..." if n > 4 else "")
+    return gate(name, float(n), "<=", 0.0, "problems", detail, None, tuple(items))
+
+
+def _region(manifest: dict):
+    from shapely.geometry import shape
+
+    return shape(manifest["safe_region"])
+
+
+def _same_rings(rings, expected) -> bool:
+    if len(rings) != len(expected):
+        return False
+    for (kind_a, pts_a), (kind_b, pts_b) in zip(rings, expected):
+        a, b = np.asarray(pts_a, np.float32), np.asarray(pts_b, dtype=np.float64).astype(np.float32)
+        if kind_a != kind_b or a.shape != b.shape or not np.array_equal(a, b):
+            return False
+    return True
+
+
+def _record_mismatch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    bad = a["t_ms"] != b["t_ms"]
+    for name in ("x_mm", "y_mm", "heading_rad", "speed_mm_s", "turn_rad_s"):
+        bad |= a[name].view(np.uint32) != b[name].view(np.uint32)
+    bad |= (a["flags"] & 1) != (b["flags"] & 1)
+    return np.flatnonzero(bad)

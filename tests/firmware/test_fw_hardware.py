@@ -1,0 +1,63 @@
+"""hardware.py and main.py on the host, with the fakes of `machine` and `micropython`."""
+import importlib
+import os
+import sys
+
+import pytest
+
+FAKES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fakes")
+
+
+@pytest.fixture
+def fake_machine():
+    sys.path.insert(0, FAKES)
+    saved = {k: sys.modules.pop(k) for k in ("machine", "micropython", "ergofw.hardware") if k in sys.modules}
+    try:
+        import machine
+        machine.Pin.instances.clear()
+        yield machine
+    finally:
+        sys.path.remove(FAKES)
+        for k in ("machine", "micropython", "ergofw.hardware"):
+            sys.modules.pop(k, None)
+        sys.modules.update(saved)
+
+
+def test_hardware_drives_pins_and_bump_interrupt_stops(fake_machine):
+    from ergofw import bump, config
+    hw_mod = importlib.import_module("ergofw.hardware")
+    cfg = config.Config()
+    hw = hw_mod.Hardware(cfg)
+    hw.set_wheels(50.0, -100.0)
+    assert hw.left.a.duty_u16() > 0 and hw.left.b.duty_u16() == 0
+    # right motor is inverted in the default config: -100 mm/s drives its a input at full duty
+    assert hw.right.a.duty_u16() == hw_mod.DUTY_MAX and hw.right.b.duty_u16() == 0
+    mon = bump.BumpMonitor([0.6, -0.6], hw.stop_wheels)
+    hw.attach_bumps(mon)
+    pin = fake_machine.Pin.instances[cfg.bump_pins[1]]
+    pin.press()
+    assert mon.pending and hw.bump_pressed(1)
+    for m in (hw.left, hw.right):
+        assert m.a.duty_u16() == 0 and m.b.duty_u16() == 0
+    tool = fake_machine.Pin.instances[cfg.tool_pin]
+    hw.fire_tool(1000)
+    assert tool.value() == 1
+    hw.service(1000 + cfg.tool_pulse_ms - 1)
+    assert tool.value() == 1
+    hw.service(1000 + cfg.tool_pulse_ms)
+    assert tool.value() == 0
+
+
+def test_main_imports_and_builds_the_robot(fake_machine, tmp_path):
+    from ergofw import config, executive, link, store
+    import ergofw.main as fw_main  # noqa: F401  (imports cleanly on the host)
+    hw_mod = importlib.import_module("ergofw.hardware")
+    cfg = config.Config({"store_dir": str(tmp_path / "plans"), "log_dir": str(tmp_path)})
+    hw = hw_mod.Hardware(cfg)
+    st = store.PlanStore(cfg.store_dir, cfg.robot_id)
+    exe = executive.Executive(cfg, st, hw, cfg.log_dir)
+    hw.attach_bumps(exe.bumps)
+    h = link.LinkHandler(cfg.robot_id, st, exe)
+    from ergofw import protocol as P
+    rid, pid = P.decode_hello_reply(h.handle(P.HELLO, P.encode_hello())[1])[2::3]
+    assert rid == 1 and pid == ""

@@ -224,7 +224,10 @@ class Executive:
                     self._enter_rejoin(now_ms)
                     v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
                 else:
-                    v, w = tracking.track((x, y, th), ref, self.gains)
+                    # feedforward at the plan clock's rate: while catching up the reference moves faster
+                    rate = self.plan_clock.rate
+                    v, w = tracking.track((x, y, th), (ref[0], ref[1], ref[2], ref[3] * rate, ref[4] * rate),
+                                          self.gains)
         v, w = tracking.saturate(v, w, cfg.wheel_base_mm, cfg.max_wheel_mm_s)
         if self.bumps.pending:
             v = w = 0.0  # a bump arrived during this step: keep the wheels stopped

@@ -22,6 +22,9 @@ COMMAND_MODULES = (
     "check",
     "density",
     "compile",
+    "verify",
+    "upload",
+    "robot",
 )
 
 

@@ -4,7 +4,7 @@ Transcription: multiple shooting over n = horizon/timestep steps; per stage t th
 u_t = (vL, vR), held for the step, and the state x_{t+1} = (x, y, heading) after it, integrated by the
 exact arc of a differential drive (sin(a)/a by its Taylor series, error < 1e-7 relative). The decision
 vector is interleaved by stage, [u_0, x_1, u_1, x_2, ..., u_{n-1}, x_n, s], so the KKT matrix is banded
-and a warm start is a shift by whole stages; s holds one separation slack per peer.
+and a warm start is a shift by whole stages.
 
 Parameters (set per solve, never rebuilt): x0, the previous applied control u_prev (for the
 acceleration limit across solves), the residual offset P (K x K) of the known coefficient sums, and the
@@ -13,7 +13,7 @@ barrier) are IPOPT's lbg, also per solve.
 
 Cost (all terms dimensionless):
 
-    J = sum_k Lambda_k r_k^2 + w_du sum_t |u_t - u_{t-1}|^2 / (a dt)^2 + w_sep sum_j s_j
+    J = sum_k Lambda_k r_k^2 + w_du sum_t |u_t - u_{t-1}|^2 / (a dt)^2 + separation penalty
     r_k = P_k + (1/n) sum_{t=1..n} F_k(p_t),   P_k = (S_k - phi_k M) / T_h
 
 where S are the known time-weighted coefficient sums (own history, plus in `full` mode the peers'
@@ -31,7 +31,8 @@ tool point with h = spline distance - m0 (m0 covers the distance table's measure
 
 with l_t the tool's arc length over the step: every point of the arc is within l_t / 2 of an end, and
 the distance is 1-Lipschitz, so the continuous path keeps distance >= 0 to the region's boundary.
-Separation: |c_t - q_jt|^2 / d^2 + s_j >= 1 for each peer j, s_j >= 0 penalized.
+Separation from each peer j's predicted centre q_jt is soft: w_sep sum_jt max(0, 1 - |c_t - q_jt|^2/d^2)^2,
+a separation constraint whose slack is eliminated into a quadratic penalty (no extra variables).
 
 The Hessian of the Lagrangian is assembled from its known structure: the ergodic cost is a weighted
 sum of squares of residuals that are sums of per-point terms, so its Hessian in the tool points is
@@ -44,11 +45,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
-import shapely
 
-from .base import PlanningProblem, max_sagitta_mm
+from .base import PlanningProblem, exact_signed_distance, max_sagitta_mm
 
 NX, NU = 3, 2
 
@@ -59,13 +66,12 @@ class NlpSettings:
 
     gamma: float = 0.3               # CBF decay per step
     w_du: float = 1e-3               # wheel-speed change penalty (per (a dt)^2)
-    w_sep: float = 100.0             # separation slack penalty
-    max_iter: int = 40
+    w_sep: float = 30.0              # separation penalty (squared hinge)
+    max_iter: int = 10
     tol: float = 1e-4
-    hessian: str = "structured"      # 'structured' | 'gauss-newton' | 'ad'
-    solver: str = "ipopt"            # 'ipopt' | 'sqpmethod'
-    qpsol: str = "qpoases"
-    jit: bool = False
+    hessian: str = "structured"      # 'structured' | 'ad'
+    acceptable_tol: float = 1e-3
+    jit: bool | None = None          # compile the derivative oracles (cached); None: when it pays
     spline_safety_mm: float = 0.25   # added to the measured table error
 
 
@@ -101,15 +107,6 @@ def distance_spline(problem: PlanningProblem):
     return ca.Function("distance", [p], [expr]), min(hx, hy)
 
 
-def exact_signed_distance(region, points: np.ndarray) -> np.ndarray:
-    points = np.asarray(points, float).reshape(-1, 2)
-    if region is None or region.is_empty:
-        return np.full(len(points), -np.inf)
-    d = shapely.distance(shapely.points(points), region.boundary)
-    inside = shapely.contains_xy(region, points[:, 0], points[:, 1])
-    return np.where(inside, d, -d)
-
-
 def calibrate_margin(problem: PlanningProblem, spline: ca.Function, safety_mm: float) -> float:
     """m0: the largest overestimate of the true distance by the spline near the boundary, plus a
     safety. True distance: the exact region when the problem carries it, else the raster field less
@@ -133,6 +130,30 @@ def calibrate_margin(problem: PlanningProblem, spline: ca.Function, safety_mm: f
     return float(max(0.0, np.max(approx - truth)) + safety_mm)
 
 
+def compile_library(functions, name: str) -> str | None:
+    """C code for `functions` in one file, compiled with -O2 into a shared library kept in a cache
+    folder keyed by the code's hash (ERGOPLAN_CACHE, else ~/.cache/ergoplan); None without a compiler."""
+    compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if compiler is None:
+        return None
+    cache = Path(os.environ.get("ERGOPLAN_CACHE", Path.home() / ".cache" / "ergoplan"))
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=cache) as tmp:
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        for fn in functions:
+            gen.add(fn)
+        gen.generate(tmp + os.sep)
+        source = Path(tmp, f"{name}.c").read_bytes()
+        digest = hashlib.sha256(source + ca.__version__.encode()).hexdigest()[:20]
+        library = cache / f"{name}_{digest}.so"
+        if not library.exists():
+            built = Path(tmp, library.name)
+            subprocess.run([compiler, "-O2", "-shared", "-fPIC", "-o", str(built), str(Path(tmp, f"{name}.c")),
+                            "-lm"], check=True, capture_output=True)
+            os.replace(built, library)     # atomic: concurrent builders never see half a file
+    return str(library)
+
+
 class HorizonNlp:
     """One robot model's horizon problem; `solve` is called every replanning instant."""
 
@@ -154,7 +175,7 @@ class HorizonNlp:
 
         # ---- symbols
         stage = NU + NX
-        nw = n * stage + self.n_peers
+        nw = n * stage
         w = ca.MX.sym("w", nw)
         x0 = ca.MX.sym("x0", NX)
         u_prev = ca.MX.sym("u_prev", NU)
@@ -165,7 +186,6 @@ class HorizonNlp:
 
         us = [w[t * stage: t * stage + NU] for t in range(n)]
         xs = [w[t * stage + NU: (t + 1) * stage] for t in range(n)]
-        slack = w[n * stage:]
 
         def tool(x):
             c, s = ca.cos(x[2]), ca.sin(x[2])
@@ -191,7 +211,7 @@ class HorizonNlp:
         g, x_prev, u_last = [], x0, u_prev
         p_prev = tool(x0)
         h_prev = self.spline(p_prev) - self.m0
-        tools, du_cost = [], 0
+        tools, du_cost, sep_cost = [], 0, 0
         for t in range(n):
             u, x = us[t], xs[t]
             p = tool(x)
@@ -204,11 +224,11 @@ class HorizonNlp:
                                 h_prev - 0.5 * ell))         # path, start point
             for j in range(self.n_peers):
                 q = peers[2 * (j * n + t): 2 * (j * n + t) + 2]
-                g.append(ca.sumsqr(x[0:2] - q) / d2 + slack[j])
+                sep_cost += ca.fmax(0, 1 - ca.sumsqr(x[0:2] - q) / d2) ** 2
             du_cost += ca.sumsqr(u - u_last) / a_dt ** 2
             tools.append(p)
             x_prev, u_last, p_prev, h_prev = x, u, p, h
-        self.g_block = NX + NU + 3 + self.n_peers
+        self.g_block = NX + NU + 3
         g = ca.vertcat(*g)
 
         tools_m = ca.horzcat(*tools).T                       # (n, 2)
@@ -220,7 +240,7 @@ class HorizonNlp:
         cy = ca.cos(ca.mtimes(tools_m[:, 1], ay))
         R = P + ca.mtimes(cx.T, cy) * hinv / n
         f_erg = ca.sum1(ca.sum2(lam * R * R))
-        f_rest = settings.w_du * du_cost + (settings.w_sep * ca.sum1(slack) if self.n_peers else 0)
+        f_rest = settings.w_du * du_cost + settings.w_sep * sep_cost
         f = f_erg + f_rest
 
         self.nw, self.ng = nw, g.numel()
@@ -237,51 +257,44 @@ class HorizonNlp:
             lbx[o:o + NU], ubx[o:o + NU] = -vmax, vmax
             lbx[o + NU:o + stage] = [r, r, -np.inf]
             ubx[o + NU:o + stage] = [problem.width_mm - r, problem.height_mm - r, np.inf]
-        lbx[n * stage:], ubx[n * stage:] = 0.0, np.inf
         self.lbx, self.ubx = lbx, ubx
-        block_lb = np.r_[np.zeros(NX), -a_dt * np.ones(NU), 0.0, 0.0, 0.0, np.ones(self.n_peers)]
-        block_ub = np.r_[np.zeros(NX), a_dt * np.ones(NU), np.inf, np.inf, np.inf, np.inf * np.ones(self.n_peers)]
+        block_lb = np.r_[np.zeros(NX), -a_dt * np.ones(NU), 0.0, 0.0, 0.0]
+        block_ub = np.r_[np.zeros(NX), a_dt * np.ones(NU), np.inf, np.inf, np.inf]
         self.lbg_normal = np.tile(block_lb, n)
         self.ubg = np.tile(block_ub, n)
 
     def _make_solver(self, w, params, f, g, hess_parts):
         st = self.settings
-        nlp = {"x": w, "p": params, "f": f, "g": g}
-        fopts = {}
-        if st.jit:
-            fopts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
-        if st.solver == "ipopt":
-            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                    "ipopt.max_iter": st.max_iter, "ipopt.tol": st.tol,
-                    "ipopt.acceptable_tol": 1e-3, "ipopt.acceptable_iter": 3,
-                    "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
-                    "ipopt.warm_start_mult_bound_push": 1e-6, "ipopt.warm_start_slack_bound_push": 1e-6,
-                    "ipopt.mu_init": 1e-3}
-        else:
-            opts = {"print_time": False, "print_header": False, "print_iteration": False,
-                    "print_status": False, "max_iter": st.max_iter, "tol_pr": st.tol, "tol_du": st.tol,
-                    "qpsol": st.qpsol, "error_on_fail": False, "hessian_approximation": "exact"}
-            qopts = {"error_on_fail": False}
-            if st.qpsol == "qpoases":
-                qopts.update({"printLevel": "none", "sparse": True})
-            elif st.qpsol == "qrqp":
-                qopts.update({"print_iter": False, "print_header": False, "print_info": False})
-            opts["qpsol_options"] = qopts
-            if st.hessian == "ad":
-                opts["convexify_strategy"] = "regularize"
-        if st.hessian != "ad":
-            opts["hess_lag"] = self._structured_hessian(*hess_parts, gauss_newton=st.hessian == "gauss-newton",
-                                                        fopts=fopts)
-        opts.update(fopts)
-        return ca.nlpsol("horizon", st.solver, nlp, opts)
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                "ipopt.max_iter": st.max_iter, "ipopt.tol": st.tol,
+                "ipopt.acceptable_tol": st.acceptable_tol, "ipopt.acceptable_iter": 2,
+                "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
+                "ipopt.warm_start_mult_bound_push": 1e-6, "ipopt.warm_start_slack_bound_push": 1e-6,
+                "ipopt.mu_init": 1e-3}
+        if st.hessian == "structured":
+            opts["hess_lag"] = self._structured_hessian(*hess_parts)
+        solver = ca.nlpsol("horizon", "ipopt", {"x": w, "p": params, "f": f, "g": g}, opts)
+        jit = st.jit
+        if jit is None:   # compiling costs seconds; it pays only for long runs
+            rounds = self.problem.duration_s / self.problem.execute_s
+            jit = rounds * self.problem.n_robots >= 400
+        if not jit:
+            return solver
+        # Compile the derivative oracles (where the time goes) into one shared library, cached by
+        # content, and hand them to a solver over the same symbolic NLP (f and g stay interpreted:
+        # CasADi needs them differentiable, and they are cheap).
+        oracles = [solver.get_function(name) for name in ("nlp_grad_f", "nlp_jac_g", "nlp_hess_l")]
+        library = compile_library(oracles, "ergoplan_horizon")
+        if library is None:
+            return solver
+        ext = {fn.name(): ca.external(fn.name(), library) for fn in oracles}
+        opts = dict(opts, grad_f=ext["nlp_grad_f"], jac_g=ext["nlp_jac_g"], hess_lag=ext["nlp_hess_l"])
+        return ca.nlpsol("horizon", "ipopt", {"x": w, "p": params, "f": f, "g": g}, opts)
 
     # ------------------------------------------------------------------------------- hessian
 
-    def _structured_hessian(self, w, params, f_rest, g, tools_m, cx, cy, R, ax, ay, hinv, lam,
-                            gauss_newton=False, fopts=None):
-        """hess_lag(x, p, lam_f, lam_g) from the cost's known structure plus AD for the rest.
-        With `gauss_newton` the curvature of the residuals and of the constraints is dropped,
-        leaving a positive semi-definite matrix (for SQP)."""
+    def _structured_hessian(self, w, params, f_rest, g, tools_m, cx, cy, R, ax, ay, hinv, lam):
+        """hess_lag(x, p, lam_f, lam_g) from the cost's known structure plus AD for the rest."""
         n = self.n
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", g.numel())
@@ -309,30 +322,21 @@ class HorizonNlp:
         dxx = (2.0 / n) * ca.sum2(ca.mtimes(cxx, M) * cy)
         dyy = (2.0 / n) * ca.sum2(ca.mtimes(cx, M) * cyy)
         dxy = (2.0 / n) * ca.sum2(ca.mtimes(sx, M) * sy)
-        if gauss_newton:
-            Hpp = ca.blockcat([[scale * Gxx, scale * Gxy], [scale * Gxy.T, scale * Gyy]])
-        else:
-            Hpp = ca.blockcat([[scale * Gxx + ca.diag(dxx), scale * Gxy + ca.diag(dxy)],
-                               [scale * Gxy.T + ca.diag(dxy), scale * Gyy + ca.diag(dyy)]])
+        Hpp = ca.blockcat([[scale * Gxx + ca.diag(dxx), scale * Gxy + ca.diag(dxy)],
+                           [scale * Gxy.T + ca.diag(dxy), scale * Gyy + ca.diag(dyy)]])
         # tool points (x_1..x_n, y_1..y_n) as functions of w: with zero offset a selection of w
         p_flat = ca.vertcat(tools_m[:, 0], tools_m[:, 1])
         Tj = ca.jacobian(p_flat, w)
         H = ca.mtimes([Tj.T, Hpp, Tj])
         ox, oy = self.problem.robot.tool_offset_mm
-        if (ox != 0.0 or oy != 0.0) and not gauss_newton:
+        if ox != 0.0 or oy != 0.0:
             gp = ca.MX.sym("gp", 2 * n)
             grad_p = (2.0 / n) * ca.vertcat(ca.sum2(ca.mtimes(sx, M) * cy), ca.sum2(ca.mtimes(cx, M) * sy))
             curv = ca.Function("curv", [w, gp], [ca.hessian(ca.dot(gp, p_flat), w)[0]])
             H = H + curv(w, grad_p)
-        if gauss_newton:
-            H_rest, _ = ca.hessian(lam_f * f_rest, w)
-            H_all = lam_f * H + H_rest + 1e-6 * ca.DM.eye(w.numel())
-        else:
-            H_rest, _ = ca.hessian(lam_f * f_rest + ca.dot(lam_g, g), w)
-            H_all = lam_f * H + H_rest
-        H_all = ca.triu(H_all) if self.settings.solver == "ipopt" else H_all
-        return ca.Function("nlp_hess_l", [w, params, lam_f, lam_g], [H_all],
-                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"], fopts or {})
+        H_rest, _ = ca.hessian(lam_f * f_rest + ca.dot(lam_g, g), w)
+        return ca.Function("nlp_hess_l", [w, params, lam_f, lam_g], [ca.triu(lam_f * H + H_rest)],
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
     # ------------------------------------------------------------------------------- solving
 
@@ -365,10 +369,8 @@ class HorizonNlp:
         body = np.asarray(w[: self.n * stage]).reshape(self.n, stage)
         return body[:, :NU].copy(), body[:, NU:].copy()
 
-    def pack(self, controls: np.ndarray, states: np.ndarray, slack: np.ndarray | None = None) -> np.ndarray:
-        body = np.hstack([controls, states]).ravel()
-        s = np.zeros(self.n_peers) if slack is None else slack
-        return np.concatenate([body, s])
+    def pack(self, controls: np.ndarray, states: np.ndarray) -> np.ndarray:
+        return np.hstack([controls, states]).ravel()
 
     def shift_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Shift stage blocks by k, repeating the last block (the shifted warm start)."""
@@ -378,4 +380,4 @@ class HorizonNlp:
         lx = np.vstack([lx[k:], np.repeat(lx[-1:], k, axis=0)]).ravel()
         lg = lam_g.reshape(n, self.g_block)
         lg = np.vstack([lg[k:], np.repeat(lg[-1:], k, axis=0)]).ravel()
-        return np.concatenate([lx, lam_x[n * stage:]]), lg
+        return lx, lg

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
+import shapely
 
 from ..ergodic import (FourierBasis, coefficient_sums, density_coefficients, ergodic_metric,
                        heterogeneity, point_coefficients, trajectory_coefficients)
@@ -230,6 +231,77 @@ def max_sagitta_mm(robot: RobotModel, dt_s: float, samples: int = 81) -> float:
     return float(np.nanmax(sag))
 
 
+def exact_signed_distance(region, points: np.ndarray) -> np.ndarray:
+    """Signed distance (mm, positive inside) of points (n, 2) to a shapely region's boundary."""
+    points = np.asarray(points, float).reshape(-1, 2)
+    if region is None or region.is_empty:
+        return np.full(len(points), -np.inf)
+    d = shapely.distance(shapely.points(points), region.boundary)
+    inside = shapely.contains_xy(region, points[:, 0], points[:, 1])
+    return np.where(inside, d, -d)
+
+
+def brake(u_last: np.ndarray, steps: int, a_dt: float) -> np.ndarray:
+    """Wheel speeds easing to zero at the acceleration limit: (steps, 2)."""
+    cmd = np.empty((steps, 2))
+    last = np.asarray(u_last, float)
+    for t in range(steps):
+        last = cmd[t] = np.sign(last) * np.maximum(np.abs(last) - a_dt, 0.0)
+    return cmd
+
+
+class SafetyChecker:
+    """Clips commands to the limits, simulates them exactly, and decides whether a segment is safe:
+    body centre within the workpiece shrunk by the radius and the largest arc bulge; with the tool on,
+    the tool point's true distance to the region boundary at least half the step's arc length at both
+    ends of every step (the distance is 1-Lipschitz, so the whole arc is inside). The true distance is
+    exact when the problem carries its region, else the raster field less 0.75 cell."""
+
+    def __init__(self, problem: PlanningProblem, sagitta_mm: float | None = None):
+        self.problem = problem
+        self.robot = problem.robot
+        self.dt = problem.timestep_s
+        self.a_dt = problem.robot.max_accel_mm_s2 * problem.timestep_s
+        self.vmax = problem.robot.max_wheel_speed_mm_s
+        sag = max_sagitta_mm(problem.robot, self.dt) if sagitta_mm is None else sagitta_mm
+        self.lo = problem.robot.radius_mm + sag
+        self.hi = np.array([problem.width_mm, problem.height_mm]) - self.lo
+        self.region = problem.region
+        self.raster_err = 0.75 * problem.sdf.cell_mm
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        if self.region is not None:
+            return exact_signed_distance(self.region, points)
+        return self.problem.sdf.sample(points) - self.raster_err
+
+    def clip(self, u_prev: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        out = np.empty_like(controls)
+        last = u_prev
+        for t, u in enumerate(controls):
+            u = np.clip(u, last - self.a_dt, last + self.a_dt)
+            last = out[t] = np.clip(u, -self.vmax, self.vmax)
+        return out
+
+    def simulate(self, x0: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        states = np.empty((len(controls), 3))
+        x = x0
+        for t, u in enumerate(controls):
+            x = states[t] = step_pose(x, u, self.dt, self.robot.wheel_base_mm)
+        return states
+
+    def safe(self, x0: np.ndarray, controls: np.ndarray, states: np.ndarray, tool_on: bool) -> bool:
+        eps = 1e-6
+        if np.any(states[:, :2] < self.lo - 1e-3) or np.any(states[:, :2] > self.hi + 1e-3):
+            return False
+        if not tool_on:
+            return True
+        tools = tool_point(np.vstack([x0, states]), self.robot.tool_offset_mm)
+        d = self.distance(tools)
+        half = 0.5 * tool_step_length_mm(controls, self.dt, self.robot)
+        return bool(np.all(d[:-1] >= half - eps) and np.all(d[1:] >= half - eps))
+
+
+
 # ------------------------------------------------------------------------------------- start checks
 
 def check_start(problem: PlanningProblem, required_mm: float = 0.0) -> np.ndarray:
@@ -244,12 +316,12 @@ def check_start(problem: PlanningProblem, required_mm: float = 0.0) -> np.ndarra
     problems = []
     for i, (pose, tool, d) in enumerate(zip(poses, tools, dist)):
         if not (r <= pose[0] <= problem.width_mm - r and r <= pose[1] <= problem.height_mm - r):
-            problems.append(f"robot {i}: body centre ({pose[0]:.1f}, {pose[1]:.1f}) mm is not on the "
+            problems.append(f"robot {i + 1}: body centre ({pose[0]:.1f}, {pose[1]:.1f}) mm is not on the "
                             f"workpiece (must be within [{r:g}, {problem.width_mm - r:g}] x "
                             f"[{r:g}, {problem.height_mm - r:g}] mm for a {problem.robot.diameter_mm:g} mm body)")
         elif d < required_mm:
             where = "inside a hole or outside the safe region" if d < 0 else "too close to the region's edge"
-            problems.append(f"robot {i}: tool point ({tool[0]:.1f}, {tool[1]:.1f}) mm is {where} "
+            problems.append(f"robot {i + 1}: tool point ({tool[0]:.1f}, {tool[1]:.1f}) mm is {where} "
                             f"(signed distance {d:.2f} mm, needs >= {required_mm:.2f} mm)")
     if problems:
         raise PlanningError("infeasible start: " + "; ".join(problems))

@@ -27,9 +27,9 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from ..ergodic import coefficient_sums, ergodic_metric
-from ._nlp import HorizonNlp, NlpSettings, exact_signed_distance
-from .base import (PlanningProblem, PlanResult, Progress, SolverStats, check_start, make_trajectory,
-                   result_coefficients, step_pose, tool_point, tool_step_length_mm)
+from ._nlp import HorizonNlp, NlpSettings
+from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake, check_start,
+                   make_trajectory, result_coefficients, tool_point, tool_step_length_mm)
 
 METHOD = "ergodic"
 ACCEPT_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
@@ -49,52 +49,6 @@ class _Warm:
     w: np.ndarray
     lam_x: np.ndarray
     lam_g: np.ndarray
-
-
-class _Checker:
-    """Clips commands to the limits, simulates them exactly, and decides whether a segment is safe."""
-
-    def __init__(self, problem: PlanningProblem, nlp: HorizonNlp):
-        self.problem = problem
-        self.robot = problem.robot
-        self.dt = problem.timestep_s
-        self.a_dt = nlp.a_dt
-        self.vmax = problem.robot.max_wheel_speed_mm_s
-        self.lo = problem.robot.radius_mm + nlp.sagitta_mm
-        self.hi = np.array([problem.width_mm, problem.height_mm]) - self.lo
-        self.region = problem.region
-        self.raster_err = 0.75 * problem.sdf.cell_mm
-
-    def distance(self, points: np.ndarray) -> np.ndarray:
-        if self.region is not None:
-            return exact_signed_distance(self.region, points)
-        return self.problem.sdf.sample(points) - self.raster_err
-
-    def clip(self, u_prev: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        out = np.empty_like(controls)
-        last = u_prev
-        for t, u in enumerate(controls):
-            u = np.clip(u, last - self.a_dt, last + self.a_dt)
-            last = out[t] = np.clip(u, -self.vmax, self.vmax)
-        return out
-
-    def simulate(self, x0: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        states = np.empty((len(controls), 3))
-        x = x0
-        for t, u in enumerate(controls):
-            x = states[t] = step_pose(x, u, self.dt, self.robot.wheel_base_mm)
-        return states
-
-    def safe(self, x0: np.ndarray, controls: np.ndarray, states: np.ndarray, tool_on: bool) -> bool:
-        eps = 1e-6
-        if np.any(states[:, :2] < self.lo - 1e-3) or np.any(states[:, :2] > self.hi + 1e-3):
-            return False
-        if not tool_on:
-            return True
-        tools = tool_point(np.vstack([x0, states]), self.robot.tool_offset_mm)
-        d = self.distance(tools)
-        half = 0.5 * tool_step_length_mm(controls, self.dt, self.robot)
-        return bool(np.all(d[:-1] >= half - eps) and np.all(d[1:] >= half - eps))
 
 
 # --------------------------------------------------------------------------- per-process solver pool
@@ -118,7 +72,7 @@ def plan(problem: PlanningProblem, progress: Progress | None = None,
     wall0 = time.perf_counter()
     check_start(problem, 0.0)
     nlp = HorizonNlp(problem, settings.nlp)
-    checker = _Checker(problem, nlp)
+    checker = SafetyChecker(problem, nlp.sagitta_mm)
     pool = None
     if settings.workers > 1 and problem.n_robots > 1:
         pool = ProcessPoolExecutor(max_workers=settings.workers, initializer=_worker_init,
@@ -138,7 +92,7 @@ def plan(problem: PlanningProblem, progress: Progress | None = None,
                       trajectory_coefficients=traj_c, dimple_coefficients=dimple_c)
 
 
-def _run(problem, progress, nlp: HorizonNlp, checker: _Checker, pool, settings):
+def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, settings):
     N, n, E, dt = problem.n_robots, problem.horizon_steps, problem.execute_steps, problem.timestep_s
     K, basis, phi = problem.basis.K, problem.basis, np.asarray(problem.phi_k, float)
     total = problem.steps
@@ -222,11 +176,11 @@ def _run(problem, progress, nlp: HorizonNlp, checker: _Checker, pool, settings):
                 if checker.safe(x_now[i], cmd[:steps], states[:steps], on_now[i]):
                     accepted = True
                     plan_u[i], plan_x[i] = cmd, states
-                    shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
-                    shifted_x = checker.simulate(states[E - 1], shifted_u) if E < n else None
-                    if shifted_x is not None:
+                    if E < n:
+                        shifted_u = np.vstack([cmd[E:], brake(cmd[-1], E, checker.a_dt)])
+                        shifted_x = checker.simulate(states[E - 1], shifted_u)
                         lx, lg = nlp.shift_multipliers(lam_x, lam_g, E)
-                        warm[i] = _Warm(nlp.pack(shifted_u, shifted_x, w[nlp.n * 5:]), lx, lg)
+                        warm[i] = _Warm(nlp.pack(shifted_u, shifted_x), lx, lg)
                     else:
                         warm[i] = None
             tool = bool(on_now[i])
@@ -235,7 +189,12 @@ def _run(problem, progress, nlp: HorizonNlp, checker: _Checker, pool, settings):
                 cmd, states, tool = _fallback(checker, plan_u[i], plan_x[i], x_now[i], u_prev[i], E, n,
                                               tool, counts)
                 plan_u[i], plan_x[i] = cmd, states
-                warm[i] = None
+                if E < n:   # warm start from the fallback's own continuation
+                    shifted_u = np.vstack([cmd[E:], brake(cmd[-1], E, checker.a_dt)])
+                    warm[i] = _Warm(nlp.pack(shifted_u, checker.simulate(states[E - 1], shifted_u)),
+                                    np.zeros(nlp.nw), np.zeros(nlp.ng))
+                else:
+                    warm[i] = None
             wheels[i, k0:k0 + steps] = cmd[:steps]
             poses[i, k0 + 1:k0 + steps + 1] = states[:steps]
             tool_on[i, k0:k0 + steps] = tool
@@ -258,15 +217,14 @@ def _run(problem, progress, nlp: HorizonNlp, checker: _Checker, pool, settings):
     return trajectories, counts
 
 
-def _cold_start(nlp: HorizonNlp, checker: _Checker, x0: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
-    """Initial guess for a robot's first solve: ease forward at a moderate speed."""
-    target = 0.5 * checker.vmax
-    ctrl = np.array([np.minimum(u_prev + checker.a_dt * (t + 1), target) for t in range(nlp.n)])
-    ctrl = checker.clip(u_prev, ctrl)
+def _cold_start(nlp: HorizonNlp, checker: SafetyChecker, x0: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+    """Initial guess without a previous plan: brake to a stop and stay (feasible from any safe state
+    the previous step left, so IPOPT starts inside the constraints)."""
+    ctrl = brake(u_prev, nlp.n, checker.a_dt)
     return nlp.pack(ctrl, checker.simulate(x0, ctrl))
 
 
-def _fallback(checker: _Checker, plan_u, plan_x, x0, u_prev, E, n, tool_on, counts):
+def _fallback(checker: SafetyChecker, plan_u, plan_x, x0, u_prev, E, n, tool_on, counts):
     """A safe action when a solve fails: the previous plan's tail, else braking, else braking with
     the tool lifted. Returns controls (n, 2), states (n, 3) and the tool flag."""
     if plan_u is not None and len(plan_u) >= 2 * E:
@@ -275,13 +233,11 @@ def _fallback(checker: _Checker, plan_u, plan_x, x0, u_prev, E, n, tool_on, coun
         if checker.safe(x0, cmd[:E], states[:E], tool_on):
             counts["shift"] += 1
             return cmd, states, tool_on
-    cmd = np.empty((n, 2))
-    last = u_prev
-    for t in range(n):
-        last = cmd[t] = np.sign(last) * np.maximum(np.abs(last) - checker.a_dt, 0.0)
+    cmd = brake(u_prev, n, checker.a_dt)
     states = checker.simulate(x0, cmd)
     counts["stop"] += 1
     if checker.safe(x0, cmd[:E], states[:E], tool_on):
         return cmd, states, tool_on
     counts["lifted"] = counts.get("lifted", 0) + 1
     return cmd, states, False
+

@@ -223,8 +223,9 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
             if target.ndim != 2 or not np.all(np.isfinite(target)) or target.min() < 0 or target.sum() <= 0:
                 target_notes.append("not a finite, non-negative 2-D density with positive mass")
                 target = None
-        except (ValueError, OSError) as exc:
+        except (ValueError, OSError, EOFError) as exc:
             target_notes.append(f"does not load: {exc}")
+            target = None
     else:
         target_notes.append("missing")
     checks.append(_count_check("integrity.target", target_notes, "target density grid loads and matches the manifest",

@@ -149,6 +149,7 @@ class Pictures:
     terciles: tuple                        # ((name, achieved, expected), ...) area coverage fractions
     worst: Where | None = None             # worst safety point
     source: str = "plan"                   # "plan" or "as-built"
+    robot_diameter_mm: float = 0.0
 
 
 @dataclass(frozen=True)

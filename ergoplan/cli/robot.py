@@ -1,0 +1,29 @@
+"""`ergoplan robot`: one virtual robot on this machine, the firmware's own code serving the link over TCP."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ..link import virtual
+from .main import app
+
+
+@app.command()
+def robot(listen: str = typer.Option("127.0.0.1:3333", "--listen",
+                                     help="HOST:PORT to serve on (port 0: any free port, printed on stdout)."),
+          robot_id: int = typer.Option(..., "--id", help="The robot id (the plan file it accepts is robot-<id>.bin)."),
+          store: Path = typer.Option(..., "--store", help="Folder of its plan store (plan.bin, plan.id, upload.*)."),
+          log_dir: Path = typer.Option(None, "--log-dir", help="Folder of its as-built log (default STORE/logs)."),
+          config_file: Path = typer.Option(None, "--config", help="A robot config.json (firmware settings)."),
+          drop_after_bytes: int = typer.Option(None, "--drop-after-bytes", hidden=True,
+                                               help="Test: cut the link once after this many bytes received."),
+          corrupt_chunk: list[int] = typer.Option(None, "--corrupt-chunk", hidden=True,
+                                                  help="Test: damage this CHUNK sequence number once (CRC NAK)."),
+          corrupt_stored: list[int] = typer.Option(None, "--corrupt-stored", hidden=True,
+                                                   help="Test: store this CHUNK damaged (caught at COMMIT).")) -> None:
+    """Run a virtual robot until Ctrl-C: upload, start, stop and fetch-logs work against it as against a real one."""
+    host, port = virtual.parse_listen(listen)
+    hooks = virtual.TestHooks(drop_after_bytes, set(corrupt_chunk or ()), set(corrupt_stored or ()))
+    virtual.run(host, port, robot_id, store, log_dir, config_file, hooks)

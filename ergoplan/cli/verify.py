@@ -1,0 +1,63 @@
+"""`ergoplan verify PLAN`: integrity, safety, dynamics, robots, coverage and task-division checks.
+
+Exit 0 when every check passes, 1 when any fails, 2 when the plan folder (or a log folder, or the
+job) is unusable.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ..errors import CheckFailed
+from ..job import load_job
+from ..verify import render_table, run_checks, write_report
+from . import common
+from .common import print_json
+from .main import app
+
+
+@app.command()
+def verify(plan: Path = typer.Argument(..., help="The plan folder (manifest.json and per-robot files)."),
+           job_file: Path = typer.Option(None, "--job", help="The job YAML: its hash must match the plan's, "
+                                                             "and its acceptance thresholds apply."),
+           as_built: Path = typer.Option(None, "--as-built", metavar="LOGDIR",
+                                         help="Also check robot logs (firmware ERGL logs or "
+                                              "robot-<id>-poses.csv / robot-<id>-dimples.csv)."),
+           report_dir: Path = typer.Option(None, "--report", metavar="DIR",
+                                           help="Write PNG pictures and report.html into DIR."),
+           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+           max_ergodic_metric: float = typer.Option(None, "--max-ergodic-metric",
+                                                    help="Override acceptance.max_ergodic_metric."),
+           min_safe_margin_mm: float = typer.Option(None, "--min-safe-margin-mm",
+                                                    help="Override acceptance.min_safe_margin_mm."),
+           allow_contacts: bool = typer.Option(None, "--allow-contacts/--no-allow-contacts",
+                                               help="Override acceptance.allow_contacts."),
+           max_tv_distance: float = typer.Option(None, "--max-tv-distance",
+                                                 help="Override acceptance.max_tv_distance."),
+           feature_mm: float = typer.Option(None, "--feature-mm",
+                                            help="Smoothing sigma (mm) of the density figures "
+                                                 "(default: the Fourier resolution W/2K, H/2K)."),
+           on_plan_mm: float = typer.Option(None, "--on-plan-mm",
+                                            help="As-built: a dimple farther than this from the plan is "
+                                                 "off plan (default 2)."),
+           quiet: bool = typer.Option(False, "--quiet", "-q", help="No messages on stderr.")) -> None:
+    """Check a plan folder (and optionally what was built) against the job's acceptance thresholds."""
+    job = load_job(job_file) if job_file is not None else None
+    overrides = {"max_ergodic_metric": max_ergodic_metric, "min_safe_margin_mm": min_safe_margin_mm,
+                 "allow_contacts": allow_contacts, "max_tv_distance": max_tv_distance,
+                 "feature_mm": feature_mm, "on_plan_mm": on_plan_mm}
+    report = run_checks(plan, job=job, overrides=overrides, as_built=as_built)
+    html_path = write_report(report, report_dir) if report_dir is not None else None
+    if json_output:
+        document = report.to_dict()
+        document["report"] = str(html_path) if html_path else None
+        print_json(document)
+    else:
+        render_table(report, common.out_console)
+        if html_path and not quiet:
+            common.err_console.print(f"report: {html_path}", markup=False)
+    if not report.passed:
+        names = ", ".join(c.name for c in report.failures)
+        raise CheckFailed(f"{len(report.failures)} check{'s' * (len(report.failures) != 1)} failed: {names}")

@@ -1,0 +1,262 @@
+"""A virtual robot on the host: the firmware's own store, executive and link handler served over TCP.
+
+Everything a real robot decides is decided by the same code (`ergofw.link.LinkHandler`,
+`ergofw.store.PlanStore`, `ergofw.executive.Executive`, `ergofw.main.control_task`); only the hardware
+is replaced, by `VirtualHardware`: wheels that drive a perfect unicycle, a tool that fires into the
+as-built log, and a localization feed that reports that unicycle's pose every `fix_period_ms`.
+
+    python -m ergoplan.link.virtual --listen 127.0.0.1:0 --id 1 --store DIR
+
+prints one line `ergoplan robot 1: listening on 127.0.0.1:PORT, store DIR` on stdout once it accepts
+connections (port 0 picks a free port), and serves until interrupted (Ctrl-C, SIGTERM). `ergoplan robot`
+is the same with the CLI's option parsing.
+
+Test hooks (for the transfer tests; a real robot never does this):
+    drop_after_bytes  close the first connection that brings the total received to this many bytes
+    corrupt_chunks    flip a data byte of these CHUNK sequence numbers (first arrival), CRC kept: a NAK
+    corrupt_stored    flip a data byte of these and fix the CRC: stored wrong, caught by COMMIT's SHA-256
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ergofw import clock, config, link, tracking
+from ergofw import executive as executive_mod
+from ergofw import main as fw_main
+from ergofw import protocol as P
+from ergofw import store as store_mod
+
+from ..errors import InputError
+
+IDLE_TIMEOUT_S = 60  # as the firmware's TCP link
+
+
+@dataclass
+class TestHooks:
+    drop_after_bytes: int | None = None
+    corrupt_chunks: set[int] = field(default_factory=set)
+    corrupt_stored: set[int] = field(default_factory=set)
+    received: int = 0
+    dropped: bool = False
+
+
+class VirtualHardware:
+    """The executive's actuators, a perfect plant under them, and a fix feed from that plant."""
+
+    def __init__(self, cfg, fix_period_ms: int = 100):
+        self.cfg = cfg
+        self.fix_period_ms = fix_period_ms
+        self.left = self.right = 0.0
+        self.pose = (0.0, 0.0, 0.0)
+        self.fired = 0
+        self.exe = None
+        self._last_ms = None
+        self._last_fix = None
+        self._placed = False
+
+    # actuators (executive.Executive's interface)
+    def set_wheels(self, left, right):
+        self.left, self.right = left, right
+
+    def stop_wheels(self):
+        self.left = self.right = 0.0
+
+    def fire_tool(self, now_ms):
+        self.fired += 1
+
+    def tool_off(self):
+        pass
+
+    # main.control_task's hardware interface
+    def set_led(self, on):
+        pass
+
+    def service(self, now_ms):
+        """After each control step: move the plant, and feed the estimator a fix now and then."""
+        exe = self.exe
+        dt = 0 if self._last_ms is None else max(0, clock.ticks_diff(now_ms, self._last_ms))
+        self._last_ms = now_ms
+        if exe is None or not exe.busy():
+            self._placed = False
+            return
+        if not self._placed and exe.reader is not None:
+            r = exe.reader.record(0)  # the robot was put down at the plan's start pose
+            self.pose = (r[1], r[2], r[3])
+            self._placed = True
+            self._last_fix = None
+        v, w = tracking.body_speeds(self.left, self.right, self.cfg.wheel_base_mm)
+        self.pose = tracking.integrate(*self.pose, v, w, dt * 0.001)
+        if self._last_fix is None or clock.ticks_diff(now_ms, self._last_fix) >= self.fix_period_ms:
+            self._last_fix = now_ms
+            exe.on_fix(now_ms, *self.pose, 0)
+
+
+class _FaultyHandler:
+    """The link handler, with the test hooks' chunk corruptions in front of it."""
+
+    def __init__(self, inner, hooks: TestHooks):
+        self.inner = inner
+        self.hooks = hooks
+
+    def handle(self, msg_id, payload):
+        if msg_id == P.CHUNK and (self.hooks.corrupt_chunks or self.hooks.corrupt_stored):
+            try:
+                seq, offset, crc, data = P.decode_chunk(payload)
+            except P.ProtocolError:
+                return self.inner.handle(msg_id, payload)
+            if data and seq in self.hooks.corrupt_chunks:
+                self.hooks.corrupt_chunks.discard(seq)
+                payload = payload[:12] + _flip(data)  # the chunk's own CRC no longer matches
+            elif data and seq in self.hooks.corrupt_stored:
+                self.hooks.corrupt_stored.discard(seq)
+                payload = P.encode_chunk(seq, offset, _flip(data))
+        return self.inner.handle(msg_id, payload)
+
+
+def _flip(data: bytes) -> bytes:
+    # the last byte: beyond the 40-byte header of the first chunk, so only the hash can catch it
+    return data[:-1] + bytes([data[-1] ^ 0x5A])
+
+
+class _CuttingReader:
+    """A stream reader that ends the connection once the robot has received drop_after_bytes in all."""
+
+    def __init__(self, reader, hooks: TestHooks):
+        self.reader = reader
+        self.hooks = hooks
+        self.cut = False
+
+    async def read(self, n):
+        if self.cut:
+            return b""
+        data = await self.reader.read(n)
+        h = self.hooks
+        if h.drop_after_bytes is not None and not h.dropped and data:
+            room = h.drop_after_bytes - h.received
+            if len(data) >= room:
+                h.dropped = self.cut = True
+                data = data[:max(0, room)]
+                h.received += len(data)
+                return data or b""
+        h.received += len(data)
+        return data
+
+
+def parse_listen(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) < 65536:
+        raise InputError(f"--listen {text!r}: expected HOST:PORT, e.g. 127.0.0.1:3333 (port 0: any free port)")
+    return host.strip("[]"), int(port)
+
+
+def load_config(robot_id: int, config_path: Path | None) -> config.Config:
+    overrides = {}
+    if config_path is not None:
+        try:
+            overrides = json.loads(Path(config_path).read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{config_path}: cannot read a JSON object: {exc}") from None
+        if not isinstance(overrides, dict):
+            raise InputError(f"{config_path}: expected a JSON object of settings")
+        if overrides.get("robot_id", robot_id) != robot_id:
+            raise InputError(f"{config_path}: robot_id {overrides['robot_id']} differs from --id {robot_id}")
+    overrides["robot_id"] = robot_id
+    try:
+        return config.Config(overrides)
+    except config.ConfigError as exc:
+        raise InputError(f"{config_path}: {exc}") from None
+
+
+async def serve_robot(host: str, port: int, robot_id: int, store_dir: Path, log_dir: Path | None = None,
+                      cfg: config.Config | None = None, hooks: TestHooks | None = None, announce=print,
+                      stop_event: asyncio.Event | None = None) -> None:
+    """Run one virtual robot until stop_event is set (or the task is cancelled)."""
+    cfg = cfg or load_config(robot_id, None)
+    hooks = hooks or TestHooks()
+    store_dir = Path(store_dir)
+    log_dir = Path(log_dir) if log_dir else store_dir / "logs"
+    store_dir.mkdir(parents=True, exist_ok=True)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    store = store_mod.PlanStore(str(store_dir), robot_id)
+    hw = VirtualHardware(cfg)
+    exe = executive_mod.Executive(cfg, store, hw, str(log_dir))
+    hw.exe = exe
+    handler = _FaultyHandler(link.LinkHandler(robot_id, store, exe), hooks)
+
+    async def client(reader, writer):
+        try:
+            await link.serve(_CuttingReader(reader, hooks), writer, handler, idle_timeout_s=IDLE_TIMEOUT_S)
+        except (asyncio.TimeoutError, ConnectionError, OSError):
+            pass
+
+    stop_event = stop_event or asyncio.Event()
+    server = await asyncio.start_server(client, host, port)
+    tasks = [asyncio.create_task(fw_main.control_task(exe, hw, 1000 // cfg.control_hz)),
+             asyncio.create_task(fw_main.log_flush_task(exe))]
+    bound = server.sockets[0].getsockname()
+    announce(f"ergoplan robot {robot_id}: listening on {host}:{bound[1]}, store {store_dir}")
+    try:
+        await stop_event.wait()
+    finally:
+        server.close()
+        for task in tasks:
+            task.cancel()
+        exe.stop(clock.ticks_ms())
+        exe.close_plan()
+
+
+def run(host: str, port: int, robot_id: int, store_dir: Path, log_dir: Path | None = None,
+        config_path: Path | None = None, hooks: TestHooks | None = None) -> None:
+    """Serve in the foreground until Ctrl-C or SIGTERM (blocking)."""
+    cfg = load_config(robot_id, config_path)
+
+    def announce(line):
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
+
+    async def main():
+        stop_event = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                loop.add_signal_handler(sig, stop_event.set)
+            except (NotImplementedError, RuntimeError, ValueError):
+                pass
+        try:
+            await serve_robot(host, port, robot_id, store_dir, log_dir, cfg, hooks, announce, stop_event)
+        except OSError as exc:
+            raise InputError(f"--listen {host}:{port}: {exc.strerror or exc}") from None
+
+    asyncio.run(main())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ergoplan.link.virtual", description=__doc__.splitlines()[0])
+    parser.add_argument("--listen", default="127.0.0.1:3333")
+    parser.add_argument("--id", type=int, required=True, dest="robot_id")
+    parser.add_argument("--store", required=True, type=Path)
+    parser.add_argument("--log-dir", type=Path)
+    parser.add_argument("--config", type=Path)
+    parser.add_argument("--drop-after-bytes", type=int)
+    parser.add_argument("--corrupt-chunk", type=int, action="append", default=[])
+    parser.add_argument("--corrupt-stored", type=int, action="append", default=[])
+    args = parser.parse_args(argv)
+    try:
+        host, port = parse_listen(args.listen)
+        run(host, port, args.robot_id, args.store, args.log_dir, args.config,
+            TestHooks(args.drop_after_bytes, set(args.corrupt_chunk), set(args.corrupt_stored)))
+    except InputError as exc:
+        sys.stderr.write(f"ergoplan: {exc}\n")
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""Spectral multiscale coverage (Mathew & Mezic 2011) on the differential drive, with a safety filter.
+
+The feedback law: each robot moves its tool point against
+
+    B = sum_k Lambda_k (c_k - phi_k) grad F_k(p)
+
+where c_k are the known time-average coefficients: the collective history of all robots with
+`communication='full'` (coefficient sharing), the robot's own with `'none'`. The unicycle cannot move
+along -B at once, so at each step the robot picks, among a grid of wheel-speed commands reachable
+within the acceleration limit, the one whose next tool point descends B the most.
+
+Safety filter: a command is admissible only if its step keeps the tool's true distance to the region
+boundary at least half the step's arc length at both ends (the arc is inside), keeps the body on
+the workpiece, AND braking to a stop right after it keeps all of that too, with the discrete CBF
+h(p+) >= (1 - gamma) h(p) on every step of the sequence. Braking from the previous command is always among the candidates, and it is admissible
+by induction (it continues the brake sequence checked one step earlier), so a safe command always
+exists: the tool never leaves the region.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..ergodic import axis_cosines, coefficient_sums
+from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake, check_start,
+                   make_trajectory, result_coefficients, step_pose, tool_point, tool_step_length_mm)
+
+METHOD = "smc"
+GAMMA = 0.3
+GRID = 7               # candidate values per wheel within the reachable acceleration box
+
+
+def _descent_direction(points: np.ndarray, weights: np.ndarray, basis) -> np.ndarray:
+    """B (n, 2) at points (n, 2) for per-robot weights (n, K, K) = Lambda (c - phi) / h_k."""
+    K, W, H = basis.K, basis.width_mm, basis.height_mm
+    ax = np.arange(K) * np.pi / W
+    ay = np.arange(K) * np.pi / H
+    cx = axis_cosines(points[:, 0], K, W)
+    cy = axis_cosines(points[:, 1], K, H)
+    sx = -np.sin(np.outer(points[:, 0], ax)) * ax
+    sy = -np.sin(np.outer(points[:, 1], ay)) * ay
+    bx = np.einsum("na,nab,nb->n", sx, weights, cy)
+    by = np.einsum("na,nab,nb->n", cx, weights, sy)
+    return np.column_stack([bx, by])
+
+
+def _candidates(u_prev: np.ndarray, a_dt: float, vmax: float) -> np.ndarray:
+    """Brake first (the guaranteed fallback), then a grid over the reachable wheel-speed box."""
+    lo = np.maximum(u_prev - a_dt, -vmax)
+    hi = np.minimum(u_prev + a_dt, vmax)
+    gl = np.linspace(lo[0], hi[0], GRID)
+    gr = np.linspace(lo[1], hi[1], GRID)
+    L, R = np.meshgrid(gl, gr, indexing="ij")
+    grid = np.column_stack([L.ravel(), R.ravel()])
+    return np.vstack([brake(u_prev, 1, a_dt), grid])
+
+
+class _Filter:
+    """Admissibility of one-step commands followed by braking."""
+
+    def __init__(self, problem: PlanningProblem, checker: SafetyChecker):
+        self.p, self.c = problem, checker
+        self.brake_steps = int(np.ceil(problem.robot.max_wheel_speed_mm_s / checker.a_dt)) + 1
+
+    def admissible(self, pose: np.ndarray, cands: np.ndarray, tool_on: bool) -> np.ndarray:
+        c, robot, dt = self.c, self.p.robot, self.p.timestep_s
+        m, S = len(cands), self.brake_steps
+        seq = np.empty((m, S + 1, 2))
+        seq[:, 0] = cands
+        last = cands
+        for s in range(1, S + 1):
+            last = seq[:, s] = np.sign(last) * np.maximum(np.abs(last) - c.a_dt, 0.0)
+        poses = np.empty((m, S + 2, 3))
+        poses[:, 0] = pose
+        for s in range(S + 1):
+            poses[:, s + 1] = step_pose(poses[:, s], seq[:, s], dt, robot.wheel_base_mm)
+        centres = poses[:, 1:, :2]
+        ok = np.all((centres >= c.lo - 1e-9) & (centres <= c.hi + 1e-9), axis=(1, 2))
+        if not tool_on:
+            return ok
+        tools = tool_point(poses, robot.tool_offset_mm)                  # (m, S+2, 2)
+        d = c.distance(tools.reshape(-1, 2)).reshape(m, S + 2)
+        half = 0.5 * tool_step_length_mm(seq, dt, robot)                  # (m, S+1)
+        ok &= np.all(d[:, :-1] >= half, axis=1) & np.all(d[:, 1:] >= half, axis=1)
+        ok &= np.all(d[:, 1:] >= (1 - GAMMA) * d[:, :-1] - 1e-9, axis=1)
+        return ok
+
+
+def plan(problem: PlanningProblem, progress: Progress | None = None) -> PlanResult:
+    """SMC trajectories for every robot; see the module docstring."""
+    wall0 = time.perf_counter()
+    check_start(problem, 0.0)
+    checker = SafetyChecker(problem)
+    filt = _Filter(problem, checker)
+    N, dt, total = problem.n_robots, problem.timestep_s, problem.steps
+    basis, phi, robot = problem.basis, np.asarray(problem.phi_k, float), problem.robot
+    K = basis.K
+    weight = basis.lambda_k / basis.h_k
+
+    poses = np.zeros((N, total + 1, 3))
+    poses[:, 0] = problem.start_poses
+    wheels = np.zeros((N, total, 2))
+    tool_on = np.zeros((N, total + 1), dtype=bool)
+    hist_sum = np.zeros((N, K, K))
+    hist_time = np.zeros(N)
+    u_prev = np.zeros((N, 2))
+    on = checker.distance(tool_point(poses[:, 0], robot.tool_offset_mm)) >= 0
+    fallbacks = 0
+    report_every = max(1, int(round(1.0 / dt)))
+
+    for k in range(total):
+        x = poses[:, k]
+        tools = tool_point(x, robot.tool_offset_mm)
+        if problem.communication == "full":
+            t_all = hist_time.sum()
+            c = np.broadcast_to(hist_sum.sum(0) / t_all if t_all > 0 else np.zeros((K, K)), (N, K, K))
+        else:
+            c = np.where(hist_time[:, None, None] > 0, hist_sum / np.maximum(hist_time, 1e-12)[:, None, None], 0.0)
+        B = _descent_direction(tools, weight * (c - phi), basis)
+        for i in range(N):
+            cands = _candidates(u_prev[i], checker.a_dt, checker.vmax)
+            ok = filt.admissible(x[i], cands, bool(on[i]))
+            nxt = step_pose(np.broadcast_to(x[i], (len(cands), 3)), cands, dt, robot.wheel_base_mm)
+            move = tool_point(nxt, robot.tool_offset_mm) - tools[i]
+            score = move @ B[i]
+            score = np.where(ok, score, np.inf)
+            j = int(np.argmin(score))
+            if not ok[j]:
+                # nothing admissible (only if the start itself was unsafe at speed): brake, tool up
+                j, on[i] = 0, False
+                fallbacks += 1
+            u = cands[j]
+            wheels[i, k] = u
+            poses[i, k + 1] = step_pose(x[i], u, dt, robot.wheel_base_mm)
+            tool_on[i, k] = on[i]
+            u_prev[i] = u
+            if on[i]:
+                hist_sum[i] += dt * coefficient_sums(tool_point(poses[i, k + 1], robot.tool_offset_mm), basis)
+                hist_time[i] += dt
+        if progress is not None and (k + 1) % report_every == 0:
+            from ..ergodic import ergodic_metric
+            t_all = hist_time.sum()
+            progress((k + 1) * dt, problem.duration_s,
+                     ergodic_metric(hist_sum.sum(0) / t_all, phi, basis) if t_all > 0 else float("nan"))
+    tool_on[:, -1] = tool_on[:, -2] if total > 0 else on
+    trajectories = [make_trajectory(dt, poses[i], wheels[i], tool_on[i], problem.rate_hz, robot)
+                    for i in range(N)]
+    traj_c, dimple_c = result_coefficients(trajectories, basis, dt)
+    stats = SolverStats(solves=0, failures=fallbacks, wall_s=time.perf_counter() - wall0)
+    return PlanResult(trajectories=tuple(trajectories), stats=stats, method=METHOD,
+                      trajectory_coefficients=traj_c, dimple_coefficients=dimple_c)

@@ -1,0 +1,113 @@
+"""`ergoplan compile` end to end on short jobs: files, determinism, atomicity, clear errors."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from shapely.geometry import Point
+
+from ergoplan.plan import decode_binary, decode_csv, load_plan
+
+JOBS = Path(__file__).resolve().parent.parent / "jobs"
+
+SHORT = {
+    "version": 1, "name": "short",
+    "workpiece": {"width_mm": 300, "height_mm": 300},
+    "target": {"gradient": {"direction_deg": 0, "low": 0.2, "high": 1.0}},
+    "safe_region": {"polygon": [[20, 20], [280, 20], [280, 280], [20, 280]],
+                    "holes": [[[130, 130], [170, 130], [170, 170], [130, 170]]], "margin_mm": 2},
+    "robots": {"count": 2, "start": [[80, 80, 0], [220, 220, 180]]},
+    "dimpling": {"rate_hz": 3.9, "duration_s": 6},
+    "plan": {"fourier_terms": 6, "timestep_s": 0.2, "horizon_s": 2.0, "execute_s": 1.0, "seed": 3},
+}
+
+
+def short_job(tmp_path, **plan):
+    data = json.loads(json.dumps(SHORT))
+    data["plan"].update(plan)
+    path = tmp_path / "short.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def test_compile_writes_a_consistent_plan_folder(tmp_path, cli):
+    job = short_job(tmp_path)
+    out = tmp_path / "a.plan"
+    result = cli("compile", job, "-o", out, "--quiet", "--json", "--no-verify")
+    assert result.code == 0, result.err
+    summary = result.json()
+    plan = load_plan(out)
+    assert summary["plan_id"] == plan.plan_id
+    assert [r.robot_id for r in plan.robots] == [1, 2]
+    region = plan.region
+    for entry, robot in zip(plan.manifest["robots"], plan.robots):
+        assert entry["records"] == len(robot.records) == 31
+        _, _, _, records = decode_binary((out / entry["files"]["binary"]["name"]).read_bytes())
+        assert decode_csv((out / entry["files"]["csv"]["name"]).read_bytes()).tobytes() == records.tobytes()
+        assert all(region.contains(Point(x, y)) for _, x, y in robot.dimples)
+        assert len(robot.dimples) == entry["dimples"]
+    assert summary["dimples"] == sum(len(r.dimples) for r in plan.robots) > 0
+    assert plan.manifest["job"]["name"] == "short" and plan.manifest["fourier"]["K"] == 6
+
+
+def test_same_job_and_seed_give_byte_identical_files(tmp_path, cli):
+    job = short_job(tmp_path)
+    for name in ("a.plan", "b.plan"):
+        assert cli("compile", job, "-o", tmp_path / name, "--quiet", "--no-verify").code == 0
+    a = {p.name: p.read_bytes() for p in (tmp_path / "a.plan").iterdir() if p.is_file()}
+    b = {p.name: p.read_bytes() for p in (tmp_path / "b.plan").iterdir() if p.is_file()}
+    assert a.keys() == b.keys()
+    assert {k for k in a if a[k] != b[k]} <= {"build.json"}
+
+
+def test_existing_output_needs_overwrite(tmp_path, cli):
+    job = short_job(tmp_path)
+    out = tmp_path / "a.plan"
+    out.mkdir()
+    result = cli("compile", job, "-o", out, "--quiet")
+    assert result.code == 2 and "--overwrite" in result.err
+
+
+def test_interrupted_compile_leaves_no_output_folder(tmp_path, cli, monkeypatch):
+    import ergoplan.pipeline as pipeline
+
+    real = pipeline.planner_for
+
+    def interrupting(method):
+        plan = real(method)
+
+        def run(problem, progress=None):
+            def progress_then_interrupt(done_s, total_s, metric):
+                if done_s >= 2:
+                    raise KeyboardInterrupt
+            return plan(problem, progress=progress_then_interrupt)
+        return run
+
+    monkeypatch.setattr(pipeline, "planner_for", interrupting)
+    result = cli("compile", short_job(tmp_path), "-o", tmp_path / "a.plan", "--quiet")
+    assert result.code == 130
+    assert not (tmp_path / "a.plan").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["short.yaml"]
+
+
+def test_tool_starting_in_a_hole_is_a_clear_error(tmp_path, cli):
+    data = json.loads(json.dumps(SHORT))
+    data["robots"]["start"] = [[150, 150, 0], [220, 220, 180]]
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(data))
+    result = cli("compile", path, "-o", tmp_path / "x.plan", "--quiet")
+    assert result.code == 2
+    assert "robot 1" in result.err and "hole" in result.err
+    assert "Traceback" not in result.err
+    assert not (tmp_path / "x.plan").exists()
+
+
+def test_overrides_from_the_command_line(tmp_path, cli):
+    result = cli("compile", short_job(tmp_path), "-o", tmp_path / "a.plan", "--quiet", "--json", "--no-verify",
+                 "--comm", "none", "--robots", "3", "--duration", "3")
+    assert result.code == 0, result.err
+    summary = result.json()
+    assert summary["communication"] == "none" and len(summary["robots"]) == 3
+    assert all(r["records"] == 16 for r in summary["robots"])

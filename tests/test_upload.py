@@ -1,0 +1,391 @@
+"""upload / start / stop / fetch-logs end to end against virtual robots: the firmware's own link, store and
+executive running as separate processes on 127.0.0.1 (python -m ergoplan.link.virtual, or `ergoplan robot`).
+
+Every wait is bounded: robots announce their port within ROBOT_START_S, the CLI's --timeout bounds each
+reply, and each robot process is terminated (then killed) by its fixture's finalizer.
+"""
+
+import hashlib
+import json
+import select
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from shapely.geometry import box
+
+from ergofw import log as fwlog
+from ergofw import protocol as P
+from ergoplan.link.client import LinkError, RobotClient
+from ergoplan.plan import RobotPlan, build_plan_files, make_records, write_plan_folder
+
+ROBOT_START_S = 10.0
+FAST = ["--timeout", "1.0", "--retries", "3"]
+
+
+# ------------------------------------------------------------------ plans
+
+def synthetic_robot(robot_id, n, seed):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.2
+    pose = np.column_stack([150 + np.cumsum(rng.normal(0, 0.5, n)).clip(-100, 100),
+                            150 + np.cumsum(rng.normal(0, 0.5, n)).clip(-100, 100), rng.uniform(-3, 3, n)])
+    records = make_records(t, pose, rng.uniform(0, 30, n), rng.uniform(-0.5, 0.5, n), rng.random(n) > 0.5)
+    dimples = np.column_stack([np.round(t[::5] * 1000), pose[::5, 0], pose[::5, 1]])
+    return RobotPlan(robot_id, records, dimples)
+
+
+def make_plan(folder: Path, ids, n=1000, seed=0) -> tuple[str, dict[int, bytes]]:
+    """A plan folder from synthetic records (no planner): its plan id and each robot's binary."""
+    region = box(10, 10, 290, 290).difference(box(140, 140, 160, 160))
+    base = {"job": {"name": "t", "hash": "0" * 64, "resolved": {}}, "domain": {"width_mm": 300, "height_mm": 300},
+            "safe_region": {}, "fourier": {"K": 4}}
+    robots = [synthetic_robot(rid, n, seed * 100 + rid) for rid in ids]
+    manifest, files = build_plan_files(base, robots, np.ones((10, 10)), 200, region)
+    write_plan_folder(folder, files, {}, overwrite=False)
+    return manifest["plan_id"], {rid: files[f"robot-{rid}.bin"] for rid in ids}
+
+
+@pytest.fixture
+def plan2(tmp_path):
+    folder = tmp_path / "two.plan"
+    plan_id, binaries = make_plan(folder, [1, 2])
+    return folder, plan_id, binaries
+
+
+# ------------------------------------------------------------------ virtual robots
+
+class Robot:
+    def __init__(self, proc, robot_id, port, store):
+        self.proc, self.robot_id, self.port, self.store = proc, robot_id, port, store
+        self.address = f"socket://127.0.0.1:{port}"
+
+    def armed(self) -> bytes | None:
+        path = self.store / "plan.bin"
+        return path.read_bytes() if path.exists() else None
+
+    def armed_id(self) -> str:
+        path = self.store / "plan.id"
+        return path.read_text().split("\n")[0] if path.exists() else ""
+
+
+@pytest.fixture
+def robots(tmp_path):
+    """spawn(robot_id, *options, cli=False) -> Robot; all terminated at the end of the test."""
+    procs = []
+
+    def spawn(robot_id, *options, cli=False, store_name=None):
+        store = tmp_path / (store_name or f"robot-{robot_id}-store")
+        args = ["--listen", "127.0.0.1:0", "--id", str(robot_id), "--store", str(store), *map(str, options)]
+        if cli:
+            cmd = [sys.executable, "-c", "from ergoplan.cli.main import run; run()", "robot", *args]
+        else:
+            cmd = [sys.executable, "-m", "ergoplan.link.virtual", *args]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(proc)
+        deadline = time.monotonic() + ROBOT_START_S
+        line = ""
+        while time.monotonic() < deadline and "listening on" not in line:
+            ready, _, _ = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
+            if not ready or proc.poll() is not None:
+                break
+            line = proc.stdout.readline()
+        if "listening on" not in line:
+            proc.kill()
+            raise AssertionError(f"virtual robot did not start: {line!r} {proc.stderr.read() if proc.poll() is not None else ''}")
+        port = int(line.split("127.0.0.1:")[1].split(",")[0])
+        return Robot(proc, robot_id, port, store)
+
+    yield spawn
+    for proc in procs:
+        proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(timeout=3)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=3)
+
+
+def free_port() -> int:
+    """A loopback port with nothing listening on it (an unreachable robot)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class FlipProxy:
+    """A loopback TCP proxy that flips one byte, once, at byte flip_at of the host -> robot stream (or of
+    the robot -> host stream, to_robot=False)."""
+
+    def __init__(self, target_port, flip_at, to_robot=True):
+        self.target_port, self.flip_at, self.direction = target_port, flip_at, to_robot
+        self.sent = 0
+        self.flipped = False
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.server.settimeout(0.2)
+        self.port = self.server.getsockname()[1]
+        self.stop = False
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self):
+        while not self.stop:
+            try:
+                down, _ = self.server.accept()
+            except OSError:
+                continue
+            up = socket.create_connection(("127.0.0.1", self.target_port), timeout=2)
+            threading.Thread(target=self._pump, args=(down, up, True), daemon=True).start()
+            threading.Thread(target=self._pump, args=(up, down, False), daemon=True).start()
+
+    def _pump(self, src, dst, to_robot):
+        to_robot = to_robot == self.direction  # the stream that gets the flip
+        src.settimeout(5)
+        try:
+            while True:
+                data = src.recv(4096)
+                if not data:
+                    break
+                if to_robot and not self.flipped and self.sent + len(data) > self.flip_at:
+                    i = self.flip_at - self.sent
+                    data = data[:i] + bytes([data[i] ^ 0xFF]) + data[i + 1:]
+                    self.flipped = True
+                if to_robot:
+                    self.sent += len(data)
+                dst.sendall(data)
+        except OSError:
+            pass
+        finally:
+            for s in (src, dst):
+                try:
+                    s.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+
+    def close(self):
+        self.stop = True
+        self.server.close()
+
+
+def rows(result):
+    return {r["robot"]: r for r in result.json()["robots"]}
+
+
+# ------------------------------------------------------------------ tests
+
+def test_upload_reads_back_and_a_second_upload_is_skipped(cli, robots, plan2):
+    folder, plan_id, binaries = plan2
+    r1 = robots(1, cli=True)  # the real `ergoplan robot` command
+    r2 = robots(2)
+    args = ["upload", folder, "--robot", f"1={r1.address}", "--robot", f"2={r2.address}", "--json", *FAST]
+    first = cli(*args)
+    assert first.code == 0, first.err
+    got = rows(first)
+    assert [got[i]["action"] for i in (1, 2)] == ["uploaded", "uploaded"]
+    assert got[1]["bytes"] == len(binaries[1]) and got[1]["retries"] == 0 and got[1]["firmware"] == "0.1.0"
+    assert r1.armed() == binaries[1] and r2.armed() == binaries[2]
+    assert r1.armed_id() == plan_id
+    assert (r1.store / "plan.id").read_text().split("\n")[1] == hashlib.sha256(binaries[1]).hexdigest()
+    second = cli(*args)
+    assert second.code == 0, second.err
+    assert {r["action"] for r in second.json()["robots"]} == {"skipped"}
+    assert {r["bytes"] for r in second.json()["robots"]} == {0}
+    forced = cli(*args, "--force")
+    assert forced.code == 0 and {r["action"] for r in forced.json()["robots"]} == {"uploaded"}
+    assert r2.armed() == binaries[2]
+
+
+def test_human_table_lists_each_robot(cli, robots, plan2):
+    folder, plan_id, _ = plan2
+    r1 = robots(1)
+    result = cli("upload", folder, "--robot", f"1={r1.address}", *FAST)
+    assert result.code == 0, result.err
+    assert "uploaded" in result.out and plan_id in result.out and "robot 2 has no address" in result.err
+
+
+def test_a_connection_cut_mid_transfer_resumes(cli, robots, plan2):
+    folder, _, binaries = plan2
+    r1 = robots(1, "--drop-after-bytes", 10_000)
+    result = cli("upload", folder, "--robot", f"1={r1.address}", "--json", *FAST)
+    assert result.code == 0, result.err
+    row = rows(result)[1]
+    assert row["action"] == "uploaded" and row["resumes"] == 1
+    # resumed from the robot's offset, not from the start: at most one chunk sent twice
+    assert len(binaries[1]) <= row["bytes"] <= len(binaries[1]) + 1024
+    assert r1.armed() == binaries[1]
+
+
+def test_chunks_with_a_bad_crc_are_sent_again(cli, robots, plan2):
+    folder, _, binaries = plan2
+    r1 = robots(1, "--corrupt-chunk", 3, "--corrupt-chunk", 7)
+    result = cli("upload", folder, "--robot", f"1={r1.address}", "--json", *FAST)
+    assert result.code == 0, result.err
+    row = rows(result)[1]
+    assert row["retries"] == 2 and row["bytes"] == len(binaries[1]) + 2 * 1024
+    assert r1.armed() == binaries[1]
+
+
+@pytest.mark.parametrize("to_robot, flip_at", [(True, 5_000), (False, 300)], ids=["chunk", "ack"])
+def test_a_garbled_frame_is_sent_again_after_its_timeout(cli, robots, plan2, to_robot, flip_at):
+    """A frame that fails its frame CRC is dropped by the receiver: the host's wait times out and it sends
+    the chunk again (for a lost ACK the robot acknowledges the repeat without writing it twice)."""
+    folder, _, binaries = plan2
+    r1 = robots(1)
+    proxy = FlipProxy(r1.port, flip_at=flip_at, to_robot=to_robot)
+    try:
+        result = cli("upload", folder, "--robot", f"1=socket://127.0.0.1:{proxy.port}", "--json",
+                     "--timeout", "0.3", "--retries", "3")
+    finally:
+        proxy.close()
+    assert result.code == 0, result.err
+    assert proxy.flipped and rows(result)[1]["retries"] >= 1
+    assert r1.armed() == binaries[1]
+
+
+def test_a_plan_whose_hash_fails_is_refused_and_the_old_plan_stays(cli, robots, tmp_path, plan2):
+    folder, plan_id, binaries = plan2
+    other_folder = tmp_path / "other.plan"
+    other_id, other = make_plan(other_folder, [1, 2], seed=5)
+    r1 = robots(1, "--corrupt-stored", 40)  # chunk 40 is stored damaged: its CRC passed, the SHA-256 will not
+    assert cli("upload", folder, "--robot", f"1={r1.address}", *FAST).code == 0  # 28 chunks: untouched
+    result = cli("upload", other_folder, "--robot", f"1={r1.address}", "--chunk-size", 512, "--json", *FAST)
+    assert result.code == 4
+    row = rows(result)[1]
+    assert row["action"] == "failed" and "sha256" in row["error"] and "previous plan stays armed" in row["error"]
+    assert "ergoplan: robot 1" in result.err
+    assert r1.armed() == binaries[1] and r1.armed_id() == plan_id
+    assert not (r1.store / "upload.tmp").exists()
+    # and a host that claims the wrong hash outright is refused the same way
+    with RobotClient(r1.address, timeout_s=1.0) as client:
+        with pytest.raises(LinkError) as info:
+            client.upload(other[1], other_id, 1, sha256=hashlib.sha256(b"not the plan").digest())
+        assert info.value.code == P.E_SHA256
+        assert client.hello().plan_id == plan_id
+    assert r1.armed() == binaries[1]
+
+
+def test_a_robot_with_another_id_is_refused_before_anything_is_sent(cli, robots, plan2):
+    folder, _, _ = plan2
+    r2 = robots(2, store_name="imposter")
+    result = cli("upload", folder, "--robot", f"1={r2.address}", "--json", *FAST)
+    assert result.code == 4
+    assert "is robot 2, not robot 1: nothing sent" in rows(result)[1]["error"]
+    assert sorted(p.name for p in r2.store.iterdir()) == ["logs"]  # no upload.tmp, no upload.meta, no plan
+
+
+def test_one_of_four_robots_unreachable_the_others_still_done(cli, robots, tmp_path):
+    folder = tmp_path / "four.plan"
+    plan_id, binaries = make_plan(folder, [1, 2, 3, 4], n=400)
+    up = [robots(i) for i in (1, 2, 3)]
+    robots_file = tmp_path / "robots.yaml"
+    robots_file.write_text("".join(f"{r.robot_id}: {r.address}\n" for r in up) + f"4: socket://127.0.0.1:{free_port()}\n")
+    t0 = time.monotonic()
+    result = cli("upload", folder, "--robots", robots_file, "--json", *FAST)
+    assert time.monotonic() - t0 < 10
+    assert result.code == 4
+    got = rows(result)
+    assert [got[i]["action"] for i in (1, 2, 3, 4)] == ["uploaded"] * 3 + ["failed"]
+    assert "cannot open" in got[4]["error"]
+    assert result.json()["ok"] is False
+    for r in up:
+        assert r.armed() == binaries[r.robot_id]
+    assert "robot 4 (socket://127.0.0.1:" in result.err
+
+
+def test_start_stop_and_fetch_logs(cli, robots, tmp_path, plan2):
+    folder, plan_id, binaries = plan2
+    r1, r2 = robots(1), robots(2)
+    fleet_args = ["--robot", f"1={r1.address}", "--robot", f"2={r2.address}", *FAST]
+    started = cli("start", folder, *fleet_args, "--delay", "0.4", "--json")
+    assert started.code == 0, started.err
+    got = rows(started)
+    assert {got[i]["action"] for i in (1, 2)} == {"started"}
+    assert all(0 < got[i]["delay_ms"] <= 400 for i in (1, 2)) and all(got[i]["uploaded"] for i in (1, 2))
+    assert r1.armed() == binaries[1]
+    time.sleep(0.7)
+    with RobotClient(r1.address, timeout_s=1.0) as client:
+        assert client.hello().state_name in ("running", "fault")
+    again = cli("start", folder, *fleet_args, "--delay", "0.4", "--json")  # already running: refused
+    assert again.code == 4 and "ergoplan stop" in again.err
+    stopped = cli("stop", *fleet_args, "--json")
+    assert stopped.code == 0, stopped.err
+    assert {r["state"] for r in stopped.json()["robots"]} == {"armed"}
+    logdir = tmp_path / "logs"
+    fetched = cli("fetch-logs", folder, "-o", logdir, *fleet_args, "--json")
+    assert fetched.code == 0, fetched.err
+    for rid in (1, 2):
+        data = (logdir / f"robot-{rid}.log").read_bytes()
+        log = fwlog.decode_log(data)
+        assert log.robot_id == rid and log.plan_sha256 == hashlib.sha256(binaries[rid]).digest()
+        codes = [e[1] for e in log.events]
+        assert codes[0] == fwlog.EV_START and codes[-1] == fwlog.EV_STOP and log.poses
+        assert rows(fetched)[rid]["bytes"] == len(data) and rows(fetched)[rid]["partial"] is False
+    index = json.loads((logdir / "logs.json").read_text())
+    assert index["plan_id"] == plan_id and [e["file"] for e in index["robots"]] == ["robot-1.log", "robot-2.log"]
+    assert not [p for p in logdir.iterdir() if p.name.startswith(".")]  # no temporary files left
+
+
+def test_start_sends_no_start_unless_every_robot_is_ready(cli, robots, plan2):
+    folder, _, _ = plan2
+    r1 = robots(1)
+    result = cli("start", folder, "--robot", f"1={r1.address}", "--robot", f"2=socket://127.0.0.1:{free_port()}",
+                 "--json", *FAST)
+    assert result.code == 4
+    got = rows(result)
+    assert got[1]["action"] == "not started" and got[2]["action"] == "failed"
+    with RobotClient(r1.address, timeout_s=1.0) as client:
+        assert client.hello().state_name == "armed"  # armed by the upload, never started
+
+
+def test_fetch_logs_refuses_a_log_of_another_plan(cli, robots, tmp_path, plan2):
+    folder, _, _ = plan2
+    r1 = robots(1)
+    nolog = cli("fetch-logs", folder, "-o", tmp_path / "l", "--robot", f"1={r1.address}", *FAST)
+    assert nolog.code == 4 and "no as-built log" in nolog.err
+    assert cli("start", folder, "--robot", f"1={r1.address}", "--delay", "0.2", *FAST).code == 0
+    time.sleep(0.3)
+    other = tmp_path / "other.plan"
+    make_plan(other, [1], seed=9)
+    result = cli("fetch-logs", other, "-o", tmp_path / "l", "--robot", f"1={r1.address}", *FAST)
+    assert result.code == 4 and "another plan" in result.err
+    assert not (tmp_path / "l" / "robot-1.log").exists()
+    cli("stop", "--robot", f"1={r1.address}", *FAST)
+
+
+@pytest.mark.parametrize("robot_option, message", [
+    ("1=bogus://x", "unknown scheme 'bogus'"),
+    ("1=socket://127.0.0.1", "expected socket://HOST:PORT"),
+    ("1=socket://127.0.0.1:99999", "expected socket://HOST:PORT"),
+    ("x=/dev/ttyACM0", "robot id 'x' is not an integer"),
+    ("/dev/ttyACM0", "expected ID=ADDRESS"),
+    ("1=robot.local:3333", "not a device path or a URL"),
+    ("7=/dev/ttyACM0", "robot 7 not in the plan"),
+    ("1=ble://C0:FF:EE:00:00:01", "the ble transport is not installed"),
+])
+def test_bad_addresses_are_one_line_errors_exit_2(cli, plan2, robot_option, message):
+    folder, _, _ = plan2
+    result = cli("upload", folder, "--robot", robot_option)
+    assert result.code == 2, result.err
+    lines = result.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ergoplan: ") and message in lines[0]
+
+
+def test_robots_file_errors_exit_2(cli, tmp_path, plan2):
+    folder, _, _ = plan2
+    bad = tmp_path / "r.yaml"
+    for text, message in [("- a\n- b\n", "expected a mapping"), ("1: [x]\n", "address must be a string"),
+                          ('{"1": "socket://h:1", "2": "socket://h:1"}', "same address")]:
+        bad.write_text(text)
+        result = cli("upload", folder, "--robots", bad)
+        assert result.code == 2 and message in result.err, result.err
+    assert "no robots" in cli("stop").err
+
+
+def test_virtual_robot_rejects_a_bad_listen_address(cli):
+    result = cli("robot", "--listen", "nowhere", "--id", "1", "--store", "x")
+    assert result.code == 2 and "expected HOST:PORT" in result.err

@@ -153,6 +153,22 @@ def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+PLAN_ID_EXCLUDED = ("format", "format_version", "plan_id", "robots", "target")
+
+
+def content_plan_id(manifest: dict, binaries: dict[int, bytes], dimple_files: dict[int, bytes],
+                    target_bytes: bytes) -> str:
+    """plan_id: a digest of the manifest's own content (less the per-file entries) and of every file the
+    robots and verify read (binaries, planned dimples, target), so editing any of them changes it."""
+    base = {k: v for k, v in manifest.items() if k not in PLAN_ID_EXCLUDED}
+    digest = hashlib.sha256(json.dumps(base, sort_keys=True).encode())
+    for rid in sorted(binaries):
+        digest.update(binaries[rid])
+        digest.update(dimple_files[rid])
+    digest.update(target_bytes)
+    return digest.hexdigest()[:16]
+
+
 def build_plan_files(manifest_base: dict, robots: list[RobotPlan], target: np.ndarray, step_ms: int,
                      region: BaseGeometry) -> tuple[dict, dict[str, bytes]]:
     """Every file of the folder as bytes, and the final manifest with sizes, hashes and plan_id."""
@@ -161,25 +177,21 @@ def build_plan_files(manifest_base: dict, robots: list[RobotPlan], target: np.nd
     np.save(target_buf, target.astype(np.float32), allow_pickle=False)
     files["target-density.npy"] = target_buf.getvalue()
     binaries = {r.robot_id: encode_binary(r, step_ms, region) for r in robots}
-    # plan_id: content-derived, from the binaries, the target and the manifest's own content
-    digest = hashlib.sha256(json.dumps(manifest_base, sort_keys=True).encode())
-    for rid in sorted(binaries):
-        digest.update(binaries[rid])
-    digest.update(files["target-density.npy"])
-    plan_id = digest.hexdigest()[:16]
+    dimple_files = {r.robot_id: encode_dimples(r) for r in robots}
+    plan_id = content_plan_id(manifest_base, binaries, dimple_files, files["target-density.npy"])
     entries = []
     for robot in robots:
         names = robot_files(robot.robot_id)
         files[names["binary"]] = binaries[robot.robot_id]
         files[names["csv"]] = encode_csv(robot, plan_id, step_ms)
-        files[names["dimples"]] = encode_dimples(robot)
+        files[names["dimples"]] = dimple_files[robot.robot_id]
         t = robot.records["t_ms"]
         entries.append({
             "id": robot.robot_id,
             "files": {kind: {"name": name, "bytes": len(files[name]), "sha256": sha256(files[name])}
                       for kind, name in names.items()},
             "records": int(len(robot.records)),
-            "duration_ms": int(t[-1] + step_ms - t[0]) if len(t) else 0,
+            "duration_ms": int(t[-1] - t[0]) if len(t) else 0,
             "dimples": int(len(robot.dimples)),
         })
     manifest = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "plan_id": plan_id,

@@ -13,33 +13,33 @@ from planner_helpers import SQUARE
 ROBOT = RobotModel(29.6, 75.0, 200.0, 75.0, (0.0, 0.0))
 
 
-def test_exact_arc_matches_fine_euler_integration():
+def test_exact_arc_matches_fine_midpoint_integration():
     rng = np.random.default_rng(3)
-    for _ in range(20):
-        pose = np.array([100.0, 200.0, rng.uniform(-3, 3)])
-        wheels = rng.uniform(-75, 75, 2)
-        fine = pose.copy()
-        h = 0.2 / 20000
-        v, w = 0.5 * (wheels[0] + wheels[1]), (wheels[1] - wheels[0]) / 29.6
-        for _ in range(20000):
-            fine = fine + h * np.array([v * np.cos(fine[2] + 0.5 * w * h), v * np.sin(fine[2] + 0.5 * w * h), w])
-        assert np.allclose(step_pose(pose, wheels, 0.2, 29.6), fine, atol=1e-6)
+    poses = np.column_stack([np.full(50, 100.0), np.full(50, 200.0), rng.uniform(-3, 3, 50)])
+    wheels = rng.uniform(-75, 75, (50, 2))
+    v, w = 0.5 * (wheels[:, 0] + wheels[:, 1]), (wheels[:, 1] - wheels[:, 0]) / 29.6
+    fine = poses.copy()
+    h = 0.2 / 4000
+    for _ in range(4000):
+        mid = fine[:, 2] + 0.5 * w * h
+        fine = fine + h * np.column_stack([v * np.cos(mid), v * np.sin(mid), w])
+    assert np.allclose(step_pose(poses, wheels, 0.2, 29.6), fine, atol=1e-6)
 
 
-def test_sagitta_bound_is_the_worst_arc():
-    """A brute-force bulge over many arcs stays within the bound (an arc from vR=75, vL=0 is near it)."""
+def test_sagitta_bound_covers_every_arc():
+    """Brute force: the largest distance of any arc point from its chord stays within the bound."""
     bound = max_sagitta_mm(ROBOT, 0.2)
-    pose = np.zeros(3)
-    worst = 0.0
-    for vl in np.linspace(-75, 75, 31):
-        for vr in np.linspace(-75, 75, 31):
-            end = step_pose(pose, [vl, vr], 0.2, 29.6)[:2]
-            mids = np.array([step_pose(pose, [vl * f, vr * f], 0.2, 29.6)[:2] for f in np.linspace(0, 1, 41)])
-            chord = end / max(np.linalg.norm(end), 1e-12)
-            dev = np.abs(mids[:, 0] * chord[1] - mids[:, 1] * chord[0]) if np.linalg.norm(end) > 1e-9 else 0 * mids[:, 0]
-            worst = max(worst, float(np.max(dev)))
-    assert worst <= bound + 1e-9
-    assert bound < 0.6
+    g = np.linspace(-75, 75, 25)
+    wheels = np.array([(a, b) for a in g for b in g])
+    fractions = np.linspace(0, 1, 41)
+    pts = np.array([step_pose(np.zeros((len(wheels), 3)), wheels * f, 0.2, 29.6)[:, :2] for f in fractions])
+    end = pts[-1]
+    length = np.linalg.norm(end, axis=1)
+    moving = length > 1e-9
+    unit = end[moving] / length[moving, None]
+    dev = np.abs(pts[:, moving, 0] * unit[:, 1] - pts[:, moving, 1] * unit[:, 0])
+    assert dev.max() <= bound + 1e-9
+    assert 0.3 < bound < 0.6
 
 
 def test_dimple_phase_is_fixed_at_time_zero():

@@ -43,7 +43,8 @@ def test_wheel_and_acceleration_limits_hold_at_every_record():
     for traj in result.trajectories:
         wheels = wheel_speeds(traj, robot)
         assert np.abs(wheels).max() <= robot.max_wheel_speed_mm_s + 1e-9
-        steps = np.diff(np.vstack([np.zeros((1, 2)), wheels]), axis=0)
+        steps = np.diff(np.vstack([np.zeros((1, 2)), wheels]), axis=0)   # from rest, to the final stop
+        assert np.all(wheels[-1] == 0)
         assert np.abs(steps).max() <= robot.max_accel_mm_s2 * problem.timestep_s + 1e-9
         r = robot.radius_mm
         assert traj.pose[:, :2].min() >= r and traj.pose[:, :2].max() <= 500 - r
@@ -81,11 +82,11 @@ def test_progress_reports_every_round_and_the_final_metric():
 
 def test_tool_in_a_hole_is_a_clear_error():
     problem = hole_problem(start_poses=[[250.0, 250.0, 0.0]])
-    with pytest.raises(PlanningError, match=r"robot 0: tool point \(250\.0, 250\.0\) mm is inside a hole"):
+    with pytest.raises(PlanningError, match=r"robot 1: tool point \(250\.0, 250\.0\) mm is inside a hole"):
         ergodic.plan(problem)
 
 
 def test_body_off_the_workpiece_is_a_clear_error():
     problem = problem_from_polygons(500, 500, SQUARE, K=6, start_poses=[[20.0, 250.0, 0.0]], duration_s=2)
-    with pytest.raises(PlanningError, match="robot 0: body centre"):
+    with pytest.raises(PlanningError, match="robot 1: body centre"):
         ergodic.plan(problem)

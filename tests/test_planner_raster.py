@@ -20,12 +20,18 @@ SQUARE = [(40, 40), (260, 40), (260, 260), (40, 260)]
 HOLE = [(130, 130), (170, 130), (170, 170), (130, 170)]
 
 
+def masked(values, holes=()):
+    """A density grid over the 300 mm square workpiece, zero outside the effective region (as the
+    density stage masks it)."""
+    n = values.shape[0]
+    region = effective_tool_region(SQUARE, list(holes), 2.0, 300, 300, 75.0, (0.0, 0.0))
+    return values * rasterize(region, 0, 0, 300 / n, n, n)
+
+
 def ramp(n=150, low=1.0, high=4.0):
-    """Density rising linearly in x from `low` at x = 0 to `high` at x = 300 mm, on the cell-centred
-    grid, zero outside the effective region (as the density stage masks it)."""
+    """Density rising linearly in x from `low` at x = 0 to `high` at x = 300 mm."""
     x = (np.arange(n) + 0.5) * (300 / n)
-    region = effective_tool_region(SQUARE, [], 2.0, 300, 300, 75.0, (0.0, 0.0))
-    return np.tile(low + (high - low) * x / 300, (n, 1)) * rasterize(region, 0, 0, 300 / n, n, n)
+    return masked(np.tile(low + (high - low) * x / 300, (n, 1)))
 
 
 def dense_points(trajectory, robot, dt, spacing_mm=0.2):
@@ -49,7 +55,8 @@ def square_plan():
 
 @pytest.fixture(scope="module")
 def hole_plan():
-    problem = problem_from_polygons(300, 300, SQUARE, holes=[HOLE], K=8, n_robots=2, duration_s=240,
+    problem = problem_from_polygons(300, 300, SQUARE, holes=[HOLE], density=masked(np.ones((150, 150)), [HOLE]),
+                                    K=8, n_robots=2, duration_s=240,
                                     start_poses=[[60, 60, 0.0], [240, 240, np.pi]])
     return problem, raster.plan(problem)
 
@@ -129,11 +136,12 @@ def test_no_dimple_in_the_hole_and_both_sides_covered(hole_plan):
     assert not shapely.contains_xy(hole.buffer(2.0), d[:, 0], d[:, 1]).any()
     beside = (d[:, 1] > 135) & (d[:, 1] < 165)
     assert np.sum(beside & (d[:, 0] < 125)) > 50 and np.sum(beside & (d[:, 0] > 175)) > 50
-    # uniform target: the strips left and right of the hole get as many dimples per area as above it
+    # uniform target: the strip beside the hole gets about as many dimples per area as the one above
+    # it (not exactly: at K = 8 the target the planner sees, phi_k, dips smoothly around the hole)
     above = (d[:, 1] > 180) & (d[:, 1] < 210)
     per_area_beside = np.sum(beside & (d[:, 0] < 125)) / (30 * (125 - 42))
     per_area_above = np.sum(above & (d[:, 0] < 125)) / (30 * (125 - 42))
-    assert per_area_beside == pytest.approx(per_area_above, rel=0.15)
+    assert per_area_beside == pytest.approx(per_area_above, rel=0.3)
 
 
 def test_deterministic(square_plan):
@@ -163,8 +171,9 @@ def test_distance_field_only_and_tool_offset():
     """Without the exact region the distance field decides; with a tool offset rows keep the tool
     circle inside. Both stay in the region."""
     robot = RobotModel(29.6, 75.0, 200.0, 75.0, (0.0, 6.0))
-    problem = problem_from_polygons(300, 300, SQUARE, holes=[HOLE], K=6, robot=robot, duration_s=60,
-                                    start_poses=[[100, 70, 0.0]], sdf_grid_mm=1.0)
+    problem = problem_from_polygons(300, 300, SQUARE, holes=[HOLE], density=masked(np.ones((150, 150)), [HOLE]),
+                                    K=6, robot=robot, duration_s=150, start_poses=[[100, 70, 0.0]],
+                                    sdf_grid_mm=1.0)
     result = raster.plan(problem)
     assert_inside(problem, result)
     assert_limits(problem, result)
@@ -173,7 +182,7 @@ def test_distance_field_only_and_tool_offset():
     for tr in result.trajectories:
         pts = dense_points(tr, problem.robot, problem.timestep_s)
         assert problem.sdf.sample(pts).min() >= -1e-6
-        assert len(tr.dimples) > 50
+        assert len(tr.dimples) > 0.3 * problem.duration_s * problem.rate_hz
     assert_limits(bare, result)
 
 

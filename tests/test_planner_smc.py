@@ -26,7 +26,8 @@ def test_smc_respects_wheel_and_acceleration_limits():
     for traj in result.trajectories:
         wheels = wheel_speeds(traj, robot)
         assert np.abs(wheels).max() <= robot.max_wheel_speed_mm_s + 1e-9
-        steps = np.diff(np.vstack([np.zeros((1, 2)), wheels]), axis=0)
+        steps = np.diff(np.vstack([np.zeros((1, 2)), wheels]), axis=0)   # from rest, to the final stop
+        assert np.all(wheels[-1] == 0)
         assert np.abs(steps).max() <= robot.max_accel_mm_s2 * problem.timestep_s + 1e-9
         assert traj.pose[:, :2].min() >= robot.radius_mm
 

@@ -86,7 +86,9 @@ def robots(tmp_path):
             cmd = [sys.executable, "-c", "from ergoplan.cli.main import run; run()", "robot", *args]
         else:
             cmd = [sys.executable, "-m", "ergoplan.link.virtual", *args]
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        err_path = tmp_path / f"robot-{robot_id}-{len(procs)}.stderr"
+        with open(err_path, "w") as err_file:  # a file, not a pipe: a chatty robot can never block on it
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err_file, text=True)
         procs.append(proc)
         deadline = time.monotonic() + ROBOT_START_S
         line = ""
@@ -97,7 +99,7 @@ def robots(tmp_path):
             line = proc.stdout.readline()
         if "listening on" not in line:
             proc.kill()
-            raise AssertionError(f"virtual robot did not start: {line!r} {proc.stderr.read() if proc.poll() is not None else ''}")
+            raise AssertionError(f"virtual robot did not start: {line!r} {err_path.read_text()}")
         port = int(line.split("127.0.0.1:")[1].split(",")[0])
         return Robot(proc, robot_id, port, store)
 
@@ -283,7 +285,8 @@ def test_one_of_four_robots_unreachable_the_others_still_done(cli, robots, tmp_p
     plan_id, binaries = make_plan(folder, [1, 2, 3, 4], n=400)
     up = [robots(i) for i in (1, 2, 3)]
     robots_file = tmp_path / "robots.yaml"
-    robots_file.write_text("".join(f"{r.robot_id}: {r.address}\n" for r in up) + f"4: socket://127.0.0.1:{free_port()}\n")
+    lines = [f"{r.robot_id}: {r.address}" for r in up] + [f"4: socket://127.0.0.1:{free_port()}"]
+    robots_file.write_text("\n".join(lines) + "\n")
     t0 = time.monotonic()
     result = cli("upload", folder, "--robots", robots_file, "--json", *FAST)
     assert time.monotonic() - t0 < 10

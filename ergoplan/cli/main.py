@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
 
 import typer
 
-from ..errors import EXIT_INTERRUPTED, ErgoplanError
+from ..errors import EXIT_INTERRUPTED, EXIT_INVALID_INPUT, ErgoplanError
 from . import common
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
@@ -25,15 +26,28 @@ COMMAND_MODULES = (
     "verify",
     "upload",
     "robot",
+    "simulate",
 )
 
 
 def _register() -> None:
     """Import every command module; each registers its commands on `app`."""
-    import importlib
-
     for name in COMMAND_MODULES:
         importlib.import_module(f"{__package__}.{name}")
+
+
+def _usage_error(exc: Exception) -> tuple[str, int] | None:
+    """Bad flags and friends, from click or from typer's own copy of it: (message, exit code)."""
+    for module_name in ("typer._click.exceptions", "click.exceptions"):
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError:
+            continue
+        if isinstance(exc, getattr(module, "Abort", ())):
+            return "interrupted", EXIT_INTERRUPTED
+        if isinstance(exc, getattr(module, "ClickException", ())):
+            return exc.format_message(), EXIT_INVALID_INPUT
+    return None
 
 
 def run(argv: list[str] | None = None) -> int:
@@ -55,14 +69,11 @@ def run(argv: list[str] | None = None) -> int:
         sys.exit(EXIT_INTERRUPTED)
     except typer.Exit as done:
         sys.exit(done.exit_code)
-    except Exception as exc:  # click usage errors and friends
-        import click
-
-        if isinstance(exc, click.exceptions.Abort):
-            common.err_console.print("ergoplan: interrupted", markup=False)
-            sys.exit(EXIT_INTERRUPTED)
-        if isinstance(exc, click.ClickException):
-            common.err_console.print(f"ergoplan: {exc.format_message()}", markup=False, soft_wrap=True)
-            sys.exit(exc.exit_code)
-        raise
+    except Exception as exc:
+        usage = _usage_error(exc)
+        if usage is None or common.STATE["debug"]:
+            raise
+        message, code = usage
+        common.err_console.print(f"ergoplan: {message}", markup=False, soft_wrap=True)
+        sys.exit(code)
     return 0

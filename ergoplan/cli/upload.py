@@ -124,6 +124,8 @@ def start(plan: Path = typer.Argument(..., help="The plan folder."),
     addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
     with _bars(addresses, "arm", quiet) as progress_for:
         results = fleet.start_fleet(addresses, plan_id, files, options, delay, progress_for)
+    if any(r.action == "started" for r in results) and not all(r.ok for r in results):
+        warn("some robots did start: `ergoplan stop` stops them", quiet)
     _finish("start", results, json_output, quiet, {"plan": str(plan), "plan_id": plan_id, "delay_s": delay},
             f"start {plan} ({plan_id}) in {delay:g} s")
 
@@ -154,7 +156,8 @@ def fetch_logs(plan: Path = typer.Argument(..., help="The plan folder the robots
                                            help="Resends per request, and reconnections per robot."),
                baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
                json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-               quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars, table only on failure.")) -> None:
+               quiet: bool = typer.Option(False, "--quiet", "-q",
+                                          help="No progress bars, table only on failure.")) -> None:
     """Bring each robot's as-built log home as LOGDIR/robot-<id>.log (for `ergoplan verify --as-built`)."""
     options = _options(timeout, retries, baud)
     addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)

@@ -130,27 +130,27 @@ def calibrate_margin(problem: PlanningProblem, spline: ca.Function, safety_mm: f
     return float(max(0.0, np.max(approx - truth)) + safety_mm)
 
 
-def compile_library(functions, name: str) -> str | None:
-    """C code for `functions` in one file, compiled with -O2 into a shared library kept in a cache
-    folder keyed by the code's hash (ERGOPLAN_CACHE, else ~/.cache/ergoplan); None without a compiler."""
+def compile_library(functions, name: str, key: str) -> str | None:
+    """C code for `functions()` in one file, compiled with -O2 into a shared library kept in a cache
+    folder (ERGOPLAN_CACHE, else ~/.cache/ergoplan) under `key`, a hash of everything the code
+    depends on; None without a C compiler. Generation is skipped on a cache hit."""
     compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if compiler is None:
         return None
     cache = Path(os.environ.get("ERGOPLAN_CACHE", Path.home() / ".cache" / "ergoplan"))
+    library = cache / f"{name}_{key}.so"
+    if library.exists():
+        return str(library)
     cache.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=cache) as tmp:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        for fn in functions:
+        for fn in functions():
             gen.add(fn)
         gen.generate(tmp + os.sep)
-        source = Path(tmp, f"{name}.c").read_bytes()
-        digest = hashlib.sha256(source + ca.__version__.encode()).hexdigest()[:20]
-        library = cache / f"{name}_{digest}.so"
-        if not library.exists():
-            built = Path(tmp, library.name)
-            subprocess.run([compiler, "-O2", "-shared", "-fPIC", "-o", str(built), str(Path(tmp, f"{name}.c")),
-                            "-lm"], check=True, capture_output=True)
-            os.replace(built, library)     # atomic: concurrent builders never see half a file
+        built = Path(tmp, library.name)
+        subprocess.run([compiler, "-O2", "-shared", "-fPIC", "-o", str(built), str(Path(tmp, f"{name}.c")), "-lm"],
+                       check=True, capture_output=True)
+        os.replace(built, library)     # atomic: concurrent builders never see half a file
     return str(library)
 
 
@@ -283,13 +283,23 @@ class HorizonNlp:
         # Compile the derivative oracles (where the time goes) into one shared library, cached by
         # content, and hand them to a solver over the same symbolic NLP (f and g stay interpreted:
         # CasADi needs them differentiable, and they are cheap).
-        oracles = [solver.get_function(name) for name in ("nlp_grad_f", "nlp_jac_g", "nlp_hess_l")]
-        library = compile_library(oracles, "ergoplan_horizon")
+        names = ("nlp_grad_f", "nlp_jac_g", "nlp_hess_l")
+        library = compile_library(lambda: [solver.get_function(name) for name in names], "ergoplan_horizon",
+                                  self._code_key())
         if library is None:
             return solver
-        ext = {fn.name(): ca.external(fn.name(), library) for fn in oracles}
+        ext = {name: ca.external(name, library) for name in names}
         opts = dict(opts, grad_f=ext["nlp_grad_f"], jac_g=ext["nlp_jac_g"], hess_lag=ext["nlp_hess_l"])
         return ca.nlpsol("horizon", "ipopt", {"x": w, "p": params, "f": f, "g": g}, opts)
+
+    def _code_key(self) -> str:
+        """Hash of everything the generated code depends on (not the per-solve parameters)."""
+        p, st = self.problem, self.settings
+        gx, gy, values = _resampled_table(p)
+        parts = (ca.__version__, Path(__file__).read_bytes(), p.basis.K, p.width_mm, p.height_mm, self.n, self.dt,
+                 p.robot, p.separation_mm, self.n_peers, self.m0, st.gamma, st.w_du, st.w_sep, st.hessian,
+                 gx.tobytes(), gy.tobytes(), np.ascontiguousarray(values).tobytes())
+        return hashlib.sha256(repr(parts).encode()).hexdigest()[:24]
 
     # ------------------------------------------------------------------------------- hessian
 
@@ -355,9 +365,23 @@ class HorizonNlp:
         lbg[o + 2::self.g_block] = path_lb
         return lbg
 
+    def bounds(self, speed_limit: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Variable bounds; `speed_limit` (n,) tightens the wheel-speed bound per stage (braking to a
+        stop at the end of the run)."""
+        if speed_limit is None:
+            return self.lbx, self.ubx
+        lbx, ubx = self.lbx.copy(), self.ubx.copy()
+        stage = NU + NX
+        for t, lim in enumerate(speed_limit):
+            lbx[t * stage:t * stage + NU] = np.maximum(lbx[t * stage:t * stage + NU], -lim)
+            ubx[t * stage:t * stage + NU] = np.minimum(ubx[t * stage:t * stage + NU], lim)
+        return lbx, ubx
+
     def solve(self, params: np.ndarray, w0: np.ndarray, lam_x0: np.ndarray, lam_g0: np.ndarray,
-              lbg: np.ndarray):
-        sol = self.solver(x0=w0, p=params, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=self.ubg,
+              lbg: np.ndarray, lbx: np.ndarray | None = None, ubx: np.ndarray | None = None):
+        lbx = self.lbx if lbx is None else lbx
+        ubx = self.ubx if ubx is None else ubx
+        sol = self.solver(x0=np.clip(w0, lbx, ubx), p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=self.ubg,
                           lam_x0=lam_x0, lam_g0=lam_g0)
         stats = self.solver.stats()
         return (np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel(),

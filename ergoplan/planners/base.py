@@ -8,6 +8,7 @@ the tool point, dimples along the executed path) live here so every planner emit
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -275,19 +276,33 @@ class SafetyChecker:
         return self.problem.sdf.sample(points) - self.raster_err
 
     def clip(self, u_prev: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        out = np.empty_like(controls)
-        last = u_prev
-        for t, u in enumerate(controls):
-            u = np.clip(u, last - self.a_dt, last + self.a_dt)
-            last = out[t] = np.clip(u, -self.vmax, self.vmax)
-        return out
+        """Wheel speeds clipped to the acceleration limit from u_prev on, then to +-vmax (scalar
+        Python: faster than numpy for a horizon's few steps)."""
+        a, vmax = self.a_dt, self.vmax
+        out = []
+        l0, l1 = float(u_prev[0]), float(u_prev[1])
+        for u0, u1 in np.asarray(controls, float).tolist():
+            l0 = min(max(min(max(u0, l0 - a), l0 + a), -vmax), vmax)
+            l1 = min(max(min(max(u1, l1 - a), l1 + a), -vmax), vmax)
+            out.append((l0, l1))
+        return np.array(out).reshape(-1, 2)
 
     def simulate(self, x0: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        states = np.empty((len(controls), 3))
-        x = x0
-        for t, u in enumerate(controls):
-            x = states[t] = step_pose(x, u, self.dt, self.robot.wheel_base_mm)
-        return states
+        """Exact arcs from x0 under each held command: states (n, 3) after each step (scalar form of
+        `step_pose`)."""
+        dt, b = self.dt, self.robot.wheel_base_mm
+        x, y, th = (float(v) for v in x0)
+        out = []
+        for ul, ur in np.asarray(controls, float).tolist():
+            v = 0.5 * (ul + ur)
+            w = (ur - ul) / b
+            half = 0.5 * w * dt
+            a2 = half * half
+            chord = v * dt * (1.0 - a2 / 6.0 + a2 * a2 / 120.0 - a2 * a2 * a2 / 5040.0)
+            mid = th + half
+            x, y, th = x + chord * math.cos(mid), y + chord * math.sin(mid), th + w * dt
+            out.append((x, y, th))
+        return np.array(out).reshape(-1, 3)
 
     def safe(self, x0: np.ndarray, controls: np.ndarray, states: np.ndarray, tool_on: bool) -> bool:
         eps = 1e-6

@@ -26,7 +26,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from ..ergodic import coefficient_sums, ergodic_metric
+from ..ergodic import ergodic_metric
 from ._nlp import HorizonNlp, NlpSettings
 from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake, check_start,
                    make_trajectory, result_coefficients, tool_point, tool_step_length_mm)
@@ -126,17 +126,20 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
         ell_prev = tool_step_length_mm(u_prev, dt, robot)
         on_now = (h_plan >= 0.5 * ell_prev) & (d_true >= 0.5 * ell_prev)
         pred_centres = np.repeat(x_now[:, None, :2], n, axis=1)
-        pred_sum = np.zeros((N, K, K))
         pred_time = np.zeros(N)
+        tails = np.repeat(x_now[:, None, :], max(n - E, 1), axis=1)
         for j in range(N):
-            if plan_x[j] is not None:
-                tail = plan_x[j][E:]
-                pred_centres[j, :len(tail)] = tail[:, :2]
-                pred_centres[j, len(tail):] = tail[-1, :2] if len(tail) else x_now[j, :2]
-                if on_now[j] and len(tail):
-                    pred_sum[j] = dt * coefficient_sums(tool_point(tail, robot.tool_offset_mm), basis)
-                    pred_time[j] = dt * len(tail)
+            if plan_x[j] is not None and n > E:
+                tails[j] = plan_x[j][E:]
+                pred_centres[j, :n - E] = tails[j, :, :2]
+                pred_centres[j, n - E:] = tails[j, -1, :2]
+                pred_time[j] = dt * (n - E) if on_now[j] else 0.0
+        pred_sum = (dt * (pred_time > 0))[:, None, None] * \
+            _sums_per_robot(tool_point(tails, robot.tool_offset_mm), basis)
 
+        # wheel speeds within reach of a stop at the run's end: the last record's command is zero
+        speed_limit = np.clip((total - k0 - np.arange(n)) * checker.a_dt, 0.0, checker.vmax)
+        speed_limit = None if speed_limit.min() >= checker.vmax else speed_limit
         jobs = []
         for i in range(N):
             if problem.communication == "full":
@@ -156,7 +159,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
                 lam_x0, lam_g0 = np.zeros(nlp.nw), np.zeros(nlp.ng)
             else:
                 w0, lam_x0, lam_g0 = warm[i].w, warm[i].lam_x, warm[i].lam_g
-            jobs.append((params, w0, lam_x0, lam_g0, lbg))
+            jobs.append((params, w0, lam_x0, lam_g0, lbg) + nlp.bounds(speed_limit))
 
         if pool is not None:
             outs = list(pool.map(_worker_solve, jobs))
@@ -164,6 +167,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
             outs = [nlp.solve(*job) for job in jobs]
 
         # ---- execute: accept the solution's first steps, or fall back
+        executed_on = np.zeros(N, dtype=bool)
         for i in range(N):
             w, lam_x, lam_g, status, iters = outs[i]
             counts["solves"] += 1
@@ -199,10 +203,10 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
             poses[i, k0 + 1:k0 + steps + 1] = states[:steps]
             tool_on[i, k0:k0 + steps] = tool
             u_prev[i] = cmd[steps - 1]
-            if tool:
-                pts = tool_point(states[:steps], robot.tool_offset_mm)
-                hist_sum[i] += dt * coefficient_sums(pts, basis)
-                hist_time[i] += dt * steps
+            executed_on[i] = tool
+        pts = tool_point(poses[:, k0 + 1:k0 + steps + 1], robot.tool_offset_mm)
+        hist_sum += (dt * executed_on)[:, None, None] * _sums_per_robot(pts, basis)
+        hist_time += dt * steps * executed_on
         if progress is not None:
             done = (k0 + steps) * dt
             metric = ergodic_metric(hist_sum.sum(0) / hist_time.sum(), phi, basis) \
@@ -215,6 +219,14 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
     trajectories = [make_trajectory(dt, poses[i], wheels[i], tool_on[i], problem.rate_hz, robot)
                     for i in range(N)]
     return trajectories, counts
+
+
+def _sums_per_robot(points: np.ndarray, basis) -> np.ndarray:
+    """sum_t F_k(p_t) per robot for points (N, m, 2): (N, K, K), in one batched product."""
+    K = basis.K
+    cx = np.cos(points[..., 0, None] * (np.arange(K) * np.pi / basis.width_mm))
+    cy = np.cos(points[..., 1, None] * (np.arange(K) * np.pi / basis.height_mm))
+    return np.einsum("nmk,nml->nkl", cx, cy) / basis.h_k
 
 
 def _cold_start(nlp: HorizonNlp, checker: SafetyChecker, x0: np.ndarray, u_prev: np.ndarray) -> np.ndarray:

@@ -16,12 +16,22 @@ dimples) and widens (up to what the basis at 2K still resolves) while more than 
 be gated off. One pass: P passes over rows P s apart are the same rows in another order, since the
 speed scales continuously.
 
-Rows are split where they leave the region (holes, concave edges). Within a band the robot sweeps
-row after row (stop, turn in place, cross to the next row's end, turn); where the next row's end is not
-reachable along a straight clear line it transits, tool off, along the shortest grid path in the region
-(Dijkstra on the distance field's grid, string-pulled) to the nearest unvisited segment. Every move
-starts and ends at rest, every step holds one wheel command, and wheel speeds change by at most
-a dt between steps. All straight and in-place moves are checked densely against the region.
+The target q is not the raw series: restricted to the region, sum phi_k F_k misses phi_k (it rings
+outside), so `region_target` first fits series coefficients psi_k whose clipped, region-restricted
+density has coefficients phi_k (the gradient job: E from 4e-4 to 2e-7 for the target itself).
+
+Rows are split where they leave the region (holes, concave edges) and trimmed `clearance_mm` inside it.
+Within a band the robot sweeps row after row (stop, turn in place, cross to the next row's end, turn;
+or an L along one row and across, around a hole's corner); where no such link is clear it transits,
+tool off, along the shortest grid path in the region (Dijkstra on the distance field's grid,
+string-pulled) to the nearest unvisited segment. Every move starts and ends at rest, every step holds
+one wheel command, and wheel speeds change by at most a dt between steps. Links and transits are
+checked densely against the region (exact distances where the problem carries the region), and the
+finished tool paths again. With a tool offset o, rows run in the region eroded by 2|o| so the tool's
+circle about a turning centre stays inside.
+
+Not handled: robots are not kept apart (bands are ~one body apart when the sweeps are in step, but
+a robot sweeping sparse rows catches up with its neighbour; the benchmark reports the separation).
 """
 
 from __future__ import annotations
@@ -39,7 +49,8 @@ from shapely.geometry import LineString
 from ..ergodic import axis_cosines
 from ..region import rasterize
 from .base import (PlanningError, PlanningProblem, PlanResult, SolverStats, check_start,
-                   make_trajectory, result_coefficients, tool_point)
+                   make_trajectory, result_coefficients, step_pose, tool_point, tool_step_length_mm,
+                   wheel_speeds)
 
 METHOD = "raster"
 TARGET_CELLS = 240
@@ -574,9 +585,12 @@ class _Planner:
             lam, eff = self.scale_for(q, h, s_used, budget_s - overhead)
             if lam is not None and (best is None or eff > best[3] + 1e-3):
                 best = (rows, s_used, lam, eff)
-            if (lam is not None and eff >= self.settings.min_efficiency) or s >= widest:
+            if lam is not None and (eff >= self.settings.min_efficiency or s >= widest):
                 break
-            s = min(widest, s * 1.25)
+            if lam is None and len(rows) <= 1:
+                break
+            # wider rows: to waste less time gated off, or (past `widest`) to fit in the duration at all
+            s = min(widest, s * 1.25) if lam is not None or s < widest else s * 1.25
         if best is None:
             raise PlanningError(f"raster: the rows cannot be covered in {p.duration_s:g} s even at full speed")
         return best[0], best[1], best[2]
@@ -752,6 +766,34 @@ class _Planner:
                 return [a, corner, b]
         return None
 
+    def components(self, rows: list[list[_Segment]], starts_tool: np.ndarray
+                   ) -> tuple[list[tuple[np.ndarray, list[list[_Segment]]]], int]:
+        """Split the work by connected part of the row region (a tool path cannot leave its part):
+        per part, the robots starting in it (nearest part if on none) and its segments; returns the
+        groups and the number of segments in parts no robot starts in."""
+        n = len(starts_tool)
+        region = getattr(self.space, "rows_region", None)
+        parts = list(getattr(region, "geoms", [])) if region is not None else []
+        if len(parts) < 2:
+            return [(np.arange(n), rows)], 0
+        starts = shapely.points(starts_tool)
+        home = np.array([int(np.argmin([part.distance(pt) for part in parts])) for pt in starts])
+
+        def part_of(g: _Segment) -> int:
+            mid = shapely.points(self.frame.xy(0.5 * (g.u_a + g.u_b), g.r))
+            return int(np.argmin([part.distance(mid) for part in parts]))
+
+        label = {g.index: part_of(g) for row in rows for g in row}
+        groups, dropped = [], 0
+        for c in range(len(parts)):
+            rows_c = [[g for g in row if label[g.index] == c] for row in rows]
+            ids = np.flatnonzero(home == c)
+            if len(ids):
+                groups.append((ids, rows_c))
+            else:
+                dropped += sum(len(r) for r in rows_c)
+        return groups, dropped
+
     def transit(self, cur: np.ndarray, candidates: list[_Segment]):
         """Nearest (by path in the region) entry among the candidates' ends, and the path to it."""
         sp = self.space
@@ -857,12 +899,18 @@ class _Planner:
         self._attach = {}
         rows, s, lam0 = self.choose_spacing()
         starts_tool = tool_point(p.start_poses, p.robot.tool_offset_mm)
-        split, direction, robots = self.bands(rows, lam0, s, starts_tool)
-        plans, dropped = [], 0
-        for k, band in enumerate(split):
-            moves, lost = self.order(band, direction, rows, p.start_poses[robots[k]][:2], s)
-            plans.append(moves)
-            dropped += lost
+        groups, dropped = self.components(rows, starts_tool)
+        # per connected part of the region: its robots, their rows, bands and sweep direction
+        plans, plan_robot, plan_group, lost = [], [], [], []
+        for gi, (ids, rows_c) in enumerate(groups):
+            split, direction, order = self.bands(rows_c, lam0, s, starts_tool[ids])
+            groups[gi] = (ids[order], rows_c, split, direction)
+            for k, band in enumerate(split):
+                moves, n_lost = self.order(band, direction, rows_c, p.start_poses[ids[order][k]][:2], s)
+                plans.append(moves)
+                plan_robot.append(int(ids[order][k]))
+                plan_group.append(gi)
+                lost.append(n_lost)
         steps = p.steps
         # lam: largest value with every robot done within the duration (secant in log lam, then bisection)
         evaluations = 0
@@ -870,7 +918,7 @@ class _Planner:
         def runs_for(lam):
             nonlocal evaluations
             evaluations += 1
-            out = [self.execute(plans[k], p.start_poses[robots[k]], lam, s) for k in range(len(plans))]
+            out = [self.execute(plans[k], p.start_poses[plan_robot[k]], lam, s) for k in range(len(plans))]
             return out, max(len(r.wheels) for r in out)
 
         lam = lam0
@@ -882,20 +930,22 @@ class _Planner:
             if not rebalanced:
                 # re-split the bands on the measured times of rows and approaches, once
                 rebalanced = True
-                work = np.zeros(len(rows))
-                for run in runs:
-                    for j, t in run.row_s.items():
-                        work[j] = t
-                fixed = [run.approach_s for run in runs]
-                new_split = [band[::direction] for band in self.split(work, fixed)]
-                if new_split != split:
-                    split = new_split
-                    plans = []
-                    dropped = 0
-                    for k, band in enumerate(split):
-                        moves, lost = self.order(band, direction, rows, p.start_poses[robots[k]][:2], s)
-                        plans.append(moves)
-                        dropped += lost
+                changed = False
+                for gi, (ids, rows_c, split, direction) in enumerate(groups):
+                    mine = [k for k in range(len(plans)) if plan_group[k] == gi]
+                    work = np.zeros(len(rows_c))
+                    for k in mine:
+                        for j, t in runs[k].row_s.items():
+                            work[j] = t
+                    fixed = [runs[k].approach_s for k in mine]
+                    new_split = [band[::direction] for band in self.split(work, fixed)]
+                    if new_split != split:
+                        changed = True
+                        groups[gi] = (ids, rows_c, new_split, direction)
+                        for k, band in zip(mine, new_split):
+                            plans[k], lost[k] = self.order(band, direction, rows_c,
+                                                           p.start_poses[plan_robot[k]][:2], s)
+                if changed:
                     runs, used = runs_for(lam)
             history.append((lam, used))
             if used <= steps:
@@ -930,7 +980,7 @@ class _Planner:
         trajectories = []
         by_robot = [None] * p.n_robots
         for k, run in enumerate(runs):
-            by_robot[robots[k]] = run
+            by_robot[plan_robot[k]] = run
         for i in range(p.n_robots):
             run = by_robot[i] if by_robot[i] is not None else _Run(p.start_poses[i], p)
             trajectories.append(self.finish(run, steps))
@@ -938,7 +988,7 @@ class _Planner:
                 progress(p.duration_s * (i + 1) / p.n_robots, p.duration_s, float("nan"))
         self.check(trajectories)
         traj_c, dimp_c = result_coefficients(trajectories, p.basis, p.timestep_s)
-        self.info = {"spacing_mm": s, "rows": len(rows), "lam": lam, "dropped_segments": dropped,
+        self.info = {"spacing_mm": s, "rows": len(rows), "lam": lam, "dropped_segments": dropped + sum(lost),
                      "axis": self.frame.axis, "evaluations": evaluations,
                      "finish_s": [len(r.wheels) * p.timestep_s for r in runs]}
         stats = SolverStats(solves=evaluations, failures=0, wall_s=time.perf_counter() - started)
@@ -967,8 +1017,6 @@ class _Planner:
 
 def dense_tool_path(trajectory, problem: PlanningProblem, spacing_mm: float = 0.25) -> np.ndarray:
     """Tool points on the executed arcs, at most `spacing_mm` apart along each step (records included)."""
-    from .base import step_pose, tool_step_length_mm, wheel_speeds
-
     robot = problem.robot
     dt = problem.timestep_s
     wheels = wheel_speeds(trajectory, robot)[:-1]

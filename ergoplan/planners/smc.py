@@ -47,9 +47,10 @@ def _descent_direction(points: np.ndarray, weights: np.ndarray, basis) -> np.nda
 
 
 def _candidates(u_prev: np.ndarray, a_dt: float, vmax: float) -> np.ndarray:
-    """Brake first (the guaranteed fallback), then a grid over the reachable wheel-speed box."""
-    lo = np.maximum(u_prev - a_dt, -vmax)
-    hi = np.minimum(u_prev + a_dt, vmax)
+    """Brake first (the guaranteed fallback), then a grid over the reachable wheel-speed box within
+    +-vmax (vmax shrinks to a stop at the end of the run; braking always stays within it)."""
+    lo = np.minimum(np.maximum(u_prev - a_dt, -vmax), vmax)
+    hi = np.maximum(np.minimum(u_prev + a_dt, vmax), -vmax)
     gl = np.linspace(lo[0], hi[0], GRID)
     gr = np.linspace(lo[1], hi[1], GRID)
     L, R = np.meshgrid(gl, gr, indexing="ij")
@@ -120,7 +121,7 @@ def plan(problem: PlanningProblem, progress: Progress | None = None) -> PlanResu
             c = np.where(hist_time[:, None, None] > 0, hist_sum / np.maximum(hist_time, 1e-12)[:, None, None], 0.0)
         B = _descent_direction(tools, weight * (c - phi), basis)
         for i in range(N):
-            cands = _candidates(u_prev[i], checker.a_dt, checker.vmax)
+            cands = _candidates(u_prev[i], checker.a_dt, min(checker.vmax, (total - k) * checker.a_dt))
             ok = filt.admissible(x[i], cands, bool(on[i]))
             nxt = step_pose(np.broadcast_to(x[i], (len(cands), 3)), cands, dt, robot.wheel_base_mm)
             move = tool_point(nxt, robot.tool_offset_mm) - tools[i]

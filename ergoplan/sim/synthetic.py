@@ -171,3 +171,38 @@ def box_target(width_mm: float, height_mm: float, covered, cells: int = 60) -> n
     x0, y0, x1, y1 = covered
     inside = ((ys[:, None] >= y0) & (ys[:, None] <= y1)) & ((xs[None, :] >= x0) & (xs[None, :] <= x1))
     return inside.astype(float)
+
+
+def crossing_pair(width_mm: float = 400.0, lanes: int = 4, lane_steps: int = 33, speed_mm_s: float = 30.0,
+                  step_s: float = 0.2):
+    """Two robots whose plans collide: both cross the arena's centre at the same moment at right angles,
+    then each rasters a band of its own (top / bottom), far from the other.
+
+    A forced collision every run: with no response the pair stays jammed at the centre; a response that
+    resolves the crossing lets both finish their bands. Returns the two trajectories and the two bands
+    (x0, y0, x1, y1) the rasters cover, for a uniform target over them."""
+    c = 0.5 * width_mm
+    d = 100.0
+    cross_steps = int(round(2 * d * math.sqrt(2) / (speed_mm_s * step_s)))
+    v_cross = 2 * d * math.sqrt(2) / (cross_steps * step_s)
+    w_turn = (0.75 * math.pi) / (6 * step_s)       # 135 degrees in 6 steps
+    w_u = math.pi / (8 * step_s)
+    v_u = 0.5 * speed_mm_s
+    spacing = 2 * v_u / w_u
+    lane_len = speed_mm_s * lane_steps * step_s
+
+    def raster(sign):
+        segs = []
+        for k in range(lanes):
+            segs.append((speed_mm_s, 0.0, lane_steps))
+            if k < lanes - 1:
+                segs.append((v_u, (-w_u if k % 2 == 0 else w_u) * sign, 8))
+        return segs
+
+    a = segments_trajectory((c - d, c - d, 0.25 * math.pi),
+                            [(v_cross, 0.0, cross_steps), (0.0, w_turn, 6)] + raster(1), step_s)
+    b = segments_trajectory((c - d, c + d, -0.25 * math.pi),
+                            [(v_cross, 0.0, cross_steps), (0.0, -w_turn, 6)] + raster(-1), step_s)
+    top = (c + d - lane_len, c + d, c + d, c + d + (lanes - 1) * spacing)
+    bottom = (c + d - lane_len, c - d - (lanes - 1) * spacing, c + d, c - d)
+    return [a, b], [top, bottom]

@@ -25,11 +25,10 @@ from ergofw import planfile
 
 from .. import plan as plan_mod
 from ..errors import InputError
-from ..plan import RobotPlan, decode_binary, decode_csv, decode_dimples, sha256
+from ..plan import RobotPlan, content_plan_id, decode_binary, decode_csv, decode_dimples, sha256
 from .model import Check, Where, failed, gate, skip
 
 KNOWN_FORMAT_VERSIONS = (plan_mod.FORMAT_VERSION,)
-PLAN_ID_EXCLUDED = ("format", "format_version", "plan_id", "robots", "target")
 
 
 @lru_cache(maxsize=None)
@@ -156,9 +155,10 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
         t = records["t_ms"].astype(np.int64)
         if len(t) > 1 and np.any(np.diff(t) <= 0):
             notes.append("record times are not increasing")
-        duration = int(t[-1] + step_ms - t[0]) if len(t) else 0
-        if duration != e["duration_ms"]:
-            notes.append(f"lasts {duration} ms, the manifest says {e['duration_ms']} ms")
+        # the writer reports last minus first record time (older plans: plus the last record's step)
+        spans = (int(t[-1] - t[0]), int(t[-1] + step_ms - t[0])) if len(t) else (0, 0)
+        if e["duration_ms"] not in spans:
+            notes.append(f"records span {spans[0]} ms, the manifest says {e['duration_ms']} ms")
         if not _same_rings(rings, region_rings):
             notes.append("its safe region differs from the manifest's")
         values = np.stack([records[k] for k in ("x_mm", "y_mm", "heading_rad", "speed_mm_s", "turn_rad_s")])
@@ -233,7 +233,9 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
 
     # plan_id: the manifest's own content, the binaries and the target, as the writer derived it
     if all(e["files"]["binary"]["name"] in blobs for e in entries) and tname in blobs:
-        expected = plan_id_of(manifest, {e["id"]: blobs[e["files"]["binary"]["name"]] for e in entries}, blobs[tname])
+        expected = content_plan_id(manifest, {e["id"]: blobs[e["files"]["binary"]["name"]] for e in entries},
+                                   {e["id"]: blobs.get(e["files"]["dimples"]["name"], b"") for e in entries},
+                                   blobs[tname])
         ok = expected == manifest["plan_id"]
         checks.append(Check("integrity.plan-id", 0.0 if ok else 1.0, 0.0, "problems", ok,
                             f"plan_id {manifest['plan_id']} matches the content" if ok else
@@ -258,16 +260,6 @@ def job_hash_check(manifest: dict, job) -> Check:
               f"the plan says {manifest['job']['hash'][:12]} (job {manifest['job']['name']!r})")
     return Check("integrity.job-hash", 0.0 if ok else 1.0, 0.0, "problems", ok, detail, None, "<=",
                  () if ok else (Where(file=str(job.source), note="job hash differs"),))
-
-
-def plan_id_of(manifest: dict, binaries: dict[int, bytes], target_bytes: bytes) -> str:
-    """The content-derived plan_id, computed as plan.build_plan_files does."""
-    base = {k: v for k, v in manifest.items() if k not in PLAN_ID_EXCLUDED}
-    digest = hashlib.sha256(json.dumps(base, sort_keys=True).encode())
-    for rid in sorted(binaries):
-        digest.update(binaries[rid])
-    digest.update(target_bytes)
-    return digest.hexdigest()[:16]
 
 
 def _count_check(name: str, problems: list[str], ok_detail: str, items) -> Check:

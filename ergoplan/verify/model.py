@@ -177,6 +177,10 @@ class VerifyReport:
                 return c
         raise KeyError(name)
 
+    def to_json(self) -> dict:
+        """The JSON document `verify --json` prints (a dict of plain values)."""
+        return self.to_dict()
+
     def to_dict(self) -> dict:
         return {"plan": self.folder, "plan_id": self.plan_id, "as_built": self.as_built, "passed": self.passed,
                 "failed": [c.name for c in self.failures],

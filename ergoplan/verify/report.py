@@ -190,7 +190,8 @@ def safety_png(p, path: Path, margin_mm: float) -> None:
     for i, r in enumerate(p.robots):
         xy = r.logged_xy if r.logged_xy is not None else r.path_xy
         near = (np.abs(xy[:, 0] - w.x_mm) < 2 * half) & (np.abs(xy[:, 1] - w.y_mm) < 2 * half)
-        if near.any():
+        seen = (np.abs(xy[:, 0] - w.x_mm) < half) & (np.abs(xy[:, 1] - w.y_mm) < half)
+        if seen.any():
             seg = np.where(near[:, None], xy, np.nan)
             ax.plot(seg[:, 0], seg[:, 1], color=colour(i), lw=2.0 if r.robot_id == rid else 1.0,
                     label=f"robot {r.robot_id} tool path")

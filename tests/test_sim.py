@@ -1,0 +1,140 @@
+"""The digital twin: the firmware's own code in closed loop with simulated bodies, camera and contacts."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from ergofw import log as fwlog
+from ergoplan.sim.conditions import Conditions, conditions_from_dict, noiseless
+from ergoplan.sim.metrics import run_metrics
+from ergoplan.sim.runner import simulate
+from ergoplan.sim.synthetic import plan_from_trajectories, segments_trajectory, wander_trajectory
+
+MAX_WHEEL = 75.0
+CONTROL_S = 0.02
+
+
+@pytest.fixture(scope="module")
+def apart_plan():
+    """Two robots wandering in their own halves of a 500 mm sheet: they never meet."""
+    a = wander_trajectory((120, 250, 0.3), 30, (40, 40, 230, 460), seed=1)
+    b = wander_trajectory((380, 250, 2.5), 30, (270, 40, 460, 460), seed=2)
+    return plan_from_trajectories([a, b], 500, 500)
+
+
+def line(p0, heading, speed, duration_s, step_s=0.2):
+    return segments_trajectory((p0[0], p0[1], heading), [(speed, 0.0, int(round(duration_s / step_s)))], step_s)
+
+
+def test_noiseless_run_places_the_planned_dimples(apart_plan):
+    run = simulate(apart_plan, noiseless(), seed=0)
+    assert run.contacts == 0
+    for r, planned in zip(run.robots, apart_plan.robots):
+        assert r.finished and r.bumps == 0 and r.faults == 0
+        # each dimple lands on the planned tool point at the plan clock (float32 records: ~1e-4 mm)
+        assert np.abs(r.placed[:, 1:] - r.aimed).max() < 1e-3
+        # and the firmware logs what happened (its estimate is the truth here), as float32
+        assert np.abs(r.logged - r.placed[:, 1:]).max() < 1e-3
+        # against the plan's dimple file: the firmware fires on its 20 ms control grid and starts its
+        # rate clock at the first step, the planner at t = 0: one dimple more or less, each within
+        # one control period of travel
+        assert abs(len(r.placed) - len(planned.dimples)) <= 1
+        d, _ = cKDTree(planned.dimples[:, 1:]).query(r.placed[:, 1:])
+        assert d.max() <= MAX_WHEEL * CONTROL_S + 1e-3
+        assert np.median(d) < 0.6
+
+
+def test_default_noise_tracking_stays_bounded(apart_plan):
+    run = simulate(apart_plan, Conditions(), seed=3)
+    m = run_metrics(apart_plan, run)
+    assert m.finished == 2 and m.faults == 0 and m.bumps == 0
+    assert m.tracking_error_p95_mm < 2.0 and m.tracking_error_max_mm < 5.0
+    assert m.estimate_error_rms_mm < 1.0
+    assert m.aim_error_p95_mm < 3.0                     # the firmware's tolerance gate
+    assert m.dimples_placed >= 0.97 * m.dimples_planned
+    # the dimples converge like the plan's own
+    assert m.ergodic_metric_placed == pytest.approx(m.ergodic_metric_planned, rel=0.05)
+
+
+def test_runs_are_deterministic_per_seed(apart_plan):
+    a = simulate(apart_plan, Conditions(), seed=5)
+    b = simulate(apart_plan, Conditions(), seed=5)
+    c = simulate(apart_plan, Conditions(), seed=6)
+    assert [r.log_bytes for r in a.robots] == [r.log_bytes for r in b.robots]
+    assert [r.log_bytes for r in a.robots] != [r.log_bytes for r in c.robots]
+
+
+def test_trials_do_not_depend_on_the_worker_count(tmp_path, apart_plan):
+    from ergoplan.sim.trials import run_trials
+
+    folder = tmp_path / "apart.plan"
+    plan_from_trajectories([(t[:51], p[:51], v[:51], w[:51]) for t, p, v, w in
+                            (wander_trajectory((120, 250, 0.3), 10, (40, 40, 230, 460), seed=1),
+                             wander_trajectory((380, 250, 2.5), 10, (270, 40, 460, 460), seed=2))],
+                           500, 500, folder=folder)
+    one = run_trials(folder, Conditions(), range(3), workers=1)
+    two = run_trials(folder, Conditions(), range(3), workers=2)
+    assert one.to_dict() == two.to_dict()
+    assert len({t.performance for t in one.trials}) == 3
+
+
+def test_a_collision_triggers_the_protocol_and_the_robot_rejoins():
+    """Two robots whose plans cross at 45 degrees at the same moment: bump, de-correlate, rejoin, finish."""
+    a = line((100, 250), 0.0, 30.0, 20)
+    th = math.radians(45)
+    b = line((250 - 150 * math.cos(th) * 2, 250 - 150 * math.sin(th) * 2), th, 30.0, 20)
+    plan = plan_from_trajectories([a, b], 500, 500)
+    run = simulate(plan, Conditions(), seed=1)
+    assert run.contacts >= 1
+    for r in run.robots:
+        log = fwlog.decode_log(r.log_bytes)
+        codes = [e[1] for e in log.events]
+        if fwlog.EV_BUMP not in codes:
+            continue
+        t_bump = next(e[0] for e in log.events if e[1] == fwlog.EV_BUMP)
+        assert fwlog.EV_RECOVERED in codes
+        modes = {p[4] for p in log.poses if p[0] > t_bump}
+        assert {fwlog.MODE_RECOVER, fwlog.MODE_REJOIN, fwlog.MODE_TRACK} <= modes
+        # it came back to the plan: finished, and every dimple after the bump on the planned tool point
+        assert r.finished and codes[-1] == fwlog.EV_DONE
+        after = r.placed[:, 0] > t_bump / 1000.0
+        assert after.sum() > 10
+        assert np.hypot(*(r.placed[after, 1:] - r.aimed[after]).T).max() < 3.0
+    assert sum(r.bumps for r in run.robots) >= 1
+
+
+def test_conditions_validation_lists_every_problem():
+    from ergoplan.errors import InputError
+
+    with pytest.raises(InputError) as err:
+        conditions_from_dict({"camera_rate_hz": 0, "contact": "bounce", "nosie": 1, "firmware": {"damping": "x"}})
+    text = "\n".join(err.value.problems)
+    for word in ("camera_rate_hz", "bounce", "nosie", "damping"):
+        assert word in text
+
+
+def test_cli_simulate_writes_the_robots_logs(cli, tmp_path):
+    folder = tmp_path / "p.plan"
+    plan_from_trajectories([line((100, 100), 0.0, 30.0, 6), line((100, 300), 0.0, 30.0, 6)], 500, 500, folder=folder)
+    logs = tmp_path / "logs"
+    result = cli("simulate", folder, "-o", logs, "--seed", "2", "--json")
+    assert result.code == 0, result.err
+    doc = result.json()
+    assert [r["log"] for r in doc["robots"]] == ["robot-1.log", "robot-2.log"]
+    for rid in (1, 2):
+        log = fwlog.read_log(logs / f"robot-{rid}.log")
+        assert log.robot_id == rid and len(log.dimples) == doc["robots"][rid - 1]["dimples"]
+    assert (logs / "simulation.json").is_file()
+
+
+def test_cli_simulate_rejects_bad_conditions(cli, tmp_path):
+    folder = tmp_path / "p.plan"
+    plan_from_trajectories([line((100, 100), 0.0, 30.0, 2)], 500, 500, folder=folder)
+    bad = tmp_path / "c.yaml"
+    bad.write_text("camera_rate_hz: -3\nwheel_slip: lots\n")
+    result = cli("simulate", folder, "-o", tmp_path / "logs", "--conditions", bad)
+    assert result.code == 2
+    lines = [ln for ln in result.err.splitlines() if ln.startswith("ergoplan:")]
+    assert len(lines) == 2 and "camera_rate_hz" in lines[0] + lines[1] and "wheel_slip" in lines[0] + lines[1]

@@ -224,8 +224,9 @@ class Executive:
                     self._enter_rejoin(now_ms)
                     v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
                 else:
-                    # feedforward at the plan clock's rate: while catching up the reference moves faster
-                    rate = self.plan_clock.rate
+                    # while the plan clock catches up (rate > 1) the reference moves faster than planned:
+                    # scale the feedforward with it, or the robot falls behind and the dimples are withheld
+                    rate = self.plan_clock.rate if self.plan_clock.rate > 1.0 else 1.0
                     v, w = tracking.track((x, y, th), (ref[0], ref[1], ref[2], ref[3] * rate, ref[4] * rate),
                                           self.gains)
         v, w = tracking.saturate(v, w, cfg.wheel_base_mm, cfg.max_wheel_mm_s)

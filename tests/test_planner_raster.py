@@ -11,6 +11,7 @@ import pytest
 import shapely
 from shapely.geometry import Polygon
 
+from ergoplan.ergodic import ergodic_metric, point_coefficients
 from ergoplan.planners import raster
 from ergoplan.region import effective_tool_region, rasterize
 from ergoplan.planners.base import (RobotModel, problem_from_polygons, step_pose, tool_point,
@@ -159,12 +160,11 @@ def test_fills_the_duration_and_fits_the_region_target(square_plan):
     last_move = max(np.flatnonzero(np.abs(tr.speed_mm_s) + np.abs(tr.turn_rad_s) > 0).max()
                     for tr in result.trajectories)
     assert last_move >= 0.98 * problem.steps            # the busiest robot works to the end
-    coeffs = result.dimple_coefficients.mean(axis=0)
-    from ergoplan.ergodic import ergodic_metric, point_coefficients
+    assert result.dimple_coefficients.shape == (2, problem.basis.K, problem.basis.K)
     d = np.concatenate([tr.dimples[:, 1:] for tr in result.trajectories])
     metric = ergodic_metric(point_coefficients(d, problem.basis), problem.phi_k, problem.basis)
-    assert metric < 1e-3
-    assert coeffs.shape == (problem.basis.K, problem.basis.K)
+    # i.i.d. samples of the target with as many points would be at ~ sum(Lambda_k) / n
+    assert metric < 0.1 * np.sum(problem.basis.lambda_k) / len(d)
 
 
 def test_distance_field_only_and_tool_offset():

@@ -39,9 +39,11 @@ def test_noiseless_run_places_the_planned_dimples(apart_plan):
         assert np.abs(r.logged - r.placed[:, 1:]).max() < 1e-3
         # against the plan's dimple file: the firmware fires on its 20 ms control grid and starts its
         # rate clock at the first step, the planner at t = 0: one dimple more or less, each within
-        # one control period of travel
+        # one control period of travel; the planner stops at the last record, the firmware runs its step
         assert abs(len(r.placed) - len(planned.dimples)) <= 1
-        d, _ = cKDTree(planned.dimples[:, 1:]).query(r.placed[:, 1:])
+        inside = r.placed[:, 0] < planned.records["t_ms"][-1] / 1000.0
+        assert (~inside).sum() <= 1
+        d, _ = cKDTree(planned.dimples[:, 1:]).query(r.placed[inside, 1:])
         assert d.max() <= MAX_WHEEL * CONTROL_S + 1e-3
         assert np.median(d) < 0.6
 
@@ -84,7 +86,7 @@ def test_a_collision_triggers_the_protocol_and_the_robot_rejoins():
     """Two robots whose plans cross at 45 degrees at the same moment: bump, de-correlate, rejoin, finish."""
     a = line((100, 250), 0.0, 30.0, 20)
     th = math.radians(45)
-    b = line((250 - 150 * math.cos(th) * 2, 250 - 150 * math.sin(th) * 2), th, 30.0, 20)
+    b = line((250 - 150 * math.cos(th), 250 - 150 * math.sin(th)), th, 30.0, 20)
     plan = plan_from_trajectories([a, b], 500, 500)
     run = simulate(plan, Conditions(), seed=1)
     assert run.contacts >= 1
@@ -101,7 +103,10 @@ def test_a_collision_triggers_the_protocol_and_the_robot_rejoins():
         assert r.finished and codes[-1] == fwlog.EV_DONE
         after = r.placed[:, 0] > t_bump / 1000.0
         assert after.sum() > 10
-        assert np.hypot(*(r.placed[after, 1:] - r.aimed[after]).T).max() < 3.0
+        # the gate is on the firmware's estimate (tolerance 3 mm); just after a manoeuvre the estimate
+        # itself is off by up to a millimetre
+        aim = np.hypot(*(r.placed[after, 1:] - r.aimed[after]).T)
+        assert aim.max() < 4.0 and np.median(aim) < 1.0
     assert sum(r.bumps for r in run.robots) >= 1
 
 
@@ -138,3 +143,75 @@ def test_cli_simulate_rejects_bad_conditions(cli, tmp_path):
     assert result.code == 2
     lines = [ln for ln in result.err.splitlines() if ln.startswith("ergoplan:")]
     assert len(lines) == 2 and "camera_rate_hz" in lines[0] + lines[1] and "wheel_slip" in lines[0] + lines[1]
+
+
+def _as_built_checks(cli, plan_folder, logs):
+    result = cli("verify", plan_folder, "--as-built", logs, "--json")
+    assert result.code in (0, 1), result.err
+    return {c["name"]: c for c in result.json()["checks"]}
+
+
+def test_verify_reads_the_simulated_logs(cli, tmp_path):
+    pytest.importorskip("ergoplan.verify.asbuilt", reason="verify's as-built reader is not installed")
+    folder = tmp_path / "apart.plan"
+    plan_from_trajectories([wander_trajectory((120, 250, 0.3), 15, (40, 40, 230, 460), seed=1),
+                            wander_trajectory((380, 250, 2.5), 15, (270, 40, 460, 460), seed=2)],
+                           500, 500, folder=folder)
+    logs = tmp_path / "logs"
+    assert cli("simulate", folder, "-o", logs, "--quiet").code == 0
+    checks = _as_built_checks(cli, folder, logs)
+    for name in ("as-built.logs", "as-built.safety.dimples", "as-built.safety.tool-path",
+                 "as-built.safety.bodies-on-workpiece", "as-built.robots.separation"):
+        assert checks[name]["passed"], checks[name]
+    assert checks["as-built.tracking"]["figure"] < 3.0          # p95, logged vs planned centre
+    assert checks["as-built.off-plan-dimples"]["figure"] <= 2
+
+
+def test_verify_as_built_on_a_compiled_shipped_job(cli, tmp_path):
+    """The shipped club job, compiled for 8 s, simulated, and its logs read back by verify.
+
+    Only the as-built log and safety checks are asserted: the plan's own coverage and separation
+    checks are the planner's business (a short plan cannot meet the job's coverage acceptance)."""
+    pytest.importorskip("ergoplan.planners.ergodic", reason="the ergodic planner is not installed")
+    pytest.importorskip("ergoplan.verify.asbuilt", reason="verify's as-built reader is not installed")
+    from conftest import JOBS
+
+    folder = tmp_path / "club.plan"
+    result = cli("compile", JOBS / "club.yaml", "--duration", "8", "-o", folder, "--no-verify", "--quiet")
+    assert result.code == 0, result.err
+    logs = tmp_path / "logs"
+    assert cli("simulate", folder, "-o", logs, "--quiet").code == 0
+    checks = _as_built_checks(cli, folder, logs)
+    for name in ("as-built.logs", "as-built.safety.dimples", "as-built.safety.tool-path",
+                 "as-built.safety.bodies-on-workpiece"):
+        assert checks[name]["passed"], checks[name]
+
+
+@pytest.mark.xfail(strict=False, reason=(
+    "measured, not yet true: the firmware rejoins its plan where it left it, so plans that cross at the same "
+    "moment deadlock whatever the escape heading; on this forced crossing the de-correlation protocol "
+    "finished 8/20 seeds, the deterministic mirror response 13/20 and plain elastic bounces 12/20"))
+def test_decorrelation_beats_elastic_bounces_on_forced_collisions():
+    """Two robots forced to cross at right angles at the same moment, then each rasters its own band
+    of a uniform target: with the protocol the dimples should converge to the target like the plan's,
+    and be measurably worse with plain elastic bounces."""
+    from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
+    from ergoplan.sim.synthetic import box_target, crossing_pair
+
+    trajectories, bands = crossing_pair(400.0)
+    target = sum(box_target(400.0, 400.0, b) for b in bands)
+    plan = plan_from_trajectories(trajectories, 400.0, 400.0, target=target)
+    basis = FourierBasis(12, 400.0, 400.0)
+    phi = density_coefficients(target, basis)
+    planned = ergodic_metric(point_coefficients(np.concatenate([r.dimples[:, 1:] for r in plan.robots]), basis),
+                             phi, basis)
+
+    def metric(mode, seed):
+        run = simulate(plan, Conditions(contact=mode), seed=seed)
+        placed = np.concatenate([r.placed[:, 1:] for r in run.robots])
+        return ergodic_metric(point_coefficients(placed, basis), phi, basis)
+
+    protocol = np.median([metric("protocol", s) for s in range(4)])
+    elastic = np.median([metric("elastic", s) for s in range(4)])
+    assert protocol < 1.2 * planned
+    assert elastic > 1.5 * protocol

@@ -6,6 +6,13 @@ exact arc of a differential drive (sin(a)/a by its Taylor series, error < 1e-7 r
 vector is interleaved by stage, [u_0, x_1, u_1, x_2, ..., u_{n-1}, x_n, s], so the KKT matrix is banded
 and a warm start is a shift by whole stages.
 
+Solving: IPOPT, warm-started from the previous solution shifted by the executed stages (the new tail
+repeats the last control) with its multipliers; capped at `max_iter` (8) iterations. A receding
+horizon needs a good step, not an exact optimum, and the planner verifies every executed step itself
+(measured on the reference job: 8 iterations give the same metric as 15 at half the time; 5 are worse).
+With `jit` the derivative oracles (gradient, constraint Jacobian, structured Hessian) are compiled to C
+once and cached on disk by a hash of what the code depends on; the other problem data are parameters.
+
 Parameters (set per solve, never rebuilt): x0, the previous applied control u_prev (for the
 acceleration limit across solves), the residual offset P (K x K) of the known coefficient sums, and the
 peers' predicted centres. Constraint bounds that change between solves (the entry phase's relaxed
@@ -67,7 +74,7 @@ class NlpSettings:
     gamma: float = 0.3               # CBF decay per step
     w_du: float = 1e-3               # wheel-speed change penalty (per (a dt)^2)
     w_sep: float = 30.0              # separation penalty (squared hinge)
-    max_iter: int = 10
+    max_iter: int = 8
     tol: float = 1e-4
     hessian: str = "structured"      # 'structured' | 'ad'
     acceptable_tol: float = 1e-3

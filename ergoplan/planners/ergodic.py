@@ -181,7 +181,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
                     accepted = True
                     plan_u[i], plan_x[i] = cmd, states
                     if E < n:
-                        shifted_u = np.vstack([cmd[E:], brake(cmd[-1], E, checker.a_dt)])
+                        shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
                         shifted_x = checker.simulate(states[E - 1], shifted_u)
                         lx, lg = nlp.shift_multipliers(lam_x, lam_g, E)
                         warm[i] = _Warm(nlp.pack(shifted_u, shifted_x), lx, lg)
@@ -194,7 +194,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
                                               tool, counts)
                 plan_u[i], plan_x[i] = cmd, states
                 if E < n:   # warm start from the fallback's own continuation
-                    shifted_u = np.vstack([cmd[E:], brake(cmd[-1], E, checker.a_dt)])
+                    shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
                     warm[i] = _Warm(nlp.pack(shifted_u, checker.simulate(states[E - 1], shifted_u)),
                                     np.zeros(nlp.nw), np.zeros(nlp.ng))
                 else:

@@ -1,7 +1,8 @@
 """Raster planner: the lawnmower path a gantry or laser-texturing machine would run.
 
-Rows parallel to the region's longer side, at spacing s, cover the effective tool region; each robot
-gets one contiguous band of rows (robots never share a row), bands sized to equal estimated work.
+Rows parallel to the region's longer side (or its shorter, when bands across the longer one would be
+thinner than 1.3 robot separations), at spacing s, cover the effective tool region; each robot gets one
+contiguous band of rows (robots never share a row), bands sized to equal estimated work.
 Along a row the robot deposits dimples at the constant rate, so to lay a target areal density
 rho = lam q (q the target reconstructed from phi_k, clipped at 0; lam dimples per unit of q) on a strip
 of width s it needs lam q s dimples per mm, i.e. the speed
@@ -499,8 +500,15 @@ class _Planner:
             rows_region = sp.region.buffer(-2 * sp.reach, join_style="mitre") if sp.reach > 0 else sp.region
             shapely.prepare(rows_region)
             sp.rows_region = rows_region
-        r_lo, r_hi, u_lo, u_hi = self._bbox()
-        self.frame = _Frame(0 if (u_hi - u_lo) >= (r_hi - r_lo) else 1)
+        # rows along the longer side (fewer turns), unless that makes bands thinner than robots keep apart
+        y0, y1, x0, x1 = self._bbox()
+        thick = ((y1 - y0) / problem.n_robots, (x1 - x0) / problem.n_robots)   # band thickness per axis
+        wide = 1.3 * problem.separation_mm
+        if min(thick) >= wide or thick[0] == thick[1]:
+            axis = 0 if (x1 - x0) >= (y1 - y0) else 1
+        else:
+            axis = int(np.argmax(thick))
+        self.frame = _Frame(axis)
         robot = problem.robot
         self.vmax = robot.max_wheel_speed_mm_s
         self.acc = robot.max_accel_mm_s2

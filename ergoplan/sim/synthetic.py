@@ -8,12 +8,14 @@ often); `plan_from_trajectories` builds the same files `compile` writes (through
 
 from __future__ import annotations
 
+import hashlib
 import math
 from pathlib import Path
 
 import numpy as np
 from shapely.geometry import box
 
+from .. import __version__
 from ..plan import CONVENTION, Plan, RobotPlan, build_plan_files, make_records, region_geojson, write_plan_folder
 from ..planners.base import RobotModel, dimples_on_path, tool_point
 
@@ -90,8 +92,8 @@ def plan_from_trajectories(trajectories, width_mm: float, height_mm: float, *, r
                            "max_accel_mm_s2": robot.max_accel_mm_s2, "tool_offset_mm": list(robot.tool_offset_mm)},
                 "dimpling": {"rate_hz": rate_hz}, "acceptance": {"max_ergodic_metric": 1.0, "min_safe_margin_mm": 0.0}}
     manifest_base = {
-        "ergoplan_version": "synthetic",
-        "job": {"name": name, "hash": "synthetic", "resolved": resolved},
+        "ergoplan_version": __version__,
+        "job": {"name": name, "hash": hashlib.sha256(f"synthetic:{name}".encode()).hexdigest(), "resolved": resolved},
         "domain": {"width_mm": width_mm, "height_mm": height_mm, "origin": "lower-left corner, x right, y up",
                    "units": {"length": "mm", "time_in_files": "ms", "angle": "rad"}},
         "safe_region": region_geojson(region),

@@ -96,8 +96,8 @@ def main(argv=None) -> int:
           f"{s.mean_iterations:.1f} IPOPT iterations)")
     print(f"failures         {s.failures:8d}   (shift {s.fallbacks_shift}, stop {s.fallbacks_stop})")
     print(f"dimples          {m.dimples:8d}")
-    print(f"dimple metric    {m.dimple_metric:8.5f}")
-    print(f"trajectory metric{m.trajectory_metric:8.5f}")
+    print(f"dimple metric    {m.dimple_metric:10.3e}")
+    print(f"trajectory metric{m.trajectory_metric:10.3e}")
     print(f"heterogeneity    {m.heterogeneity:8.4f}")
     print(f"robot time/wall  {robot_time / wall:8.1f}x   (job time/wall {problem.duration_s / wall:.1f}x)")
     if not args.no_smc and args.method == "ergodic":
@@ -105,7 +105,7 @@ def main(argv=None) -> int:
         t1 = time.perf_counter()
         smc = smc_plan(dataclasses.replace(problem, communication="full"))
         ms = plan_metrics(smc, problem)
-        print(f"SMC (sharing)    dimple metric {ms.dimple_metric:.5f} in {time.perf_counter() - t1:.1f} s; "
+        print(f"SMC (sharing)    dimple metric {ms.dimple_metric:.3e} in {time.perf_counter() - t1:.1f} s; "
               f"ratio SMC/ours {ms.dimple_metric / m.dimple_metric:.2f} (target >= 3)")
     return 0
 

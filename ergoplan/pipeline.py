@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import platform
 import time
 from dataclasses import dataclass
@@ -58,7 +59,12 @@ def build_problem(job: Job, density: Density) -> PlanningProblem:
 
 def planner_for(method: str):
     if method == "ergodic":
-        from .planners.ergodic import plan
+        from .planners.ergodic import ErgodicSettings, plan as ergodic_plan
+
+        workers = min(2, os.cpu_count() or 1)
+
+        def plan(problem, progress=None):
+            return ergodic_plan(problem, progress=progress, settings=ErgodicSettings(workers=workers))
     elif method == "smc":
         from .planners.smc import plan
     else:

@@ -8,7 +8,7 @@ import pytest
 from ergoplan.planners import ergodic
 from ergoplan.planners.base import PlanningError, plan_metrics, problem_from_polygons, wheel_speeds
 
-from planner_helpers import HOLE, SQUARE, hole_problem, outside_count, tool_on_points
+from planner_helpers import SQUARE, hole_problem, outside_count, tool_on_points
 
 
 def two_robots(comm: str):

@@ -23,7 +23,7 @@ import numpy as np
 
 OBJECTIVES = ("club", "dog")
 COMMUNICATION = ("none", "full")
-DEFAULT_DURATION_S = 30.0
+DEFAULT_DURATION_S = 20.0
 DEFAULT_TRIALS = 25
 START_JITTER_MM = 15.0
 

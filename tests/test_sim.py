@@ -1,6 +1,7 @@
 """The digital twin: the firmware's own code in closed loop with simulated bodies, camera and contacts."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -174,10 +175,9 @@ def test_verify_as_built_on_a_compiled_shipped_job(cli, tmp_path):
     checks are the planner's business (a short plan cannot meet the job's coverage acceptance)."""
     pytest.importorskip("ergoplan.planners.ergodic", reason="the ergodic planner is not installed")
     pytest.importorskip("ergoplan.verify.asbuilt", reason="verify's as-built reader is not installed")
-    from conftest import JOBS
-
+    jobs = Path(__file__).resolve().parent.parent / "jobs"
     folder = tmp_path / "club.plan"
-    result = cli("compile", JOBS / "club.yaml", "--duration", "8", "-o", folder, "--no-verify", "--quiet")
+    result = cli("compile", jobs / "club.yaml", "--duration", "8", "-o", folder, "--no-verify", "--quiet")
     assert result.code == 0, result.err
     logs = tmp_path / "logs"
     assert cli("simulate", folder, "-o", logs, "--quiet").code == 0

@@ -114,7 +114,7 @@ def _print_trials(doc: dict) -> None:
 def experiment_paper(
         output: Path = typer.Option(Path("experiment-paper"), "-o", "--output", help="Folder for plans, logs, results."),
         trials: int = typer.Option(25, "--trials", min=1, help="Trials per case (objective x communication)."),
-        duration: float = typer.Option(None, "--duration", help="Robot time per trial in s (default 20, about 8 min on 2 cores; the paper ran 900)."),
+        duration: float = typer.Option(None, "--duration", help="Robot time per trial in s (default 20: about 4 min for 25 trials on 2 cores; the paper ran 900)."),
         workers: int = typer.Option(None, "--workers", min=1, help="Worker processes (default: all cores)."),
         no_logs: bool = typer.Option(False, "--no-logs", help="Do not keep the as-built logs of every trial."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),

@@ -14,7 +14,7 @@ PNGS = {"density.png", "paths.png", "safety.png", "metric.png", "heterogeneity.p
 def failing_report(tmp_path_factory):
     """The scene with an impossible metric threshold, reported through the real command (drawn once:
     matplotlib takes a few seconds)."""
-    from conftest import run_cli
+    from clirunner import run_cli
 
     root = tmp_path_factory.mktemp("report")
     scene_plan(root / "p", acceptance={"max_ergodic_metric": 1e-6})

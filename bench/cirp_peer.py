@@ -41,9 +41,9 @@ METHOD = "cirp-peer"
 class PeerSettings:
     rate_hz: float = 20.0        # controller tick
     horizon: int = 5             # steps of 1 / rate_hz
-    step: float = 0.03           # gradient step (normalized units); tuned on club, see bench/README.md
+    step: float = 30.0           # gradient step (normalized units): tuned on club and dog, bench/README.md
     e_coef: float = 1.0
-    b_coef: float = 1.0
+    b_coef: float = 10.0
     d_coef: float = 0.0          # control cost off: the step and the wheel box bound the speeds
     init_fraction: float = 0.1   # initial horizon: both wheels at this fraction of u_max, forward
 

@@ -29,8 +29,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-import shapely
+# One BLAS thread per process (before numpy loads): the ergodic planner's two workers already fill the
+# two cores, and multithreaded OpenBLAS on these small products was ~10x slower on a shared machine.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+import shapely  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -132,8 +137,8 @@ def run_method(setting: Setting, method: str, rng_seed: int = 0) -> Row:
         wall += time.perf_counter() - t0
         return evaluate(setting, method, wall, opt.points,
                         note=f"L-BFGS on the metric at K from iid, {opt.iterations} iterations")
-    base, comm = method.split("-")
-    problem = dataclasses.replace(p, communication=comm)
+    base, _, comm = method.partition("-")
+    problem = dataclasses.replace(p, communication=comm) if comm else p
     t0 = time.perf_counter()
     if base == "cirp":
         result = cirp_peer.plan(problem)
@@ -231,6 +236,7 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     info = machine()
     load_start = os.getloadavg()
+    samples = _LoadSampler()
     started = time.perf_counter()
     rows: list[Row] = []
     for name in jobs:
@@ -252,11 +258,13 @@ def main(argv=None) -> int:
             print(f"  {row}", file=sys.stderr, flush=True)
             _save_json(out / f"{args.name}.json", rows, info, args, load_start)
     load_end = os.getloadavg()
+    samples.stop()
     total = time.perf_counter() - started
     header = (f"Machine: {info['arch']}, {info['cpu']}, {info['cores']} cores; Python {info['python']}, "
               f"CasADi {info['casadi']}, NumPy {info['numpy']}. Load average (1/5/15 min) "
               f"{'/'.join(f'{v:.2f}' for v in load_start)} at the start, "
-              f"{'/'.join(f'{v:.2f}' for v in load_end)} at the end; {total:.0f} s in all.\n"
+              f"{'/'.join(f'{v:.2f}' for v in load_end)} at the end, 1-min load {samples.summary()} "
+              f"over the run; {total:.0f} s in all.\n"
               f"Command: `python3 bench/compare.py {' '.join(argv if argv is not None else sys.argv[1:])}`"
               f" (duration {'as in each job' if not args.duration else f'{args.duration:g} s'}).\n")
     text = header + "\n" + table(rows) + "\n"
@@ -266,6 +274,30 @@ def main(argv=None) -> int:
     plot(rows, out / f"{args.name}.png")
     print(f"wrote {out / (args.name + '.md')}, {out / (args.name + '.png')}", file=sys.stderr)
     return 0
+
+
+class _LoadSampler:
+    """The 1-min load average every 10 s while the benchmark runs (the machine is shared)."""
+
+    def __init__(self, every_s: float = 10.0):
+        import threading
+
+        self.values = [os.getloadavg()[0]]
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(every_s,), daemon=True)
+        self._thread.start()
+
+    def _run(self, every_s):
+        while not self._stop.wait(every_s):
+            self.values.append(os.getloadavg()[0])
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join()
+
+    def summary(self) -> str:
+        v = np.array(self.values)
+        return f"min {v.min():.2f}, mean {v.mean():.2f}, max {v.max():.2f}"
 
 
 def _save_json(path: Path, rows, info, args, load_start, load_end=None) -> None:

@@ -23,7 +23,7 @@ import numpy as np
 import shapely
 from scipy.optimize import minimize
 
-from ergoplan.ergodic import FourierBasis, axis_cosines, coefficient_sums, ergodic_metric
+from ergoplan.ergodic import FourierBasis, axis_cosines, ergodic_metric
 
 
 def iid_points(values: np.ndarray, width_mm: float, height_mm: float, n: int, rng: np.random.Generator,
@@ -61,6 +61,19 @@ def expected_iid_metric(values: np.ndarray, basis: FourierBasis, n: int) -> floa
     return float(np.sum(basis.lambda_k * (mean_sq - mean ** 2)) / n)
 
 
+def axis_sines(values_mm: np.ndarray, K: int, length_mm: float) -> np.ndarray:
+    """sin(k pi v / L) for k = 0..K-1, shape (n, K), by the recurrence sin(kt) = 2 cos t sin((k-1)t) - sin((k-2)t)."""
+    t = np.asarray(values_mm, float).reshape(-1) * (np.pi / length_mm)
+    table = np.zeros((K, len(t)))
+    if K > 1:
+        table[1] = np.sin(t)
+        twice = 2.0 * np.cos(t)
+        for k in range(2, K):
+            np.multiply(twice, table[k - 1], out=table[k])
+            table[k] -= table[k - 2]
+    return table.T
+
+
 def metric_and_gradient(points: np.ndarray, phi_k: np.ndarray, basis: FourierBasis
                         ) -> tuple[float, np.ndarray]:
     """The metric of a point set and its gradient with respect to the positions (n, 2).
@@ -68,16 +81,16 @@ def metric_and_gradient(points: np.ndarray, phi_k: np.ndarray, basis: FourierBas
     dE/dx_i = 2/n sum_k Lambda_k (c_k - phi_k) grad F_k(x_i), separable per axis."""
     pts = np.asarray(points, float).reshape(-1, 2)
     n, K = len(pts), basis.K
-    c = coefficient_sums(pts, basis) / n
+    cx = axis_cosines(pts[:, 0], K, basis.width_mm)
+    cy = axis_cosines(pts[:, 1], K, basis.height_mm)
+    c = (cx.T @ cy) / basis.h_k / n
     weight = basis.lambda_k * (c - phi_k) / basis.h_k          # (K, K), F_k's 1/h_k folded in
     ax = np.arange(K) * np.pi / basis.width_mm
     ay = np.arange(K) * np.pi / basis.height_mm
-    cx = axis_cosines(pts[:, 0], K, basis.width_mm)
-    cy = axis_cosines(pts[:, 1], K, basis.height_mm)
-    sx = -np.sin(np.outer(pts[:, 0], ax)) * ax
-    sy = -np.sin(np.outer(pts[:, 1], ay)) * ay
-    gx = np.einsum("na,ab,nb->n", sx, weight, cy)
-    gy = np.einsum("na,ab,nb->n", cx, weight, sy)
+    sx = -axis_sines(pts[:, 0], K, basis.width_mm) * ax
+    sy = -axis_sines(pts[:, 1], K, basis.height_mm) * ay
+    gx = np.sum((sx @ weight) * cy, axis=1)
+    gy = np.sum((cx @ weight) * sy, axis=1)
     grad = (2.0 / n) * np.column_stack([gx, gy])
     return ergodic_metric(c, phi_k, basis), grad
 

@@ -3,9 +3,11 @@
 The interrupt handler (`BumpMonitor.hit`) only stops the wheels and sets a flag: no allocation.
 `Recovery` then runs from the control task: back off from the contact, turn to a new heading drawn
 uniformly from the half plane pointing away from the contact (for a frontal contact, away from the
-current heading, as in the paper), drive that way briefly, and hand back to the tracker, which
-rejoins the plan. Headings come from a per-robot seeded xorshift generator, so robots that collide
-together draw independent directions, and a run is reproducible in the simulator.
+current heading, as in the paper), drive that way briefly, wait a random time (uniform on
+[0, wait_max_ms)), and hand back to the executive, which rejoins the plan. Heading and wait come
+from a per-robot seeded xorshift generator, so robots that collide together draw independent
+directions and leave at independent times (two robots whose plans cross at the same moment do not
+come back to the crossing together), and a run is reproducible in the simulator.
 """
 import math
 
@@ -22,6 +24,7 @@ P_IDLE = const(0)
 P_BACKOFF = const(1)
 P_TURN = const(2)
 P_ESCAPE = const(3)
+P_WAIT = const(4)
 
 
 def mix32(h):
@@ -118,7 +121,7 @@ class Recovery:
     """The de-correlation manoeuvre as a state machine stepped by the control task."""
 
     def __init__(self, rng, backoff_ms=400, backoff_mm_s=40.0, escape_ms=800, escape_mm_s=60.0,
-                 turn_rad_s=2.0, turn_tol_rad=0.08, turn_timeout_ms=3000):
+                 turn_rad_s=2.0, turn_tol_rad=0.08, turn_timeout_ms=3000, wait_max_ms=0):
         self.rng = rng
         self.backoff_ms = backoff_ms
         self.backoff_mm_s = backoff_mm_s
@@ -127,6 +130,8 @@ class Recovery:
         self.turn_rad_s = turn_rad_s
         self.turn_tol_rad = turn_tol_rad
         self.turn_timeout_ms = turn_timeout_ms
+        self.wait_max_ms = wait_max_ms
+        self.wait_ms = 0
         self.phase = P_IDLE
         self.heading = 0.0
         self.contact = 0.0
@@ -141,6 +146,7 @@ class Recovery:
         """A new contact at contact_robot_rad (robot frame) while heading heading_rad (world)."""
         self.contact = _wrap(heading_rad + contact_robot_rad)
         self.heading = escape_heading(self.rng, self.contact)
+        self.wait_ms = int(self.wait_max_ms * self.rng.uniform())
         self._backoff_dir = -1.0 if math.cos(contact_robot_rad) >= 0.0 else 1.0
         self.phase = P_BACKOFF
         self._elapsed = 0
@@ -169,5 +175,10 @@ class Recovery:
         if self.phase == P_ESCAPE:
             if self._elapsed < self.escape_ms:
                 return self.escape_mm_s, 2.0 * _wrap(self.heading - heading_rad)
+            self.phase = P_WAIT
+            self._elapsed = 0
+        if self.phase == P_WAIT:
+            if self._elapsed < self.wait_ms:
+                return 0.0, 0.0
             self.phase = P_IDLE
         return 0.0, 0.0

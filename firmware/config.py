@@ -49,6 +49,9 @@ DEFAULTS = {
     "escape_ms": 800,
     "escape_mm_s": 50.0,
     "turn_rad_s": 2.0,
+    "wait_max_ms": 2000,          # random wait after the escape, uniform on [0, this)
+    "max_skip_ms": 6000,          # after a bump, rejoin up to this much plan time ahead of where it left
+    "max_bump_retries": 12,       # bumps without tracking in between before the jam fault
     # pins and drivers
     "motor_left_pins": [1, 2],    # H-bridge IN1, IN2 (e.g. DRV8833)
     "motor_right_pins": [3, 4],

@@ -6,8 +6,13 @@ period returns the wheel speeds to apply.
 
 Modes while running: TRACK (the tracking law, dimpling allowed), REJOIN (far from the plan: drive
 back to where the plan clock holds, tool off), RECOVER (bump de-correlation manoeuvre, tool off),
-FAULT (wheels stopped, tool off, until the fault clears). A fault or a bump never loses the
-plan's place: the plan clock stops while the robot is away and catches up (bounded) afterwards.
+FAULT (wheels stopped, tool off, until the fault clears). The plan clock stops while the robot is
+away and catches up (bounded) afterwards. After a fault the robot rejoins where it stopped. After
+a bump it rejoins where its plan is now (the plan clock skips ahead to the schedule, at most
+`max_skip_ms`), not where it left it: when two plans cross at the same moment, the spot each robot
+left is on the other's way, and going back there re-creates the collision. More than
+`max_bump_retries` bumps without 2 s of tracking in between latch the jam fault (F_JAMMED).
+Every log entry carries the plan clock as well as the run time.
 """
 import math
 import os
@@ -47,7 +52,7 @@ class Executive:
         self.bumps = bump.BumpMonitor(angles, actuators.stop_wheels)
         self.rng = bump.robot_rng(cfg.robot_id, cfg.seed)
         self.recovery = bump.Recovery(self.rng, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms,
-                                      cfg.escape_mm_s, cfg.turn_rad_s)
+                                      cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms)
         self.reader = None
         self.region = None
         self.dimpler = None
@@ -64,6 +69,8 @@ class Executive:
         self._rejoin_since = 0
         self._rejoined_at = None
         self._fault_bits_logged = 0
+        self.bumps_in_row = 0     # bumps since the robot last tracked its plan for REJOIN_FLAG_MS
+        self.skipped_ms = 0       # plan time skipped after bumps in this run
         self.load_plan()
 
     # --- plan
@@ -140,6 +147,8 @@ class Executive:
         self._last_pose_log = -self.cfg.pose_log_ms
         self._rejoined_at = None
         self._fault_bits_logged = 0
+        self.bumps_in_row = 0
+        self.skipped_ms = 0
         self.ref = None
         self.error_mm = 0.0
         self.bumps.take()
@@ -147,6 +156,8 @@ class Executive:
             r = self.reader.record(0)  # no localization yet: assume the planned start pose
             self.estimator.reset(r[1], r[2], r[3], now_ms)
         self._open_log()
+        if self.log is not None:
+            self.log.plan_ms = 0
         self._event(log_mod.EV_START)
 
     def step(self, now_ms):
@@ -176,6 +187,9 @@ class Executive:
             self.mode = log_mod.MODE_RECOVER
             self.faults.set(faults_mod.F_BUMP)
             self._event(log_mod.EV_BUMP, int(heading * log_mod.HEADING_SCALE))
+            self.bumps_in_row += 1
+            if self.bumps_in_row > cfg.max_bump_retries:
+                self.faults.set(faults_mod.F_JAMMED)  # latched until the next START
 
         if self.mode == log_mod.MODE_TRACK and self.ref is not None:
             # the plan time moves only while tracking: it waits while the robot rejoins
@@ -185,12 +199,9 @@ class Executive:
         if self.plan_clock.t_ms >= self.end_ms:
             self._finish(now_ms)
             return 0.0, 0.0
-        ref = tracking.reference(self.reader, int(self.plan_clock.t_ms))
-        self.ref = ref
-        ex = ref[0] - x
-        ey = ref[1] - y
-        err = math.sqrt(ex * ex + ey * ey)
-        self.error_mm = err
+        if self.log is not None:
+            self.log.plan_ms = int(self.plan_clock.t_ms)
+        ref, err = self._reference(x, y)
 
         bad = (self.mode == log_mod.MODE_TRACK and err > cfg.track_limit_mm) or (
             self.mode == log_mod.MODE_REJOIN and td(now_ms, self._rejoin_since) > cfg.rejoin_timeout_ms)
@@ -213,6 +224,11 @@ class Executive:
                     self.faults.set(faults_mod.F_BUMP, False)
                     self._event(log_mod.EV_RECOVERED)
                     self._enter_rejoin(now_ms)
+                    if self._skip_ahead():
+                        if self.plan_clock.t_ms >= self.end_ms:
+                            self._finish(now_ms)
+                            return 0.0, 0.0
+                        ref, err = self._reference(x, y)
             if self.mode == log_mod.MODE_REJOIN:
                 if err < 0.5 * cfg.rejoin_mm:
                     self.mode = log_mod.MODE_TRACK
@@ -220,6 +236,8 @@ class Executive:
                 else:
                     v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
             if self.mode == log_mod.MODE_TRACK:
+                if self._rejoined_at is not None and td(now_ms, self._rejoined_at) >= REJOIN_FLAG_MS:
+                    self.bumps_in_row = 0  # back on the plan: the last recovery worked
                 if err > cfg.rejoin_mm:
                     self._enter_rejoin(now_ms)
                     v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
@@ -256,6 +274,34 @@ class Executive:
     def _enter_rejoin(self, now_ms):
         self.mode = log_mod.MODE_REJOIN
         self._rejoin_since = now_ms
+
+    def _reference(self, x, y):
+        """The plan's reference at the plan clock, and the distance of the centre (x, y) from it."""
+        ref = tracking.reference(self.reader, int(self.plan_clock.t_ms))
+        self.ref = ref
+        ex = ref[0] - x
+        ey = ref[1] - y
+        err = math.sqrt(ex * ex + ey * ey)
+        self.error_mm = err
+        return ref, err
+
+    def _skip_ahead(self):
+        """After a bump: move the plan clock to the schedule, at most max_skip_ms ahead. The part
+        skipped is not dimpled; the log records it (EV_SKIP). A skip that reaches the plan's end
+        ends the run (the schedule is over: there is nothing left to rejoin)."""
+        skip = self.run_ms - self.plan_clock.t_ms
+        if skip > self.cfg.max_skip_ms:
+            skip = self.cfg.max_skip_ms
+        if self.plan_clock.t_ms + skip > self.end_ms:
+            skip = self.end_ms - self.plan_clock.t_ms
+        if skip < 1.0:
+            return False
+        self.plan_clock.t_ms += skip
+        self.skipped_ms += int(skip)
+        if self.log is not None:
+            self.log.plan_ms = int(self.plan_clock.t_ms)
+        self._event(log_mod.EV_SKIP, int(skip / 100))
+        return True
 
     def _finish(self, now_ms):
         self.act.stop_wheels()

@@ -6,6 +6,8 @@
   fault clears and the robot tries to rejoin with the tool off (the dimpler's tolerance gate);
   after `max_retries` consecutive trips it latches F_LATCHED until a new START.
 - F_BUMP: set by the executive while a bump recovery runs (reported, not a stop).
+- F_JAMMED: set by the executive when bump recoveries keep failing (more than `max_bump_retries`
+  bumps without tracking the plan in between); latched until a new START.
 - F_NO_PLAN / F_PLAN_READ: nothing to run.
 Any of STOP_MASK set: tool off, wheels stopped, state reported in HELLO_REPLY.
 """
@@ -21,10 +23,12 @@ F_BUMP = const(4)
 F_NO_PLAN = const(8)
 F_PLAN_READ = const(16)
 F_LATCHED = const(32)
-STOP_MASK = const(1 | 2 | 8 | 16 | 32)
+F_JAMMED = const(64)
+STOP_MASK = const(1 | 2 | 8 | 16 | 32 | 64)
 
 NAMES = ((F_LOC_LOST, "localization lost"), (F_TRACKING, "tracking error"), (F_BUMP, "bump"),
-         (F_NO_PLAN, "no plan"), (F_PLAN_READ, "plan read error"), (F_LATCHED, "latched"))
+         (F_NO_PLAN, "no plan"), (F_PLAN_READ, "plan read error"), (F_LATCHED, "latched"),
+         (F_JAMMED, "jammed"))
 
 
 def describe(bits):

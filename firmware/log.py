@@ -1,16 +1,18 @@
 """The as-built log: what the robot did, compact, written as it goes; and its decoder.
 
 Little-endian. A header (LOG_HEADER_FMT "<4sHHHH32s", 44 bytes): magic b"ERGL", version
-(LOG_VERSION), header_len, entry_len (16), robot_id, sha256 of the plan that was run (zeros if
-unknown). Then entries (ENTRY_FMT "<BBhIff", 16 bytes each): kind u8, flags u8, aux i16, t_ms
-u32 (ms since START's delay ended), a, b float32:
+(LOG_VERSION), header_len, entry_len (20), robot_id, sha256 of the plan that was run (zeros if
+unknown). Then entries (ENTRY_FMT "<BBhIIff", 20 bytes each): kind u8, flags u8, aux i16, t_ms
+u32 (ms since START's delay ended), plan_ms u32 (the plan clock then: the plan time the robot
+was following, which lags the run time after a bump or a fault), a, b float32:
 
     KIND_POSE    flags = run mode (MODE_*), aux = heading * 10000 (rad), a, b = x_mm, y_mm
                  (estimated robot centre)
     KIND_DIMPLE  flags = DIMPLE_* bits, aux = 0, a, b = estimated tool point x_mm, y_mm
     KIND_EVENT   flags = EV_* code, aux = argument (fault bits, ...), a, b = robot x_mm, y_mm
 
-A power cut can leave a partial last entry: the decoder ignores it and reports it.
+Version 1 logs (ENTRY_FMT_V1 "<BBhIff", 16 bytes: no plan_ms) still decode; their entries carry
+plan_ms None. A power cut can leave a partial last entry: the decoder ignores it and reports it.
 """
 import struct
 
@@ -21,11 +23,13 @@ except ImportError:  # CPython
         return x
 
 LOG_MAGIC = b"ERGL"
-LOG_VERSION = const(1)
+LOG_VERSION = const(2)
 LOG_HEADER_FMT = "<4sHHHH32s"
 LOG_HEADER_SIZE = const(44)
-ENTRY_FMT = "<BBhIff"
-ENTRY_SIZE = const(16)
+ENTRY_FMT = "<BBhIIff"
+ENTRY_SIZE = const(20)
+ENTRY_FMT_V1 = "<BBhIff"   # version 1: no plan clock
+ENTRY_SIZE_V1 = const(16)
 HEADING_SCALE = 10000.0
 
 KIND_POSE = const(1)
@@ -51,10 +55,14 @@ EV_BUMP = const(4)       # aux = heading drawn, * 10000
 EV_FAULT = const(5)      # aux = fault bits now set
 EV_FAULT_CLEAR = const(6)
 EV_RECOVERED = const(7)
+EV_SKIP = const(8)       # rejoining ahead of where it left the plan: aux = plan time skipped / 100 ms
 
 
 class LogWriter:
-    """Appends entries to a binary stream through a fixed RAM buffer (no allocation per entry)."""
+    """Appends entries to a binary stream through a fixed RAM buffer (no allocation per entry).
+
+    Each entry is stamped with the plan clock `plan_ms` (set by the executive every control step;
+    None: the run time, i.e. a run that never left its schedule)."""
 
     def __init__(self, stream, robot_id, plan_sha256=b"", buffer_entries=32):
         self.stream = stream
@@ -62,6 +70,7 @@ class LogWriter:
         self._cap = buffer_entries
         self._n = 0
         self.entries = 0
+        self.plan_ms = None
         sha = bytes(plan_sha256)[:32]
         sha = sha + b"\x00" * (32 - len(sha))
         stream.write(struct.pack(LOG_HEADER_FMT, LOG_MAGIC, LOG_VERSION, LOG_HEADER_SIZE, ENTRY_SIZE,
@@ -72,8 +81,11 @@ class LogWriter:
             aux = 32767
         elif aux < -32768:
             aux = -32768
+        p = t_ms if self.plan_ms is None else self.plan_ms
+        if p < 0:
+            p = 0
         struct.pack_into(ENTRY_FMT, self._buf, self._n * ENTRY_SIZE, kind, flags & 0xFF, aux,
-                         t_ms & 0xFFFFFFFF, a, b)
+                         t_ms & 0xFFFFFFFF, int(p) & 0xFFFFFFFF, a, b)
         self._n += 1
         self.entries += 1
         if self._n >= self._cap:
@@ -107,9 +119,11 @@ class LogFormatError(ValueError):
 class AsBuiltLog:
     """A decoded log: lists of tuples, in file order.
 
-    poses   (t_ms, x_mm, y_mm, heading_rad, mode)
-    dimples (t_ms, x_mm, y_mm, flags)
-    events  (t_ms, code, arg, x_mm, y_mm)
+    poses   (t_ms, x_mm, y_mm, heading_rad, mode, plan_ms)
+    dimples (t_ms, x_mm, y_mm, flags, plan_ms)
+    events  (t_ms, code, arg, x_mm, y_mm, plan_ms)
+
+t_ms is the run time, plan_ms the plan clock (None in a version 1 log, which has none).
     """
 
     def __init__(self, robot_id, version, plan_sha256):
@@ -130,21 +144,29 @@ def decode_log(data):
     magic, version, header_len, entry_len, robot_id, sha = struct.unpack_from(LOG_HEADER_FMT, data, 0)
     if magic != LOG_MAGIC:
         raise LogFormatError("not an ergoplan log: magic %r, expected %r" % (magic, LOG_MAGIC))
-    if version != LOG_VERSION:
-        raise LogFormatError("log version %d, this decoder reads %d" % (version, LOG_VERSION))
-    if header_len < LOG_HEADER_SIZE or entry_len < ENTRY_SIZE:
+    if version == LOG_VERSION:
+        min_entry = ENTRY_SIZE
+    elif version == 1:
+        min_entry = ENTRY_SIZE_V1
+    else:
+        raise LogFormatError("log version %d, this decoder reads 1 and %d" % (version, LOG_VERSION))
+    if header_len < LOG_HEADER_SIZE or entry_len < min_entry:
         raise LogFormatError("log header_len %d / entry_len %d too small" % (header_len, entry_len))
     out = AsBuiltLog(robot_id, version, bytes(sha))
     off = header_len
     n = len(data)
     while off + entry_len <= n:
-        kind, flags, aux, t_ms, a, b = struct.unpack_from(ENTRY_FMT, data, off)
+        if version == 1:
+            kind, flags, aux, t_ms, a, b = struct.unpack_from(ENTRY_FMT_V1, data, off)
+            plan_ms = None
+        else:
+            kind, flags, aux, t_ms, plan_ms, a, b = struct.unpack_from(ENTRY_FMT, data, off)
         if kind == KIND_POSE:
-            out.poses.append((t_ms, a, b, aux / HEADING_SCALE, flags))
+            out.poses.append((t_ms, a, b, aux / HEADING_SCALE, flags, plan_ms))
         elif kind == KIND_DIMPLE:
-            out.dimples.append((t_ms, a, b, flags))
+            out.dimples.append((t_ms, a, b, flags, plan_ms))
         elif kind == KIND_EVENT:
-            out.events.append((t_ms, flags, aux, a, b))
+            out.events.append((t_ms, flags, aux, a, b, plan_ms))
         else:
             out.unknown_entries += 1
         off += entry_len

@@ -75,3 +75,28 @@ def test_optimized_set_is_far_below_iid_at_K():
     assert result.metric < 1e-3 * iid
     assert ergodic_metric(point_coefficients(result.points, basis), phi, basis) == pytest.approx(result.metric)
     assert np.all((result.points >= 0) & (result.points <= [W, H]))
+
+
+def test_peer_horizon_gradient_is_the_adjoint_of_its_model():
+    """bench/cirp_peer.py's backward pass against finite differences of its own Euler rollout."""
+    from bench.cirp_peer import euler_rollout, horizon_gradient
+
+    rng = np.random.default_rng(0)
+    x0, u = rng.random((3, 3)), 0.1 * rng.normal(size=(3, 5, 2))
+    g = rng.normal(size=(3, 5, 3))
+    dt, b = 0.05, 0.06
+
+    def cost(u):
+        s = euler_rollout(x0, u, dt, b)[:, 1:]
+        return np.sum(g * s) + np.sum(np.sin(s[..., 2]) ** 2)
+
+    s = euler_rollout(x0, u, dt, b)[:, 1:]
+    grad = horizon_gradient(euler_rollout(x0, u, dt, b), u, g[..., :2],
+                            g[..., 2] + np.sin(2 * s[..., 2]), dt, b)
+    fd = np.zeros_like(u)
+    for idx in np.ndindex(u.shape):
+        up, down = u.copy(), u.copy()
+        up[idx] += 1e-6
+        down[idx] -= 1e-6
+        fd[idx] = (cost(up) - cost(down)) / 2e-6
+    np.testing.assert_allclose(grad, fd, rtol=1e-6, atol=1e-8)

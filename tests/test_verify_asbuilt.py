@@ -134,3 +134,81 @@ def test_cli_as_built(plan, tmp_path, cli):
     names = [c["name"] for c in result.json()["checks"]]
     assert "as-built.tracking" in names and "as-built.robots.separation" in names
     assert cli("verify", plan, "--as-built", tmp_path / "none").code == 2
+
+
+def write_bumped_binary_logs(plan, folder, held_s=3.0, at_s=2.0, version=2):
+    """Binary logs of robots that follow the plan exactly but stop for held_s at plan time at_s (as
+    while recovering from a bump): the plan clock holds there, so afterwards the run time is ahead
+    of the plan time by held_s. version=1 writes what the old firmware wrote: run times only."""
+    import struct
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for r in scene_robots():
+        binary = (plan / f"robot-{r.robot_id}.bin").read_bytes()
+        entries = []
+        t, pose, d = logged(r)
+        for ti, (x, y, h) in zip(t, pose):
+            if ti < at_s:
+                entries.append((fwlog.KIND_POSE, fwlog.MODE_TRACK, h, ti, ti, x, y))
+                continue
+            if not entries or entries[-1][1] == fwlog.MODE_TRACK and entries[-1][4] < at_s:
+                for k in range(int(held_s / 0.05)):      # stopped on the spot, recovering
+                    entries.append((fwlog.KIND_POSE, fwlog.MODE_RECOVER, h, at_s + 0.05 * k, ti, x, y))
+            entries.append((fwlog.KIND_POSE, fwlog.MODE_TRACK, h, ti + held_s, ti, x, y))
+        for ti, x, y in d:
+            tp = ti / 1000.0
+            entries.append((fwlog.KIND_DIMPLE, 0, 0.0, tp + (held_s if tp >= at_s else 0.0), tp, x, y))
+        entries.sort(key=lambda e: e[3])
+        if version == 2:
+            writer = fwlog.LogWriter(io.BytesIO(), r.robot_id, bytes.fromhex(sha256(binary)))
+            for kind, flags, h, run_s, plan_s, x, y in entries:
+                writer.plan_ms = int(round(plan_s * 1000))
+                if kind == fwlog.KIND_POSE:
+                    writer.pose(int(round(run_s * 1000)), x, y, h, flags)
+                else:
+                    writer.dimple(int(round(run_s * 1000)), x, y, flags)
+            writer.flush()
+            data = writer.stream.getvalue()
+        else:
+            data = struct.pack(fwlog.LOG_HEADER_FMT, fwlog.LOG_MAGIC, 1, fwlog.LOG_HEADER_SIZE, fwlog.ENTRY_SIZE_V1,
+                               r.robot_id, bytes.fromhex(sha256(binary)))
+            for kind, flags, h, run_s, plan_s, x, y in entries:
+                aux = int(h * fwlog.HEADING_SCALE) if kind == fwlog.KIND_POSE else 0
+                data += struct.pack(fwlog.ENTRY_FMT_V1, kind, flags, aux, int(round(run_s * 1000)), x, y)
+        (folder / f"robot-{r.robot_id}.log").write_bytes(data)
+
+
+def test_tracking_is_measured_at_the_logged_plan_clock(plan, tmp_path):
+    """After a bump the plan clock lags the run time: poses and dimples are compared with the plan at
+    the plan time the firmware logged, not at the run time (which would count the lag as error)."""
+    write_bumped_binary_logs(plan, tmp_path / "v2")
+    report = run_checks(plan, as_built=tmp_path / "v2")
+    tracking = report.check("as-built.tracking")
+    assert tracking.figure < 1e-3, tracking.detail
+    assert "away from the plan" in tracking.detail            # the held poses, reported beside the figure
+    assert report.check("as-built.off-plan-dimples").figure == 0
+    logs = read_logs(tmp_path / "v2")
+    assert logs[1].pose_plan_ms is not None and logs[1].pose_mode is not None
+
+    # the same run logged by the version-1 firmware (run times only): still read, but the lag shows as error
+    write_bumped_binary_logs(plan, tmp_path / "v1", version=1)
+    old = run_checks(plan, as_built=tmp_path / "v1")
+    assert any("no plan clock" in n for n in read_logs(tmp_path / "v1")[1].notes)
+    assert old.check("as-built.tracking").figure > 50.0      # 3 s behind at 30 mm/s on a 40 mm circle
+    assert old.check("as-built.off-plan-dimples").figure > 0
+
+
+def test_csv_logs_may_carry_the_plan_clock(plan, tmp_path):
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    for r in scene_robots():
+        t, pose, d = logged(r)
+        lag = np.where(t >= 2.0, 3000, 0)
+        rows = "\n".join(f"{int(round(ti * 1000)) + g},{x:.4f},{y:.4f},{h:.6f},{int(round(ti * 1000))}"
+                         for ti, g, (x, y, h) in zip(t, lag, pose))
+        (folder / f"robot-{r.robot_id}-poses.csv").write_text("t_ms,x_mm,y_mm,heading_rad,plan_ms\n" + rows + "\n")
+        drows = "\n".join(f"{int(ti) + (3000 if ti >= 2000 else 0)},{x:.4f},{y:.4f},{int(ti)}" for ti, x, y in d)
+        (folder / f"robot-{r.robot_id}-dimples.csv").write_text("t_ms,x_mm,y_mm,plan_ms\n" + drows + "\n")
+    report = run_checks(plan, as_built=folder)
+    assert report.check("as-built.tracking").figure < 1e-3
+    assert report.check("as-built.off-plan-dimples").figure == 0

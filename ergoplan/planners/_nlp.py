@@ -80,6 +80,9 @@ class NlpSettings:
     acceptable_tol: float = 1e-3
     jit: bool | None = None          # compile the derivative oracles (cached); None: when it pays
     spline_safety_mm: float = 0.25   # added to the measured table error
+    w_speed: float = 0.0             # soft minimum forward speed (squared hinge, per stage)
+    min_speed_frac: float = 0.0      # ... below this fraction of the wheel-speed limit
+    ipopt_options: tuple = ()        # extra (name, value) IPOPT options, for experiments
 
 
 def sinc_series(a):
@@ -218,7 +221,8 @@ class HorizonNlp:
         g, x_prev, u_last = [], x0, u_prev
         p_prev = tool(x0)
         h_prev = self.spline(p_prev) - self.m0
-        tools, du_cost, sep_cost = [], 0, 0
+        tools, du_cost, sep_cost, speed_cost = [], 0, 0, 0
+        v_min = max(settings.min_speed_frac, 1e-6) * robot.max_wheel_speed_mm_s
         for t in range(n):
             u, x = us[t], xs[t]
             p = tool(x)
@@ -233,6 +237,7 @@ class HorizonNlp:
                 q = peers[2 * (j * n + t): 2 * (j * n + t) + 2]
                 sep_cost += ca.fmax(0, 1 - ca.sumsqr(x[0:2] - q) / d2) ** 2
             du_cost += ca.sumsqr(u - u_last) / a_dt ** 2
+            speed_cost += ca.fmax(0, 1 - (0.5 * (u[0] + u[1]) / v_min) ** 2) ** 2
             tools.append(p)
             x_prev, u_last, p_prev, h_prev = x, u, p, h
         self.g_block = NX + NU + 3
@@ -248,6 +253,8 @@ class HorizonNlp:
         R = P + ca.mtimes(cx.T, cy) * hinv / n
         f_erg = ca.sum1(ca.sum2(lam * R * R))
         f_rest = settings.w_du * du_cost + settings.w_sep * sep_cost
+        if settings.w_speed > 0:
+            f_rest = f_rest + settings.w_speed * speed_cost / n
         f = f_erg + f_rest
 
         self.nw, self.ng = nw, g.numel()
@@ -277,7 +284,8 @@ class HorizonNlp:
                 "ipopt.acceptable_tol": st.acceptable_tol, "ipopt.acceptable_iter": 2,
                 "ipopt.warm_start_init_point": "yes", "ipopt.warm_start_bound_push": 1e-6,
                 "ipopt.warm_start_mult_bound_push": 1e-6, "ipopt.warm_start_slack_bound_push": 1e-6,
-                "ipopt.mu_init": 1e-3}
+                "ipopt.mu_init": 1e-3, "calc_lam_p": False}
+        opts.update(dict(st.ipopt_options))
         if st.hessian == "structured":
             opts["hess_lag"] = self._structured_hessian(*hess_parts)
         solver = ca.nlpsol("horizon", "ipopt", {"x": w, "p": params, "f": f, "g": g}, opts)
@@ -305,6 +313,7 @@ class HorizonNlp:
         gx, gy, values = _resampled_table(p)
         parts = (ca.__version__, Path(__file__).read_bytes(), p.basis.K, p.width_mm, p.height_mm, self.n, self.dt,
                  p.robot, p.separation_mm, self.n_peers, self.m0, st.gamma, st.w_du, st.w_sep, st.hessian,
+                 st.w_speed, st.min_speed_frac,
                  gx.tobytes(), gy.tobytes(), np.ascontiguousarray(values).tobytes())
         return hashlib.sha256(repr(parts).encode()).hexdigest()[:24]
 

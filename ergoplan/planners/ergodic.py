@@ -42,6 +42,8 @@ class ErgodicSettings:
 
     nlp: NlpSettings = field(default_factory=NlpSettings)
     workers: int = 1
+    history_cap_s: float | None = None
+    history_gain: float = 1.0
 
 
 @dataclass
@@ -147,7 +149,10 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
                 M = hist_time.sum() + pred_time.sum() - pred_time[i] + T_h
             else:
                 S, M = hist_sum[i], hist_time[i] + T_h
-            P = (S - phi * M) / T_h
+            known = M - T_h
+            alpha = settings.history_gain if settings.history_cap_s is None or known <= settings.history_cap_s \
+                else settings.history_gain * settings.history_cap_s / known
+            P = alpha * (S - phi * known) / T_h - phi
             peers = np.delete(pred_centres, i, axis=0)
             params = nlp.params(x_now[i], u_prev[i], P, peers)
             if on_now[i]:

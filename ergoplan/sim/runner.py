@@ -134,7 +134,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                 old = exe.recovery
                 exe.recovery = ReflectRecovery(old.rng, old.backoff_ms, old.backoff_mm_s, old.escape_ms,
                                                old.escape_mm_s, old.turn_rad_s, old.turn_tol_rad,
-                                               old.turn_timeout_ms)
+                                               old.turn_timeout_ms, old.wait_max_ms)
             robots.append(_Robot(robot.robot_id, cfg, body, act, exe, log_dir, rng))
         control_ms = 1000 // robots[0].cfg.control_hz
         cfg0 = robots[0].cfg

@@ -4,16 +4,22 @@ A log folder holds, per robot, either
 - the firmware's binary log (any file starting with the magic b"ERGL"; layout and decoder in
   firmware/log.py, imported here as `ergofw.log`; the robot id comes from its header), or
 - two CSV files with a header line each:
-    robot-<id>-poses.csv     t_ms,x_mm,y_mm,heading_rad   estimated robot centre, plan time in ms
-    robot-<id>-dimples.csv   t_ms,x_mm,y_mm               tool point where each dimple was fired
-Times are plan times (ms since the run started). Between two logged poses the robot is taken to
-move straight, its heading turning linearly.
+    robot-<id>-poses.csv     t_ms,x_mm,y_mm,heading_rad[,plan_ms]   estimated robot centre
+    robot-<id>-dimples.csv   t_ms,x_mm,y_mm[,plan_ms]               tool point where each dimple was fired
+t_ms is the run time (ms since the run started), plan_ms the plan clock then: the plan time the
+robot was following, which lags the run time after a bump or a fault and may jump ahead when the
+firmware rejoins its plan further on. Without plan_ms (a CSV without the column, a version-1 binary
+log) the run time is taken as the plan time, which is only right for a run that never left its
+schedule. Between two logged poses the robot is taken to move straight, its heading turning linearly.
 
 Checks, each prefixed `as-built.`: logs (one per planned robot, for this plan), the safety checks on
-the logged dimples and path, robot separation, the coverage and task figures of the logged dimples,
-tracking error (logged centre vs planned centre at the same time: median, 95th percentile, max) and
-dimples fired while not on plan (the plan's tool was off then, or the dimple is farther than
-`on_plan_mm` from where the plan's tool was, or the firmware flagged it as fired while rejoining).
+the logged dimples and path, robot separation (at the same run time), the coverage and task figures
+of the logged dimples, tracking error (logged centre vs planned centre at the logged plan time:
+median, 95th percentile, max; over the poses logged while tracking when the log records the mode, the
+excursions while recovering from a bump, rejoining or stopped by a fault reported beside it) and
+dimples fired while not on plan (at the logged plan time the plan's tool was off, or the dimple is
+farther than `on_plan_mm` from where the plan's tool was, or the firmware flagged it as fired while
+rejoining).
 """
 
 from __future__ import annotations
@@ -30,6 +36,8 @@ from .motion import Motion
 
 POSES_HEADER = "t_ms,x_mm,y_mm,heading_rad"
 DIMPLES_HEADER = "t_ms,x_mm,y_mm"
+PLAN_COLUMN = "plan_ms"                 # optional last column of either CSV file
+MODE_TRACK = 1                          # ergofw.log.MODE_TRACK (kept here: no import for a constant)
 PREFIX = "as-built."
 
 
@@ -44,22 +52,39 @@ class RobotLog:
     plan_sha256: str | None = None      # from a binary log header (None if unknown)
     rejoining: np.ndarray | None = None # (D,) bool: dimples the firmware flagged as fired while rejoining
     notes: tuple[str, ...] = ()
+    pose_plan_ms: np.ndarray | None = None    # (P,) plan clock of each pose (None: not logged)
+    dimple_plan_ms: np.ndarray | None = None  # (D,) plan clock of each dimple (None: not logged)
+    pose_mode: np.ndarray | None = None       # (P,) firmware mode of each pose (ergofw.log MODE_*)
+
+    def pose_plan_s(self) -> np.ndarray:
+        """Plan time of each pose in s (the run time when the log has no plan clock)."""
+        return (self.poses[:, 0] if self.pose_plan_ms is None else self.pose_plan_ms) / 1000.0
+
+    def dimple_plan_s(self) -> np.ndarray:
+        return (self.dimples[:, 0] if self.dimple_plan_ms is None else self.dimple_plan_ms) / 1000.0
 
 
-def _read_csv(path: Path, header: str, columns: int) -> np.ndarray:
+def _read_csv(path: Path, header: str, columns: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """(rows without the plan column, plan_ms column or None)."""
     text = path.read_text()
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
-    if not lines or lines[0].strip().replace(" ", "") != header:
-        raise InputError(f"{path}: expected the header line {header!r}")
+    found = lines[0].strip().replace(" ", "") if lines else ""
+    with_plan = found == f"{header},{PLAN_COLUMN}"
+    if found != header and not with_plan:
+        raise InputError(f"{path}: expected the header line {header!r} (optionally with a last column "
+                         f"{PLAN_COLUMN!r})")
+    if with_plan:
+        header, columns = f"{header},{PLAN_COLUMN}", columns + 1
     if len(lines) == 1:
-        return np.zeros((0, columns))
+        data = np.zeros((0, columns))
+        return (data[:, :-1], data[:, -1]) if with_plan else (data, None)
     try:
         data = np.loadtxt(io.StringIO("\n".join(lines[1:])), delimiter=",", ndmin=2)
     except ValueError as exc:
         raise InputError(f"{path}: {exc}") from None
     if data.shape[1] != columns or not np.all(np.isfinite(data)):
         raise InputError(f"{path}: expected {columns} finite numbers per row ({header})")
-    return data
+    return (data[:, :-1], data[:, -1]) if with_plan else (data, None)
 
 
 def read_logs(folder: Path) -> dict[int, RobotLog]:
@@ -87,11 +112,13 @@ def read_logs(folder: Path) -> dict[int, RobotLog]:
             rid = int(rid_text)
             if rid in logs:
                 raise InputError(f"{path}: robot {rid} already has a log ({logs[rid].source})")
-            poses = _read_csv(path, POSES_HEADER, 4)
+            poses, pose_plan = _read_csv(path, POSES_HEADER, 4)
             dpath = path.with_name(f"robot-{rid}-dimples.csv")
-            dimples = _read_csv(dpath, DIMPLES_HEADER, 3) if dpath.is_file() else np.zeros((0, 3))
-            notes = () if dpath.is_file() else (f"no {dpath.name}: no dimples logged",)
-            logs[rid] = RobotLog(rid, poses, dimples, str(path), None, None, notes)
+            dimples, dimple_plan = _read_csv(dpath, DIMPLES_HEADER, 3) if dpath.is_file() else (np.zeros((0, 3)), None)
+            notes = [] if dpath.is_file() else [f"no {dpath.name}: no dimples logged"]
+            if pose_plan is None or (len(dimples) and dimple_plan is None):
+                notes.append("no plan_ms column: run time taken as plan time")
+            logs[rid] = RobotLog(rid, poses, dimples, str(path), None, None, tuple(notes), pose_plan, dimple_plan)
     if not logs:
         raise InputError(f"{folder}: no robot logs (binary ERGL logs or robot-<id>-poses.csv files)")
     return logs
@@ -107,13 +134,21 @@ def _read_binary(path: Path) -> RobotLog:
     poses = np.array([p[:4] for p in decoded.poses], float).reshape(-1, 4)
     dimples = np.array([d[:3] for d in decoded.dimples], float).reshape(-1, 3)
     rejoin = np.array([bool(d[3] & fwlog.DIMPLE_REJOINING) for d in decoded.dimples], bool)
+    modes = np.array([p[4] for p in decoded.poses], int)
     sha = decoded.plan_sha256.hex() if any(decoded.plan_sha256) else None
     notes = []
+    pose_plan = dimple_plan = None
+    if decoded.version >= 2:
+        pose_plan = np.array([p[5] for p in decoded.poses], float)
+        dimple_plan = np.array([d[4] for d in decoded.dimples], float)
+    else:
+        notes.append(f"log version {decoded.version} has no plan clock: run time taken as plan time")
     if decoded.trailing_bytes:
         notes.append(f"{decoded.trailing_bytes} bytes of a partial last entry ignored")
     if decoded.unknown_entries:
         notes.append(f"{decoded.unknown_entries} entries of unknown kind skipped")
-    return RobotLog(decoded.robot_id, poses, dimples, str(path), sha, rejoin, tuple(notes))
+    return RobotLog(decoded.robot_id, poses, dimples, str(path), sha, rejoin, tuple(notes), pose_plan, dimple_plan,
+                    modes)
 
 
 def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds, basis, region, sd):
@@ -165,7 +200,7 @@ def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds
         checks.append(c)
 
     plan_by_id = {m.robot_id: m for m in plan_motions}
-    checks.append(tracking_check(motions, plan_by_id))
+    checks.append(tracking_check(motions, plan_by_id, logs))
     checks.append(off_plan_check(logs, used, plan_by_id, thresholds.on_plan_mm))
     dimple_d = float((manifest.get("dimpling") or {}).get("dimple_diameter_mm", 0.17))
     # the logged path is tool-on throughout for the time-history figures (the log has no tool flag)
@@ -179,27 +214,42 @@ def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds
     return checks, pictures
 
 
-def tracking_check(motions: list[Motion], plan_by_id: dict[int, Motion]) -> Check:
-    """Distance between the logged centre and the planned centre at the same plan time."""
-    errors, items = [], []
+def tracking_check(motions: list[Motion], plan_by_id: dict[int, Motion], logs: dict | None = None) -> Check:
+    """Distance between the logged centre and the planned centre at the logged plan time.
+
+    With the firmware's modes logged, the figure is over the poses logged while tracking; the
+    excursions (recovering from a bump, rejoining, stopped by a fault) are counted beside it."""
+    errors, items, away, away_max = [], [], 0, 0.0
     for m in motions:
         plan = plan_by_id.get(m.robot_id)
         if plan is None or len(plan) == 0:
             continue
-        planned = plan.centre_at(*plan.index_at(m.t_s))
+        log = (logs or {}).get(m.robot_id)
+        plan_t = log.pose_plan_s() if log is not None else m.t_s
+        planned = plan.centre_at(*plan.index_at(plan_t))
         err = np.hypot(*(m.pose[:, :2] - planned).T)
-        errors.append(err)
-        k = int(np.argmax(err))
+        on = np.ones(len(err), bool)
+        if log is not None and log.pose_mode is not None:
+            on = log.pose_mode == MODE_TRACK
+            away += int((~on).sum())
+            if (~on).any():
+                away_max = max(away_max, float(err[~on].max()))
+        if not on.any():
+            continue
+        k = int(np.flatnonzero(on)[np.argmax(err[on])])
+        errors.append(err[on])
         items.append(Where((m.robot_id,), float(m.t_s[k]), float(m.pose[k, 0]), float(m.pose[k, 1]), float(err[k]),
-                           note=f"median {np.median(err):.2f} mm, p95 {np.percentile(err, 95):.2f} mm"))
+                           note=f"median {np.median(err[on]):.2f} mm, p95 {np.percentile(err[on], 95):.2f} mm"))
     if not errors:
         return info(PREFIX + "tracking", None, "mm", "no logged poses to compare")
     err = np.concatenate(errors)
     med, p95, mx = float(np.median(err)), float(np.percentile(err, 95)), float(err.max())
     worst = max(items, key=lambda w: w.value)
+    extra = (f"; {away} poses logged away from the plan (recovering, rejoining or stopped), up to {away_max:.1f} mm"
+             if away else "")
     return info(PREFIX + "tracking", p95, "mm",
-                f"plan vs actual centre: median {med:.2f} mm, 95th percentile {p95:.2f} mm, max {mx:.2f} mm "
-                f"({worst.describe()})", worst, items=tuple(items))
+                f"plan vs actual centre at the plan clock: median {med:.2f} mm, 95th percentile {p95:.2f} mm, "
+                f"max {mx:.2f} mm ({worst.describe()}){extra}", worst, items=tuple(items))
 
 
 def off_plan_check(logs: dict, used: list[int], plan_by_id: dict[int, Motion], on_plan_mm: float) -> Check:
@@ -210,7 +260,7 @@ def off_plan_check(logs: dict, used: list[int], plan_by_id: dict[int, Motion], o
         if len(d) == 0 or plan is None or len(plan) == 0:
             continue
         total += len(d)
-        t = d[:, 0] / 1000.0
+        t = logs[rid].dimple_plan_s()
         idx, tau = plan.index_at(t)
         dist = np.hypot(*(plan.tool_at(idx, tau) - d[:, 1:3]).T)
         tool_off = ~plan.tool_on[idx] | (t > plan.end_s) | (t < plan.t_s[0])
@@ -220,7 +270,8 @@ def off_plan_check(logs: dict, used: list[int], plan_by_id: dict[int, Motion], o
         for j in np.flatnonzero(bad)[:10]:
             why = "plan's tool off" if tool_off[j] else ("fired while rejoining" if rejoin[j] else
                                                          f"{dist[j]:.2f} mm from the plan")
-            items.append(Where((rid,), float(t[j]), float(d[j, 1]), float(d[j, 2]), float(dist[j]), note=why))
+            items.append(Where((rid,), float(d[j, 0] / 1000.0), float(d[j, 1]), float(d[j, 2]), float(dist[j]),
+                               note=f"{why} (plan time {t[j]:.2f} s)"))
     if total == 0:
         return info(PREFIX + "off-plan-dimples", None, "dimples", "no logged dimples")
     return info(PREFIX + "off-plan-dimples", float(off), "dimples",

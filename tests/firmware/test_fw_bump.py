@@ -94,3 +94,33 @@ def test_recovery_turns_to_the_drawn_heading_then_escapes():
     assert abs(bump._wrap(th - heading)) < 0.1
     # it moved away from the contact point ahead of it
     assert x * math.cos(0.4) + y * math.sin(0.4) < 0.0
+
+
+def test_recovery_waits_a_random_time_from_the_robots_generator():
+    """After the escape the robot waits uniform [0, wait_max_ms): robots that bumped together leave
+    at independent times (the draws come from each robot's own stream)."""
+    waits = {}
+    for rid in (1, 2):
+        rec = bump.Recovery(bump.robot_rng(rid), backoff_ms=100, escape_ms=100, wait_max_ms=1000)
+        waits[rid] = []
+        for k in range(3000):
+            rec.start(0.0, 0.0)
+            waits[rid].append(rec.wait_ms)
+    for w in waits.values():
+        assert min(w) >= 0 and max(w) < 1000
+        assert abs(sum(w) / len(w) - 500) < 20
+    assert abs(pearson(waits[1], waits[2])) < 4 / math.sqrt(3000)
+    # the wait is a phase of its own, wheels stopped, after the escape
+    rec = bump.Recovery(bump.robot_rng(4), backoff_ms=100, escape_ms=200, wait_max_ms=1000)
+    rec.start(0.0, 0.0)
+    rec.wait_ms = 600
+    th, t, waited = rec.heading, 0, 0
+    while rec.active():
+        v, w = rec.step(20, th)
+        if rec.phase == bump.P_WAIT:
+            assert v == 0.0 and w == 0.0
+            waited += 20
+        t += 20
+    assert 580 <= waited <= 620
+    # without a wait configured the manoeuvre is the old one
+    assert bump.Recovery(bump.robot_rng(1)).wait_max_ms == 0

@@ -151,3 +151,95 @@ def test_stop_always_works_and_start_needs_a_plan():
     exe.store.data = None
     exe.load_plan()
     assert exe.start(700, 0) == P.E_NO_PLAN and exe.state == P.S_IDLE
+
+
+def _bump_at(times):
+    def on_step(now, exe, plant, act):
+        if now in times:
+            exe.bumps.hit(0)
+    return on_step
+
+
+def test_after_a_bump_the_robot_rejoins_where_its_plan_is_now(tmp_path):
+    """The plan clock skips ahead to the schedule after the manoeuvre (not back to the spot left,
+    which, when two plans cross at that moment, is on the other robot's way); the log records the
+    plan clock of every entry and the skip."""
+    recs = fwsim.line_records(220, 200, 30.0)
+    exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path))
+    plant = fwsim.Plant(recs[0][1], recs[0][2], 0.0, cfg.wheel_base_mm)
+    exe.start(1000, 0)
+    fwsim.run(exe, plant, act, 40000, on_step=_bump_at({6000}))
+    exe.stop(41000)
+    lg = LOG.read_log(str(tmp_path / "run.log"))
+    ev = {e[1]: e for e in lg.events}
+    bump_t, bump_plan = ev[LOG.EV_BUMP][0], ev[LOG.EV_BUMP][5]
+    back_t, skip = ev[LOG.EV_RECOVERED][0], ev[LOG.EV_SKIP]
+    assert abs(bump_t - bump_plan) <= 40                       # on schedule until the bump
+    assert back_t - bump_t > 1000
+    # the skip: from where it left (the plan clock held) to the schedule at that moment
+    assert skip[0] == back_t and abs(skip[5] - back_t) <= 20
+    assert abs(skip[2] * 100 - (back_t - bump_plan)) <= 120
+    held = [p for p in lg.poses if bump_t < p[0] < back_t]
+    assert held and all(abs(p[5] - bump_plan) <= 20 for p in held)
+    # back on the plan: tracking, then (after catching up the drive back) on schedule again
+    tracking = [p for p in lg.poses if p[0] > back_t + 6000]
+    assert tracking and all(p[4] == LOG.MODE_TRACK for p in tracking)
+    assert all(abs(p[0] - p[5]) <= 20 for p in lg.poses if p[0] > 32000)
+    after = [d for d in lg.dimples if d[0] > back_t]
+    assert len(after) > 10
+    for d in after:                                            # on the planned line at its plan time
+        assert abs(d[1] - (recs[0][1] + 30.0 * d[4] / 1000.0)) < 3.5 and abs(d[2] - recs[0][2]) < 3.5
+    assert exe.skipped_ms == skip[2] * 100 + (exe.skipped_ms % 100)
+
+
+def test_the_skip_is_bounded_and_the_rest_is_caught_up():
+    recs = fwsim.line_records(200, 200, 30.0)
+    exe, act, cfg = fwsim.new_executive(recs, max_skip_ms=500, wait_max_ms=0)
+    plant = fwsim.Plant(recs[0][1], recs[0][2], 0.0, cfg.wheel_base_mm)
+    exe.start(1000, 0)
+    lags = []
+
+    def on_step(now, exe, plant, act):
+        if now == 6000:
+            exe.bumps.hit(0)
+        if exe.mode == LOG.MODE_TRACK:
+            lags.append(exe.run_ms - exe.plan_clock.t_ms)
+
+    fwsim.run(exe, plant, act, 30000, on_step=on_step)
+    assert exe.skipped_ms == 500
+    assert max(lags) > 800                                     # more than the skip was left to catch up
+    assert exe.plan_clock.t_ms == exe.run_ms and exe.mode == LOG.MODE_TRACK
+
+
+def test_bumps_without_progress_latch_the_jam_fault(tmp_path):
+    """A robot that keeps bumping without getting back onto its plan stops after max_bump_retries
+    retries (F_JAMMED, state FAULT) until the next START, instead of pushing on for ever."""
+    recs = fwsim.line_records(150, 200, 30.0)
+    exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path), max_bump_retries=4)
+    plant = fwsim.Plant(recs[0][1], recs[0][2], 0.0, cfg.wheel_base_mm)
+    exe.start(1000, 0)
+    fwsim.run(exe, plant, act, 12000, on_step=_bump_at(set(range(4000, 4000 + 6 * 700, 700))))
+    assert exe.faults.bits & F.F_JAMMED and exe.reported_state() == P.S_FAULT
+    assert act.left == act.right == 0.0 and exe.mode == LOG.MODE_FAULT
+    stopped_at = (plant.x, plant.y)
+    fwsim.run(exe, plant, act, 3000, start_ms=13000)
+    assert (plant.x, plant.y) == stopped_at                   # latched: it stays stopped
+    exe.stop(16000)
+    lg = LOG.read_log(str(tmp_path / "run.log"))
+    faults = [e for e in lg.events if e[1] == LOG.EV_FAULT]
+    assert faults and faults[0][2] & F.F_JAMMED
+    bumps = [e[0] for e in lg.events if e[1] == LOG.EV_BUMP]
+    assert len(bumps) == 6 and faults[0][0] == bumps[4]      # the fifth bump is one retry too many
+    # a new START clears it
+    assert exe.start(16000, 0) == 0
+    exe.step(16000)
+    assert not exe.faults.bits & F.F_JAMMED
+
+
+def test_isolated_bumps_do_not_add_up_to_a_jam():
+    recs = fwsim.line_records(300, 200, 30.0)
+    exe, act, cfg = fwsim.new_executive(recs, max_bump_retries=2)
+    plant = fwsim.Plant(recs[0][1], recs[0][2], 0.0, cfg.wheel_base_mm)
+    exe.start(1000, 0)
+    fwsim.run(exe, plant, act, 55000, on_step=_bump_at({5000, 17000, 29000, 41000}))
+    assert not exe.faults.bits & F.F_JAMMED and exe.recovery.count == 4

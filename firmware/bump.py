@@ -3,11 +3,13 @@
 The interrupt handler (`BumpMonitor.hit`) only stops the wheels and sets a flag: no allocation.
 `Recovery` then runs from the control task: back off from the contact, turn to a new heading drawn
 uniformly from the half plane pointing away from the contact (for a frontal contact, away from the
-current heading, as in the paper), drive that way briefly, wait a random time (uniform on
-[0, wait_max_ms)), and hand back to the executive, which rejoins the plan. Heading and wait come
+current heading, as in the paper), drive that way briefly, wait a random time, and hand back to the
+executive, which rejoins the plan. The wait is uniform on [0, wait_max_ms x 2^(attempt - 1)) (the
+window doubling, up to MAX_WAIT_DOUBLINGS times, with each bump in a row that did not get the robot
+back onto its plan: binary exponential back-off, as on a shared Ethernet). Heading and wait come
 from a per-robot seeded xorshift generator, so robots that collide together draw independent
-directions and leave at independent times (two robots whose plans cross at the same moment do not
-come back to the crossing together), and a run is reproducible in the simulator.
+directions and leave at independent times (two robots whose plans cross at the same moment stop
+coming back to the crossing together), and a run is reproducible in the simulator.
 """
 import math
 
@@ -25,6 +27,8 @@ P_BACKOFF = const(1)
 P_TURN = const(2)
 P_ESCAPE = const(3)
 P_WAIT = const(4)
+
+MAX_WAIT_DOUBLINGS = const(3)  # the wait window grows to at most 8 x wait_max_ms
 
 
 def mix32(h):
@@ -142,11 +146,21 @@ class Recovery:
     def active(self):
         return self.phase != P_IDLE
 
-    def start(self, contact_robot_rad, heading_rad):
-        """A new contact at contact_robot_rad (robot frame) while heading heading_rad (world)."""
+    def wait_window_ms(self, attempt):
+        """The wait is drawn uniform on [0, this) for the attempt-th bump in a row (1, 2, ...)."""
+        n = attempt - 1
+        if n < 0:
+            n = 0
+        elif n > MAX_WAIT_DOUBLINGS:
+            n = MAX_WAIT_DOUBLINGS
+        return self.wait_max_ms * (1 << n)
+
+    def start(self, contact_robot_rad, heading_rad, attempt=1):
+        """A new contact at contact_robot_rad (robot frame) while heading heading_rad (world);
+        attempt: how many bumps in a row this is (the executive counts them)."""
         self.contact = _wrap(heading_rad + contact_robot_rad)
         self.heading = escape_heading(self.rng, self.contact)
-        self.wait_ms = int(self.wait_max_ms * self.rng.uniform())
+        self.wait_ms = int(self.wait_window_ms(attempt) * self.rng.uniform())
         self._backoff_dir = -1.0 if math.cos(contact_robot_rad) >= 0.0 else 1.0
         self.phase = P_BACKOFF
         self._elapsed = 0

@@ -50,7 +50,7 @@ DEFAULTS = {
     "escape_mm_s": 50.0,
     "turn_rad_s": 2.0,
     "wait_max_ms": 2000,          # random wait after the escape, uniform on [0, this)
-    "max_skip_ms": 6000,          # after a bump, rejoin up to this much plan time ahead of where it left
+    "max_skip_ms": 2000,          # after a bump, rejoin up to this much plan time ahead of where it left
     "max_bump_retries": 12,       # bumps without tracking in between before the jam fault
     # pins and drivers
     "motor_left_pins": [1, 2],    # H-bridge IN1, IN2 (e.g. DRV8833)

@@ -183,11 +183,11 @@ class Executive:
 
         contact = self.bumps.take()
         if contact is not None:
-            heading = self.recovery.start(contact, th)
+            self.bumps_in_row += 1
+            heading = self.recovery.start(contact, th, self.bumps_in_row)
             self.mode = log_mod.MODE_RECOVER
             self.faults.set(faults_mod.F_BUMP)
             self._event(log_mod.EV_BUMP, int(heading * log_mod.HEADING_SCALE))
-            self.bumps_in_row += 1
             if self.bumps_in_row > cfg.max_bump_retries:
                 self.faults.set(faults_mod.F_JAMMED)  # latched until the next START
 

@@ -10,24 +10,27 @@ Solving: IPOPT, warm-started from the previous solution shifted by the executed 
 repeats the last control) with its multipliers; capped at `max_iter` (8) iterations. A receding
 horizon needs a good step, not an exact optimum, and the planner verifies every executed step itself
 (measured on the reference job: 8 iterations give the same metric as 15 at half the time; 5 are worse).
+A second solver over the same functions with `retry_iter` iterations is used when the first one's
+step is rejected by the planner's safety check.
 With `jit` the derivative oracles (gradient, constraint Jacobian, structured Hessian) are compiled to C
 once and cached on disk by a hash of what the code depends on; the other problem data are parameters.
 
 Parameters (set per solve, never rebuilt): x0, the previous applied control u_prev (for the
-acceleration limit across solves), the residual offset P (K x K) of the known coefficient sums, and the
-peers' predicted centres. Constraint bounds that change between solves (the entry phase's relaxed
+acceleration limit across solves), the residual offset P (K x K) of the known coefficient sums, the
+peers' predicted centres and the separation weight's scale. Constraint bounds that change between solves (the entry phase's relaxed
 barrier) are IPOPT's lbg, also per solve.
 
 Cost (all terms dimensionless):
 
     J = sum_k Lambda_k r_k^2 + w_du sum_t |u_t - u_{t-1}|^2 / (a dt)^2 + separation penalty
-    r_k = P_k + (1/n) sum_{t=1..n} F_k(p_t),   P_k = (S_k - phi_k M) / T_h
+    r_k = P_k + (1/n) sum_{t=1..n} F_k(p_t),   P_k = alpha (S_k - phi_k M) / T_h - phi_k
 
 where S are the known time-weighted coefficient sums (own history, plus in `full` mode the peers'
-histories and predicted horizons), M their total time plus the horizon T_h, and p_t the tool point.
-r_k is (c_k - phi_k) M / T_h: the collective coefficients' error scaled by elapsed/horizon time, so the
-horizon's pull on the metric does not fade as the history grows (the plain metric's sensitivity to
-the next 2 s falls like 1/t^2).
+histories and predicted horizons), M their total time, T_h the horizon and p_t the tool point.
+With alpha = 1, r_k is (c_k - phi_k)(M + T_h)/T_h: the error of the coefficients at the horizon's
+end scaled by elapsed/horizon time, so the horizon's pull on the metric does not fade as the history
+grows (the plain metric's sensitivity to the next 2 s falls like 1/t^2). The planner sets P (and
+alpha, its `history_gain`, see planners/ergodic.py); the NLP only sees P.
 
 Hard constraints: dynamics; wheel speed bounds; wheel acceleration |u_t - u_{t-1}| <= a dt; the
 robot centre in the workpiece shrunk by the body radius and the largest one-step arc bulge; and on the
@@ -38,8 +41,11 @@ tool point with h = spline distance - m0 (m0 covers the distance table's measure
 
 with l_t the tool's arc length over the step: every point of the arc is within l_t / 2 of an end, and
 the distance is 1-Lipschitz, so the continuous path keeps distance >= 0 to the region's boundary.
-Separation from each peer j's predicted centre q_jt is soft: w_sep sum_jt max(0, 1 - |c_t - q_jt|^2/d^2)^2,
-a separation constraint whose slack is eliminated into a quadratic penalty (no extra variables).
+Separation from each peer j's predicted centre q_jt is soft: w_sep s sum_jt max(0, 1 - |c_t - q_jt|^2/d^2)^2,
+a separation constraint whose slack is eliminated into a quadratic penalty (no extra variables); the
+parameter s (`sep_scale`) lets the planner keep it in proportion to the ergodic term.
+An optional soft minimum speed (`w_speed`, off by default: measured to hurt) penalizes
+max(0, 1 - (v_t / v_min)^2)^2 per stage.
 
 The Hessian of the Lagrangian is assembled from its known structure: the ergodic cost is a weighted
 sum of squares of residuals that are sums of per-point terms, so its Hessian in the tool points is
@@ -75,6 +81,7 @@ class NlpSettings:
     w_du: float = 1e-3               # wheel-speed change penalty (per (a dt)^2)
     w_sep: float = 30.0              # separation penalty (squared hinge)
     max_iter: int = 8
+    retry_iter: int = 40             # a second solve when the first one's step is rejected
     tol: float = 1e-4
     hessian: str = "structured"      # 'structured' | 'ad'
     acceptable_tol: float = 1e-3
@@ -191,7 +198,8 @@ class HorizonNlp:
         u_prev = ca.MX.sym("u_prev", NU)
         P = ca.MX.sym("P", K, K)
         peers = ca.MX.sym("peers", 2 * n * max(self.n_peers, 1))
-        params = ca.vertcat(x0, u_prev, ca.vec(P), peers)
+        sep_scale = ca.MX.sym("sep_scale")
+        params = ca.vertcat(x0, u_prev, ca.vec(P), peers, sep_scale)
         self.n_params = params.numel()
 
         us = [w[t * stage: t * stage + NU] for t in range(n)]
@@ -252,14 +260,14 @@ class HorizonNlp:
         cy = ca.cos(ca.mtimes(tools_m[:, 1], ay))
         R = P + ca.mtimes(cx.T, cy) * hinv / n
         f_erg = ca.sum1(ca.sum2(lam * R * R))
-        f_rest = settings.w_du * du_cost + settings.w_sep * sep_cost
+        f_rest = settings.w_du * du_cost + settings.w_sep * sep_scale * sep_cost
         if settings.w_speed > 0:
             f_rest = f_rest + settings.w_speed * speed_cost / n
         f = f_erg + f_rest
 
         self.nw, self.ng = nw, g.numel()
         hess_parts = (w, params, f_rest, g, tools_m, cx, cy, R, ax, ay, hinv, lam)
-        self.solver = self._make_solver(w, params, f, g, hess_parts)
+        self.solver, self.retry_solver = self._make_solver(w, params, f, g, hess_parts)
         self.traj_fun = ca.Function("traj", [w], [ca.horzcat(*us).T, ca.horzcat(*xs).T])
 
         # ---- bounds
@@ -293,8 +301,10 @@ class HorizonNlp:
         if jit is None:   # compiling costs seconds; it pays only for long runs
             rounds = self.problem.duration_s / self.problem.execute_s
             jit = rounds * self.problem.n_robots >= 400
+        retry = {"ipopt.max_iter": st.retry_iter}
         if not jit:
-            return solver
+            return solver, ca.nlpsol("horizon_retry", "ipopt", {"x": w, "p": params, "f": f, "g": g},
+                                     dict(opts, **retry))
         # Compile the derivative oracles (where the time goes) into one shared library, cached by
         # content, and hand them to a solver over the same symbolic NLP (f and g stay interpreted:
         # CasADi needs them differentiable, and they are cheap).
@@ -302,10 +312,13 @@ class HorizonNlp:
         library = compile_library(lambda: [solver.get_function(name) for name in names], "ergoplan_horizon",
                                   self._code_key())
         if library is None:
-            return solver
+            return solver, ca.nlpsol("horizon_retry", "ipopt", {"x": w, "p": params, "f": f, "g": g},
+                                     dict(opts, **retry))
         ext = {name: ca.external(name, library) for name in names}
         opts = dict(opts, grad_f=ext["nlp_grad_f"], jac_g=ext["nlp_jac_g"], hess_lag=ext["nlp_hess_l"])
-        return ca.nlpsol("horizon", "ipopt", {"x": w, "p": params, "f": f, "g": g}, opts)
+        problem = {"x": w, "p": params, "f": f, "g": g}
+        return ca.nlpsol("horizon", "ipopt", problem, opts), \
+            ca.nlpsol("horizon_retry", "ipopt", problem, dict(opts, **retry))
 
     def _code_key(self) -> str:
         """Hash of everything the generated code depends on (not the per-solve parameters)."""
@@ -366,12 +379,14 @@ class HorizonNlp:
 
     # ------------------------------------------------------------------------------- solving
 
-    def params(self, x0, u_prev, P, peers) -> np.ndarray:
+    def params(self, x0, u_prev, P, peers, sep_scale: float = 1.0) -> np.ndarray:
+        """The parameter vector; `sep_scale` multiplies w_sep (the planner keeps separation in
+        proportion to the ergodic term, which grows with the known history)."""
         peers = np.asarray(peers, float).reshape(-1)
         if self.n_peers == 0:
             peers = np.zeros(2 * self.n)
         return np.concatenate([np.asarray(x0, float), np.asarray(u_prev, float),
-                               np.asarray(P, float).ravel(order="F"), peers])
+                               np.asarray(P, float).ravel(order="F"), peers, [float(sep_scale)]])
 
     def lbg(self, cbf_lb: float, path_lb: float) -> np.ndarray:
         lbg = self.lbg_normal.copy()
@@ -394,12 +409,15 @@ class HorizonNlp:
         return lbx, ubx
 
     def solve(self, params: np.ndarray, w0: np.ndarray, lam_x0: np.ndarray, lam_g0: np.ndarray,
-              lbg: np.ndarray, lbx: np.ndarray | None = None, ubx: np.ndarray | None = None):
+              lbg: np.ndarray, lbx: np.ndarray | None = None, ubx: np.ndarray | None = None,
+              retry: bool = False):
+        """One solve; `retry` uses the solver with `retry_iter` iterations (after a rejected step)."""
         lbx = self.lbx if lbx is None else lbx
         ubx = self.ubx if ubx is None else ubx
-        sol = self.solver(x0=np.clip(w0, lbx, ubx), p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=self.ubg,
-                          lam_x0=lam_x0, lam_g0=lam_g0)
-        stats = self.solver.stats()
+        solver = self.retry_solver if retry else self.solver
+        sol = solver(x0=np.clip(w0, lbx, ubx), p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=self.ubg,
+                     lam_x0=lam_x0, lam_g0=lam_g0)
+        stats = solver.stats()
         return (np.asarray(sol["x"]).ravel(), np.asarray(sol["lam_x"]).ravel(),
                 np.asarray(sol["lam_g"]).ravel(), stats["return_status"], stats["iter_count"])
 

@@ -44,6 +44,7 @@ class ErgodicSettings:
     workers: int = 1
     history_cap_s: float | None = None
     history_gain: float = 1.0
+    scale_separation: bool = False
 
 
 @dataclass
@@ -112,7 +113,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
     plan_u = [None] * N                    # current plan per robot: controls (n, 2) from round start
     plan_x = [None] * N                    # and states (n, 3) after each step
     warm: list[_Warm | None] = [None] * N
-    counts = {"solves": 0, "failures": 0, "shift": 0, "stop": 0, "iters": 0}
+    counts = {"solves": 0, "failures": 0, "shift": 0, "stop": 0, "iters": 0, "retries": 0}
 
     rounds = -(-total // E)
     for rnd in range(rounds):
@@ -154,7 +155,8 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
                 else settings.history_gain * settings.history_cap_s / known
             P = alpha * (S - phi * known) / T_h - phi
             peers = np.delete(pred_centres, i, axis=0)
-            params = nlp.params(x_now[i], u_prev[i], P, peers)
+            sep_scale = max(1.0, float(np.sum(basis.lambda_k * P * P))) if settings.scale_separation else 1.0
+            params = nlp.params(x_now[i], u_prev[i], P, peers, sep_scale)
             if on_now[i]:
                 lbg = nlp.lbg(0.0, 0.0)
             else:
@@ -174,16 +176,19 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
         # ---- execute: accept the solution's first steps, or fall back
         executed_on = np.zeros(N, dtype=bool)
         for i in range(N):
-            w, lam_x, lam_g, status, iters = outs[i]
-            counts["solves"] += 1
-            counts["iters"] += iters
-            ctrl, _ = nlp.split(w)
             accepted = False
-            if status in ACCEPT_STATUS and np.all(np.isfinite(w)):
-                cmd = checker.clip(u_prev[i], ctrl)
-                states = checker.simulate(x_now[i], cmd)
-                if checker.safe(x_now[i], cmd[:steps], states[:steps], on_now[i]):
-                    accepted = True
+            for attempt in range(2):
+                if attempt == 1:    # rejected: solve again here with more iterations (rare)
+                    outs[i] = nlp.solve(*jobs[i], retry=True)
+                    counts["retries"] += 1
+                w, lam_x, lam_g, status, iters = outs[i]
+                counts["solves"] += 1
+                counts["iters"] += iters
+                if status in ACCEPT_STATUS and np.all(np.isfinite(w)):
+                    cmd = checker.clip(u_prev[i], nlp.split(w)[0])
+                    states = checker.simulate(x_now[i], cmd)
+                    accepted = checker.safe(x_now[i], cmd[:steps], states[:steps], on_now[i])
+                if accepted:
                     plan_u[i], plan_x[i] = cmd, states
                     if E < n:
                         shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
@@ -192,6 +197,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
                         warm[i] = _Warm(nlp.pack(shifted_u, shifted_x), lx, lg)
                     else:
                         warm[i] = None
+                    break
             tool = bool(on_now[i])
             if not accepted:
                 counts["failures"] += 1

@@ -131,15 +131,15 @@ class ReflectRecovery(bump.Recovery):
     """The firmware's manoeuvre (back off, turn, escape, wait, rejoin) with the random draws replaced
     by deterministic ones: the heading by the mirror image of the current heading about the contact
     normal, u' = u - 2 (u . n) n (for a contact dead ahead, straight back), the wait by half its
-    maximum. Robots meeting symmetrically leave symmetrically, at the same time."""
+    window. Robots meeting symmetrically leave symmetrically, at the same time."""
 
-    def start(self, contact_robot_rad, heading_rad):
-        heading = super().start(contact_robot_rad, heading_rad)   # keeps the firmware's phases and counters
+    def start(self, contact_robot_rad, heading_rad, attempt=1):
+        heading = super().start(contact_robot_rad, heading_rad, attempt)   # the firmware's phases and counters
         c = self.contact
         ux, uy = math.cos(heading_rad), math.sin(heading_rad)
         dot = ux * math.cos(c) + uy * math.sin(c)
         rx, ry = ux - 2.0 * dot * math.cos(c), uy - 2.0 * dot * math.sin(c)
         self.heading = math.atan2(ry, rx)
-        self.wait_ms = self.wait_max_ms // 2
+        self.wait_ms = self.wait_window_ms(attempt) // 2
         del heading
         return self.heading

@@ -201,6 +201,8 @@ def plot(rows: list[Row], path: Path) -> None:
     for ax, field, title in ((axes[0], "metric_K", "ergodic metric of the dimples at K"),
                              (axes[1], "metric_2K", "at 2K (held out)")):
         for r in rows:
+            if r.note.startswith("= full"):
+                continue          # a copy of the full row (one robot): the same point
             ax.scatter(max(r.wall_s, 1e-3), getattr(r, field), marker=markers[r.method], color=colors[r.job],
                        s=46, edgecolor="k", linewidth=0.5)
         ax.set_xscale("log")
@@ -226,7 +228,12 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="robot time in s for every job (default: the job's)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results"))
     ap.add_argument("--name", default="compare", help="file stem of the outputs")
+    ap.add_argument("--replot", metavar="JSON", help="only redraw the plot from a saved compare.json")
     args = ap.parse_args(argv)
+    if args.replot:
+        rows = [Row(**r) for r in json.loads(Path(args.replot).read_text())["rows"]]
+        plot(rows, Path(args.replot).with_suffix(".png"))
+        return 0
     jobs = [j for j in args.jobs.split(",") if j]
     methods = [m for m in args.methods.split(",") if m]
     unknown = [m for m in methods if m not in ALL_METHODS]

@@ -1,18 +1,21 @@
 """Benchmark of the planner core on the reference job (club, 4 robots, 500 x 500 mm, 900 s).
 
-    python3 bench/compile_core.py [--duration 900] [--K 24] [--comm full] [--method ergodic]
+    python3 bench/compile_core.py [--duration 900] [--K 24] [--comm full|none|both] [--method ergodic]
                                   [--workers 2] [--no-smc] [--synthetic]
 
 Loads jobs/club.yaml through ergoplan.job / ergoplan.density when they work, else builds the same
 job from a synthetic club (three discs and a stem). Prints wall time, solves, ms per solve, failures,
-the dimple-set and trajectory metrics, heterogeneity, robot time over wall time, and the ratio of
-SMC-with-sharing's dimple metric to this run's (the quality target is >= 3).
+the dimple-set and trajectory metrics, heterogeneity, mean speed, the closest approach of two robot
+centres, robot time over wall time, the load average (the machine is shared: compare quiet runs),
+and the ratio of SMC-with-sharing's dimple metric to this run's (the quality target is >= 3).
+`--comm both` runs full then none (SMC once).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
@@ -64,21 +67,22 @@ def reference_problem(duration_s: float, K: int, comm: str, synthetic: bool) -> 
     return problem, "synthetic club"
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=900.0)
-    ap.add_argument("--K", type=int, default=24)
-    ap.add_argument("--comm", choices=("full", "none"), default="full")
-    ap.add_argument("--method", choices=("ergodic", "smc"), default="ergodic")
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--no-smc", action="store_true", help="skip the SMC comparison run")
-    ap.add_argument("--synthetic", action="store_true", help="do not try jobs/club.yaml")
-    args = ap.parse_args(argv)
+def _mean_speed(result) -> float:
+    return float(np.mean(np.concatenate([np.abs(t.speed_mm_s[:-1]) for t in result.trajectories])))
 
-    problem, source = reference_problem(args.duration, args.K, args.comm, args.synthetic)
+
+def _closest_mm(result) -> float:
+    centres = [t.pose[:, :2] for t in result.trajectories]
+    pairs = [np.linalg.norm(a - b, axis=1).min() for i, a in enumerate(centres) for b in centres[i + 1:]]
+    return float(min(pairs)) if pairs else float("nan")
+
+
+def run_one(args, comm: str):
+    problem, source = reference_problem(args.duration, args.K, comm, args.synthetic)
     print(f"reference job: {source}, {problem.n_robots} robots, {problem.width_mm:g} x {problem.height_mm:g} mm, "
           f"{problem.duration_s:g} s, step {problem.timestep_s:g} s, K={problem.basis.K}, "
           f"comm={problem.communication}, method={args.method}")
+    load0 = os.getloadavg()[0]
     if args.method == "ergodic":
         from ergoplan.planners.ergodic import ErgodicSettings, plan
         t0 = time.perf_counter()
@@ -91,7 +95,8 @@ def main(argv=None) -> int:
     m = plan_metrics(result, problem)
     s = result.stats
     robot_time = problem.duration_s * problem.n_robots
-    print(f"wall time        {wall:8.2f} s")
+    print(f"wall time        {wall:8.2f} s   (load average {load0:.2f} at start, {os.getloadavg()[0]:.2f} at end, "
+          f"{os.cpu_count()} cores)")
     print(f"solves           {s.solves:8d}   ({1000 * wall / max(s.solves, 1):.1f} ms per solve incl. bookkeeping, "
           f"{s.mean_iterations:.1f} IPOPT iterations)")
     print(f"failures         {s.failures:8d}   (shift {s.fallbacks_shift}, stop {s.fallbacks_stop})")
@@ -99,14 +104,35 @@ def main(argv=None) -> int:
     print(f"dimple metric    {m.dimple_metric:10.3e}")
     print(f"trajectory metric{m.trajectory_metric:10.3e}")
     print(f"heterogeneity    {m.heterogeneity:8.4f}")
+    print(f"mean speed       {_mean_speed(result):8.1f} mm/s; closest robot centres {_closest_mm(result):.1f} mm")
     print(f"robot time/wall  {robot_time / wall:8.1f}x   (job time/wall {problem.duration_s / wall:.1f}x)")
+    return problem, m
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=900.0)
+    ap.add_argument("--K", type=int, default=24)
+    ap.add_argument("--comm", choices=("full", "none", "both"), default="full")
+    ap.add_argument("--method", choices=("ergodic", "smc"), default="ergodic")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--no-smc", action="store_true", help="skip the SMC comparison run")
+    ap.add_argument("--synthetic", action="store_true", help="do not try jobs/club.yaml")
+    args = ap.parse_args(argv)
+
+    comms = ("full", "none") if args.comm == "both" else (args.comm,)
+    metrics = {}
+    for comm in comms:
+        problem, m = run_one(args, comm)
+        metrics[comm] = m.dimple_metric
     if not args.no_smc and args.method == "ergodic":
         from ergoplan.planners.smc import plan as smc_plan
         t1 = time.perf_counter()
         smc = smc_plan(dataclasses.replace(problem, communication="full"))
         ms = plan_metrics(smc, problem)
-        print(f"SMC (sharing)    dimple metric {ms.dimple_metric:.3e} in {time.perf_counter() - t1:.1f} s; "
-              f"ratio SMC/ours {ms.dimple_metric / m.dimple_metric:.2f} (target >= 3)")
+        ratios = ", ".join(f"{comm} {ms.dimple_metric / value:.2f}" for comm, value in metrics.items())
+        print(f"SMC (sharing)    dimple metric {ms.dimple_metric:.3e} in {time.perf_counter() - t1:.1f} s "
+              f"(mean speed {_mean_speed(smc):.1f} mm/s); ratio SMC/ours: {ratios} (target >= 3)")
     return 0
 
 

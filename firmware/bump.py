@@ -5,7 +5,7 @@ The interrupt handler (`BumpMonitor.hit`) only stops the wheels and sets a flag:
 uniformly from the half plane pointing away from the contact (for a frontal contact, away from the
 current heading, as in the paper), drive that way briefly, wait a random time, and hand back to the
 executive, which rejoins the plan. The wait is uniform on [0, wait_max_ms x 2^(attempt - 1)) (the
-window doubling, up to MAX_WAIT_DOUBLINGS times, with each bump in a row that did not get the robot
+window doubling, up to `wait_doublings` times, with each bump in a row that did not get the robot
 back onto its plan: binary exponential back-off, as on a shared Ethernet). Heading and wait come
 from a per-robot seeded xorshift generator, so robots that collide together draw independent
 directions and leave at independent times (two robots whose plans cross at the same moment stop
@@ -27,8 +27,6 @@ P_BACKOFF = const(1)
 P_TURN = const(2)
 P_ESCAPE = const(3)
 P_WAIT = const(4)
-
-MAX_WAIT_DOUBLINGS = const(3)  # the wait window grows to at most 8 x wait_max_ms
 
 
 def mix32(h):
@@ -125,7 +123,7 @@ class Recovery:
     """The de-correlation manoeuvre as a state machine stepped by the control task."""
 
     def __init__(self, rng, backoff_ms=400, backoff_mm_s=40.0, escape_ms=800, escape_mm_s=60.0,
-                 turn_rad_s=2.0, turn_tol_rad=0.08, turn_timeout_ms=3000, wait_max_ms=0):
+                 turn_rad_s=2.0, turn_tol_rad=0.08, turn_timeout_ms=3000, wait_max_ms=0, wait_doublings=0):
         self.rng = rng
         self.backoff_ms = backoff_ms
         self.backoff_mm_s = backoff_mm_s
@@ -135,6 +133,7 @@ class Recovery:
         self.turn_tol_rad = turn_tol_rad
         self.turn_timeout_ms = turn_timeout_ms
         self.wait_max_ms = wait_max_ms
+        self.wait_doublings = wait_doublings
         self.wait_ms = 0
         self.phase = P_IDLE
         self.heading = 0.0
@@ -151,8 +150,8 @@ class Recovery:
         n = attempt - 1
         if n < 0:
             n = 0
-        elif n > MAX_WAIT_DOUBLINGS:
-            n = MAX_WAIT_DOUBLINGS
+        elif n > self.wait_doublings:
+            n = self.wait_doublings
         return self.wait_max_ms * (1 << n)
 
     def start(self, contact_robot_rad, heading_rad, attempt=1):

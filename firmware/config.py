@@ -49,8 +49,9 @@ DEFAULTS = {
     "escape_ms": 800,
     "escape_mm_s": 50.0,
     "turn_rad_s": 2.0,
-    "wait_max_ms": 2000,          # random wait after the escape, uniform on [0, this)
-    "max_skip_ms": 2000,          # after a bump, rejoin up to this much plan time ahead of where it left
+    "wait_max_ms": 2000,          # random wait after the escape, uniform on [0, this) ...
+    "wait_doublings": 0,          # ... the window doubling with each bump in a row, this many times at most
+    "max_skip_ms": 4000,          # after a bump, rejoin up to this much plan time ahead of where it left
     "max_bump_retries": 12,       # bumps without tracking in between before the jam fault
     # pins and drivers
     "motor_left_pins": [1, 2],    # H-bridge IN1, IN2 (e.g. DRV8833)

@@ -52,7 +52,8 @@ class Executive:
         self.bumps = bump.BumpMonitor(angles, actuators.stop_wheels)
         self.rng = bump.robot_rng(cfg.robot_id, cfg.seed)
         self.recovery = bump.Recovery(self.rng, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms,
-                                      cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms)
+                                      cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms,
+                                      wait_doublings=cfg.wait_doublings)
         self.reader = None
         self.region = None
         self.dimpler = None

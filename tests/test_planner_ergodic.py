@@ -90,3 +90,30 @@ def test_body_off_the_workpiece_is_a_clear_error():
     problem = problem_from_polygons(500, 500, SQUARE, K=6, start_poses=[[20.0, 250.0, 0.0]], duration_s=2)
     with pytest.raises(PlanningError, match="robot 1: body centre"):
         ergodic.plan(problem)
+
+
+def test_ergodic_cost_is_the_scaled_metric_at_the_horizon_end():
+    """With history gain 1 the NLP's ergodic term equals ((M + T_h) / T_h)^2 times the metric of the
+    known sums plus the horizon's tool points (recomputed through ergoplan.ergodic); a gain alpha
+    scales only the known deficit."""
+    from ergoplan.ergodic import coefficient_sums, ergodic_metric
+    from ergoplan.planners._nlp import HorizonNlp, NlpSettings
+
+    problem = problem_from_polygons(500, 500, SQUARE, K=6, duration_s=4.0, start_poses=[[200, 250, 0.3]])
+    nlp = HorizonNlp(problem, NlpSettings(jit=False))
+    rng = np.random.default_rng(3)
+    dt, T_h = problem.timestep_s, problem.horizon_s
+    known_pts = rng.uniform(60, 440, (40, 2))
+    S, M = dt * coefficient_sums(known_pts, problem.basis), dt * len(known_pts)
+    states = np.column_stack([rng.uniform(60, 440, (nlp.n, 2)), rng.uniform(-3, 3, nlp.n)])
+    w = nlp.pack(rng.uniform(-50, 50, (nlp.n, 2)), states)
+    c_end = (S + dt * coefficient_sums(states[:, :2], problem.basis)) / (M + T_h)
+    expected = ((M + T_h) / T_h) ** 2 * ergodic_metric(c_end, problem.phi_k, problem.basis)
+    for gain in (1.0, 10.0):
+        P = ergodic.known_offset(S, M, problem.phi_k, T_h, ergodic.ErgodicSettings(history_gain=gain))
+        cost = float(nlp.ergodic_cost(w, nlp.params(states[0], [0, 0], P, np.zeros(0))))
+        if gain == 1.0:
+            assert cost == pytest.approx(expected, rel=1e-9)
+        else:
+            R = gain * (S - problem.phi_k * M) / T_h + (c_end * (M + T_h) - S) / T_h - problem.phi_k
+            assert cost == pytest.approx(float(np.sum(problem.basis.lambda_k * R ** 2)), rel=1e-9)

@@ -111,6 +111,30 @@ def test_a_collision_triggers_the_protocol_and_the_robot_rejoins():
     assert sum(r.bumps for r in run.robots) >= 1
 
 
+def test_verify_compares_the_logs_at_the_plan_clock_after_bumps(cli, tmp_path):
+    """After a bump the plan clock holds, then skips ahead: the firmware logs it, and verify's tracking
+    and off-plan figures compare each pose and dimple with the plan at the logged plan time. (Taken at
+    the run time instead, as before, the same logs gave a p95 of 180-280 mm.)"""
+    pytest.importorskip("ergoplan.verify.asbuilt", reason="verify's as-built reader is not installed")
+    from ergoplan.sim.runner import write_run
+
+    a = line((100, 250), 0.0, 30.0, 10)
+    th = math.radians(45)
+    b = line((250 - 150 * math.cos(th), 250 - 150 * math.sin(th)), th, 30.0, 10)
+    folder = tmp_path / "cross.plan"
+    plan_from_trajectories([a, b], 500, 500, folder=folder)
+    from ergoplan.plan import load_plan
+
+    run = simulate(load_plan(folder), Conditions(), seed=3)
+    assert sum(r.bumps for r in run.robots) >= 2
+    write_run(run, tmp_path / "logs")
+    checks = _as_built_checks(cli, folder, tmp_path / "logs")
+    tracking = checks["as-built.tracking"]
+    assert tracking["figure"] < 3.0, tracking["detail"]
+    assert "away from the plan" in tracking["detail"]
+    assert checks["as-built.off-plan-dimples"]["figure"] <= 2
+
+
 def test_conditions_validation_lists_every_problem():
     from ergoplan.errors import InputError
 
@@ -187,14 +211,9 @@ def test_verify_as_built_on_a_compiled_shipped_job(cli, tmp_path):
         assert checks[name]["passed"], checks[name]
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "measured, not yet true: the firmware rejoins its plan where it left it, so plans that cross at the same "
-    "moment deadlock whatever the escape heading; on this forced crossing the de-correlation protocol "
-    "finished 8/20 seeds, the deterministic mirror response 13/20 and plain elastic bounces 12/20"))
-def test_decorrelation_beats_elastic_bounces_on_forced_collisions():
-    """Two robots forced to cross at right angles at the same moment, then each rasters its own band
-    of a uniform target: with the protocol the dimples should converge to the target like the plan's,
-    and be measurably worse with plain elastic bounces."""
+def _crossing_pair_metrics(modes_seeds):
+    """Ergodic metric of the dimples placed on the forced crossing (crossing_pair), per mode and seed,
+    and of the plan's own dimples."""
     from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
     from ergoplan.sim.synthetic import box_target, crossing_pair
 
@@ -205,13 +224,66 @@ def test_decorrelation_beats_elastic_bounces_on_forced_collisions():
     phi = density_coefficients(target, basis)
     planned = ergodic_metric(point_coefficients(np.concatenate([r.dimples[:, 1:] for r in plan.robots]), basis),
                              phi, basis)
+    out = {}
+    for mode, seeds in modes_seeds.items():
+        values = []
+        for seed in seeds:
+            run = simulate(plan, Conditions(contact=mode), seed=seed)
+            placed = np.concatenate([r.placed[:, 1:] for r in run.robots])
+            values.append(ergodic_metric(point_coefficients(placed, basis), phi, basis))
+        out[mode] = float(np.median(values))
+    return planned, out
 
-    def metric(mode, seed):
-        run = simulate(plan, Conditions(contact=mode), seed=seed)
-        placed = np.concatenate([r.placed[:, 1:] for r in run.robots])
-        return ergodic_metric(point_coefficients(placed, basis), phi, basis)
 
-    protocol = np.median([metric("protocol", s) for s in range(4)])
-    elastic = np.median([metric("elastic", s) for s in range(4)])
-    assert protocol < 1.2 * planned
-    assert elastic > 1.5 * protocol
+@pytest.mark.slow
+def test_decorrelation_resolves_forced_crossings_that_correlated_responses_do_not():
+    """Two robots forced to cross at right angles at the same moment, then each rasters its own band
+    of a uniform target. With the protocol (independent random headings and waits) the dimples
+    converge to the target like the plan's; with plain elastic bounces the robots stay jammed at the
+    crossing, and with the firmware's manoeuvre made deterministic (mirror heading, fixed wait) the
+    two stay in step and keep meeting: both measurably worse.
+
+    Measured (8 seeds): planned 0.025; protocol median 0.0145 (max 0.028); elastic 0.50 (no robot
+    finished); mirror 0.51 (both finish, having skipped their bands bump after bump)."""
+    planned, median = _crossing_pair_metrics({"protocol": range(5), "elastic": range(2), "reflect": range(2)})
+    assert median["protocol"] < 1.2 * planned
+    assert median["elastic"] > 5 * median["protocol"]
+    assert median["reflect"] > 5 * median["protocol"]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason=(
+    "measured, not true: on robots whose coverage comes from their own motion (the paper's setting: "
+    "straight-line bounce coverage, 4 robots of 75 mm in a 300 mm arena, uniform target, ~250 bumps in "
+    "300 s) the protocol's dimples converge more slowly than with elastic bounces: median ergodic metric "
+    "over 6 seeds 0.0088 (protocol) vs 0.0074 (elastic) at 300 s; in a 500 mm arena at 600 s 0.0036 vs "
+    "0.00095; with heading noise 0.2 rad^2/s 0.0083 vs 0.0025. Random half-plane headings make the motion "
+    "diffusive and, in a crowd, push robots to the walls (edge band 1.4x over-sampled); elastic bounces "
+    "lose only in their worst seeds (head-on pairs jammed for good: max 0.17-0.39 vs 0.014-0.020)"))
+def test_decorrelation_beats_elastic_bounces_on_bounce_coverage():
+    """The paper's argument itself (ergoplan.sim.decorrelation): with the protocol the long-run dimple
+    distribution converges to the uniform target; with plain elastic bounces it is measurably worse."""
+    from ergoplan.sim.decorrelation import Study, run_study
+
+    study = Study()
+    runs = {mode: [run_study(study, mode, seed, 300.0) for seed in range(4)] for mode in ("protocol", "elastic")}
+    early = np.median([r.metric(study, 75.0) for r in runs["protocol"]])
+    late = np.median([r.metric(study) for r in runs["protocol"]])
+    assert late < 0.7 * early                                     # converging
+    assert np.median([r.metric(study) for r in runs["elastic"]]) > 1.5 * late
+
+
+def test_the_bounce_coverage_study_runs_the_firmwares_protocol():
+    from ergoplan.sim.decorrelation import Study, run_study
+
+    study = Study()
+    a = run_study(study, "protocol", 3, 30.0)
+    assert a.bumps > 0 and len(a.dimples) > 100
+    assert np.array_equal(a.dimples, run_study(study, "protocol", 3, 30.0).dimples)
+    lo, hi = study.reach
+    assert a.dimples[:, 1:].min() >= lo - 1e-9 and a.dimples[:, 1:].max() <= hi + 1e-9
+    ghost = run_study(study, "ghost", 3, 30.0)
+    assert ghost.contacts == 0 and ghost.bumps == 0
+    assert run_study(study, "elastic", 3, 30.0).bumps == 0     # nothing wired to the switches
+    with pytest.raises(ValueError):
+        run_study(study, "bounce", 3, 1.0)

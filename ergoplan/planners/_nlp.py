@@ -269,6 +269,7 @@ class HorizonNlp:
         hess_parts = (w, params, f_rest, g, tools_m, cx, cy, R, ax, ay, hinv, lam)
         self.solver, self.retry_solver = self._make_solver(w, params, f, g, hess_parts)
         self.traj_fun = ca.Function("traj", [w], [ca.horzcat(*us).T, ca.horzcat(*xs).T])
+        self.ergodic_cost = ca.Function("ergodic_cost", [w, params], [f_erg])   # for tests
 
         # ---- bounds
         vmax = robot.max_wheel_speed_mm_s

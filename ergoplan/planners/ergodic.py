@@ -11,11 +11,23 @@ Known coefficients (paper eq. 2, with F~_k the robots' average):
 - `none`: the robot's own history only.
 Both use the same NLP; only its parameter P changes.
 
+History gain (`history_gain`, alpha in planners/_nlp.py): P = alpha (S - phi M) / T_h - phi. With
+alpha = 1 the NLP minimizes the metric at the horizon's end exactly; alpha > 1 weights the known
+deficit more than the horizon's own coefficients (as if the horizon were alpha times shorter), which
+keeps a 2 s horizon from trading the collective's deficit for its own short-term spread. Measured on
+the reference job: alpha = 10 lowers the 900 s dimple metric about 3x against alpha = 1 (a cap
+on the history, alpha < 1, is much worse), and it is what lets `none` (whose history is 1/N of
+`full`'s) approach `full`. The separation penalty is scaled with the ergodic term
+(sum Lambda P^2, at least 1) so robots keep clear of each other as the history grows.
+
 Every emitted step is checked before it is accepted: wheel limits, acceleration (also across solves),
 body on the workpiece, and, with the tool on, the tool point's exact distance to the region boundary
-at least half the step's arc length at both ends (so the continuous path stays inside). A failed solve
-or a rejected step falls back to the previous plan's tail, then to braking; if even braking is not
-provably safe the tool is lifted for that round (counted; not expected in practice).
+at least half the step's arc length at both ends (so the continuous path stays inside). A rejected step
+(a solve stopped at its iteration cap with the path not yet feasible, typically heading for the
+region's edge at speed) is solved again in the main process with `retry_iter` iterations from the
+same warm start; if that fails too, the robot falls back to the previous plan's tail, then to braking;
+if even braking is not provably safe the tool is lifted for that round (counted; not expected in
+practice).
 """
 
 from __future__ import annotations
@@ -38,12 +50,14 @@ ACCEPT_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Itera
 
 @dataclass(frozen=True)
 class ErgodicSettings:
-    """Planner options: the NLP's tuning and how many worker processes solve a round's robots."""
+    """Planner options: the NLP's tuning, how many worker processes solve a round's robots, the
+    history gain (alpha) with an optional cap on the known time it scales, and whether the separation
+    weight follows the ergodic term (see the module docstring)."""
 
     nlp: NlpSettings = field(default_factory=NlpSettings)
     workers: int = 1
     history_cap_s: float | None = None
-    history_gain: float = 1.0
+    history_gain: float = 10.0
     scale_separation: bool = False
 
 
@@ -127,7 +141,10 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
         h_plan = np.asarray(nlp.spline.map(N)(tools_now.T)).ravel() - nlp.m0
         d_true = checker.distance(tools_now)
         ell_prev = tool_step_length_mm(u_prev, dt, robot)
-        on_now = (h_plan >= 0.5 * ell_prev) & (d_true >= 0.5 * ell_prev)
+        # tool on when the exact distance allows the last step's arc; where the (conservative) spline
+        # disagrees, the NLP's path bounds are relaxed by that gap: the exact check still applies
+        on_now = d_true >= 0.5 * ell_prev
+        spline_gap = np.maximum(0.5 * ell_prev - h_plan, 0.0)
         pred_centres = np.repeat(x_now[:, None, :2], n, axis=1)
         pred_time = np.zeros(N)
         tails = np.repeat(x_now[:, None, :], max(n - E, 1), axis=1)
@@ -150,15 +167,13 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
                 M = hist_time.sum() + pred_time.sum() - pred_time[i] + T_h
             else:
                 S, M = hist_sum[i], hist_time[i] + T_h
-            known = M - T_h
-            alpha = settings.history_gain if settings.history_cap_s is None or known <= settings.history_cap_s \
-                else settings.history_gain * settings.history_cap_s / known
-            P = alpha * (S - phi * known) / T_h - phi
+            P = known_offset(S, M - T_h, phi, T_h, settings)
             peers = np.delete(pred_centres, i, axis=0)
             sep_scale = max(1.0, float(np.sum(basis.lambda_k * P * P))) if settings.scale_separation else 1.0
             params = nlp.params(x_now[i], u_prev[i], P, peers, sep_scale)
             if on_now[i]:
-                lbg = nlp.lbg(0.0, 0.0)
+                relax = -spline_gap[i] - 1e-3 if spline_gap[i] > 0 else 0.0
+                lbg = nlp.lbg(min(relax, gamma * min(h_plan[i], 0.0) - 1e-3) if relax else 0.0, relax)
             else:
                 lbg = nlp.lbg(gamma * min(h_plan[i], 0.0) - 1e-3, -1e9)
             if warm[i] is None:
@@ -230,6 +245,16 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
     trajectories = [make_trajectory(dt, poses[i], wheels[i], tool_on[i], problem.rate_hz, robot)
                     for i in range(N)]
     return trajectories, counts
+
+
+def known_offset(S: np.ndarray, known_s: float, phi: np.ndarray, horizon_s: float,
+                 settings: ErgodicSettings) -> np.ndarray:
+    """The NLP's P = alpha (S - phi M) / T_h - phi for known sums S over known_s = M seconds; alpha is
+    the history gain, reduced so that alpha M <= gain * cap when a cap is set."""
+    alpha = settings.history_gain
+    if settings.history_cap_s is not None and known_s > settings.history_cap_s:
+        alpha *= settings.history_cap_s / known_s
+    return alpha * (S - phi * known_s) / horizon_s - phi
 
 
 def _sums_per_robot(points: np.ndarray, basis) -> np.ndarray:

@@ -9,10 +9,12 @@ the simulator derives from the plan: robot id, body, dimple rate, localization l
 
 Contact modes (what happens when two bodies touch):
 - `protocol`: the bump switches fire and the firmware's own de-correlation protocol reacts
-  (stop, back off, a random heading in the half plane facing away, rejoin the plan).
-- `reflect`: the firmware's manoeuvre with the random draw replaced by the mirror reflection of the
-  heading about the contact normal (a deterministic, elastic-like response: robots that meet
-  symmetrically leave symmetrically), to isolate the effect of the de-correlation itself.
+  (stop, back off, a random heading in the half plane facing away, a random wait, rejoin the plan
+  where it is now).
+- `reflect`: the firmware's manoeuvre with the random draws replaced by deterministic ones (the
+  mirror reflection of the heading about the contact normal, half the wait window: an
+  elastic-like response, robots that meet symmetrically leave symmetrically and in step), to
+  isolate the effect of the de-correlation itself.
 - `elastic`: plain elastic bounces: the switches are not wired to the firmware; bodies exchange
   the normal component of their velocity (restitution `restitution`), the kick decays with the
   wheels' grip (`kick_decay_ms`), and the firmware keeps tracking as if nothing happened.

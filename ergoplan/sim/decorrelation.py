@@ -6,16 +6,17 @@ away from the contact, drawn independently by each robot, restores convergence o
 averages to the target. In a planned run the firmware rejoins its plan after a bump, so the plan,
 not the bounce, decides where the dimples go; the argument is about robots whose coverage comes
 from their own motion. This study runs such robots: each drives at constant speed along its heading,
-turns back off the walls by specular reflection, and dimples at a fixed rate (a memoryless "bounce"
-coverage behaviour: nothing corrects what a collision does to a heading). A little heading noise
-(`heading_diffusion_rad2_s`, default 0: straight lines) can be added.
+turns back off the walls by specular reflection, and dimples every `dimple_spacing_mm` of travel (a
+memoryless "bounce" coverage behaviour: nothing corrects what a collision does to a heading). A
+little heading noise (`heading_diffusion_rad2_s`, default 0: straight lines) can be added.
 
 Bodies and contacts are the simulator's own (`robot.Body`, `world.World`): discs that cannot
 overlap, bump switches that close for contacts within their arc. The contact modes:
 - `protocol`: the switch interrupt and the firmware's own recovery (`ergofw.bump.BumpMonitor`,
   `Recovery` with the robot's seeded generator: back off, turn to a heading uniform in the half
   plane away from the contact, escape, random wait); then the robot drives on along that heading.
-  No dimples during the manoeuvre (the firmware's tool is off while recovering).
+  Dimples go on with the travel (a robot waiting or turning on the spot places none); a
+  manoeuvre that reaches a wall ends there.
 - `reflect`: the same manoeuvre with the mirror heading about the contact normal (deterministic).
 - `elastic`: plain elastic bounces: the bodies exchange the normal component of their velocity (a
   kick that decays with the wheels' grip) and each robot keeps driving its heading.
@@ -110,7 +111,8 @@ def run_study(study: Study, mode: str, seed: int, duration_s: float) -> StudyRun
         gen = bump.robot_rng(i + 1, seed)
         rec_cls = bump.Recovery if mode != "reflect" else _reflect_recovery()
         recoveries.append(rec_cls(gen, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms, cfg.escape_mm_s,
-                                  cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms))
+                                  cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms,
+                                  wait_doublings=cfg.wait_doublings))
         headings.append(th)
     world = World(bodies, mode, angles, math.radians(study.bump_arc_deg), 1.0)
     dt = study.step_ms
@@ -141,11 +143,11 @@ def run_study(study: Study, mode: str, seed: int, duration_s: float) -> StudyRun
             left, right = tracking.wheel_speeds(v, w, study.wheel_base_mm)
             x0, y0 = body.x, body.y
             body.step(left, right, dt, study.kick_decay_ms)
+            _walls(body, headings, i, lo, hi, rec)
             since[i] += math.hypot(body.x - x0, body.y - y0)
             if since[i] >= spacing:
                 since[i] -= spacing
                 dimples.append((now * 0.001, body.x, body.y))
-            _walls(body, headings, i, lo, hi, rec)
         for i, switch in world.resolve(now + dt):
             monitors[i].hit(switch)
         for i, body in enumerate(bodies):     # the push-apart may have moved a body into a wall

@@ -135,6 +135,7 @@ def summarize(rows: list[dict]) -> list[dict]:
                         "heterogeneity_planned": _stats(r["heterogeneity_planned"] for r in sel),
                         "ergodic_metric_placed": _stats(r["ergodic_metric_placed"] for r in sel),
                         "bumps": _stats(r["bumps"] for r in sel),
+                        "skipped_s": _stats(r.get("skipped_s", 0.0) for r in sel),
                         "finished": f"{sum(r['finished'] == r['robots'] for r in sel)}/{len(sel)}"})
     return out
 

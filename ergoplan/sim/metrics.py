@@ -7,7 +7,8 @@
 - heterogeneity (paper eq. 4): mean over robot pairs of sum Lambda_k (c_k^i - c_k^j)^2, c_k^i the time
   average of F_k along robot i's true tool path over its run;
 - tracking error: true centre to the plan's reference at the plan clock, while tracking;
-- aim error: where each dimple landed to the planned tool point at the plan clock when it fired.
+- aim error: where each dimple landed to the planned tool point at the plan clock when it fired;
+- skipped: plan time the robots skipped when rejoining after bumps (those parts were not dimpled).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ class RunMetrics:
     bumps: int
     contacts: int
     faults: int
+    skipped_s: float = 0.0           # plan time skipped after bumps, all robots (s)
 
     def to_dict(self) -> dict:
         return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in asdict(self).items()}
@@ -115,4 +117,5 @@ def run_metrics(plan: Plan, run: SimRun, every_s: float = 1.0) -> RunMetrics:
         estimate_error_rms_mm=float(np.sqrt(np.mean(est ** 2))) if len(est) else nan,
         aim_error_median_mm=float(np.median(aim)) if len(aim) else nan,
         aim_error_p95_mm=float(np.percentile(aim, 95)) if len(aim) else nan,
-        bumps=sum(r.bumps for r in run.robots), contacts=run.contacts, faults=sum(r.faults for r in run.robots))
+        bumps=sum(r.bumps for r in run.robots), contacts=run.contacts, faults=sum(r.faults for r in run.robots),
+        skipped_s=float(sum(r.skipped_s for r in run.robots)))

@@ -57,6 +57,7 @@ class RobotRun:
     finished: bool
     finish_s: float
     log_bytes: bytes = field(repr=False)
+    skipped_s: float = 0.0     # plan time skipped when rejoining after bumps (not dimpled)
 
 
 @dataclass(frozen=True)
@@ -134,7 +135,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                 old = exe.recovery
                 exe.recovery = ReflectRecovery(old.rng, old.backoff_ms, old.backoff_mm_s, old.escape_ms,
                                                old.escape_mm_s, old.turn_rad_s, old.turn_tol_rad,
-                                               old.turn_timeout_ms, old.wait_max_ms)
+                                               old.turn_timeout_ms, old.wait_max_ms, old.wait_doublings)
             robots.append(_Robot(robot.robot_id, cfg, body, act, exe, log_dir, rng))
         control_ms = 1000 // robots[0].cfg.control_hz
         cfg0 = robots[0].cfg
@@ -238,7 +239,8 @@ class _Robot:
             mode=s[:, 10].astype(int), plan_t_s=s[:, 11] / 1000.0,
             placed=np.array(self.placed, float).reshape(-1, 3), aimed=np.array(self.aimed, float).reshape(-1, 2),
             logged=logged, bumps=bumps, faults=faults, finished=finished,
-            finish_s=((self.finish_ms - start_ms) / 1000.0) if finished else math.nan, log_bytes=data)
+            finish_s=((self.finish_ms - start_ms) / 1000.0) if finished else math.nan, log_bytes=data,
+            skipped_s=self.exe.skipped_ms / 1000.0)
 
 
 def write_run(run: SimRun, folder: Path) -> list[Path]:

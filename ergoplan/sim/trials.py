@@ -19,7 +19,8 @@ from .metrics import RunMetrics, run_metrics
 from .runner import simulate, write_run
 
 SUMMARY_FIELDS = ("performance", "ergodic_metric_placed", "heterogeneity", "dimples_placed", "tracking_error_p95_mm",
-                  "tracking_error_max_mm", "aim_error_p95_mm", "bumps", "contacts", "faults", "finished", "duration_s")
+                  "tracking_error_max_mm", "aim_error_p95_mm", "bumps", "contacts", "faults", "skipped_s", "finished",
+                  "duration_s")
 
 
 @dataclass(frozen=True)

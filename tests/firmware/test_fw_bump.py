@@ -124,3 +124,14 @@ def test_recovery_waits_a_random_time_from_the_robots_generator():
     assert 580 <= waited <= 620
     # without a wait configured the manoeuvre is the old one
     assert bump.Recovery(bump.robot_rng(1)).wait_max_ms == 0
+
+
+def test_the_wait_window_doubles_with_bumps_in_a_row_when_configured():
+    rec = bump.Recovery(bump.robot_rng(2), wait_max_ms=500, wait_doublings=2)
+    assert [rec.wait_window_ms(a) for a in (0, 1, 2, 3, 4, 9)] == [500, 500, 1000, 2000, 2000, 2000]
+    waits = []
+    for _ in range(2000):
+        rec.start(0.0, 0.0, attempt=3)
+        waits.append(rec.wait_ms)
+    assert max(waits) < 2000 and abs(sum(waits) / len(waits) - 1000) < 60
+    assert bump.Recovery(bump.robot_rng(2), wait_max_ms=500).wait_window_ms(5) == 500   # off by default

@@ -41,7 +41,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ergoplan.density import compile_density  # noqa: E402
-from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, heterogeneity, point_coefficients  # noqa: E402
+from ergoplan.ergodic import (FourierBasis, density_coefficients, ergodic_metric, heterogeneity,  # noqa: E402
+                              point_coefficients)
 from ergoplan.job import load_job  # noqa: E402
 from ergoplan.pipeline import build_problem, planner_for  # noqa: E402
 from ergoplan.verify.coverage import feature_sigma_mm, smoothed_densities, tv_distance  # noqa: E402
@@ -156,6 +157,16 @@ def run_method(setting: Setting, method: str, rng_seed: int = 0) -> Row:
 
 # ------------------------------------------------------------------------------------------ output
 
+def source_hash() -> str:
+    """Short hash of the planner sources (they change while other work goes on: say which ran)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for path in sorted((ROOT / "ergoplan" / "planners").glob("*.py")) + [ROOT / "ergoplan" / "pipeline.py"]:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:12]
+
+
 def machine() -> dict:
     model = "unknown"
     try:
@@ -169,7 +180,7 @@ def machine() -> dict:
 
     return {"arch": subprocess.run(["uname", "-m"], capture_output=True, text=True).stdout.strip(),
             "cpu": model, "cores": os.cpu_count(), "python": platform.python_version(),
-            "casadi": casadi.__version__, "numpy": np.__version__}
+            "casadi": casadi.__version__, "numpy": np.__version__, "planners_sha": source_hash()}
 
 
 def _fmt(v, spec):
@@ -268,7 +279,8 @@ def main(argv=None) -> int:
     samples.stop()
     total = time.perf_counter() - started
     header = (f"Machine: {info['arch']}, {info['cpu']}, {info['cores']} cores; Python {info['python']}, "
-              f"CasADi {info['casadi']}, NumPy {info['numpy']}. Load average (1/5/15 min) "
+              f"CasADi {info['casadi']}, NumPy {info['numpy']}; planner sources {info['planners_sha']}. "
+              f"Load average (1/5/15 min) "
               f"{'/'.join(f'{v:.2f}' for v in load_start)} at the start, "
               f"{'/'.join(f'{v:.2f}' for v in load_end)} at the end, 1-min load {samples.summary()} "
               f"over the run; {total:.0f} s in all.\n"

@@ -83,6 +83,7 @@ def run_one(args, comm: str):
           f"{problem.duration_s:g} s, step {problem.timestep_s:g} s, K={problem.basis.K}, "
           f"comm={problem.communication}, method={args.method}")
     load0 = os.getloadavg()[0]
+    cpu0 = os.times()
     if args.method == "ergodic":
         from ergoplan.planners.ergodic import ErgodicSettings, plan
         t0 = time.perf_counter()
@@ -92,11 +93,15 @@ def run_one(args, comm: str):
         t0 = time.perf_counter()
         result = plan(problem)
     wall = time.perf_counter() - t0
+    cpu1 = os.times()
+    cpu = sum(getattr(cpu1, f) - getattr(cpu0, f) for f in ("user", "system", "children_user", "children_system"))
     m = plan_metrics(result, problem)
     s = result.stats
     robot_time = problem.duration_s * problem.n_robots
     print(f"wall time        {wall:8.2f} s   (load average {load0:.2f} at start, {os.getloadavg()[0]:.2f} at end, "
           f"{os.cpu_count()} cores)")
+    print(f"cpu time         {cpu:8.2f} s   (this process and its finished workers: the load-independent figure; "
+          f"{1000 * cpu / max(s.solves, 1):.1f} ms per solve)")
     print(f"solves           {s.solves:8d}   ({1000 * wall / max(s.solves, 1):.1f} ms per solve incl. bookkeeping, "
           f"{s.mean_iterations:.1f} IPOPT iterations)")
     print(f"failures         {s.failures:8d}   (shift {s.fallbacks_shift}, stop {s.fallbacks_stop})")

@@ -44,6 +44,7 @@ SAFE_INSET_MM = 40.0
 
 def run_one(spec: dict) -> dict:
     """Plan one configuration in this process; return wall time, memory and the dimple metric."""
+    from bench.compare import source_hash
     from ergoplan.density import compile_density
     from ergoplan.ergodic import ergodic_metric, point_coefficients
     from ergoplan.job import load_job
@@ -70,7 +71,7 @@ def run_one(spec: dict) -> dict:
     child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return {**spec, "wall_s": wall, "rss_mb": self_kb / 1024, "worker_rss_mb": child_kb / 1024,
             "dimples": int(len(pts)), "metric": metric, "width_mm": job.workpiece.width_mm,
-            "robots_planned": problem.n_robots}
+            "robots_planned": problem.n_robots, "planners_sha": source_hash()}
 
 
 def launch(spec: dict) -> dict:
@@ -103,16 +104,16 @@ def report(runs: list[dict], args, load: list[tuple]) -> str:
              f"{min(l[0] for l in load):.2f} to {max(l[0] for l in load):.2f}.",
              f"Command: `python3 bench/scaling.py {' '.join(sys.argv[1:])}`", ""]
     lines.append("| sweep | robots | sheet mm | K | robot time s | wall s | peak RSS MB | worker peak RSS MB "
-                 "| dimples | E at K |")
-    lines.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+                 "| dimples | E at K | planner sources |")
+    lines.append("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in runs:
         if "error" in r:
             lines.append(f"| {r['sweep']} | {r['robots']} | | {r['K']} | {r['duration_s']:g} | failed: {r['error']} "
-                         "| | | | |")
+                         "| | | | | |")
             continue
         lines.append(f"| {r['sweep']} | {r['robots_planned']} | {r['width_mm']:.0f} | {r['K']} | {r['duration_s']:g} | "
                      f"{r['wall_s']:.1f} | {r['rss_mb']:.0f} | {r['worker_rss_mb']:.0f} | {r['dimples']} | "
-                     f"{r['metric']:.2e} |")
+                     f"{r['metric']:.2e} | {r.get('planners_sha', '')} |")
     by = {s: [r for r in ok if r["sweep"] == s] for s in ("robots", "K", "time")}
     e_robots = slope([r["robots"] for r in by["robots"]], [r["wall_s"] for r in by["robots"]])
     e_K = slope([r["K"] for r in by["K"]], [r["wall_s"] for r in by["K"]])

@@ -254,12 +254,12 @@ def test_decorrelation_resolves_forced_crossings_that_correlated_responses_do_no
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason=(
     "measured, not true: on robots whose coverage comes from their own motion (the paper's setting: "
-    "straight-line bounce coverage, 4 robots of 75 mm in a 300 mm arena, uniform target, ~250 bumps in "
-    "300 s) the protocol's dimples converge more slowly than with elastic bounces: median ergodic metric "
-    "over 6 seeds 0.0088 (protocol) vs 0.0074 (elastic) at 300 s; in a 500 mm arena at 600 s 0.0036 vs "
-    "0.00095; with heading noise 0.2 rad^2/s 0.0083 vs 0.0025. Random half-plane headings make the motion "
-    "diffusive and, in a crowd, push robots to the walls (edge band 1.4x over-sampled); elastic bounces "
-    "lose only in their worst seeds (head-on pairs jammed for good: max 0.17-0.39 vs 0.014-0.020)"))
+    "straight-line bounce coverage, 4 robots of 75 mm in a 300 mm arena, uniform target, ~260 bumps in "
+    "300 s) the protocol's dimples converge no better than with plain elastic bounces: median ergodic "
+    "metric over 6 seeds at 300 s 0.0087 (protocol) vs 0.0072 (elastic), 0.0093 (mirror), 0.0002 (no "
+    "collisions); with heading noise 0.2 rad^2/s 0.0083 vs 0.0023. Random half-plane headings make the "
+    "motion diffusive, which converges more slowly than straight lines; elastic bounces lose only in their "
+    "worst seeds (head-on pairs jammed for good: max 0.15 vs 0.013)"))
 def test_decorrelation_beats_elastic_bounces_on_bounce_coverage():
     """The paper's argument itself (ergoplan.sim.decorrelation): with the protocol the long-run dimple
     distribution converges to the uniform target; with plain elastic bounces it is measurably worse."""

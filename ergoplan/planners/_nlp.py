@@ -17,8 +17,10 @@ once and cached on disk by a hash of what the code depends on; the other problem
 
 Parameters (set per solve, never rebuilt): x0, the previous applied control u_prev (for the
 acceleration limit across solves), the residual offset P (K x K) of the known coefficient sums, the
-peers' predicted centres and the separation weight's scale. Constraint bounds that change between solves (the entry phase's relaxed
-barrier) are IPOPT's lbg, also per solve.
+peers' predicted centres and the separation weight's scale. Constraint bounds that change between
+solves (the entry phase's relaxed barrier, and the small relaxation where the spline is more
+conservative than the exact distance) are IPOPT's lbg, also per solve. Multipliers of the parameters
+are not computed (`calc_lam_p` off: an extra derivative per solve that nobody reads).
 
 Cost (all terms dimensionless):
 

@@ -15,10 +15,15 @@ History gain (`history_gain`, alpha in planners/_nlp.py): P = alpha (S - phi M) 
 alpha = 1 the NLP minimizes the metric at the horizon's end exactly; alpha > 1 weights the known
 deficit more than the horizon's own coefficients (as if the horizon were alpha times shorter), which
 keeps a 2 s horizon from trading the collective's deficit for its own short-term spread. Measured on
-the reference job: alpha = 10 lowers the 900 s dimple metric about 3x against alpha = 1 (a cap
-on the history, alpha < 1, is much worse), and it is what lets `none` (whose history is 1/N of
-`full`'s) approach `full`. The separation penalty is scaled with the ergodic term
-(sum Lambda P^2, at least 1) so robots keep clear of each other as the history grows.
+the reference job (K = 24, full, 900 s): alpha = 10 gives a dimple metric of 7.3e-6 against 2.4e-5
+with alpha = 1; capping the history (`history_cap_s`, alpha < 1) is much worse. Optionally
+(`scale_separation`, off: measured to slow the robots and raise the metric) the separation weight
+follows the ergodic term, sum Lambda P^2 (at least 1).
+
+A robot's tool is on for a round when the tool point's exact distance to the region boundary is at
+least half the last step's arc length; where the planner's (conservative) distance spline is below
+that, the NLP's barrier and path bounds are relaxed by exactly the gap (the exact check below still
+decides what is executed).
 
 Every emitted step is checked before it is accepted: wheel limits, acceleration (also across solves),
 body on the workpiece, and, with the tool on, the tool point's exact distance to the region boundary

@@ -243,8 +243,9 @@ def test_decorrelation_resolves_forced_crossings_that_correlated_responses_do_no
     crossing, and with the firmware's manoeuvre made deterministic (mirror heading, fixed wait) the
     two stay in step and keep meeting: both measurably worse.
 
-    Measured (8 seeds): planned 0.025; protocol median 0.0145 (max 0.028); elastic 0.50 (no robot
-    finished); mirror 0.51 (both finish, having skipped their bands bump after bump)."""
+    Measured (8 seeds): planned 0.025 (its crossing diagonals are off the target); protocol median
+    0.0145 (max 0.028); elastic 0.50 (no robot finished); mirror 0.51 on 6 of 8 seeds (the two meet
+    again after every manoeuvre and skip their plans away)."""
     planned, median = _crossing_pair_metrics({"protocol": range(5), "elastic": range(2), "reflect": range(2)})
     assert median["protocol"] < 1.2 * planned
     assert median["elastic"] > 5 * median["protocol"]

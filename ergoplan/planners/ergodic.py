@@ -15,8 +15,9 @@ History gain (`history_gain`, alpha in planners/_nlp.py): P = alpha (S - phi M) 
 alpha = 1 the NLP minimizes the metric at the horizon's end exactly; alpha > 1 weights the known
 deficit more than the horizon's own coefficients (as if the horizon were alpha times shorter), which
 keeps a 2 s horizon from trading the collective's deficit for its own short-term spread. Measured on
-the reference job (K = 24, full, 900 s): alpha = 10 gives a dimple metric of 7.3e-6 against 2.4e-5
-with alpha = 1; capping the history (`history_cap_s`, alpha < 1) is much worse. Optionally
+the reference job (K = 24, full, 900 s) the dimple metric is 2.4e-5 with alpha = 1, 7.8e-6 with 10,
+6.0e-6 with 20 (the default) and 5.7e-6 with 40, where robots start to press into each other (the
+separation is soft); capping the history (`history_cap_s`, alpha < 1) is much worse. Optionally
 (`scale_separation`, off: measured to slow the robots and raise the metric) the separation weight
 follows the ergodic term, sum Lambda P^2 (at least 1).
 
@@ -62,7 +63,7 @@ class ErgodicSettings:
     nlp: NlpSettings = field(default_factory=NlpSettings)
     workers: int = 1
     history_cap_s: float | None = None
-    history_gain: float = 10.0
+    history_gain: float = 20.0
     scale_separation: bool = False
 
 

@@ -40,12 +40,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
 from ..ergodic import ergodic_metric
 from ._nlp import HorizonNlp, NlpSettings
+from ._separation import conflicts, min_pair_distances
+from .pool import make_pool
 from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake, check_start,
                    make_trajectory, result_coefficients, tool_point, tool_step_length_mm)
 
@@ -65,6 +66,8 @@ class ErgodicSettings:
     history_cap_s: float | None = None
     history_gain: float = 20.0
     scale_separation: bool = False
+    cluster: str | None = None
+    repair_separation: bool = True
 
 
 @dataclass
@@ -72,20 +75,6 @@ class _Warm:
     w: np.ndarray
     lam_x: np.ndarray
     lam_g: np.ndarray
-
-
-# --------------------------------------------------------------------------- per-process solver pool
-
-_WORKER_NLP: HorizonNlp | None = None
-
-
-def _worker_init(problem: PlanningProblem, settings: NlpSettings) -> None:
-    global _WORKER_NLP
-    _WORKER_NLP = HorizonNlp(problem, settings)
-
-
-def _worker_solve(args):
-    return _WORKER_NLP.solve(*args)
 
 
 def plan(problem: PlanningProblem, progress: Progress | None = None,
@@ -96,15 +85,11 @@ def plan(problem: PlanningProblem, progress: Progress | None = None,
     check_start(problem, 0.0)
     nlp = HorizonNlp(problem, settings.nlp)
     checker = SafetyChecker(problem, nlp.sagitta_mm)
-    pool = None
-    if settings.workers > 1 and problem.n_robots > 1:
-        pool = ProcessPoolExecutor(max_workers=settings.workers, initializer=_worker_init,
-                                   initargs=(problem, settings.nlp))
+    pool = make_pool(problem, settings.nlp, nlp, settings.workers, settings.cluster)
     try:
         result = _run(problem, progress, nlp, checker, pool, settings)
     finally:
-        if pool is not None:
-            pool.shutdown()
+        pool.shutdown()
     trajectories, counts = result
     traj_c, dimple_c = result_coefficients(trajectories, problem.basis, problem.timestep_s)
     stats = SolverStats(solves=counts["solves"], failures=counts["failures"],
@@ -166,7 +151,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
         # wheel speeds within reach of a stop at the run's end: the last record's command is zero
         speed_limit = np.clip((total - k0 - np.arange(n)) * checker.a_dt, 0.0, checker.vmax)
         speed_limit = None if speed_limit.min() >= checker.vmax else speed_limit
-        jobs = []
+        jobs, offsets, scales = [], [], []
         for i in range(N):
             if problem.communication == "full":
                 S = hist_sum.sum(0) + pred_sum.sum(0) - pred_sum[i]
@@ -177,6 +162,8 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
             peers = np.delete(pred_centres, i, axis=0)
             sep_scale = max(1.0, float(np.sum(basis.lambda_k * P * P))) if settings.scale_separation else 1.0
             params = nlp.params(x_now[i], u_prev[i], P, peers, sep_scale)
+            offsets.append(P)
+            scales.append(sep_scale)
             if on_now[i]:
                 relax = -spline_gap[i] - 1e-3 if spline_gap[i] > 0 else 0.0
                 lbg = nlp.lbg(min(relax, gamma * min(h_plan[i], 0.0) - 1e-3) if relax else 0.0, relax)
@@ -189,13 +176,11 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
                 w0, lam_x0, lam_g0 = warm[i].w, warm[i].lam_x, warm[i].lam_g
             jobs.append((params, w0, lam_x0, lam_g0, lbg) + nlp.bounds(speed_limit))
 
-        if pool is not None:
-            outs = list(pool.map(_worker_solve, jobs))
-        else:
-            outs = [nlp.solve(*job) for job in jobs]
+        outs = pool.solve_all(jobs)
 
         # ---- execute: accept the solution's first steps, or fall back
         executed_on = np.zeros(N, dtype=bool)
+        decided = [None] * N
         for i in range(N):
             accepted = False
             for attempt in range(2):
@@ -231,6 +216,12 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
                                     np.zeros(nlp.nw), np.zeros(nlp.ng))
                 else:
                     warm[i] = None
+            decided[i] = (cmd, states, tool)
+        if settings.repair_separation and N > 1:
+            _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jobs, decided,
+                               plan_u, plan_x, warm, steps, rnd, counts)
+        for i in range(N):
+            cmd, states, tool = decided[i]
             wheels[i, k0:k0 + steps] = cmd[:steps]
             poses[i, k0 + 1:k0 + steps + 1] = states[:steps]
             tool_on[i, k0:k0 + steps] = tool
@@ -251,6 +242,69 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
     trajectories = [make_trajectory(dt, poses[i], wheels[i], tool_on[i], problem.rate_hz, robot)
                     for i in range(N)]
     return trajectories, counts
+
+
+def _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jobs, decided, plan_u, plan_x,
+                       warm, steps, rnd, counts) -> None:
+    """Robots replan at the same instant against each other's previous plans, so two may both head
+    into the same free space. For each pair whose executed segments come closer than the separation
+    (and closer than they already were), the robot of lower priority this round (priorities rotate)
+    solves again against every peer's *new* plan; if that still conflicts, it brakes. The order is
+    fixed, so the result does not depend on where the round's solves ran."""
+    N = len(decided)
+    limit = problem.separation_mm
+
+    def centres(i, upto):
+        cmd, states, _ = decided[i]
+        return np.vstack([x_now[i][None, :2], states[:upto, :2]])
+
+    start = min_pair_distances(np.stack([np.repeat(x_now[i][None, :2], 2, axis=0) for i in range(N)]))
+    braked: set[int] = set()
+    for _ in range(3 * N):
+        pending = conflicts(np.stack([centres(k, steps) for k in range(N)]), limit, start)
+        if not pending:
+            return
+        i, j = pending[0]
+        order = sorted((i, j), key=lambda r: (r - rnd) % N, reverse=True)
+        yielder = order[1] if order[0] in braked else order[0]
+        if yielder in braked:
+            return          # both already stopped: their remaining approach is braking distance only
+        counts["separation_repairs"] = counts.get("separation_repairs", 0) + 1
+        n = nlp.n
+        peers = np.stack([np.vstack([decided[k][1][:n, :2]]) for k in range(N) if k != yielder])
+        params = nlp.params(x_now[yielder], u_prev[yielder], offsets[yielder], peers, scales[yielder])
+        job = (params,) + tuple(jobs[yielder][1:])
+        w, lam_x, lam_g, status, iters = nlp.solve(*job, retry=True)
+        counts["solves"] += 1
+        counts["iters"] += iters
+        tool = decided[yielder][2]
+        candidate = None
+        if status in ACCEPT_STATUS and np.all(np.isfinite(w)):
+            cmd = checker.clip(u_prev[yielder], nlp.split(w)[0])
+            states = checker.simulate(x_now[yielder], cmd)
+            if checker.safe(x_now[yielder], cmd[:steps], states[:steps], tool):
+                candidate = (cmd, states, tool)
+        if candidate is not None:
+            saved = decided[yielder]
+            decided[yielder] = candidate
+            others = [k for k in range(N) if k != yielder]
+            segs = np.stack([centres(yielder, steps)] + [centres(k, steps) for k in others])
+            idx = [yielder] + others
+            if any(0 in pair for pair in conflicts(segs, limit, start[np.ix_(idx, idx)])):
+                decided[yielder] = saved
+                candidate = None
+        if candidate is None:
+            cmd = brake(u_prev[yielder], nlp.n, checker.a_dt)
+            states = checker.simulate(x_now[yielder], cmd)
+            if not checker.safe(x_now[yielder], cmd[:steps], states[:steps], tool):
+                tool = False
+            candidate = (cmd, states, tool)
+            counts["separation_brakes"] = counts.get("separation_brakes", 0) + 1
+            decided[yielder] = candidate
+            braked.add(yielder)
+        cmd, states, _ = candidate
+        plan_u[yielder], plan_x[yielder] = cmd, states
+        warm[yielder] = None
 
 
 def known_offset(S: np.ndarray, known_s: float, phi: np.ndarray, horizon_s: float,

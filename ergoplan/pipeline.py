@@ -57,14 +57,15 @@ def build_problem(job: Job, density: Density) -> PlanningProblem:
         region=density.region)
 
 
-def planner_for(method: str):
+def planner_for(method: str, cluster: str | None = None):
+    """The planner function for a method; the ergodic one solves on both cores, or on a Dask cluster."""
     if method == "ergodic":
         from .planners.ergodic import ErgodicSettings, plan as ergodic_plan
 
-        workers = min(2, os.cpu_count() or 1)
+        settings = ErgodicSettings(workers=min(2, os.cpu_count() or 1), cluster=cluster)
 
         def plan(problem, progress=None):
-            return ergodic_plan(problem, progress=progress, settings=ErgodicSettings(workers=workers))
+            return ergodic_plan(problem, progress=progress, settings=settings)
     elif method == "smc":
         from .planners.smc import plan
     else:
@@ -97,7 +98,7 @@ def plan_metrics(result: PlanResult, basis: FourierBasis, phi_k: np.ndarray, tim
     }
 
 
-def compile_job(job: Job, method: str | None = None, progress=None) -> CompiledPlan:
+def compile_job(job: Job, method: str | None = None, progress=None, cluster: str | None = None) -> CompiledPlan:
     """Plan a validated job and build its files in memory (nothing is written here)."""
     import casadi
 
@@ -105,7 +106,7 @@ def compile_job(job: Job, method: str | None = None, progress=None) -> CompiledP
     problem = build_problem(job, density)
     method = method or job.plan.method
     started = time.perf_counter()
-    result = planner_for(method)(problem, progress=progress)
+    result = planner_for(method, cluster)(problem, progress=progress)
     wall_s = time.perf_counter() - started
     step_ms = int(round(job.plan.timestep_s * 1000))
     robots = []

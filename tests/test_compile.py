@@ -75,8 +75,8 @@ def test_interrupted_compile_leaves_no_output_folder(tmp_path, cli, monkeypatch)
 
     real = pipeline.planner_for
 
-    def interrupting(method):
-        plan = real(method)
+    def interrupting(method, cluster=None):
+        plan = real(method, cluster)
 
         def run(problem, progress=None):
             def progress_then_interrupt(done_s, total_s, metric):

@@ -35,6 +35,8 @@ def compile_command(
         duration: float = typer.Option(None, "--duration", help="Robot time in s (overrides the job)."),
         method: str = typer.Option(None, "--method", help="Planner: ergodic, smc or raster (overrides the job)."),
         fourier_terms: int = typer.Option(None, "--fourier-terms", "-K", help="K per axis (overrides the job)."),
+        cluster: str = typer.Option(None, "--cluster", envvar="ERGOPLAN_CLUSTER",
+                                    help="Dask scheduler address (tcp://HOST:8786) to solve on."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing plan folder."),
         no_verify: bool = typer.Option(False, "--no-verify", help="Skip the verification checks at the end."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or messages on stderr."),
@@ -57,7 +59,7 @@ def compile_command(
         def progress(done_s, total_s, metric):
             update(done_s, f"E = {metric:.4g}" if metric == metric else "")
         try:
-            compiled = compile_job(job, method=method, progress=progress)
+            compiled = compile_job(job, method=method, progress=progress, cluster=cluster)
         except PlanningError as error:
             from ..errors import InputError
             raise InputError(f"{job.source.name}: {error}") from None

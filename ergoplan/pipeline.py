@@ -13,10 +13,11 @@ import numpy as np
 
 from . import __version__
 from .density import Density, compile_density
-from .ergodic import FourierBasis, coefficient_sums, density_coefficients, ergodic_metric, heterogeneity
+from .ergodic import FourierBasis, density_coefficients, ergodic_metric
 from .job import Job
 from .plan import CONVENTION, RobotPlan, build_plan_files, make_records, region_geojson
 from .planners.base import PlanningProblem, PlanResult, RobotModel
+from .planners.base import plan_metrics as base_plan_metrics
 from .region import signed_distance_field
 
 SDF_CELL_MM_MAX = 2.0
@@ -73,29 +74,23 @@ def planner_for(method: str, cluster: str | None = None):
     return plan
 
 
-def plan_metrics(result: PlanResult, basis: FourierBasis, phi_k: np.ndarray, timestep_s: float) -> dict:
-    """Ergodic metric of the dimples and of the time-weighted trajectories (collective), heterogeneity."""
-    traj_sums, dimple_sums, robots = [], [], []
-    n_dimples = 0
+def plan_metrics(result: PlanResult, problem: PlanningProblem) -> dict:
+    """Ergodic metric of the dimples and of the time-weighted tool-on paths (collective and per robot),
+    and heterogeneity: the planners' own figures (planners.base.plan_metrics), as manifest fields."""
+    basis, phi_k = problem.basis, problem.phi_k
+    collective = base_plan_metrics(result, problem)
+    robots = []
     for index, traj in enumerate(result.trajectories):
-        c_traj = coefficient_sums(traj.tool_xy, basis)
-        traj_sums.append(c_traj / max(len(traj.tool_xy), 1))
-        d = traj.dimples[:, 1:3]
-        n_dimples += len(d)
-        c_dimp = coefficient_sums(d, basis) if len(d) else np.zeros_like(phi_k)
-        dimple_sums.append(c_dimp)
-        robots.append({"id": index + 1, "dimples": int(len(d)),
-                       "ergodic_metric_dimples": ergodic_metric(c_dimp / len(d), phi_k, basis) if len(d) else None,
-                       "ergodic_metric_trajectory": ergodic_metric(traj_sums[-1], phi_k, basis)})
-    all_dimples = sum(dimple_sums) / n_dimples if n_dimples else None
-    traj_mean = np.mean(traj_sums, axis=0)
-    return {
-        "ergodic_metric_dimples": ergodic_metric(all_dimples, phi_k, basis) if n_dimples else None,
-        "ergodic_metric_trajectory": ergodic_metric(traj_mean, phi_k, basis),
-        "heterogeneity": heterogeneity(np.stack(traj_sums), basis),
-        "dimples": int(n_dimples),
-        "per_robot": robots,
-    }
+        d = len(traj.dimples)
+        robots.append({"id": index + 1, "dimples": int(d),
+                       "ergodic_metric_dimples": ergodic_metric(result.dimple_coefficients[index], phi_k, basis)
+                       if d else None,
+                       "ergodic_metric_trajectory": ergodic_metric(result.trajectory_coefficients[index], phi_k,
+                                                                   basis)})
+    finite = lambda v: v if v == v else None  # noqa: E731  (NaN when nothing was dimpled)
+    return {"ergodic_metric_dimples": finite(collective.dimple_metric),
+            "ergodic_metric_trajectory": finite(collective.trajectory_metric),
+            "heterogeneity": collective.heterogeneity, "dimples": collective.dimples, "per_robot": robots}
 
 
 def compile_job(job: Job, method: str | None = None, progress=None, cluster: str | None = None) -> CompiledPlan:
@@ -115,7 +110,7 @@ def compile_job(job: Job, method: str | None = None, progress=None, cluster: str
         d = traj.dimples
         dimples = np.column_stack([np.round(d[:, 0] * 1000.0), d[:, 1], d[:, 2]]) if len(d) else np.zeros((0, 3))
         robots.append(RobotPlan(index + 1, records, dimples))
-    metrics = plan_metrics(result, problem.basis, problem.phi_k, job.plan.timestep_s)
+    metrics = plan_metrics(result, problem)
     budget = job.budget()
     metrics["area_coverage"] = (metrics["dimples"] * math.pi * job.dimpling.dimple_diameter_mm ** 2 / 4
                                 / budget.safe_area_mm2)

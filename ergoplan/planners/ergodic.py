@@ -251,7 +251,9 @@ def _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jo
     into the same free space. For each pair whose new plans, over the executed segment and a few steps
     beyond it, come closer than the separation (and closer than they already were), the robot of lower
     priority this round (priorities rotate) solves again against every peer's *new* plan, warm-started
-    from its first answer; if that still conflicts, it brakes. The order is fixed, so the result does
+    from its first answer; with full communication, if that still conflicts, it brakes. Without
+    communication the robots share one goal and braking makes them stand each other off for good
+    (measured on club, 120 s: dimple metric 0.15 against 0.0012), so there the re-plan is kept. The order is fixed, so the result does
     not depend on where the round's solves ran. Measured on club, 900 s, K = 24: no contacts, dimple
     metric 8.6e-6 (7.3e-6 without the repair, which left three body contacts of up to 3.8 mm)."""
     N = len(decided)
@@ -263,6 +265,7 @@ def _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jo
 
     start = min_pair_distances(np.stack([np.repeat(x_now[i][None, :2], 2, axis=0) for i in range(N)]))
     reach = min(nlp.n, steps + SEPARATION_LOOKAHEAD_STEPS)
+    may_brake = problem.communication == "full"
     braked: set[int] = set()
     for _ in range(3 * N):
         pending = conflicts(np.stack([centres(k, reach) for k in range(N)]), limit, start)
@@ -295,7 +298,7 @@ def _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jo
             others = [k for k in range(N) if k != yielder]
             segs = np.stack([centres(yielder, reach)] + [centres(k, reach) for k in others])
             idx = [yielder] + others
-            if any(0 in pair for pair in conflicts(segs, limit, start[np.ix_(idx, idx)])):
+            if may_brake and any(0 in pair for pair in conflicts(segs, limit, start[np.ix_(idx, idx)])):
                 decided[yielder] = saved
                 candidate = None
         if candidate is None:

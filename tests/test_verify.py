@@ -389,3 +389,13 @@ def test_motion_arc_matches_the_planner_kinematics():
     m = Motion(1, np.zeros(1), np.array([0.2]), pose, np.array([v]), np.array([w]), np.ones(1, bool))
     np.testing.assert_allclose(m.pose_at(np.array([0]), np.array([0.2]))[0],
                                step_pose(pose, wheels, 0.2, 29.6)[0], atol=1e-9)
+
+
+def test_a_first_command_out_of_reach_from_rest_fails(tmp_path):
+    # from rest, 0.1 s steps at 200 mm/s^2 allow 20 mm/s; starting at 30 mm/s is 300 mm/s^2
+    robot = robot_from_commands(1, (60.0, 85.0, 0.0), [(30.0, 0.0), (30.0, 0.0), (20.0, 0.0)], 0.1)
+    region = scene_region()
+    write_synthetic_plan(tmp_path / "p", [robot], region, scene_target(region), 300.0, 300.0)
+    check = run_checks(tmp_path / "p").check("dynamics.wheel-accel")
+    assert not check.passed and check.figure == pytest.approx(300.0, rel=1e-5)
+    assert check.where.t_s == pytest.approx(0.0)

@@ -198,7 +198,8 @@ def separation(motions: list[Motion], diameter_mm: float, allow_contacts: bool, 
 # ---------------------------------------------------------------- dynamics
 
 def wheel_checks(robots, model: dict) -> tuple[Check, Check]:
-    """Wheel speeds at every record and wheel accelerations between consecutive records."""
+    """Wheel speeds at every record and wheel accelerations between consecutive records, and from rest
+    to the first record's command."""
     b = float(model["wheel_base_mm"])
     vmax, amax = float(model["max_wheel_speed_mm_s"]), float(model["max_accel_mm_s2"])
     worst_v, where_v, worst_a, where_a = 0.0, None, 0.0, None
@@ -220,14 +221,17 @@ def wheel_checks(robots, model: dict) -> tuple[Check, Check]:
             over_v.append(Where((r.robot_id,), float(t[j]), float(rec["x_mm"][j]), float(rec["y_mm"][j]),
                                 float(speed[j])))
         if len(rec) > 1:
-            accel = np.abs(np.diff(wheels, axis=0)).max(1) / np.diff(t)
+            # the robot starts from rest: its first command must be reachable in one step too
+            steps_s = np.diff(t)
+            from_rest = np.vstack([np.zeros((1, 2)), wheels])
+            accel = np.abs(np.diff(from_rest, axis=0)).max(1) / np.concatenate([steps_s[:1], steps_s])
             k = int(np.argmax(accel))
             if accel[k] > worst_a:
-                worst_a, where_a = float(accel[k]), Where((r.robot_id,), float(t[k + 1]), float(rec["x_mm"][k + 1]),
-                                                          float(rec["y_mm"][k + 1]), float(accel[k]))
+                worst_a, where_a = float(accel[k]), Where((r.robot_id,), float(t[k]), float(rec["x_mm"][k]),
+                                                          float(rec["y_mm"][k]), float(accel[k]))
             for j in np.flatnonzero(accel > amax * (1 + LIMIT_RTOL))[:MAX_LISTED]:
-                over_a.append(Where((r.robot_id,), float(t[j + 1]), float(rec["x_mm"][j + 1]),
-                                    float(rec["y_mm"][j + 1]), float(accel[j])))
+                over_a.append(Where((r.robot_id,), float(t[j]), float(rec["x_mm"][j]),
+                                    float(rec["y_mm"][j]), float(accel[j])))
 
     def detail(worst, limit, where, over, what):
         if not over:

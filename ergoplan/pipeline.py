@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import platform
@@ -20,7 +21,6 @@ from .planners.base import PlanningProblem, PlanResult, RobotModel
 from .planners.base import plan_metrics as base_plan_metrics
 from .region import signed_distance_field
 
-SDF_CELL_MM_MAX = 2.0
 SDF_CELLS = 250
 
 
@@ -37,9 +37,9 @@ class CompiledPlan:
 
 
 def sdf_cell_mm(width_mm: float, height_mm: float) -> float:
-    """Distance-field resolution: fine enough for the margin, coarse enough for a small CasADi table."""
-    return min(SDF_CELL_MM_MAX, max(width_mm, height_mm) / SDF_CELLS) if max(width_mm, height_mm) <= 500 \
-        else max(width_mm, height_mm) / SDF_CELLS
+    """Distance-field resolution: SDF_CELLS cells along the longer side (2 mm on a 500 mm sheet): fine
+    enough for the margin, coarse enough for a small CasADi table."""
+    return max(width_mm, height_mm) / SDF_CELLS
 
 
 def build_problem(job: Job, density: Density) -> PlanningProblem:
@@ -114,8 +114,6 @@ def compile_job(job: Job, method: str | None = None, progress=None, cluster: str
     budget = job.budget()
     metrics["area_coverage"] = (metrics["dimples"] * math.pi * job.dimpling.dimple_diameter_mm ** 2 / 4
                                 / budget.safe_area_mm2)
-    import json
-
     manifest_base = {
         "ergoplan_version": __version__,
         "casadi_version": casadi.__version__,

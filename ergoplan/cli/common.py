@@ -77,3 +77,14 @@ def output_path(path: Path) -> Path:
     if not path.parent.exists():
         raise InputError(f"{path}: the folder {path.parent} does not exist")
     return path
+
+
+def output_folder(path: Path) -> Path:
+    """An output folder: created if missing; its parent must exist and it must not be a file."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{path}: exists and is not a folder")
+    if not path.parent.exists():
+        raise InputError(f"{path}: the folder {path.parent} does not exist")
+    path.mkdir(exist_ok=True)
+    return path

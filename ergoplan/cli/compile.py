@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from ..errors import SolverError
+from ..errors import InputError, SolverError
 from ..job import load_job
 from ..planners.base import PlanningError
 from ..plan import write_plan_folder
@@ -50,7 +50,6 @@ def compile_command(
     job = load_job(job_file, overrides=overrides, drop_start=robots is not None)
     folder = Path(output) if output else Path(f"{job.name}.plan")
     if folder.exists() and not overwrite:
-        from ..errors import InputError
         raise InputError(f"{folder}: already exists (use --overwrite to replace it)")
     for message in job.warnings:
         warn(message, quiet)
@@ -61,8 +60,7 @@ def compile_command(
         try:
             compiled = compile_job(job, method=method, progress=progress, cluster=cluster)
         except PlanningError as error:
-            from ..errors import InputError
-            raise InputError(f"{job.source.name}: {error}") from None
+                raise InputError(f"{job.source.name}: {error}") from None
         except RuntimeError as error:
             raise SolverError(f"the planner failed: {error}") from None
     write_plan_folder(folder, compiled.files, compiled.build_info, overwrite)

@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from ..errors import InputError
-from .common import atomic_write_bytes, err_console, out_console, print_json, progress_bar
+from .common import atomic_write_bytes, err_console, out_console, output_folder, print_json, progress_bar
 from .main import app
 
 experiment_app = typer.Typer(no_args_is_help=True, help="Reproduce the paper's studies in simulation.")
@@ -44,12 +44,7 @@ def simulate_command(
     if contact is not None:
         conditions = conditions.replace(contact=contact)
     plan = load_plan(plan_folder)
-    output = Path(output)
-    if output.exists() and not output.is_dir():
-        raise InputError(f"{output}: exists and is not a folder")
-    if not output.parent.exists():
-        raise InputError(f"{output}: the folder {output.parent} does not exist")
-    output.mkdir(exist_ok=True)
+    output = output_folder(output)
     if trials == 1:
         total = max(int(r.records["t_ms"][-1]) for r in plan.robots) / 1000.0
         with progress_bar(f"simulate {plan.plan_id}", total, quiet) as update:

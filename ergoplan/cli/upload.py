@@ -20,7 +20,7 @@ from ..errors import InputError, RobotError
 from ..link import fleet
 from ..link.client import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S, MAX_CHUNK
 from . import common
-from .common import atomic_write_bytes, print_json, show_progress, warn
+from .common import atomic_write_bytes, output_folder, print_json, show_progress, warn
 from .main import app
 
 ROBOT_HELP = "ID=ADDRESS, e.g. 1=/dev/ttyACM0 or 2=socket://robot-2.local:3333 (repeatable)."
@@ -161,12 +161,7 @@ def fetch_logs(plan: Path = typer.Argument(..., help="The plan folder the robots
     """Bring each robot's as-built log home as LOGDIR/robot-<id>.log (for `ergoplan verify --as-built`)."""
     options = _options(timeout, retries, baud)
     addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
-    output = Path(output)
-    if output.exists() and not output.is_dir():
-        raise InputError(f"{output}: exists and is not a folder")
-    if not output.parent.exists():
-        raise InputError(f"{output}: the folder {output.parent} does not exist")
-    output.mkdir(exist_ok=True)
+    output = output_folder(output)
     with _bars(addresses, "fetch", quiet) as progress_for:
         results = fleet.fetch_fleet(addresses, files, options, output, plan_id, atomic_write_bytes, progress_for)
     if any(r.ok for r in results):

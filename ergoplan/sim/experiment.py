@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -92,25 +91,13 @@ def cases(trials: int) -> list[Case]:
 def run_paper(out_dir: Path, trials: int = DEFAULT_TRIALS, duration_s: float = DEFAULT_DURATION_S,
               workers: int | None = None, keep_logs: bool = True, progress=None) -> dict:
     """Every case, in parallel; results sorted by case (independent of the worker count)."""
-    from .trials import default_workers
+    from .trials import ordered_map
 
     out_dir = Path(out_dir)
     (out_dir / "plans").mkdir(parents=True, exist_ok=True)
     todo = cases(trials)
     args = [(c, duration_s, str(out_dir), keep_logs) for c in todo]
-    workers = max(1, min(workers or default_workers(), len(args)))
-    rows = []
-    if workers == 1:
-        for i, a in enumerate(args):
-            rows.append(run_case(a))
-            if progress:
-                progress(i + 1, len(args))
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for i, row in enumerate(pool.map(run_case, args)):
-                rows.append(row)
-                if progress:
-                    progress(i + 1, len(args))
+    rows = ordered_map(run_case, args, workers, progress)
     return {"trials": trials, "duration_s": duration_s, "robots": 4, "rows": rows, "cases": summarize(rows)}
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,6 +63,19 @@ def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
+def ordered_map(function, args: list, workers: int | None, progress=None) -> list:
+    """function over args, in this process or on a process pool, results in the order of args (so they
+    do not depend on the worker count); progress(done, total) after each."""
+    workers = max(1, min(workers or default_workers(), len(args)))
+    with ProcessPoolExecutor(max_workers=workers) if workers > 1 else nullcontext() as pool:
+        results = []
+        for result in (pool.map if pool else map)(function, args):
+            results.append(result)
+            if progress:
+                progress(len(results), len(args))
+    return results
+
+
 def run_trials(plan_folder: Path, conditions: Conditions, seeds, out_dir: Path | None = None,
                workers: int | None = None, progress=None) -> TrialsSummary:
     """Simulate the plan once per seed; logs of trial `s` go to out_dir/trial-<s>/ when out_dir is given.
@@ -72,17 +86,5 @@ def run_trials(plan_folder: Path, conditions: Conditions, seeds, out_dir: Path |
     plan_id = load_plan(plan_folder).plan_id
     jobs = [(str(plan_folder), conditions.to_dict(), s,
              None if out_dir is None else str(Path(out_dir) / f"trial-{s}")) for s in seeds]
-    workers = min(workers or default_workers(), len(jobs)) or 1
-    results = []
-    if workers == 1:
-        for i, job in enumerate(jobs):
-            results.append(_trial(job))
-            if progress:
-                progress(i + 1, len(jobs))
-    else:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for i, result in enumerate(pool.map(_trial, jobs)):
-                results.append(result)
-                if progress:
-                    progress(i + 1, len(jobs))
+    results = ordered_map(_trial, jobs, workers, progress)
     return TrialsSummary(plan_id, seeds, tuple(results))

@@ -17,7 +17,7 @@ from .density import Density, compile_density
 from .ergodic import FourierBasis, density_coefficients, ergodic_metric
 from .job import Job
 from .plan import CONVENTION, RobotPlan, build_plan_files, make_records, region_geojson
-from .planners.base import PlanningProblem, PlanResult, RobotModel
+from .planners.base import PlanningError, PlanningProblem, PlanResult, RobotModel
 from .planners.base import plan_metrics as base_plan_metrics
 from .region import signed_distance_field
 
@@ -58,12 +58,17 @@ def build_problem(job: Job, density: Density) -> PlanningProblem:
         region=density.region)
 
 
-def planner_for(method: str, cluster: str | None = None):
-    """The planner function for a method; the ergodic one solves on both cores, or on a Dask cluster."""
+def planner_for(method: str, cluster: str | None = None, checkpoint: str | None = None, resume: bool = False,
+                checkpoint_every_s: float = 60.0):
+    """The planner function for a method; the ergodic one solves on both cores, or on a Dask cluster,
+    and saves its state to `checkpoint` as it goes (`resume`: start from there)."""
+    if resume and method != "ergodic":
+        raise PlanningError(f"--resume is for the ergodic planner ({method} plans take seconds: compile again)")
     if method == "ergodic":
         from .planners.ergodic import ErgodicSettings, plan as ergodic_plan
 
-        settings = ErgodicSettings(workers=min(2, os.cpu_count() or 1), cluster=cluster)
+        settings = ErgodicSettings(workers=min(2, os.cpu_count() or 1), cluster=cluster, checkpoint=checkpoint,
+                                   resume=resume, checkpoint_every_s=checkpoint_every_s)
 
         def plan(problem, progress=None):
             return ergodic_plan(problem, progress=progress, settings=settings)
@@ -93,15 +98,17 @@ def plan_metrics(result: PlanResult, problem: PlanningProblem) -> dict:
             "heterogeneity": collective.heterogeneity, "dimples": collective.dimples, "per_robot": robots}
 
 
-def compile_job(job: Job, method: str | None = None, progress=None, cluster: str | None = None) -> CompiledPlan:
-    """Plan a validated job and build its files in memory (nothing is written here)."""
+def compile_job(job: Job, method: str | None = None, progress=None, cluster: str | None = None,
+                checkpoint: str | None = None, resume: bool = False, checkpoint_every_s: float = 60.0) -> CompiledPlan:
+    """Plan a validated job and build its files in memory (nothing is written here but the planner's
+    checkpoint, when one is asked for)."""
     import casadi
 
     density = compile_density(job)
     problem = build_problem(job, density)
     method = method or job.plan.method
     started = time.perf_counter()
-    result = planner_for(method, cluster)(problem, progress=progress)
+    result = planner_for(method, cluster, checkpoint, resume, checkpoint_every_s)(problem, progress=progress)
     wall_s = time.perf_counter() - started
     step_ms = int(round(job.plan.timestep_s * 1000))
     robots = []

@@ -75,8 +75,8 @@ def test_interrupted_compile_leaves_no_output_folder(tmp_path, cli, monkeypatch)
 
     real = pipeline.planner_for
 
-    def interrupting(method, cluster=None):
-        plan = real(method, cluster)
+    def interrupting(method, *args):
+        plan = real(method, *args)
 
         def run(problem, progress=None):
             def progress_then_interrupt(done_s, total_s, metric):
@@ -90,6 +90,44 @@ def test_interrupted_compile_leaves_no_output_folder(tmp_path, cli, monkeypatch)
     assert result.code == 130
     assert not (tmp_path / "a.plan").exists()
     assert [p.name for p in tmp_path.iterdir()] == ["short.yaml"]
+
+
+def test_resumed_compile_writes_the_same_files(tmp_path, cli, monkeypatch):
+    """Interrupted after 3 s of robot time with a checkpoint every round, then `--resume`: the files
+    are those of an uninterrupted compile, and the checkpoint is gone."""
+    import ergoplan.pipeline as pipeline
+
+    job = short_job(tmp_path)
+    assert cli("compile", job, "-o", tmp_path / "whole.plan", "--quiet", "--no-verify").code == 0
+    real = pipeline.planner_for
+
+    def interrupting(method, *args):
+        plan = real(method, *args)
+
+        def run(problem, progress=None):
+            def progress_then_interrupt(done_s, total_s, metric):
+                if done_s >= 3:
+                    raise KeyboardInterrupt
+            return plan(problem, progress=progress_then_interrupt)
+        return run
+
+    with monkeypatch.context() as patch:
+        patch.setattr(pipeline, "planner_for", interrupting)
+        cut = cli("compile", job, "-o", tmp_path / "a.plan", "--quiet", "--checkpoint-every", "0")
+    assert cut.code == 130 and not (tmp_path / "a.plan").exists()
+    assert (tmp_path / "a.plan.checkpoint").is_file()
+    assert cli("compile", job, "-o", tmp_path / "a.plan", "--quiet", "--no-verify", "--resume").code == 0
+    assert not (tmp_path / "a.plan.checkpoint").exists()
+    for name in sorted(p.name for p in (tmp_path / "whole.plan").iterdir() if p.is_file()):
+        if name != "build.json":
+            assert (tmp_path / "a.plan" / name).read_bytes() == (tmp_path / "whole.plan" / name).read_bytes(), name
+
+
+def test_resume_without_a_checkpoint_is_a_clear_error(tmp_path, cli):
+    result = cli("compile", short_job(tmp_path), "-o", tmp_path / "a.plan", "--quiet", "--resume")
+    assert result.code == 2 and "no checkpoint to resume from" in result.err and "Traceback" not in result.err
+    result = cli("compile", short_job(tmp_path), "-o", tmp_path / "b.plan", "--quiet", "--resume", "--method", "smc")
+    assert result.code == 2 and "--resume is for the ergodic planner" in result.err
 
 
 def test_tool_starting_in_a_hole_is_a_clear_error(tmp_path, cli):

@@ -25,6 +25,12 @@ def _verify_hook():
     return verify_compiled, write_report
 
 
+def checkpoint_path(folder: Path) -> Path:
+    """Where an unfinished compile of `folder` keeps its state: beside it, not inside it (the folder
+    appears only when the plan is complete)."""
+    return folder.with_name(folder.name + ".checkpoint")
+
+
 @app.command("compile")
 def compile_command(
         job_file: Path = typer.Argument(..., help="The job YAML file."),
@@ -38,6 +44,10 @@ def compile_command(
         cluster: str = typer.Option(None, "--cluster", envvar="ERGOPLAN_CLUSTER",
                                     help="Dask scheduler address (tcp://HOST:8786) to solve on."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing plan folder."),
+        resume: bool = typer.Option(False, "--resume", help="Continue an interrupted compile from its checkpoint "
+                                    "(<plan folder>.checkpoint): the same files as a whole run."),
+        checkpoint_every: float = typer.Option(60.0, "--checkpoint-every", min=0.0,
+                                               help="Seconds of wall time between checkpoints."),
         no_verify: bool = typer.Option(False, "--no-verify", help="Skip the verification checks at the end."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or messages on stderr."),
         json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
@@ -53,17 +63,20 @@ def compile_command(
         raise InputError(f"{folder}: already exists (use --overwrite to replace it)")
     for message in job.warnings:
         warn(message, quiet)
+    checkpoint = checkpoint_path(folder)
     total = job.dimpling.duration_s
     with progress_bar(f"compile {job.name}", total, quiet) as update:
         def progress(done_s, total_s, metric):
             update(done_s, f"E = {metric:.4g}" if metric == metric else "")
         try:
-            compiled = compile_job(job, method=method, progress=progress, cluster=cluster)
+            compiled = compile_job(job, method=method, progress=progress, cluster=cluster,
+                                   checkpoint=str(checkpoint), resume=resume, checkpoint_every_s=checkpoint_every)
         except PlanningError as error:
                 raise InputError(f"{job.source.name}: {error}") from None
         except RuntimeError as error:
             raise SolverError(f"the planner failed: {error}") from None
     write_plan_folder(folder, compiled.files, compiled.build_info, overwrite)
+    checkpoint.unlink(missing_ok=True)
     summary = _summary(compiled, folder)
     hook = None if no_verify else _verify_hook()
     verdict = None

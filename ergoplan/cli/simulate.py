@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from pathlib import Path
 
 import typer
@@ -14,6 +15,18 @@ from .main import app
 
 experiment_app = typer.Typer(no_args_is_help=True, help="Reproduce the paper's studies in simulation.")
 app.add_typer(experiment_app, name="experiment")
+
+
+@contextmanager
+def _cluster_errors():
+    """A Dask cluster that cannot be used (unreachable, no workers, lost workers): one line, exit 2 (a
+    bad --cluster / ERGOPLAN_CLUSTER, like any bad flag)."""
+    from ..sim.trials import ClusterError
+
+    try:
+        yield
+    except ClusterError as error:
+        raise InputError(f"--cluster: {error}") from None
 
 
 def _fmt(v, spec=".4g"):
@@ -28,6 +41,9 @@ def simulate_command(
         seed: int = typer.Option(0, "--seed", help="Seed of the run (trial i uses seed + i)."),
         trials: int = typer.Option(1, "--trials", min=1, help="Seeded trials, run in parallel; writes a summary."),
         workers: int = typer.Option(None, "--workers", min=1, help="Worker processes for --trials (default: all cores)."),
+        cluster: str = typer.Option(None, "--cluster", envvar="ERGOPLAN_CLUSTER",
+                                    help="Dask scheduler address (tcp://HOST:8786) to run --trials on; its "
+                                         "workers must see the plan and output folders."),
         contact: str = typer.Option(None, "--contact", help="Contact mode: protocol, reflect, elastic or ghost (overrides the file)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),
         json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
@@ -64,8 +80,9 @@ def simulate_command(
         return
     seeds = range(seed, seed + trials)
     with progress_bar(f"simulate {trials} trials", trials, quiet) as update:
-        summary = run_trials(plan_folder, conditions, seeds, output, workers,
-                             progress=lambda done, tot: update(done, f"{done}/{tot}"))
+        with _cluster_errors():
+            summary = run_trials(plan_folder, conditions, seeds, output, workers,
+                                 progress=lambda done, tot: update(done, f"{done}/{tot}"), cluster=cluster)
     doc = {"plan": str(plan_folder), "plan_id": summary.plan_id, "logs": str(output),
            "conditions": conditions.to_dict(), **summary.to_dict()}
     atomic_write_bytes(output / "summary.json", (json.dumps(doc, indent=2) + "\n").encode())
@@ -111,6 +128,9 @@ def experiment_paper(
         trials: int = typer.Option(25, "--trials", min=1, help="Trials per case (objective x communication)."),
         duration: float = typer.Option(None, "--duration", help="Robot time per trial in s (default 20: about 4 min for 25 trials on 2 cores; the paper ran 900)."),
         workers: int = typer.Option(None, "--workers", min=1, help="Worker processes (default: all cores)."),
+        cluster: str = typer.Option(None, "--cluster", envvar="ERGOPLAN_CLUSTER",
+                                    help="Dask scheduler address (tcp://HOST:8786) to run the cases on; its "
+                                         "workers must see the output folder."),
         no_logs: bool = typer.Option(False, "--no-logs", help="Do not keep the as-built logs of every trial."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),
         json_output: bool = typer.Option(False, "--json", help="Print the per-case summary as JSON."),
@@ -127,8 +147,9 @@ def experiment_paper(
         raise InputError(f"{output}: the folder {output.parent} does not exist")
     n = len(ex.cases(trials))
     with progress_bar(f"experiment paper ({n} runs)", n, quiet) as update:
-        result = ex.run_paper(output, trials, duration, workers, keep_logs=not no_logs,
-                              progress=lambda done, tot: update(done, f"{done}/{tot}"))
+        with _cluster_errors():
+            result = ex.run_paper(output, trials, duration, workers, keep_logs=not no_logs,
+                                  progress=lambda done, tot: update(done, f"{done}/{tot}"), cluster=cluster)
     paths = ex.write_results(result, output)
     if json_output:
         print_json({"cases": result["cases"], **{k: str(v) for k, v in paths.items()}})

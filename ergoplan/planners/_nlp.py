@@ -82,6 +82,7 @@ class NlpSettings:
     gamma: float = 0.3               # CBF decay per step
     w_du: float = 1e-3               # wheel-speed change penalty (per (a dt)^2)
     w_sep: float = 30.0              # separation penalty (squared hinge)
+    separation_buffer_mm: float = 8.0  # the penalty starts this far outside the repair's hard limit
     max_iter: int = 8
     retry_iter: int = 40             # a second solve when the first one's step is rejected
     tol: float = 1e-4
@@ -226,7 +227,7 @@ class HorizonNlp:
             om = (u[1] - u[0]) / b
             return dt * ca.sqrt((v - om * oy) ** 2 + (om * ox) ** 2 + 1e-6)
 
-        d2 = problem.separation_mm ** 2
+        d2 = (problem.separation_mm + settings.separation_buffer_mm) ** 2
         gamma = settings.gamma
         g, x_prev, u_last = [], x0, u_prev
         p_prev = tool(x0)
@@ -328,7 +329,7 @@ class HorizonNlp:
         p, st = self.problem, self.settings
         gx, gy, values = _resampled_table(p)
         parts = (ca.__version__, Path(__file__).read_bytes(), p.basis.K, p.width_mm, p.height_mm, self.n, self.dt,
-                 p.robot, p.separation_mm, self.n_peers, self.m0, st.gamma, st.w_du, st.w_sep, st.hessian,
+                 p.robot, p.separation_mm, self.n_peers, self.m0, st.gamma, st.w_du, st.w_sep, st.separation_buffer_mm, st.hessian,
                  st.w_speed, st.min_speed_frac,
                  gx.tobytes(), gy.tobytes(), np.ascontiguousarray(values).tobytes())
         return hashlib.sha256(repr(parts).encode()).hexdigest()[:24]

@@ -25,13 +25,16 @@ def segment_pair_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np
 
 
 def min_pair_distances(centres: np.ndarray) -> np.ndarray:
-    """(N, N) least centre distance over the segments (N, m + 1, 2), between samples too (chords)."""
+    """(N, N) least centre distance over the segments (N, m + 1, 2), between samples too (chords);
+    inf on the diagonal."""
     n = len(centres)
-    out = np.full((n, n), np.inf)
-    for i in range(n):
-        for j in range(i + 1, n):
-            d = segment_pair_distance(centres[i, :-1], centres[i, 1:], centres[j, :-1], centres[j, 1:])
-            out[i, j] = out[j, i] = float(d.min()) if d.size else float(np.hypot(*(centres[i, 0] - centres[j, 0])))
+    if centres.shape[1] < 2:
+        out = np.linalg.norm(centres[:, None, 0] - centres[None, :, 0], axis=-1)
+    else:
+        a0, a1 = centres[:, None, :-1], centres[:, None, 1:]
+        b0, b1 = centres[None, :, :-1], centres[None, :, 1:]
+        out = segment_pair_distance(a0, a1, b0, b1).min(axis=-1)
+    out[np.arange(n), np.arange(n)] = np.inf
     return out
 
 
@@ -40,13 +43,8 @@ def conflicts(centres: np.ndarray, min_distance_mm: float, start_distance: np.nd
     """Pairs (i < j) that come closer than min_distance_mm and closer than they started (a pair already
     too close at the round's start only conflicts if it closes in further)."""
     dist = min_pair_distances(centres)
-    pairs = []
-    n = len(centres)
-    for i in range(n):
-        for j in range(i + 1, n):
-            limit = min_distance_mm
-            if start_distance is not None:
-                limit = min(limit, start_distance[i, j] - 1e-6)
-            if dist[i, j] < limit:
-                pairs.append((i, j))
-    return pairs
+    limit = np.full(dist.shape, float(min_distance_mm))
+    if start_distance is not None:
+        limit = np.minimum(limit, start_distance - 1e-6)
+    i, j = np.nonzero(np.triu(dist < limit, k=1))
+    return [(int(a), int(b)) for a, b in zip(i, j)]

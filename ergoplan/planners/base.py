@@ -413,7 +413,7 @@ def plan_metrics(result: PlanResult, problem: PlanningProblem) -> PlanMetrics:
         if result.trajectories else np.zeros((0, 2))
     dimple_metric = ergodic_metric(point_coefficients(all_dimples, basis), problem.phi_k, basis) \
         if len(all_dimples) else float("nan")
-    paths, dts = [], []
+    paths = []
     for tr in result.trajectories:
         on = tr.tool_on[:-1]
         paths.append(tr.tool_xy[1:][on])

@@ -38,8 +38,11 @@ practice).
 
 from __future__ import annotations
 
+import hashlib
+import os
+import pickle
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,10 +50,11 @@ from ..ergodic import ergodic_metric
 from ._nlp import HorizonNlp, NlpSettings
 from ._separation import conflicts, min_pair_distances
 from .pool import make_pool
-from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake, check_start,
-                   make_trajectory, result_coefficients, tool_point, tool_step_length_mm)
+from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake,
+                   check_start, make_trajectory, result_coefficients, tool_point, tool_step_length_mm)
 
 METHOD = "ergodic"
+CHECKPOINT_FORMAT = "ergoplan-checkpoint/1"
 SEPARATION_LOOKAHEAD_STEPS = 3      # conflicts are looked for this far past the executed segment
 ACCEPT_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
                  "Search_Direction_Becomes_Too_Small"}
@@ -69,6 +73,9 @@ class ErgodicSettings:
     scale_separation: bool = False
     cluster: str | None = None
     repair_separation: bool = True
+    checkpoint: str | None = None        # file the run's state is saved to between rounds
+    checkpoint_every_s: float = 60.0     # wall time between saves
+    resume: bool = False                 # start from `checkpoint` instead of the beginning
 
 
 @dataclass
@@ -76,6 +83,63 @@ class _Warm:
     w: np.ndarray
     lam_x: np.ndarray
     lam_g: np.ndarray
+
+
+@dataclass
+class _State:
+    """What a run carries from one round to the next; a checkpoint is this state, pickled. A solve is
+    a pure function of its inputs, so a run resumed from it ends with the same files."""
+
+    rnd: int
+    poses: np.ndarray          # (N, steps + 1, 3)
+    wheels: np.ndarray         # (N, steps, 2)
+    tool_on: np.ndarray        # (N, steps + 1)
+    hist_sum: np.ndarray       # (N, K, K) time-weighted tool-on coefficient sums
+    hist_time: np.ndarray      # (N,)
+    u_prev: np.ndarray         # (N, 2)
+    plan_u: list               # current plan per robot: controls (n, 2) from the round's start
+    plan_x: list               # ... and the states (n, 3) after each step
+    warm: list
+    counts: dict
+
+    @classmethod
+    def initial(cls, problem: PlanningProblem) -> "_State":
+        N, total, K = problem.n_robots, problem.steps, problem.basis.K
+        start = np.zeros((N, total + 1, 3))
+        start[:, 0] = problem.start_poses
+        return cls(0, start, np.zeros((N, total, 2)), np.zeros((N, total + 1), dtype=bool), np.zeros((N, K, K)),
+                   np.zeros(N), np.zeros((N, 2)), [None] * N, [None] * N, [None] * N,
+                   {"solves": 0, "failures": 0, "shift": 0, "stop": 0, "iters": 0, "retries": 0})
+
+
+def run_fingerprint(problem: PlanningProblem, settings: ErgodicSettings) -> str:
+    """Hash of what the plan depends on (not where it is solved or how often it is saved)."""
+    relevant = replace(settings, workers=1, cluster=None, checkpoint=None, resume=False, checkpoint_every_s=0.0)
+    return hashlib.sha256(pickle.dumps((problem, relevant), protocol=4)).hexdigest()
+
+
+def save_checkpoint(path: str, fingerprint: str, state: _State) -> None:
+    """Written to a temporary file and renamed: an interrupt never leaves half a checkpoint."""
+    tmp = f"{path}.tmp"
+    with open(tmp, "wb") as fh:
+        pickle.dump({"format": CHECKPOINT_FORMAT, "fingerprint": fingerprint, "state": state}, fh, protocol=4)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str, fingerprint: str) -> _State:
+    """The saved state, if it is a checkpoint of this very problem and these settings."""
+    try:
+        with open(path, "rb") as fh:
+            saved = pickle.load(fh)
+    except FileNotFoundError:
+        raise PlanningError(f"{path}: no checkpoint to resume from") from None
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError) as exc:
+        raise PlanningError(f"{path}: not a readable checkpoint ({exc})") from None
+    if not isinstance(saved, dict) or saved.get("format") != CHECKPOINT_FORMAT:
+        raise PlanningError(f"{path}: not an ergoplan checkpoint of this version")
+    if saved["fingerprint"] != fingerprint:
+        raise PlanningError(f"{path}: the checkpoint is of a different job or planner settings")
+    return saved["state"]
 
 
 def plan(problem: PlanningProblem, progress: Progress | None = None,
@@ -103,26 +167,21 @@ def plan(problem: PlanningProblem, progress: Progress | None = None,
 
 def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, settings):
     N, n, E, dt = problem.n_robots, problem.horizon_steps, problem.execute_steps, problem.timestep_s
-    K, basis, phi = problem.basis.K, problem.basis, np.asarray(problem.phi_k, float)
+    basis, phi = problem.basis, np.asarray(problem.phi_k, float)
     total = problem.steps
     T_h = n * dt
     gamma = settings.nlp.gamma
     robot = problem.robot
 
-    poses = np.zeros((N, total + 1, 3))
-    poses[:, 0] = problem.start_poses
-    wheels = np.zeros((N, total, 2))
-    tool_on = np.zeros((N, total + 1), dtype=bool)
-    hist_sum = np.zeros((N, K, K))
-    hist_time = np.zeros(N)
-    u_prev = np.zeros((N, 2))
-    plan_u = [None] * N                    # current plan per robot: controls (n, 2) from round start
-    plan_x = [None] * N                    # and states (n, 3) after each step
-    warm: list[_Warm | None] = [None] * N
-    counts = {"solves": 0, "failures": 0, "shift": 0, "stop": 0, "iters": 0, "retries": 0}
+    fingerprint = run_fingerprint(problem, settings) if settings.checkpoint else ""
+    state = load_checkpoint(settings.checkpoint, fingerprint) if settings.resume else _State.initial(problem)
+    poses, wheels, tool_on = state.poses, state.wheels, state.tool_on
+    hist_sum, hist_time, u_prev = state.hist_sum, state.hist_time, state.u_prev
+    plan_u, plan_x, warm, counts = state.plan_u, state.plan_x, state.warm, state.counts
+    saved_at = time.perf_counter()
 
     rounds = -(-total // E)
-    for rnd in range(rounds):
+    for rnd in range(state.rnd, rounds):
         k0 = rnd * E
         steps = min(E, total - k0)
         x_now = poses[:, k0].copy()
@@ -231,6 +290,10 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
         pts = tool_point(poses[:, k0 + 1:k0 + steps + 1], robot.tool_offset_mm)
         hist_sum += (dt * executed_on)[:, None, None] * _sums_per_robot(pts, basis)
         hist_time += dt * steps * executed_on
+        state.rnd = rnd + 1
+        if settings.checkpoint and time.perf_counter() - saved_at >= settings.checkpoint_every_s:
+            save_checkpoint(settings.checkpoint, fingerprint, state)
+            saved_at = time.perf_counter()
         if progress is not None:
             done = (k0 + steps) * dt
             metric = ergodic_metric(hist_sum.sum(0) / hist_time.sum(), phi, basis) \

@@ -8,24 +8,27 @@ byte-identical to a local one, and a round whose worker died is simply solved ag
 
 from __future__ import annotations
 
+import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
 
 from ._nlp import HorizonNlp, NlpSettings
 
 CLUSTER_ENV = "ERGOPLAN_CLUSTER"
 DASK_RETRIES = 3
 
-_WORKER_NLP: HorizonNlp | None = None
-
-
-def _worker_init(problem, settings: NlpSettings) -> None:
-    global _WORKER_NLP
-    _WORKER_NLP = HorizonNlp(problem, settings)
-
-
-def _worker_solve(job):
-    return _WORKER_NLP.solve(*job)
+def _serve(conn, problem, settings: NlpSettings) -> None:
+    """A local solver process: build the NLP once, then solve batches until told to stop."""
+    nlp = HorizonNlp(problem, settings)
+    conn.send("ready")
+    while True:
+        jobs = conn.recv()
+        if jobs is None:
+            break
+        try:
+            conn.send(("ok", [nlp.solve(*job) for job in jobs]))
+        except Exception as exc:  # reported to the planner, which fails the run with it
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    conn.close()
 
 
 class InlinePool:
@@ -42,17 +45,54 @@ class InlinePool:
 
 
 class ProcessPool:
-    """Local worker processes (both cores of a laptop), each with its own NLP."""
+    """`workers` solvers on this machine: this process and workers - 1 child processes, each with its
+    own NLP. Robot i is solved by solver i mod workers (0 is this process), so per round each child
+    gets one batch over a pipe and returns one; this process solves its share meanwhile instead of
+    waiting (measured: a task queue per solve cost about a third of the round's time)."""
 
-    def __init__(self, problem, settings: NlpSettings, workers: int):
-        self.executor = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init,
-                                            initargs=(problem, settings))
+    def __init__(self, problem, settings: NlpSettings, nlp: HorizonNlp, workers: int):
+        self.nlp = nlp
+        ctx = multiprocessing.get_context("fork")
+        self.conns, self.procs = [], []
+        for _ in range(workers - 1):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_serve, args=(child, problem, settings), daemon=True)
+            proc.start()
+            child.close()
+            self.conns.append(parent)
+            self.procs.append(proc)
+        for conn in self.conns:
+            self._receive(conn)
+
+    def _receive(self, conn):
+        try:
+            return conn.recv()
+        except (EOFError, OSError):
+            raise RuntimeError("a local solver process died; the plan was not written") from None
 
     def solve_all(self, jobs: list) -> list:
-        return list(self.executor.map(_worker_solve, jobs))
+        solvers = len(self.conns) + 1
+        for w, conn in enumerate(self.conns, start=1):
+            conn.send(jobs[w::solvers])
+        results = [None] * len(jobs)
+        results[0::solvers] = [self.nlp.solve(*job) for job in jobs[0::solvers]]
+        for w, conn in enumerate(self.conns, start=1):
+            status, batch = self._receive(conn)
+            if status != "ok":
+                raise RuntimeError(f"a local solver process failed: {batch}")
+            results[w::solvers] = batch
+        return results
 
     def shutdown(self) -> None:
-        self.executor.shutdown()
+        for conn in self.conns:
+            try:
+                conn.send(None)
+            except OSError:
+                pass
+        for proc in self.procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
 
 
 class SolverActor:
@@ -66,9 +106,20 @@ class SolverActor:
 
 
 class DaskPool:
-    """One solver actor per Dask worker; robot i's solves go to actor i mod the actor count. If a worker
-    dies, its actor is rebuilt on a live worker and the round is solved again (same inputs, same
-    result); after DASK_RETRIES failed rounds in a row the run fails with a clear error."""
+    """One solver actor per Dask worker; robot i's solves go to actor i mod the actor count.
+
+    A lost worker (killed, crashed, gone) costs time, never the plan. While it waits on a round the pool
+    watches the scheduler's worker list, so a call whose worker has gone is noticed within POLL_S
+    rather than hanging; it then waits up to WORKER_WAIT_S for the cluster to regain its size (a
+    Nanny restarting the worker), keeps the actors on live workers, builds new ones on the live
+    workers without one, and solves the round's unanswered jobs again: same inputs, same results, so
+    the plan stays byte-identical. After DASK_RETRIES failed attempts at one round the run fails with
+    a RuntimeError naming the last error."""
+
+    POLL_S = 0.5              # how often a wait checks that the workers it waits on are alive
+    WORKER_WAIT_S = 30.0      # after a loss: how long to wait for the cluster to regain its size
+    BUILD_TIMEOUT_S = 600.0   # building the NLP on a worker (CasADi build; with jit, the C compile)
+    ROUND_TIMEOUT_S = 900.0   # no answer to a round's solves for this long: a failed attempt
 
     def __init__(self, problem, settings: NlpSettings, address: str):
         try:
@@ -76,31 +127,108 @@ class DaskPool:
         except ImportError as exc:
             raise RuntimeError("a Dask cluster needs the 'distributed' package (pip install "
                                "'dask[distributed]')") from exc
-        self.problem, self.settings = problem, settings
+        self.problem, self.settings, self.address = problem, settings, address
         try:
             self.client = Client(address, timeout="20s")
         except OSError as exc:
             raise RuntimeError(f"cannot reach the Dask cluster at {address}: {exc}") from None
-        self.actors = self._build_actors()
+        self.slots: list = []     # (worker address, actor future, actor), by worker address
+        self.size = 1             # workers to wait for after a loss
+        try:
+            self._rebuild()
+        except BaseException:
+            self.client.close()
+            raise
 
-    def _build_actors(self) -> list:
-        workers = sorted(self.client.scheduler_info()["workers"])
-        if not workers:
-            raise RuntimeError("the Dask cluster has no workers")
+    def _live(self) -> list[str]:
+        return sorted(self.client.nthreads())
+
+    def _rebuild(self, suspect=frozenset()) -> None:
+        """Keep the actors on live workers (but those in suspect), release the others, build one on
+        every live worker without one; at least one actor or a RuntimeError."""
+        import time
+
+        deadline = time.monotonic() + self.WORKER_WAIT_S
+        live = self._live()
+        while len(live) < self.size and time.monotonic() < deadline:
+            time.sleep(0.1)
+            live = self._live()
+        if not live:
+            raise RuntimeError(f"the Dask cluster at {self.address} has no workers "
+                               f"(waited {self.WORKER_WAIT_S:g} s)")
+        self.size = len(live)
+        keep = [s for s in self.slots if s[0] in live and s[0] not in suspect and s[1].status == "finished"]
+        self._release([s[1] for s in self.slots if not any(s is k for k in keep)])
+        taken = {s[0] for s in keep}
+        free = [w for w in live if w not in taken]
         futures = [self.client.submit(SolverActor, self.problem, self.settings, actor=True, workers=[w],
-                                      pure=False) for w in workers]
-        return [f.result(timeout=300) for f in futures]
+                                      pure=False) for w in free]
+        got, errors = self._gather(futures, free, self.BUILD_TIMEOUT_S)
+        self._release([f for j, f in enumerate(futures) if j not in got])
+        self.slots = sorted(keep + [(free[j], futures[j], actor) for j, actor in got.items()],
+                            key=lambda s: s[0])
+        if not self.slots:
+            error = next(iter(errors.values()), None)
+            raise RuntimeError(f"could not build the solver on any worker of the Dask cluster at "
+                               f"{self.address}: {type(error).__name__}: {error}")
+
+    def _release(self, futures: list) -> None:
+        if futures:
+            try:
+                self.client.cancel(futures)
+            except Exception:   # releasing is best effort: the scheduler forgets them with the client
+                pass
+
+    def _gather(self, calls: list, workers: list[str], timeout_s: float) -> tuple[dict, dict]:
+        """({j: result}, {j: error}) of calls (futures or actor calls) running on workers[j]: a call
+        whose worker leaves the cluster fails at the next check, and so does every call still
+        unanswered after timeout_s."""
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        results, errors = {}, {}
+        pending = list(range(len(calls)))
+        while pending:
+            j = pending[0]
+            try:
+                results[j] = calls[j].result(timeout=self.POLL_S)
+            except TimeoutError:
+                live = set(self._live())
+                for k in [k for k in pending if workers[k] not in live]:
+                    errors[k] = ConnectionError(f"the worker {workers[k]} left the cluster")
+                    pending.remove(k)
+                if time.monotonic() > deadline:
+                    for k in pending:
+                        errors[k] = TimeoutError(f"no answer from the worker {workers[k]} in {timeout_s:g} s")
+                    pending = []
+                continue
+            except Exception as exc:   # a lost worker surfaces as one of several distributed errors
+                errors[j] = exc
+            pending.remove(j)
+        return results, errors
 
     def solve_all(self, jobs: list) -> list:
-        last_error = None
-        for _ in range(DASK_RETRIES):
+        outs: dict = {}
+        suspect, last_error = frozenset(), None
+        for attempt in range(DASK_RETRIES):
+            todo = [i for i in range(len(jobs)) if i not in outs]
             try:
-                calls = [self.actors[i % len(self.actors)].solve(job) for i, job in enumerate(jobs)]
-                return [call.result() for call in calls]
-            except Exception as exc:  # a lost worker surfaces as one of several distributed errors
-                last_error = exc
-                self.actors = self._build_actors()
-        raise RuntimeError(f"the Dask cluster lost workers {DASK_RETRIES} rounds in a row: {last_error}")
+                if attempt:
+                    self._rebuild(suspect)
+                n = len(self.slots)
+                where = [self.slots[i % n][0] for i in todo]
+                calls = [self.slots[i % n][2].solve(jobs[i]) for i in todo]
+                got, errors = self._gather(calls, where, self.ROUND_TIMEOUT_S)
+            except Exception as exc:
+                suspect, last_error = frozenset(), exc
+                continue
+            outs.update((todo[j], out) for j, out in got.items())
+            if not errors:
+                return [outs[i] for i in range(len(jobs))]
+            suspect, last_error = frozenset(where[j] for j in errors), next(iter(errors.values()))
+        raise RuntimeError(f"the Dask cluster at {self.address} failed a round {DASK_RETRIES} times in a row "
+                           f"(lost or unreachable workers); last error: {type(last_error).__name__}: "
+                           f"{last_error}") from last_error
 
     def shutdown(self) -> None:
         self.client.close()
@@ -108,10 +236,11 @@ class DaskPool:
 
 def make_pool(problem, settings: NlpSettings, nlp: HorizonNlp, workers: int, cluster: str | None):
     """The pool for a run: a Dask cluster when an address is given (or ERGOPLAN_CLUSTER is set), local
-    processes when more than one worker helps, else this process."""
+    processes when more than one worker helps (not from a daemonic process, such as a Dask worker
+    running a trial, which may not have children), else this process."""
     cluster = cluster or os.environ.get(CLUSTER_ENV) or None
     if cluster:
         return DaskPool(problem, settings, cluster)
-    if workers > 1 and problem.n_robots > 1:
-        return ProcessPool(problem, settings, workers)
+    if workers > 1 and problem.n_robots > 1 and not multiprocessing.current_process().daemon:
+        return ProcessPool(problem, settings, nlp, workers)
     return InlinePool(nlp)

@@ -89,15 +89,18 @@ def cases(trials: int) -> list[Case]:
 
 
 def run_paper(out_dir: Path, trials: int = DEFAULT_TRIALS, duration_s: float = DEFAULT_DURATION_S,
-              workers: int | None = None, keep_logs: bool = True, progress=None) -> dict:
-    """Every case, in parallel; results sorted by case (independent of the worker count)."""
+              workers: int | None = None, keep_logs: bool = True, progress=None,
+              cluster: str | None = None) -> dict:
+    """Every case, in parallel (on local processes, or one task per case on the Dask cluster at
+    `cluster` or ERGOPLAN_CLUSTER, whose workers must see out_dir); results sorted by case (independent
+    of the worker count and of where they ran)."""
     from .trials import ordered_map
 
-    out_dir = Path(out_dir)
+    out_dir = Path(out_dir).resolve()     # absolute: cluster workers need not share our cwd
     (out_dir / "plans").mkdir(parents=True, exist_ok=True)
     todo = cases(trials)
     args = [(c, duration_s, str(out_dir), keep_logs) for c in todo]
-    rows = ordered_map(run_case, args, workers, progress)
+    rows = ordered_map(run_case, args, workers, progress, cluster)
     return {"trials": trials, "duration_s": duration_s, "robots": 4, "rows": rows, "cases": summarize(rows)}
 
 

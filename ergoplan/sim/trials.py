@@ -1,7 +1,9 @@
 """Seeded trials of one plan, in parallel on the machine's cores, and their summary.
 
 Trial i uses seed `seed + i`; each trial is a pure function of (plan folder, conditions, seed), so the
-results (sorted by seed) do not depend on how many worker processes ran them.
+results (sorted by seed) do not depend on how many worker processes ran them, nor on whether they ran
+on a Dask cluster (`cluster=` or ERGOPLAN_CLUSTER, the same pool the planner uses): there every trial
+is one task, and the plan folder and output folder must be on a file system the workers see.
 """
 
 from __future__ import annotations
@@ -22,6 +24,14 @@ from .runner import simulate, write_run
 SUMMARY_FIELDS = ("performance", "ergodic_metric_placed", "heterogeneity", "dimples_placed", "tracking_error_p95_mm",
                   "tracking_error_max_mm", "aim_error_p95_mm", "bumps", "contacts", "faults", "skipped_s", "finished",
                   "duration_s")
+
+CLUSTER_ENV = "ERGOPLAN_CLUSTER"    # as the planner's (ergoplan.planners.pool)
+CONNECT_TIMEOUT_S = 10.0            # reaching the scheduler
+WORKER_WAIT_S = 30.0                # for the cluster's first worker
+
+
+class ClusterError(RuntimeError):
+    """The Dask cluster could not be used (unreachable, no workers, workers lost); a one-line message."""
 
 
 @dataclass(frozen=True)
@@ -63,9 +73,13 @@ def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
-def ordered_map(function, args: list, workers: int | None, progress=None) -> list:
-    """function over args, in this process or on a process pool, results in the order of args (so they
-    do not depend on the worker count); progress(done, total) after each."""
+def ordered_map(function, args: list, workers: int | None, progress=None, cluster: str | None = None) -> list:
+    """function over args, in this process, on a process pool or on a Dask cluster (its scheduler
+    address as `cluster`, else ERGOPLAN_CLUSTER), results in the order of args (so they do not depend
+    on the worker count or on where they ran); progress(done, total) after each, as they finish."""
+    cluster = cluster or os.environ.get(CLUSTER_ENV) or None
+    if cluster:
+        return _cluster_map(function, args, cluster, progress)
     workers = max(1, min(workers or default_workers(), len(args)))
     with ProcessPoolExecutor(max_workers=workers) if workers > 1 else nullcontext() as pool:
         results = []
@@ -76,15 +90,66 @@ def ordered_map(function, args: list, workers: int | None, progress=None) -> lis
     return results
 
 
+
+
+def _on_worker(function, arg):
+    """One task on a cluster worker. It never sends work to the cluster itself (a case of the paper
+    experiment plans in the worker: tasks of its own would wait on the busy workers)."""
+    os.environ.pop(CLUSTER_ENV, None)
+    return function(arg)
+
+
+def _one_line(error: BaseException) -> str:
+    text = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+def _cluster_map(function, args: list, address: str, progress) -> list:
+    """ordered_map on the Dask cluster at address: one task per argument (a lost worker's tasks run
+    again elsewhere, Dask's own retries), gathered in the order of args."""
+    try:
+        from distributed import Client, KilledWorker, as_completed
+    except ImportError as exc:
+        raise ClusterError("a Dask cluster needs the 'distributed' package (pip install "
+                           "'dask[distributed]')") from exc
+    try:
+        client = Client(address, timeout=f"{CONNECT_TIMEOUT_S:g}s")
+    except (OSError, TimeoutError) as exc:
+        raise ClusterError(f"cannot reach the Dask cluster at {address}: {_one_line(exc)}") from None
+    try:
+        try:
+            client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+        except (OSError, TimeoutError) as exc:
+            raise ClusterError(f"the Dask cluster at {address} has no workers (waited {WORKER_WAIT_S:g} s)") \
+                from exc
+        if not args:
+            return []
+        futures = client.map(_on_worker, [function] * len(args), args, pure=False)
+        index = {future.key: i for i, future in enumerate(futures)}
+        results = [None] * len(args)
+        for done, future in enumerate(as_completed(futures), 1):
+            try:
+                results[index[future.key]] = future.result()
+            except KilledWorker as exc:
+                raise ClusterError(f"the Dask cluster at {address} lost the workers running a task "
+                                   f"again and again: {_one_line(exc)}") from exc
+            if progress:
+                progress(done, len(args))
+        return results
+    finally:
+        client.close()
+
+
 def run_trials(plan_folder: Path, conditions: Conditions, seeds, out_dir: Path | None = None,
-               workers: int | None = None, progress=None) -> TrialsSummary:
+               workers: int | None = None, progress=None, cluster: str | None = None) -> TrialsSummary:
     """Simulate the plan once per seed; logs of trial `s` go to out_dir/trial-<s>/ when out_dir is given.
 
-    progress(done, total) is called as trials finish."""
+    progress(done, total) is called as trials finish. With `cluster` (a Dask scheduler address) or
+    ERGOPLAN_CLUSTER the trials run there; the plan folder and out_dir must be visible to its workers."""
     seeds = tuple(int(s) for s in seeds)
-    plan_folder = Path(plan_folder)
+    plan_folder = Path(plan_folder).resolve()     # absolute: the workers need not share our cwd
     plan_id = load_plan(plan_folder).plan_id
     jobs = [(str(plan_folder), conditions.to_dict(), s,
-             None if out_dir is None else str(Path(out_dir) / f"trial-{s}")) for s in seeds]
-    results = ordered_map(_trial, jobs, workers, progress)
+             None if out_dir is None else str(Path(out_dir).resolve() / f"trial-{s}")) for s in seeds]
+    results = ordered_map(_trial, jobs, workers, progress, cluster)
     return TrialsSummary(plan_id, seeds, tuple(results))

@@ -7,9 +7,10 @@ vector is interleaved by stage, [u_0, x_1, u_1, x_2, ..., u_{n-1}, x_n, s], so t
 and a warm start is a shift by whole stages.
 
 Solving: IPOPT, warm-started from the previous solution shifted by the executed stages (the new tail
-repeats the last control) with its multipliers; capped at `max_iter` (8) iterations. A receding
+repeats the last control) with its multipliers; capped at `max_iter` (7) iterations. A receding
 horizon needs a good step, not an exact optimum, and the planner verifies every executed step itself
-(measured on the reference job: 8 iterations give the same metric as 15 at half the time; 5 are worse).
+(measured on the reference job: 8 iterations gave the same metric as 15 at half the time, 5 were worse;
+over three start variants 7 gave 6.3-6.8e-6 against 6.6-7.4e-6 with 8, 13 % faster; 6 gave 1.2e-5).
 A second solver over the same functions with `retry_iter` iterations is used when the first one's
 step is rejected by the planner's safety check.
 With `jit` the derivative oracles (gradient, constraint Jacobian, structured Hessian) are compiled to C
@@ -83,7 +84,7 @@ class NlpSettings:
     w_du: float = 1e-3               # wheel-speed change penalty (per (a dt)^2)
     w_sep: float = 30.0              # separation penalty (squared hinge)
     separation_buffer_mm: float = 8.0  # the penalty starts this far outside the repair's hard limit
-    max_iter: int = 8
+    max_iter: int = 7
     retry_iter: int = 40             # a second solve when the first one's step is rejected
     tol: float = 1e-4
     hessian: str = "structured"      # 'structured' | 'ad'
@@ -93,6 +94,7 @@ class NlpSettings:
     w_speed: float = 0.0             # soft minimum forward speed (squared hinge, per stage)
     min_speed_frac: float = 0.0      # ... below this fraction of the wheel-speed limit
     ipopt_options: tuple = ()        # extra (name, value) IPOPT options, for experiments
+    lambda_exponent: float = 1.0     # the NLP weighs the metric's terms by Lambda_k ** this
 
 
 def sinc_series(a):
@@ -258,7 +260,8 @@ class HorizonNlp:
         ax = ca.DM(np.arange(K) * np.pi / problem.width_mm).T
         ay = ca.DM(np.arange(K) * np.pi / problem.height_mm).T
         hinv = ca.DM(1.0 / problem.basis.h_k)
-        lam = ca.DM(problem.basis.lambda_k)
+        lam_k = problem.basis.lambda_k ** settings.lambda_exponent
+        lam = ca.DM(lam_k * problem.basis.lambda_k.sum() / lam_k.sum())
         cx = ca.cos(ca.mtimes(tools_m[:, 0], ax))            # (n, K)
         cy = ca.cos(ca.mtimes(tools_m[:, 1], ay))
         R = P + ca.mtimes(cx.T, cy) * hinv / n
@@ -330,7 +333,7 @@ class HorizonNlp:
         gx, gy, values = _resampled_table(p)
         parts = (ca.__version__, Path(__file__).read_bytes(), p.basis.K, p.width_mm, p.height_mm, self.n, self.dt,
                  p.robot, p.separation_mm, self.n_peers, self.m0, st.gamma, st.w_du, st.w_sep, st.separation_buffer_mm, st.hessian,
-                 st.w_speed, st.min_speed_frac,
+                 st.w_speed, st.min_speed_frac, st.lambda_exponent,
                  gx.tobytes(), gy.tobytes(), np.ascontiguousarray(values).tobytes())
         return hashlib.sha256(repr(parts).encode()).hexdigest()[:24]
 
@@ -347,20 +350,27 @@ class HorizonNlp:
         cyy = -cy * ca.repmat(ay * ay, n, 1)
         Wt = lam * hinv * hinv
         M = lam * R * hinv
-        # Gauss-Newton block: G_ab[s, t] = sum_k W (A[s] A[t]) (B[s] B[t]), via Khatri-Rao rows
+        # Gauss-Newton block: G_ab[s, t] = sum_k W (A[s] A[t]) (B[s] B[t]), via Khatri-Rao rows; the
+        # diagonal blocks are symmetric, so only the pairs s <= t are computed and then mirrored
         ii = [s for s in range(n) for _ in range(n)]
         jj = [t for _ in range(n) for t in range(n)]
+        upper = [(s, t) for s in range(n) for t in range(s, n)]
+        us, ut = [s for s, _ in upper], [t for _, t in upper]
+        rows = [s * n + t for s, t in upper] + [t * n + s for s, t in upper if s != t]
+        cols = list(range(len(upper))) + [p for p, (s, t) in enumerate(upper) if s != t]
+        mirror = ca.DM(ca.Sparsity.triplet(n * n, len(upper), rows, cols), 1.0)
 
         def gram(A, B):
-            AA = A[ii, :] * A[jj, :]
-            BB = B[ii, :] * B[jj, :]
-            return ca.reshape(ca.sum2(ca.mtimes(AA, Wt) * BB), n, n)
+            AA = A[us, :] * A[ut, :]
+            BB = B[us, :] * B[ut, :]
+            return ca.reshape(ca.mtimes(mirror, ca.sum2(ca.mtimes(AA, Wt) * BB)), n, n)
 
         Gxx = gram(sx, cy)
         Gyy = gram(cx, sy)
         AX = sx[ii, :] * cx[jj, :]
         BY = cy[ii, :] * sy[jj, :]
-        Gxy = ca.reshape(ca.sum2(ca.mtimes(AX, Wt) * BY), n, n)          # [s, t] = <j_x,s , j_y,t>
+        # [s, t] = <j_x,s , j_y,t>; pair s * n + t, and CasADi reshapes column-major, hence the transpose
+        Gxy = ca.reshape(ca.sum2(ca.mtimes(AX, Wt) * BY), n, n).T
         scale = 2.0 / n ** 2
         dxx = (2.0 / n) * ca.sum2(ca.mtimes(cxx, M) * cy)
         dyy = (2.0 / n) * ca.sum2(ca.mtimes(cx, M) * cyy)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import time
 
 from ._nlp import HorizonNlp, NlpSettings
 
@@ -146,8 +147,6 @@ class DaskPool:
     def _rebuild(self, suspect=frozenset()) -> None:
         """Keep the actors on live workers (but those in suspect), release the others, build one on
         every live worker without one; at least one actor or a RuntimeError."""
-        import time
-
         deadline = time.monotonic() + self.WORKER_WAIT_S
         live = self._live()
         while len(live) < self.size and time.monotonic() < deadline:
@@ -183,8 +182,6 @@ class DaskPool:
         """({j: result}, {j: error}) of calls (futures or actor calls) running on workers[j]: a call
         whose worker leaves the cluster fails at the next check, and so does every call still
         unanswered after timeout_s."""
-        import time
-
         deadline = time.monotonic() + timeout_s
         results, errors = {}, {}
         pending = list(range(len(calls)))

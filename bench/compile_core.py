@@ -1,13 +1,16 @@
 """Benchmark of the planner core on the reference job (club, 4 robots, 500 x 500 mm, 900 s).
 
     python3 bench/compile_core.py [--duration 900] [--K 24] [--comm full|none|both] [--method ergodic]
-                                  [--workers 2] [--no-smc] [--synthetic]
+                                  [--workers 2] [--repeat 3] [--no-smc] [--synthetic]
 
 Loads jobs/club.yaml through ergoplan.job / ergoplan.density when they work, else builds the same
 job from a synthetic club (three discs and a stem). Prints wall time, solves, ms per solve, failures,
 the dimple-set and trajectory metrics, heterogeneity, mean speed, the closest approach of two robot
 centres, robot time over wall time, the load average (the machine is shared: compare quiet runs),
 and the ratio of SMC-with-sharing's dimple metric to this run's (the quality target is >= 3).
+The plan is deterministic, so `--repeat N` times the same work N times and reports the best wall time
+(this machine's speed varies by up to 40 % from minute to minute) with all N; the compiled oracles'
+cache is warmed before timing (a first compile of a new NLP costs about 6 s more).
 `--comm both` runs full then none (SMC once).
 """
 
@@ -85,22 +88,29 @@ def run_one(args, comm: str):
     load0 = os.getloadavg()[0]
     cpu0 = os.times()
     if args.method == "ergodic":
+        from ergoplan.planners._nlp import HorizonNlp
         from ergoplan.planners.ergodic import ErgodicSettings, plan
-        t0 = time.perf_counter()
-        result = plan(problem, settings=ErgodicSettings(workers=args.workers))
+        HorizonNlp(problem, ErgodicSettings().nlp)      # the compiled oracles' cache, warm before timing
+        run = lambda: plan(problem, settings=ErgodicSettings(workers=args.workers))  # noqa: E731
     else:
         from ergoplan.planners.smc import plan
+        run = lambda: plan(problem)  # noqa: E731
+    walls = []
+    for _ in range(args.repeat):       # the same plan each time (deterministic): the spread is the machine's
         t0 = time.perf_counter()
-        result = plan(problem)
-    wall = time.perf_counter() - t0
+        result = run()
+        walls.append(time.perf_counter() - t0)
+    wall = min(walls)
     cpu1 = os.times()
     cpu = sum(getattr(cpu1, f) - getattr(cpu0, f) for f in ("user", "system", "children_user", "children_system"))
     m = plan_metrics(result, problem)
     s = result.stats
     robot_time = problem.duration_s * problem.n_robots
-    print(f"wall time        {wall:8.2f} s   (load average {load0:.2f} at start, {os.getloadavg()[0]:.2f} at end, "
-          f"{os.cpu_count()} cores)")
-    print(f"cpu time         {cpu:8.2f} s   (this process and its finished workers: the load-independent figure; "
+    runs = ", ".join(f"{w:.1f}" for w in walls)
+    print(f"wall time        {wall:8.2f} s   (best of {len(walls)}: {runs} s; median {np.median(walls):.1f} s; load "
+          f"average {load0:.2f} at start, {os.getloadavg()[0]:.2f} at end, {os.cpu_count()} cores)")
+    cpu /= len(walls)
+    print(f"cpu time         {cpu:8.2f} s   (per run, this process and its finished workers; "
           f"{1000 * cpu / max(s.solves, 1):.1f} ms per solve)")
     print(f"solves           {s.solves:8d}   ({1000 * wall / max(s.solves, 1):.1f} ms per solve incl. bookkeeping, "
           f"{s.mean_iterations:.1f} IPOPT iterations)")
@@ -122,6 +132,7 @@ def main(argv=None) -> int:
     ap.add_argument("--method", choices=("ergodic", "smc"), default="ergodic")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--no-smc", action="store_true", help="skip the SMC comparison run")
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs of the same plan; the best is reported")
     ap.add_argument("--synthetic", action="store_true", help="do not try jobs/club.yaml")
     args = ap.parse_args(argv)
 

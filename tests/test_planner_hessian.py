@@ -1,5 +1,6 @@
 """The structured Hessian of the horizon NLP (Gauss-Newton part from separable cosine tables, mirrored
-symmetric blocks, per-point curvature) equals CasADi's automatic one."""
+symmetric blocks, per-point curvature) equals CasADi's automatic one; the Gauss-Newton variant differs
+from it by exactly the curvature terms, which vanish where the residuals do."""
 
 from __future__ import annotations
 
@@ -32,3 +33,27 @@ def test_structured_hessian_equals_automatic_differentiation(offset):
     h_a = np.array(automatic.solver.get_function("nlp_hess_l")(w, params, lam_f, lam_g).full())
     assert np.abs(h_s).max() > 1e-3
     np.testing.assert_allclose(h_s, h_a, rtol=1e-9, atol=1e-9 * np.abs(h_a).max())
+
+
+def test_gauss_newton_hessian_drops_only_the_residual_curvature():
+    """With zero residuals (P = -mean of the horizon's own coefficients) the curvature terms vanish,
+    so the Gauss-Newton Hessian equals the exact one; with nonzero residuals it does not."""
+    problem = problem_from_polygons(500, 500, SQUARE, K=4, n_robots=2, duration_s=4.0,
+                                    start_poses=[[150, 150, 0], [350, 150, 0]])
+    exact = HorizonNlp(problem, NlpSettings(hessian="ad", jit=False))
+    gauss = HorizonNlp(problem, NlpSettings(hessian="gauss-newton", jit=False))
+    rng = np.random.default_rng(2)
+    n = exact.n
+    states = np.column_stack([rng.uniform(100, 400, (n, 2)), rng.uniform(-3, 3, n)])
+    w = exact.pack(rng.uniform(-60, 60, (n, 2)), states)
+    K = problem.basis.K
+    k = np.arange(K) * np.pi / 500.0
+    mean_f = np.einsum("tk,tl->kl", np.cos(states[:, :1] * k), np.cos(states[:, 1:2] * k)) / n / problem.basis.h_k
+    peers = np.full((1, n, 2), 1e4)                       # far away: no separation term
+    lam_g = np.zeros(exact.ng)
+    for P, equal in ((-mean_f, True), (-mean_f + 0.2, False)):
+        params = exact.params(np.array([250.0, 250.0, 0.3]), np.zeros(2), P, peers)
+        h_e = np.array(exact.solver.get_function("nlp_hess_l")(w, params, 1.0, lam_g).full())
+        h_g = np.array(gauss.solver.get_function("nlp_hess_l")(w, params, 1.0, lam_g).full())
+        close = np.allclose(h_g, h_e, rtol=1e-8, atol=1e-10 * np.abs(h_e).max())
+        assert close == equal

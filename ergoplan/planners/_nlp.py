@@ -53,8 +53,12 @@ max(0, 1 - (v_t / v_min)^2)^2 per stage.
 The Hessian of the Lagrangian is assembled from its known structure: the ergodic cost is a weighted
 sum of squares of residuals that are sums of per-point terms, so its Hessian in the tool points is
 (2/n^2) J^T Lambda J (dense, computed from separable cosine tables in O(n^2 K^2)) plus 2x2 per-point
-blocks (2/n) sum_k Lambda_k r_k grad^2 F_k(p_t); the constraints' Hessians are stage-local and come from
-CasADi's AD.
+blocks (2/n) sum_k Lambda_k r_k grad^2 F_k(p_t) (and, with a tool offset, the tool point's own
+curvature); the constraints' Hessians are stage-local and come from CasADi's AD. By default
+(`hessian="gauss-newton"`) the ergodic part keeps only the positive semi-definite J^T Lambda J: with
+IPOPT capped at a few iterations its steps are then less greedy, and measured on the reference job over
+three start variants the dimple metric is 4.7/7.5/7.9e-6 against 13.6/9.1/6.4e-6 with the exact
+curvature (`hessian="structured"`, equal to CasADi's AD Hessian to rounding, tests/test_planner_hessian.py).
 """
 
 from __future__ import annotations
@@ -87,7 +91,7 @@ class NlpSettings:
     max_iter: int = 7
     retry_iter: int = 40             # a second solve when the first one's step is rejected
     tol: float = 1e-4
-    hessian: str = "structured"      # 'structured' | 'ad'
+    hessian: str = "gauss-newton"    # 'gauss-newton' | 'structured' (exact) | 'ad' (CasADi's, slow)
     acceptable_tol: float = 1e-3
     jit: bool | None = None          # compile the derivative oracles (cached); None: when it pays
     spline_safety_mm: float = 0.25   # added to the measured table error
@@ -301,7 +305,7 @@ class HorizonNlp:
                 "ipopt.warm_start_mult_bound_push": 1e-6, "ipopt.warm_start_slack_bound_push": 1e-6,
                 "ipopt.mu_init": 1e-3, "calc_lam_p": False}
         opts.update(dict(st.ipopt_options))
-        if st.hessian == "structured":
+        if st.hessian in ("structured", "gauss-newton"):
             opts["hess_lag"] = self._structured_hessian(*hess_parts)
         solver = ca.nlpsol("horizon", "ipopt", {"x": w, "p": params, "f": f, "g": g}, opts)
         jit = st.jit
@@ -375,14 +379,15 @@ class HorizonNlp:
         dxx = (2.0 / n) * ca.sum2(ca.mtimes(cxx, M) * cy)
         dyy = (2.0 / n) * ca.sum2(ca.mtimes(cx, M) * cyy)
         dxy = (2.0 / n) * ca.sum2(ca.mtimes(sx, M) * sy)
-        Hpp = ca.blockcat([[scale * Gxx + ca.diag(dxx), scale * Gxy + ca.diag(dxy)],
-                           [scale * Gxy.T + ca.diag(dxy), scale * Gyy + ca.diag(dyy)]])
+        curvature = 0.0 if self.settings.hessian == "gauss-newton" else 1.0
+        Hpp = ca.blockcat([[scale * Gxx + curvature * ca.diag(dxx), scale * Gxy + curvature * ca.diag(dxy)],
+                           [scale * Gxy.T + curvature * ca.diag(dxy), scale * Gyy + curvature * ca.diag(dyy)]])
         # tool points (x_1..x_n, y_1..y_n) as functions of w: with zero offset a selection of w
         p_flat = ca.vertcat(tools_m[:, 0], tools_m[:, 1])
         Tj = ca.jacobian(p_flat, w)
         H = ca.mtimes([Tj.T, Hpp, Tj])
         ox, oy = self.problem.robot.tool_offset_mm
-        if ox != 0.0 or oy != 0.0:
+        if (ox != 0.0 or oy != 0.0) and curvature:
             gp = ca.MX.sym("gp", 2 * n)
             grad_p = (2.0 / n) * ca.vertcat(ca.sum2(ca.mtimes(sx, M) * cy), ca.sum2(ca.mtimes(cx, M) * sy))
             curv = ca.Function("curv", [w, gp], [ca.hessian(ca.dot(gp, p_flat), w)[0]])

@@ -232,12 +232,13 @@ def max_sagitta_mm(robot: RobotModel, dt_s: float, samples: int = 81) -> float:
     return float(np.nanmax(sag))
 
 
-def exact_signed_distance(region, points: np.ndarray) -> np.ndarray:
-    """Signed distance (mm, positive inside) of points (n, 2) to a shapely region's boundary."""
+def exact_signed_distance(region, points: np.ndarray, boundary=None) -> np.ndarray:
+    """Signed distance (mm, positive inside) of points (n, 2) to a shapely region's boundary (pass
+    `boundary`, region.boundary, when calling often: shapely builds it anew on every access)."""
     points = np.asarray(points, float).reshape(-1, 2)
     if region is None or region.is_empty:
         return np.full(len(points), -np.inf)
-    d = shapely.distance(shapely.points(points), region.boundary)
+    d = shapely.distance(shapely.points(points), region.boundary if boundary is None else boundary)
     inside = shapely.contains_xy(region, points[:, 0], points[:, 1])
     return np.where(inside, d, -d)
 
@@ -268,11 +269,15 @@ class SafetyChecker:
         self.lo = problem.robot.radius_mm + sag
         self.hi = np.array([problem.width_mm, problem.height_mm]) - self.lo
         self.region = problem.region
+        self.boundary = None
+        if self.region is not None and not self.region.is_empty:
+            self.boundary = self.region.boundary
+            shapely.prepare(self.region)
         self.raster_err = 0.75 * problem.sdf.cell_mm
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         if self.region is not None:
-            return exact_signed_distance(self.region, points)
+            return exact_signed_distance(self.region, points, self.boundary)
         return self.problem.sdf.sample(points) - self.raster_err
 
     def clip(self, u_prev: np.ndarray, controls: np.ndarray) -> np.ndarray:

@@ -173,6 +173,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
     gamma = settings.nlp.gamma
     robot = problem.robot
 
+    spline_all = nlp.spline.map(N)
     fingerprint = run_fingerprint(problem, settings) if settings.checkpoint else ""
     state = load_checkpoint(settings.checkpoint, fingerprint) if settings.resume else _State.initial(problem)
     poses, wheels, tool_on = state.poses, state.wheels, state.tool_on
@@ -189,7 +190,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
         # ---- what each robot knows (from the end of the previous round)
         on_now = np.zeros(N, dtype=bool)
         tools_now = tool_point(x_now, robot.tool_offset_mm)
-        h_plan = np.asarray(nlp.spline.map(N)(tools_now.T)).ravel() - nlp.m0
+        h_plan = np.asarray(spline_all(tools_now.T)).ravel() - nlp.m0
         d_true = checker.distance(tools_now)
         ell_prev = tool_step_length_mm(u_prev, dt, robot)
         # tool on when the exact distance allows the last step's arc; where the (conservative) spline

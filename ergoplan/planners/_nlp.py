@@ -11,8 +11,8 @@ repeats the last control) with its multipliers; capped at `max_iter` (7) iterati
 horizon needs a good step, not an exact optimum, and the planner verifies every executed step itself
 (measured on the reference job: 8 iterations gave the same metric as 15 at half the time, 5 were worse;
 over three start variants 7 gave 6.3-6.8e-6 against 6.6-7.4e-6 with 8, 13 % faster; 6 gave 1.2e-5).
-A second solver over the same functions with `retry_iter` iterations is used when the first one's
-step is rejected by the planner's safety check.
+Solvers over the same functions with `retry_iter` iterations (when the first one's step is rejected
+by the planner's safety check) and `repair_iter` (a separation repair's re-solve) are built on first use.
 With `jit` the derivative oracles (gradient, constraint Jacobian, structured Hessian) are compiled to C
 once and cached on disk by a hash of what the code depends on; the other problem data are parameters.
 
@@ -90,6 +90,7 @@ class NlpSettings:
     separation_buffer_mm: float = 8.0  # the penalty starts this far outside the repair's hard limit
     max_iter: int = 7
     retry_iter: int = 40             # a second solve when the first one's step is rejected
+    repair_iter: int = 7             # a separation repair's re-solve, warm-started from the first answer
     tol: float = 1e-4
     hessian: str = "gauss-newton"    # 'gauss-newton' | 'structured' (exact) | 'ad' (CasADi's, slow)
     acceptable_tol: float = 1e-3
@@ -277,7 +278,9 @@ class HorizonNlp:
 
         self.nw, self.ng = nw, g.numel()
         hess_parts = (w, params, f_rest, g, tools_m, cx, cy, R, ax, ay, hinv, lam)
-        self.solver, self.retry_solver = self._make_solver(w, params, f, g, hess_parts)
+        self._problem_opts = self._definition(w, params, f, g, hess_parts)
+        self._solvers: dict[int, ca.Function] = {}
+        self.solver = self.solver_with(settings.max_iter)
         self.traj_fun = ca.Function("traj", [w], [ca.horzcat(*us).T, ca.horzcat(*xs).T])
         self.ergodic_cost = ca.Function("ergodic_cost", [w, params], [f_erg])   # for tests
 
@@ -296,7 +299,8 @@ class HorizonNlp:
         self.lbg_normal = np.tile(block_lb, n)
         self.ubg = np.tile(block_ub, n)
 
-    def _make_solver(self, w, params, f, g, hess_parts):
+    def _definition(self, w, params, f, g, hess_parts):
+        """The NLP and IPOPT options every solver shares (with jit, the compiled oracles in them)."""
         st = self.settings
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                 "ipopt.max_iter": st.max_iter, "ipopt.tol": st.tol,
@@ -307,29 +311,33 @@ class HorizonNlp:
         opts.update(dict(st.ipopt_options))
         if st.hessian in ("structured", "gauss-newton"):
             opts["hess_lag"] = self._structured_hessian(*hess_parts)
-        solver = ca.nlpsol("horizon", "ipopt", {"x": w, "p": params, "f": f, "g": g}, opts)
         jit = st.jit
         if jit is None:   # compiling costs seconds; it pays only for long runs
             rounds = self.problem.duration_s / self.problem.execute_s
             jit = rounds * self.problem.n_robots >= 400
-        retry = {"ipopt.max_iter": st.retry_iter}
+        problem = {"x": w, "p": params, "f": f, "g": g}
         if not jit:
-            return solver, ca.nlpsol("horizon_retry", "ipopt", {"x": w, "p": params, "f": f, "g": g},
-                                     dict(opts, **retry))
+            return problem, opts
         # Compile the derivative oracles (where the time goes) into one shared library, cached by
-        # content, and hand them to a solver over the same symbolic NLP (f and g stay interpreted:
+        # content, and hand them to solvers over the same symbolic NLP (f and g stay interpreted:
         # CasADi needs them differentiable, and they are cheap).
         names = ("nlp_grad_f", "nlp_jac_g", "nlp_hess_l")
+        solver = ca.nlpsol("horizon", "ipopt", problem, opts)
         library = compile_library(lambda: [solver.get_function(name) for name in names], "ergoplan_horizon",
                                   self._code_key())
         if library is None:
-            return solver, ca.nlpsol("horizon_retry", "ipopt", {"x": w, "p": params, "f": f, "g": g},
-                                     dict(opts, **retry))
+            return problem, opts
         ext = {name: ca.external(name, library) for name in names}
-        opts = dict(opts, grad_f=ext["nlp_grad_f"], jac_g=ext["nlp_jac_g"], hess_lag=ext["nlp_hess_l"])
-        problem = {"x": w, "p": params, "f": f, "g": g}
-        return ca.nlpsol("horizon", "ipopt", problem, opts), \
-            ca.nlpsol("horizon_retry", "ipopt", problem, dict(opts, **retry))
+        return problem, dict(opts, grad_f=ext["nlp_grad_f"], jac_g=ext["nlp_jac_g"], hess_lag=ext["nlp_hess_l"])
+
+    def solver_with(self, max_iter: int) -> ca.Function:
+        """The IPOPT solver capped at max_iter iterations (built once per cap, all over the same NLP
+        and compiled oracles)."""
+        if max_iter not in self._solvers:
+            problem, opts = self._problem_opts
+            self._solvers[max_iter] = ca.nlpsol(f"horizon_{max_iter}", "ipopt", problem,
+                                                dict(opts, **{"ipopt.max_iter": max_iter}))
+        return self._solvers[max_iter]
 
     def _code_key(self) -> str:
         """Hash of everything the generated code depends on (not the per-solve parameters)."""
@@ -429,11 +437,11 @@ class HorizonNlp:
 
     def solve(self, params: np.ndarray, w0: np.ndarray, lam_x0: np.ndarray, lam_g0: np.ndarray,
               lbg: np.ndarray, lbx: np.ndarray | None = None, ubx: np.ndarray | None = None,
-              retry: bool = False):
-        """One solve; `retry` uses the solver with `retry_iter` iterations (after a rejected step)."""
+              max_iter: int | None = None):
+        """One solve, capped at max_iter iterations (default: the settings' max_iter)."""
         lbx = self.lbx if lbx is None else lbx
         ubx = self.ubx if ubx is None else ubx
-        solver = self.retry_solver if retry else self.solver
+        solver = self.solver if max_iter is None else self.solver_with(max_iter)
         sol = solver(x0=np.clip(w0, lbx, ubx), p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=self.ubg,
                      lam_x0=lam_x0, lam_g0=lam_g0)
         stats = solver.stats()

@@ -246,7 +246,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
             accepted = False
             for attempt in range(2):
                 if attempt == 1:    # rejected: solve again here with more iterations (rare)
-                    outs[i] = nlp.solve(*jobs[i], retry=True)
+                    outs[i] = nlp.solve(*jobs[i], max_iter=settings.nlp.retry_iter)
                     counts["retries"] += 1
                 w, lam_x, lam_g, status, iters = outs[i]
                 counts["solves"] += 1
@@ -346,7 +346,7 @@ def _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jo
         params = nlp.params(x_now[yielder], u_prev[yielder], offsets[yielder], peers, scales[yielder])
         first_cmd, first_states, _ = decided[yielder]
         job = (params, nlp.pack(first_cmd, first_states), np.zeros(nlp.nw), np.zeros(nlp.ng)) + tuple(jobs[yielder][4:])
-        w, lam_x, lam_g, status, iters = nlp.solve(*job)
+        w, lam_x, lam_g, status, iters = nlp.solve(*job, max_iter=nlp.settings.repair_iter)
         counts["solves"] += 1
         counts["iters"] += iters
         tool = decided[yielder][2]

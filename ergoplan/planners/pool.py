@@ -105,9 +105,14 @@ class SolverActor:
     def solve(self, job):
         return self.nlp.solve(*job)
 
+    def solve_batch(self, jobs: list) -> list:
+        """A round's solves for this actor's robots in one call (one message each way per round)."""
+        return [self.nlp.solve(*job) for job in jobs]
+
 
 class DaskPool:
-    """One solver actor per Dask worker; robot i's solves go to actor i mod the actor count.
+    """One solver actor per Dask worker; robot i's solves go to actor i mod the actor count, one batch
+    per actor and round.
 
     A lost worker (killed, crashed, gone) costs time, never the plan. While it waits on a round the pool
     watches the scheduler's worker list, so a call whose worker has gone is noticed within POLL_S
@@ -213,13 +218,18 @@ class DaskPool:
                 if attempt:
                     self._rebuild(suspect)
                 n = len(self.slots)
-                where = [self.slots[i % n][0] for i in todo]
-                calls = [self.slots[i % n][2].solve(jobs[i]) for i in todo]
+                groups: dict[int, list[int]] = {}
+                for i in todo:
+                    groups.setdefault(i % n, []).append(i)
+                batches = list(groups.items())
+                where = [self.slots[slot][0] for slot, _ in batches]
+                calls = [self.slots[slot][2].solve_batch([jobs[i] for i in members]) for slot, members in batches]
                 got, errors = self._gather(calls, where, self.ROUND_TIMEOUT_S)
             except Exception as exc:
                 suspect, last_error = frozenset(), exc
                 continue
-            outs.update((todo[j], out) for j, out in got.items())
+            for j, results in got.items():
+                outs.update(zip(batches[j][1], results))
             if not errors:
                 return [outs[i] for i in range(len(jobs))]
             suspect, last_error = frozenset(where[j] for j in errors), next(iter(errors.values()))

@@ -91,6 +91,7 @@ class NlpSettings:
     max_iter: int = 7
     retry_iter: int = 40             # a second solve when the first one's step is rejected
     repair_iter: int = 7             # a separation repair's re-solve, warm-started from the first answer
+    max_peers: int = 6               # the nearest peers a robot's NLP keeps clear of (the repair checks all)
     tol: float = 1e-4
     hessian: str = "gauss-newton"    # 'gauss-newton' | 'structured' (exact) | 'ad' (CasADi's, slow)
     acceptable_tol: float = 1e-3
@@ -189,7 +190,7 @@ class HorizonNlp:
         robot = problem.robot
         n, dt = problem.horizon_steps, problem.timestep_s
         self.n, self.dt = n, dt
-        self.n_peers = problem.n_robots - 1
+        self.n_peers = min(problem.n_robots - 1, settings.max_peers)
         K = problem.basis.K
         self.K = K
         self.spline, self.table_cell_mm = distance_spline(problem)

@@ -220,7 +220,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
             else:
                 S, M = hist_sum[i], hist_time[i] + T_h
             P = known_offset(S, M - T_h, phi, T_h, settings)
-            peers = np.delete(pred_centres, i, axis=0)
+            peers = pred_centres[nearest_peers(x_now, i, nlp.n_peers)]
             sep_scale = max(1.0, float(np.sum(basis.lambda_k * P * P))) if settings.scale_separation else 1.0
             params = nlp.params(x_now[i], u_prev[i], P, peers, sep_scale)
             offsets.append(P)
@@ -342,7 +342,7 @@ def _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jo
             return          # both already stopped: their remaining approach is braking distance only
         counts["separation_repairs"] = counts.get("separation_repairs", 0) + 1
         n = nlp.n
-        peers = np.stack([np.vstack([decided[k][1][:n, :2]]) for k in range(N) if k != yielder])
+        peers = np.stack([decided[k][1][:n, :2] for k in nearest_peers(x_now, yielder, nlp.n_peers)])
         params = nlp.params(x_now[yielder], u_prev[yielder], offsets[yielder], peers, scales[yielder])
         first_cmd, first_states, _ = decided[yielder]
         job = (params, nlp.pack(first_cmd, first_states), np.zeros(nlp.nw), np.zeros(nlp.ng)) + tuple(jobs[yielder][4:])
@@ -377,6 +377,15 @@ def _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jo
         cmd, states, _ = candidate
         plan_u[yielder], plan_x[yielder] = cmd, states
         warm[yielder] = None
+
+
+def nearest_peers(poses: np.ndarray, i: int, count: int) -> np.ndarray:
+    """Indices, ascending, of the `count` robots closest to robot i at the round's start (ties by
+    index): the peers its NLP keeps clear of. A robot's NLP thus has a fixed size however large the fleet; the
+    separation repair still checks every pair."""
+    d = np.hypot(*(poses[:, :2] - poses[i, :2]).T)
+    d[i] = np.inf
+    return np.sort(np.argsort(d, kind="stable")[:count])
 
 
 def known_offset(S: np.ndarray, known_s: float, phi: np.ndarray, horizon_s: float,

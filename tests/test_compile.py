@@ -70,22 +70,29 @@ def test_existing_output_needs_overwrite(tmp_path, cli):
     assert result.code == 2 and "--overwrite" in result.err
 
 
-def test_interrupted_compile_leaves_no_output_folder(tmp_path, cli, monkeypatch):
+def interrupting_planner(after_s: float):
+    """A stand-in for pipeline.planner_for whose planner raises KeyboardInterrupt (Ctrl-C) once
+    after_s of robot time are planned."""
     import ergoplan.pipeline as pipeline
 
     real = pipeline.planner_for
 
-    def interrupting(method, *args):
+    def planner_for(method, *args):
         plan = real(method, *args)
 
         def run(problem, progress=None):
             def progress_then_interrupt(done_s, total_s, metric):
-                if done_s >= 2:
+                if done_s >= after_s:
                     raise KeyboardInterrupt
             return plan(problem, progress=progress_then_interrupt)
         return run
+    return planner_for
 
-    monkeypatch.setattr(pipeline, "planner_for", interrupting)
+
+def test_interrupted_compile_leaves_no_output_folder(tmp_path, cli, monkeypatch):
+    import ergoplan.pipeline as pipeline
+
+    monkeypatch.setattr(pipeline, "planner_for", interrupting_planner(2.0))
     result = cli("compile", short_job(tmp_path), "-o", tmp_path / "a.plan", "--quiet")
     assert result.code == 130
     assert not (tmp_path / "a.plan").exists()
@@ -99,20 +106,8 @@ def test_resumed_compile_writes_the_same_files(tmp_path, cli, monkeypatch):
 
     job = short_job(tmp_path)
     assert cli("compile", job, "-o", tmp_path / "whole.plan", "--quiet", "--no-verify").code == 0
-    real = pipeline.planner_for
-
-    def interrupting(method, *args):
-        plan = real(method, *args)
-
-        def run(problem, progress=None):
-            def progress_then_interrupt(done_s, total_s, metric):
-                if done_s >= 3:
-                    raise KeyboardInterrupt
-            return plan(problem, progress=progress_then_interrupt)
-        return run
-
     with monkeypatch.context() as patch:
-        patch.setattr(pipeline, "planner_for", interrupting)
+        patch.setattr(pipeline, "planner_for", interrupting_planner(3.0))
         cut = cli("compile", job, "-o", tmp_path / "a.plan", "--quiet", "--checkpoint-every", "0")
     assert cut.code == 130 and not (tmp_path / "a.plan").exists()
     assert (tmp_path / "a.plan.checkpoint").is_file()

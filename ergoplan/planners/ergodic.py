@@ -188,7 +188,6 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
         x_now = poses[:, k0].copy()
 
         # ---- what each robot knows (from the end of the previous round)
-        on_now = np.zeros(N, dtype=bool)
         tools_now = tool_point(x_now, robot.tool_offset_mm)
         h_plan = np.asarray(spline_all(tools_now.T)).ravel() - nlp.m0
         d_true = checker.distance(tools_now)

@@ -101,3 +101,13 @@ def test_unreachable_cluster_is_a_clear_error():
                                     n_robots=2, duration_s=2.0)
     with pytest.raises(RuntimeError, match="cannot reach the Dask cluster"):
         plan(problem, settings=ErgodicSettings(cluster="tcp://127.0.0.1:9"))
+
+
+def test_compile_with_an_unreachable_cluster_is_a_one_line_input_error(tmp_path, cli):
+    from test_compile import short_job
+
+    result = cli("compile", short_job(tmp_path), "-o", tmp_path / "a.plan", "--quiet",
+                 "--cluster", "tcp://127.0.0.1:9")
+    assert result.code == 2 and "Traceback" not in result.err
+    assert "--cluster: cannot reach the Dask cluster at tcp://127.0.0.1:9" in result.err
+    assert not (tmp_path / "a.plan").exists()

@@ -10,6 +10,7 @@ from rich.table import Table
 from ..errors import InputError, SolverError
 from ..job import load_job
 from ..planners.base import PlanningError
+from ..planners.pool import ClusterError
 from ..plan import write_plan_folder
 from ..pipeline import compile_job
 from .common import err_console, out_console, print_json, progress_bar, warn
@@ -73,6 +74,8 @@ def compile_command(
                                    checkpoint=str(checkpoint), resume=resume, checkpoint_every_s=checkpoint_every)
         except PlanningError as error:
                 raise InputError(f"{job.source.name}: {error}") from None
+        except ClusterError as error:
+            raise InputError(f"--cluster: {error}") from None
         except RuntimeError as error:
             raise SolverError(f"the planner failed: {error}") from None
     write_plan_folder(folder, compiled.files, compiled.build_info, overwrite)

@@ -15,6 +15,10 @@ import time
 from ._nlp import HorizonNlp, NlpSettings
 
 CLUSTER_ENV = "ERGOPLAN_CLUSTER"
+
+
+class ClusterError(RuntimeError):
+    """The Dask cluster could not be used (unreachable, no workers, workers lost); a one-line message."""
 DASK_RETRIES = 3
 
 def _serve(conn, problem, settings: NlpSettings) -> None:
@@ -131,13 +135,13 @@ class DaskPool:
         try:
             from distributed import Client
         except ImportError as exc:
-            raise RuntimeError("a Dask cluster needs the 'distributed' package (pip install "
+            raise ClusterError("a Dask cluster needs the 'distributed' package (pip install "
                                "'dask[distributed]')") from exc
         self.problem, self.settings, self.address = problem, settings, address
         try:
             self.client = Client(address, timeout="20s")
         except OSError as exc:
-            raise RuntimeError(f"cannot reach the Dask cluster at {address}: {exc}") from None
+            raise ClusterError(f"cannot reach the Dask cluster at {address}: {exc}") from None
         self.slots: list = []     # (worker address, actor future, actor), by worker address
         self.size = 1             # workers to wait for after a loss
         try:
@@ -158,7 +162,7 @@ class DaskPool:
             time.sleep(0.1)
             live = self._live()
         if not live:
-            raise RuntimeError(f"the Dask cluster at {self.address} has no workers "
+            raise ClusterError(f"the Dask cluster at {self.address} has no workers "
                                f"(waited {self.WORKER_WAIT_S:g} s)")
         self.size = len(live)
         keep = [s for s in self.slots if s[0] in live and s[0] not in suspect and s[1].status == "finished"]

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..plan import load_plan
+from ..planners.pool import CLUSTER_ENV, ClusterError
 from .conditions import Conditions, conditions_from_dict
 from .metrics import RunMetrics, run_metrics
 from .runner import simulate, write_run
@@ -25,13 +26,8 @@ SUMMARY_FIELDS = ("performance", "ergodic_metric_placed", "heterogeneity", "dimp
                   "tracking_error_max_mm", "aim_error_p95_mm", "bumps", "contacts", "faults", "skipped_s", "finished",
                   "duration_s")
 
-CLUSTER_ENV = "ERGOPLAN_CLUSTER"    # as the planner's (ergoplan.planners.pool)
 CONNECT_TIMEOUT_S = 10.0            # reaching the scheduler
 WORKER_WAIT_S = 30.0                # for the cluster's first worker
-
-
-class ClusterError(RuntimeError):
-    """The Dask cluster could not be used (unreachable, no workers, workers lost); a one-line message."""
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 from pathlib import Path
 import yaml
-from shapely.geometry import Point
 
 from ergoplan.density import compile_density
 from ergoplan.job import load_job

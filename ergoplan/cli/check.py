@@ -8,7 +8,7 @@ import typer
 from rich.table import Table
 
 from ..job import Job, load_job
-from .common import err_console, out_console, print_json, warn
+from .common import out_console, print_json, warn
 from .main import app
 
 

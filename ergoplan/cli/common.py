@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import json
-import os
 import sys
-import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -13,6 +11,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from ..errors import InputError
+from ..files import atomic_write_bytes  # noqa: F401  (re-exported: the commands write through it)
 
 err_console = Console(stderr=True, highlight=False)
 out_console = Console(highlight=False)
@@ -55,20 +54,6 @@ def progress_bar(description: str, total: float, quiet: bool):
                   transient=False) as progress:
         task = progress.add_task(description, total=total, info="")
         yield lambda done, text="": progress.update(task, completed=done, info=text)
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write to a temporary file beside the target, then rename: never a half-written file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def output_path(path: Path) -> Path:

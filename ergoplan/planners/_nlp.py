@@ -100,7 +100,7 @@ class NlpSettings:
     w_speed: float = 0.0             # soft minimum forward speed (squared hinge, per stage)
     min_speed_frac: float = 0.0      # ... below this fraction of the wheel-speed limit
     ipopt_options: tuple = ()        # extra (name, value) IPOPT options, for experiments
-    lambda_exponent: float = 1.0     # the NLP weighs the metric's terms by Lambda_k ** this
+    lambda_exponent: float = 1.0     # the NLP weighs the metric's terms by Lambda_k ** this (1.4, 1.8: worse)
 
 
 def sinc_series(a):

@@ -39,7 +39,6 @@ practice).
 from __future__ import annotations
 
 import hashlib
-import os
 import pickle
 import time
 from dataclasses import dataclass, field, replace
@@ -47,6 +46,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..ergodic import ergodic_metric
+from ..files import atomic_write_bytes
 from ._nlp import HorizonNlp, NlpSettings
 from ._separation import conflicts, min_pair_distances
 from .pool import make_pool
@@ -120,10 +120,8 @@ def run_fingerprint(problem: PlanningProblem, settings: ErgodicSettings) -> str:
 
 def save_checkpoint(path: str, fingerprint: str, state: _State) -> None:
     """Written to a temporary file and renamed: an interrupt never leaves half a checkpoint."""
-    tmp = f"{path}.tmp"
-    with open(tmp, "wb") as fh:
-        pickle.dump({"format": CHECKPOINT_FORMAT, "fingerprint": fingerprint, "state": state}, fh, protocol=4)
-    os.replace(tmp, path)
+    atomic_write_bytes(path, pickle.dumps({"format": CHECKPOINT_FORMAT, "fingerprint": fingerprint,
+                                           "state": state}, protocol=4))
 
 
 def load_checkpoint(path: str, fingerprint: str) -> _State:

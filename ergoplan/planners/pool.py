@@ -15,11 +15,35 @@ import time
 from ._nlp import HorizonNlp, NlpSettings
 
 CLUSTER_ENV = "ERGOPLAN_CLUSTER"
+DASK_RETRIES = 3
 
 
 class ClusterError(RuntimeError):
     """The Dask cluster could not be used (unreachable, no workers, workers lost); a one-line message."""
-DASK_RETRIES = 3
+
+
+def one_line(error: BaseException) -> str:
+    """An exception as `Type: first line of its message`."""
+    text = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+def connect(address: str, timeout_s: float):
+    """A distributed.Client of the scheduler at address, or a one-line ClusterError."""
+    try:
+        from distributed import Client
+    except ImportError as exc:
+        raise ClusterError("a Dask cluster needs the 'distributed' package (pip install "
+                           "'dask[distributed]')") from exc
+    try:
+        return Client(address, timeout=f"{timeout_s:g}s")
+    except OSError as exc:   # TimeoutError included
+        raise ClusterError(f"cannot reach the Dask cluster at {address}: {one_line(exc)}") from None
+
+
+def _solve_each(nlp: HorizonNlp, jobs: list) -> list:
+    return [nlp.solve(*job) for job in jobs]
+
 
 def _serve(conn, problem, settings: NlpSettings) -> None:
     """A local solver process: build the NLP once, then solve batches until told to stop."""
@@ -30,7 +54,7 @@ def _serve(conn, problem, settings: NlpSettings) -> None:
         if jobs is None:
             break
         try:
-            conn.send(("ok", [nlp.solve(*job) for job in jobs]))
+            conn.send(("ok", _solve_each(nlp, jobs)))
         except Exception as exc:  # reported to the planner, which fails the run with it
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
     conn.close()
@@ -43,7 +67,7 @@ class InlinePool:
         self.nlp = nlp
 
     def solve_all(self, jobs: list) -> list:
-        return [self.nlp.solve(*job) for job in jobs]
+        return _solve_each(self.nlp, jobs)
 
     def shutdown(self) -> None:
         pass
@@ -80,7 +104,7 @@ class ProcessPool:
         for w, conn in enumerate(self.conns, start=1):
             conn.send(jobs[w::solvers])
         results = [None] * len(jobs)
-        results[0::solvers] = [self.nlp.solve(*job) for job in jobs[0::solvers]]
+        results[0::solvers] = _solve_each(self.nlp, jobs[0::solvers])
         for w, conn in enumerate(self.conns, start=1):
             status, batch = self._receive(conn)
             if status != "ok":
@@ -106,12 +130,9 @@ class SolverActor:
     def __init__(self, problem, settings: NlpSettings):
         self.nlp = HorizonNlp(problem, settings)
 
-    def solve(self, job):
-        return self.nlp.solve(*job)
-
     def solve_batch(self, jobs: list) -> list:
         """A round's solves for this actor's robots in one call (one message each way per round)."""
-        return [self.nlp.solve(*job) for job in jobs]
+        return _solve_each(self.nlp, jobs)
 
 
 class DaskPool:
@@ -126,22 +147,15 @@ class DaskPool:
     the plan stays byte-identical. After DASK_RETRIES failed attempts at one round the run fails with
     a RuntimeError naming the last error."""
 
+    CONNECT_TIMEOUT_S = 20.0  # reaching the scheduler
     POLL_S = 0.5              # how often a wait checks that the workers it waits on are alive
     WORKER_WAIT_S = 30.0      # after a loss: how long to wait for the cluster to regain its size
     BUILD_TIMEOUT_S = 600.0   # building the NLP on a worker (CasADi build; with jit, the C compile)
     ROUND_TIMEOUT_S = 900.0   # no answer to a round's solves for this long: a failed attempt
 
     def __init__(self, problem, settings: NlpSettings, address: str):
-        try:
-            from distributed import Client
-        except ImportError as exc:
-            raise ClusterError("a Dask cluster needs the 'distributed' package (pip install "
-                               "'dask[distributed]')") from exc
         self.problem, self.settings, self.address = problem, settings, address
-        try:
-            self.client = Client(address, timeout="20s")
-        except OSError as exc:
-            raise ClusterError(f"cannot reach the Dask cluster at {address}: {exc}") from None
+        self.client = connect(address, self.CONNECT_TIMEOUT_S)
         self.slots: list = []     # (worker address, actor future, actor), by worker address
         self.size = 1             # workers to wait for after a loss
         try:

@@ -632,7 +632,6 @@ class _Planner:
               ) -> tuple[list[list[int]], int, np.ndarray]:
         """Contiguous row ranges per robot with equal estimated time (robots ordered across the rows),
         the sweep direction (+1 up the rows, -1 down) and the robot order."""
-        p = self.p
         turn = self.turn_estimate(s)
         work = np.array([sum(self.row_time(g.q, float(np.diff(g.u).mean()), lam, s) + turn for g in row)
                          for row in rows])
@@ -699,7 +698,6 @@ class _Planner:
               s: float) -> tuple[list[_Move], int]:
         """Lawnmower through the band's segments; transits where the sweep cannot continue in a line.
         Returns the moves and how many segments could not be reached."""
-        sp = self.space
         if not band:
             return [], 0
         in_band = set(band)

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..files import atomic_write_bytes
+
 OBJECTIVES = ("club", "dog")
 COMMUNICATION = ("none", "full")
 DEFAULT_DURATION_S = 20.0
@@ -132,7 +134,6 @@ def summarize(rows: list[dict]) -> list[dict]:
 
 def write_results(result: dict, out_dir: Path) -> dict[str, Path]:
     """results.json, trials.csv and the box plots (figure.png)."""
-    from ..cli.common import atomic_write_bytes
 
     out_dir = Path(out_dir)
     paths = {"json": out_dir / "results.json", "csv": out_dir / "trials.csv", "figure": out_dir / "figure.png"}

@@ -28,6 +28,7 @@ from ergofw import protocol as fw_protocol
 from ergofw import tracking
 
 from ..errors import InputError
+from ..files import atomic_write_bytes
 from ..plan import Plan, encode_binary
 from .conditions import Conditions
 from .robot import Actuators, Body, MemoryStore, ReflectRecovery
@@ -245,7 +246,6 @@ class _Robot:
 
 def write_run(run: SimRun, folder: Path) -> list[Path]:
     """The as-built logs (`robot-<id>.log`, the firmware's format) and the ground-truth dimples."""
-    from ..cli.common import atomic_write_bytes
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..plan import load_plan
-from ..planners.pool import CLUSTER_ENV, ClusterError
+from ..planners.pool import CLUSTER_ENV, ClusterError, connect, one_line
 from .conditions import Conditions, conditions_from_dict
 from .metrics import RunMetrics, run_metrics
 from .runner import simulate, write_run
@@ -86,8 +86,6 @@ def ordered_map(function, args: list, workers: int | None, progress=None, cluste
     return results
 
 
-
-
 def _on_worker(function, arg):
     """One task on a cluster worker. It never sends work to the cluster itself (a case of the paper
     experiment plans in the worker: tasks of its own would wait on the busy workers)."""
@@ -95,23 +93,11 @@ def _on_worker(function, arg):
     return function(arg)
 
 
-def _one_line(error: BaseException) -> str:
-    text = str(error).strip().splitlines()
-    return f"{type(error).__name__}: {text[0] if text else ''}".rstrip(": ")
-
-
 def _cluster_map(function, args: list, address: str, progress) -> list:
     """ordered_map on the Dask cluster at address: one task per argument (a lost worker's tasks run
     again elsewhere, Dask's own retries), gathered in the order of args."""
-    try:
-        from distributed import Client, KilledWorker, as_completed
-    except ImportError as exc:
-        raise ClusterError("a Dask cluster needs the 'distributed' package (pip install "
-                           "'dask[distributed]')") from exc
-    try:
-        client = Client(address, timeout=f"{CONNECT_TIMEOUT_S:g}s")
-    except (OSError, TimeoutError) as exc:
-        raise ClusterError(f"cannot reach the Dask cluster at {address}: {_one_line(exc)}") from None
+    client = connect(address, CONNECT_TIMEOUT_S)
+    from distributed import KilledWorker, as_completed
     try:
         try:
             client.wait_for_workers(1, timeout=WORKER_WAIT_S)
@@ -128,7 +114,7 @@ def _cluster_map(function, args: list, address: str, progress) -> list:
                 results[index[future.key]] = future.result()
             except KilledWorker as exc:
                 raise ClusterError(f"the Dask cluster at {address} lost the workers running a task "
-                                   f"again and again: {_one_line(exc)}") from exc
+                                   f"again and again: {one_line(exc)}") from exc
             if progress:
                 progress(done, len(args))
         return results

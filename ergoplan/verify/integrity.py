@@ -10,7 +10,6 @@ is an InputError (exit 2).
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 from dataclasses import dataclass

@@ -1,6 +1,6 @@
 """The structured Hessian of the horizon NLP (Gauss-Newton part from separable cosine tables, mirrored
 symmetric blocks, per-point curvature) equals CasADi's automatic one; the Gauss-Newton variant differs
-from it by exactly the curvature terms, which vanish where the residuals do."""
+from it by exactly the curvature terms, which vanish where the residuals do; the compiled NLP solves as the interpreted one."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ergoplan.planners._nlp import HorizonNlp, NlpSettings
-from ergoplan.planners.base import RobotModel, problem_from_polygons
+from ergoplan.planners.base import RobotModel, SafetyChecker, problem_from_polygons
 
 from planner_helpers import SQUARE
 
@@ -57,3 +57,28 @@ def test_gauss_newton_hessian_drops_only_the_residual_curvature():
         h_g = np.array(gauss.solver.get_function("nlp_hess_l")(w, params, 1.0, lam_g).full())
         close = np.allclose(h_g, h_e, rtol=1e-8, atol=1e-10 * np.abs(h_e).max())
         assert close == equal
+
+
+def test_compiled_nlp_solves_as_the_interpreted_one(tmp_path, monkeypatch):
+    """With jit, f, g and the derivative oracles run from one generated C library (its dense products
+    reordered for contiguous access): the same solves give the same answers as CasADi's interpreter,
+    to rounding (the interpreter multiplies through BLAS, in another order)."""
+    monkeypatch.setenv("ERGOPLAN_CACHE", str(tmp_path))
+    problem = problem_from_polygons(300, 300, [[20, 20], [280, 20], [280, 280], [20, 280]], K=5,
+                                    start_poses=[[150, 150, 0.4], [80, 90, 2.0]], duration_s=3.0)
+    compiled = HorizonNlp(problem, NlpSettings(jit=True))
+    interpreted = HorizonNlp(problem, NlpSettings(jit=False))
+    assert list(tmp_path.glob("ergoplan_horizon_*.so")), "no compiled library was built"
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        x0 = np.array([rng.uniform(100, 200), rng.uniform(100, 200), rng.uniform(-3, 3)])
+        P = rng.normal(0, 0.02, (problem.basis.K, problem.basis.K))
+        params = compiled.params(x0, [10.0, 12.0], P, np.tile([60.0, 60.0], compiled.n * compiled.n_peers))
+        ctrl = np.tile([10.0, 12.0], (compiled.n, 1))
+        checker = SafetyChecker(problem, compiled.sagitta_mm)
+        w0 = compiled.pack(ctrl, checker.simulate(x0, ctrl))
+        job = (params, w0, np.zeros(compiled.nw), np.zeros(compiled.ng), compiled.lbg(0.0, 0.0))
+        a, b = compiled.solve(*job), interpreted.solve(*job)
+        assert a[3] == b[3] and a[4] == b[4]
+        np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-6)
+        assert np.max(np.abs(a[0] - w0)) > 1e-3      # the solver moved: the comparison is not vacuous

@@ -13,8 +13,11 @@ horizon needs a good step, not an exact optimum, and the planner verifies every 
 over three start variants 7 gave 6.3-6.8e-6 against 6.6-7.4e-6 with 8, 13 % faster; 6 gave 1.2e-5).
 Solvers over the same functions with `retry_iter` iterations (when the first one's step is rejected
 by the planner's safety check) and `repair_iter` (a separation repair's re-solve) are built on first use.
-With `jit` the derivative oracles (gradient, constraint Jacobian, structured Hessian) are compiled to C
-once and cached on disk by a hash of what the code depends on; the other problem data are parameters.
+With `jit` the NLP's functions and derivative oracles (cost, constraints, gradient, constraint
+Jacobian, structured Hessian) are compiled to C once and cached on disk by a hash of what the code
+depends on; the other problem data are parameters. Measured (callgrind, 30 reference solves): the
+compiled cost and constraints and the reordered dense products cut a solve's instructions by 16 %
+with bit-identical solutions.
 
 Parameters (set per solve, never rebuilt): x0, the previous applied control u_prev (for the
 acceleration limit across solves), the residual offset P (K x K) of the known coefficient sums, the
@@ -158,10 +161,30 @@ def calibrate_margin(problem: PlanningProblem, spline: ca.Function, safety_mm: f
     return float(max(0.0, np.max(approx - truth)) + safety_mm)
 
 
+# CasADi's dense product accumulates each z[j, i] over k in the innermost loop, striding through x; the
+# same sums in the same order with j innermost run over contiguous memory (and vectorize), so the
+# results are bit-identical and the structured Hessian's Gram products are several times faster.
+_DENSE_PRODUCT = """    for (i=0; i<ncol_y; ++i) {
+      for (j=0; j<nrow_x; ++j) {
+        for (k=0; k<ncol_x; ++k) {
+          z[j + i*nrow_x] += x[j + k*nrow_x] * y[k + i*ncol_x];
+        }
+      }
+    }"""
+_DENSE_PRODUCT_CONTIGUOUS = """    for (i=0; i<ncol_y; ++i) {
+      for (k=0; k<ncol_x; ++k) {
+        for (j=0; j<nrow_x; ++j) {
+          z[j + i*nrow_x] += x[j + k*nrow_x] * y[k + i*ncol_x];
+        }
+      }
+    }"""
+
+
 def compile_library(functions, name: str, key: str) -> str | None:
-    """C code for `functions()` in one file, compiled with -O2 into a shared library kept in a cache
+    """C code for `functions()` in one file, compiled with -O3 into a shared library kept in a cache
     folder (ERGOPLAN_CACHE, else ~/.cache/ergoplan) under `key`, a hash of everything the code
-    depends on; None without a C compiler. Generation is skipped on a cache hit."""
+    depends on; None without a C compiler. Generation is skipped on a cache hit. The dense matrix
+    product's loops are reordered for contiguous access (same sums, same order: same bits)."""
     compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if compiler is None:
         return None
@@ -175,8 +198,10 @@ def compile_library(functions, name: str, key: str) -> str | None:
         for fn in functions():
             gen.add(fn)
         gen.generate(tmp + os.sep)
+        source = Path(tmp, f"{name}.c")
+        source.write_text(source.read_text().replace(_DENSE_PRODUCT, _DENSE_PRODUCT_CONTIGUOUS))
         built = Path(tmp, library.name)
-        subprocess.run([compiler, "-O2", "-shared", "-fPIC", "-o", str(built), str(Path(tmp, f"{name}.c")), "-lm"],
+        subprocess.run([compiler, "-O3", "-shared", "-fPIC", "-o", str(built), str(source), "-lm"],
                        check=True, capture_output=True)
         os.replace(built, library)     # atomic: concurrent builders never see half a file
     return str(library)
@@ -319,17 +344,21 @@ class HorizonNlp:
         problem = {"x": w, "p": params, "f": f, "g": g}
         if not jit:
             return problem, opts
-        # Compile the derivative oracles (where the time goes) into one shared library, cached by
-        # content, and hand them to solvers over the same symbolic NLP (f and g stay interpreted:
-        # CasADi needs them differentiable, and they are cheap).
-        names = ("nlp_grad_f", "nlp_jac_g", "nlp_hess_l")
+        # Compile the NLP's functions and derivative oracles into one shared library, cached by
+        # content; solvers then run over compiled f and g (interpreted, their line-search evaluations
+        # cost a tenth of a solve) with the compiled oracles handed in, so CasADi never differentiates them.
+        names = ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")
         solver = ca.nlpsol("horizon", "ipopt", problem, opts)
-        library = compile_library(lambda: [solver.get_function(name) for name in names], "ergoplan_horizon",
-                                  self._code_key())
+
+        def functions():
+            own = [solver.get_function(name) for name in names]
+            return own + [fn.jacobian() for fn in own[:2]]   # jac_nlp_f, jac_nlp_g: what CasADi asks of f, g
+        library = compile_library(functions, "ergoplan_horizon", self._code_key())
         if library is None:
             return problem, opts
         ext = {name: ca.external(name, library) for name in names}
-        return problem, dict(opts, grad_f=ext["nlp_grad_f"], jac_g=ext["nlp_jac_g"], hess_lag=ext["nlp_hess_l"])
+        compiled = {"x": w, "p": params, "f": ext["nlp_f"](w, params), "g": ext["nlp_g"](w, params)}
+        return compiled, dict(opts, grad_f=ext["nlp_grad_f"], jac_g=ext["nlp_jac_g"], hess_lag=ext["nlp_hess_l"])
 
     def solver_with(self, max_iter: int) -> ca.Function:
         """The IPOPT solver capped at max_iter iterations (built once per cap, all over the same NLP

@@ -22,14 +22,15 @@ Columns:
 
 - wall s: the planner call (`plan(problem, settings=...)`): its NLP build, the pool's setup, every round;
 - setup s: of that, the pool's start (worker processes or actors, each building its NLP);
-- rounds: the planner's rounds (one `solve_all` each, every robot's horizon solve);
+- rounds: the planner's rounds (one `solve_all` each: every robot's step, i.e. its horizon solve with
+  the safety check of the steps it executes, and a retry or fallback when they are rejected);
 - speed-up: inline wall / this wall;
 - overhead ms/round: (time in solve_all - inline solve time / workers) / rounds, where the inline
-  solve time is the inline run's time in solve_all (pure solves in this process): what a round's
-  solve step costs beyond a perfect split of the same solves over the workers (sending inputs and
-  results, scheduling, waiting for the slowest worker). The plans are byte-identical (column "same
-  plan"), so every run solves the same NLPs. The rest of a round (safety checks, the separation
-  repair, bookkeeping) runs in this process in every configuration: wall - setup - solve_all.
+  solve time is the inline run's time in solve_all (pure steps in this process): what a round's
+  steps cost beyond a perfect split of the same steps over the workers (sending inputs and results,
+  scheduling, waiting for the slowest worker). The plans are byte-identical (column "same plan"), so
+  every run solves the same NLPs. The rest of a round (the robots' inputs, the separation repair,
+  bookkeeping) runs in this process in every configuration: wall - setup - solve_all.
 - serial s: that rest.
 
 The NLP's compiled oracles (jit, chosen when rounds x robots >= 400) are built once before the runs,

@@ -161,9 +161,9 @@ def calibrate_margin(problem: PlanningProblem, spline: ca.Function, safety_mm: f
     return float(max(0.0, np.max(approx - truth)) + safety_mm)
 
 
-# CasADi's dense product accumulates each z[j, i] over k in the innermost loop, striding through x; the
-# same sums in the same order with j innermost run over contiguous memory (and vectorize), so the
-# results are bit-identical and the structured Hessian's Gram products are several times faster.
+# CasADi's dense product accumulates each z[j, i] over k in the innermost loop, striding through x. The
+# same sums in the same order, eight rows at a time in registers (contiguous loads that vectorize),
+# are bit-identical and several times faster for the structured Hessian's Gram products.
 _DENSE_PRODUCT = """    for (i=0; i<ncol_y; ++i) {
       for (j=0; j<nrow_x; ++j) {
         for (k=0; k<ncol_x; ++k) {
@@ -172,10 +172,22 @@ _DENSE_PRODUCT = """    for (i=0; i<ncol_y; ++i) {
       }
     }"""
 _DENSE_PRODUCT_CONTIGUOUS = """    for (i=0; i<ncol_y; ++i) {
-      for (k=0; k<ncol_x; ++k) {
-        for (j=0; j<nrow_x; ++j) {
-          z[j + i*nrow_x] += x[j + k*nrow_x] * y[k + i*ncol_x];
+      casadi_real* zi = z + i*nrow_x;
+      const casadi_real* yi = y + i*ncol_x;
+      for (j=0; j+8<=nrow_x; j+=8) {
+        casadi_real acc[8];
+        casadi_int r;
+        for (r=0; r<8; ++r) acc[r] = zi[j + r];
+        for (k=0; k<ncol_x; ++k) {
+          const casadi_real* xk = x + j + k*nrow_x;
+          for (r=0; r<8; ++r) acc[r] += xk[r] * yi[k];
         }
+        for (r=0; r<8; ++r) zi[j + r] = acc[r];
+      }
+      for (; j<nrow_x; ++j) {
+        casadi_real zj = zi[j];
+        for (k=0; k<ncol_x; ++k) zj += x[j + k*nrow_x] * yi[k];
+        zi[j] = zj;
       }
     }"""
 

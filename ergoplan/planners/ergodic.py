@@ -30,10 +30,10 @@ Every emitted step is checked before it is accepted: wheel limits, acceleration 
 body on the workpiece, and, with the tool on, the tool point's exact distance to the region boundary
 at least half the step's arc length at both ends (so the continuous path stays inside). A rejected step
 (a solve stopped at its iteration cap with the path not yet feasible, typically heading for the
-region's edge at speed) is solved again in the main process with `retry_iter` iterations from the
-same warm start; if that fails too, the robot falls back to the previous plan's tail, then to braking;
-if even braking is not provably safe the tool is lifted for that round (counted; not expected in
-practice).
+region's edge at speed) is solved again with `retry_iter` iterations from the same warm start; if
+that fails too, the robot falls back to the previous plan's tail, then to braking; if even braking is
+not provably safe the tool is lifted for that round (counted; not expected in practice). Solve, check,
+retry and fallback are one robot's step (planners/_step.py), run by whichever solver has the robot.
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ from ..ergodic import ergodic_metric
 from ..files import atomic_write_bytes
 from ._nlp import HorizonNlp, NlpSettings
 from ._separation import conflicts, min_pair_distances
+from ._step import ACCEPT_STATUS, RobotStepper, StepTask
 from .pool import make_pool
 from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake,
                    check_start, make_trajectory, result_coefficients, tool_point, tool_step_length_mm)
@@ -56,9 +57,6 @@ from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyC
 METHOD = "ergodic"
 CHECKPOINT_FORMAT = "ergoplan-checkpoint/1"
 SEPARATION_LOOKAHEAD_STEPS = 3      # conflicts are looked for this far past the executed segment
-ACCEPT_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
-                 "Search_Direction_Becomes_Too_Small"}
-
 
 @dataclass(frozen=True)
 class ErgodicSettings:
@@ -76,13 +74,6 @@ class ErgodicSettings:
     checkpoint: str | None = None        # file the run's state is saved to between rounds
     checkpoint_every_s: float = 60.0     # wall time between saves
     resume: bool = False                 # start from `checkpoint` instead of the beginning
-
-
-@dataclass
-class _Warm:
-    w: np.ndarray
-    lam_x: np.ndarray
-    lam_g: np.ndarray
 
 
 @dataclass
@@ -146,11 +137,10 @@ def plan(problem: PlanningProblem, progress: Progress | None = None,
     settings = settings or ErgodicSettings()
     wall0 = time.perf_counter()
     check_start(problem, 0.0)
-    nlp = HorizonNlp(problem, settings.nlp)
-    checker = SafetyChecker(problem, nlp.sagitta_mm)
-    pool = make_pool(problem, settings.nlp, nlp, settings.workers, settings.cluster)
+    stepper = RobotStepper(problem, settings.nlp)
+    pool = make_pool(problem, settings.nlp, stepper, settings.workers, settings.cluster)
     try:
-        result = _run(problem, progress, nlp, checker, pool, settings)
+        result = _run(problem, progress, stepper.nlp, stepper.checker, pool, settings)
     finally:
         pool.shutdown()
     trajectories, counts = result
@@ -234,47 +224,13 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
                 w0, lam_x0, lam_g0 = warm[i].w, warm[i].lam_x, warm[i].lam_g
             jobs.append((params, w0, lam_x0, lam_g0, lbg) + nlp.bounds(speed_limit))
 
-        outs = pool.solve_all(jobs)
-
-        # ---- execute: accept the solution's first steps, or fall back
-        executed_on = np.zeros(N, dtype=bool)
-        decided = [None] * N
-        for i in range(N):
-            accepted = False
-            for attempt in range(2):
-                if attempt == 1:    # rejected: solve again here with more iterations (rare)
-                    outs[i] = nlp.solve(*jobs[i], max_iter=settings.nlp.retry_iter)
-                    counts["retries"] += 1
-                w, lam_x, lam_g, status, iters = outs[i]
-                counts["solves"] += 1
-                counts["iters"] += iters
-                if status in ACCEPT_STATUS and np.all(np.isfinite(w)):
-                    cmd = checker.clip(u_prev[i], nlp.split(w)[0])
-                    states = checker.simulate(x_now[i], cmd)
-                    accepted = checker.safe(x_now[i], cmd[:steps], states[:steps], on_now[i])
-                if accepted:
-                    plan_u[i], plan_x[i] = cmd, states
-                    if E < n:
-                        shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
-                        shifted_x = checker.simulate(states[E - 1], shifted_u)
-                        lx, lg = nlp.shift_multipliers(lam_x, lam_g, E)
-                        warm[i] = _Warm(nlp.pack(shifted_u, shifted_x), lx, lg)
-                    else:
-                        warm[i] = None
-                    break
-            tool = bool(on_now[i])
-            if not accepted:
-                counts["failures"] += 1
-                cmd, states, tool = _fallback(checker, plan_u[i], plan_x[i], x_now[i], u_prev[i], E, n,
-                                              tool, counts)
-                plan_u[i], plan_x[i] = cmd, states
-                if E < n:   # warm start from the fallback's own continuation
-                    shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
-                    warm[i] = _Warm(nlp.pack(shifted_u, checker.simulate(states[E - 1], shifted_u)),
-                                    np.zeros(nlp.nw), np.zeros(nlp.ng))
-                else:
-                    warm[i] = None
-            decided[i] = (cmd, states, tool)
+        tasks = [StepTask(jobs[i], x_now[i], u_prev[i], bool(on_now[i]), steps, plan_u[i]) for i in range(N)]
+        decided = []
+        for i, (cmd, states, tool, warm_next, delta) in enumerate(pool.solve_all(tasks)):
+            plan_u[i], plan_x[i], warm[i] = cmd, states, warm_next
+            decided.append((cmd, states, tool))
+            for key, value in delta.items():
+                counts[key] = counts.get(key, 0) + value
         if settings.repair_separation and N > 1:
             _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jobs, decided,
                                plan_u, plan_x, warm, steps, rnd, counts)
@@ -284,8 +240,8 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
             poses[i, k0 + 1:k0 + steps + 1] = states[:steps]
             tool_on[i, k0:k0 + steps] = tool
             u_prev[i] = cmd[steps - 1]
-            executed_on[i] = tool
         pts = tool_point(poses[:, k0 + 1:k0 + steps + 1], robot.tool_offset_mm)
+        executed_on = tool_on[:, k0]
         hist_sum += (dt * executed_on)[:, None, None] * _sums_per_robot(pts, basis)
         hist_time += dt * steps * executed_on
         state.rnd = rnd + 1
@@ -408,22 +364,3 @@ def _cold_start(nlp: HorizonNlp, checker: SafetyChecker, x0: np.ndarray, u_prev:
     the previous step left, so IPOPT starts inside the constraints)."""
     ctrl = brake(u_prev, nlp.n, checker.a_dt)
     return nlp.pack(ctrl, checker.simulate(x0, ctrl))
-
-
-def _fallback(checker: SafetyChecker, plan_u, plan_x, x0, u_prev, E, n, tool_on, counts):
-    """A safe action when a solve fails: the previous plan's tail, else braking, else braking with
-    the tool lifted. Returns controls (n, 2), states (n, 3) and the tool flag."""
-    if plan_u is not None and len(plan_u) >= 2 * E:
-        cmd = checker.clip(u_prev, np.vstack([plan_u[E:], np.repeat(plan_u[-1:], E, axis=0)]))
-        states = checker.simulate(x0, cmd)
-        if checker.safe(x0, cmd[:E], states[:E], tool_on):
-            counts["shift"] += 1
-            return cmd, states, tool_on
-    cmd = brake(u_prev, n, checker.a_dt)
-    states = checker.simulate(x0, cmd)
-    counts["stop"] += 1
-    if checker.safe(x0, cmd[:E], states[:E], tool_on):
-        return cmd, states, tool_on
-    counts["lifted"] = counts.get("lifted", 0) + 1
-    return cmd, states, False
-

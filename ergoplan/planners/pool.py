@@ -1,9 +1,11 @@
-"""Where a round's horizon solves run: in this process, in local worker processes, or on a Dask cluster.
+"""Where a round's robot steps run: in this process, in local worker processes, or on a Dask cluster.
 
-Every worker builds the horizon NLP once (CasADi build and, with jit, compile) and keeps it for the
-whole run; per round only the solve inputs (parameters, warm start, bounds) and the solutions travel.
-A solve is a pure function of its inputs, so the plan does not depend on where it ran: a Dask run is
-byte-identical to a local one, and a round whose worker died is simply solved again elsewhere.
+A step is a robot's solve with its checks, retry and fallback (planners/_step.py). Every worker builds
+its stepper (the horizon NLP: CasADi build and, with jit, compile) once, as `type(local)(problem,
+settings)` of the planner's own, and keeps it for the whole run; per round only the step inputs
+(parameters, warm start, bounds, state) and the results travel. A step is a pure function of its
+inputs, so the plan does not depend on where it ran: a Dask run is byte-identical to a local one, and
+a round whose worker died is simply run again elsewhere.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import multiprocessing
 import os
 import time
 
-from ._nlp import HorizonNlp, NlpSettings
+from ._nlp import NlpSettings
 
 CLUSTER_ENV = "ERGOPLAN_CLUSTER"
 DASK_RETRIES = 3
@@ -41,33 +43,33 @@ def connect(address: str, timeout_s: float):
         raise ClusterError(f"cannot reach the Dask cluster at {address}: {one_line(exc)}") from None
 
 
-def _solve_each(nlp: HorizonNlp, jobs: list) -> list:
-    return [nlp.solve(*job) for job in jobs]
+def _run_each(stepper, tasks: list) -> list:
+    return [stepper(task) for task in tasks]
 
 
-def _serve(conn, problem, settings: NlpSettings) -> None:
-    """A local solver process: build the NLP once, then solve batches until told to stop."""
-    nlp = HorizonNlp(problem, settings)
+def _serve(conn, kind, problem, settings: NlpSettings) -> None:
+    """A local solver process: build its stepper once, then run batches until told to stop."""
+    stepper = kind(problem, settings)
     conn.send("ready")
     while True:
-        jobs = conn.recv()
-        if jobs is None:
+        tasks = conn.recv()
+        if tasks is None:
             break
         try:
-            conn.send(("ok", _solve_each(nlp, jobs)))
+            conn.send(("ok", _run_each(stepper, tasks)))
         except Exception as exc:  # reported to the planner, which fails the run with it
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
     conn.close()
 
 
 class InlinePool:
-    """Solves in this process with the planner's own NLP."""
+    """Runs the steps in this process with the planner's own stepper."""
 
-    def __init__(self, nlp: HorizonNlp):
-        self.nlp = nlp
+    def __init__(self, stepper):
+        self.stepper = stepper
 
-    def solve_all(self, jobs: list) -> list:
-        return _solve_each(self.nlp, jobs)
+    def solve_all(self, tasks: list) -> list:
+        return _run_each(self.stepper, tasks)
 
     def shutdown(self) -> None:
         pass
@@ -75,17 +77,17 @@ class InlinePool:
 
 class ProcessPool:
     """`workers` solvers on this machine: this process and workers - 1 child processes, each with its
-    own NLP. Robot i is solved by solver i mod workers (0 is this process), so per round each child
-    gets one batch over a pipe and returns one; this process solves its share meanwhile instead of
+    own stepper. Robot i is stepped by solver i mod workers (0 is this process), so per round each
+    child gets one batch over a pipe and returns one; this process runs its share meanwhile instead of
     waiting (measured: a task queue per solve cost about a third of the round's time)."""
 
-    def __init__(self, problem, settings: NlpSettings, nlp: HorizonNlp, workers: int):
-        self.nlp = nlp
+    def __init__(self, problem, settings: NlpSettings, stepper, workers: int):
+        self.stepper = stepper
         ctx = multiprocessing.get_context("fork")
         self.conns, self.procs = [], []
         for _ in range(workers - 1):
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_serve, args=(child, problem, settings), daemon=True)
+            proc = ctx.Process(target=_serve, args=(child, type(stepper), problem, settings), daemon=True)
             proc.start()
             child.close()
             self.conns.append(parent)
@@ -99,12 +101,12 @@ class ProcessPool:
         except (EOFError, OSError):
             raise RuntimeError("a local solver process died; the plan was not written") from None
 
-    def solve_all(self, jobs: list) -> list:
+    def solve_all(self, tasks: list) -> list:
         solvers = len(self.conns) + 1
         for w, conn in enumerate(self.conns, start=1):
-            conn.send(jobs[w::solvers])
-        results = [None] * len(jobs)
-        results[0::solvers] = _solve_each(self.nlp, jobs[0::solvers])
+            conn.send(tasks[w::solvers])
+        results = [None] * len(tasks)
+        results[0::solvers] = _run_each(self.stepper, tasks[0::solvers])
         for w, conn in enumerate(self.conns, start=1):
             status, batch = self._receive(conn)
             if status != "ok":
@@ -125,14 +127,14 @@ class ProcessPool:
 
 
 class SolverActor:
-    """A Dask actor holding one built NLP on its worker."""
+    """A Dask actor holding one built stepper on its worker."""
 
-    def __init__(self, problem, settings: NlpSettings):
-        self.nlp = HorizonNlp(problem, settings)
+    def __init__(self, kind, problem, settings: NlpSettings):
+        self.stepper = kind(problem, settings)
 
-    def solve_batch(self, jobs: list) -> list:
-        """A round's solves for this actor's robots in one call (one message each way per round)."""
-        return _solve_each(self.nlp, jobs)
+    def solve_batch(self, tasks: list) -> list:
+        """A round's steps for this actor's robots in one call (one message each way per round)."""
+        return _run_each(self.stepper, tasks)
 
 
 class DaskPool:
@@ -143,7 +145,7 @@ class DaskPool:
     watches the scheduler's worker list, so a call whose worker has gone is noticed within POLL_S
     rather than hanging; it then waits up to WORKER_WAIT_S for the cluster to regain its size (a
     Nanny restarting the worker), keeps the actors on live workers, builds new ones on the live
-    workers without one, and solves the round's unanswered jobs again: same inputs, same results, so
+    workers without one, and runs the round's unanswered steps again: same inputs, same results, so
     the plan stays byte-identical. After DASK_RETRIES failed attempts at one round the run fails with
     a RuntimeError naming the last error."""
 
@@ -153,8 +155,8 @@ class DaskPool:
     BUILD_TIMEOUT_S = 600.0   # building the NLP on a worker (CasADi build; with jit, the C compile)
     ROUND_TIMEOUT_S = 900.0   # no answer to a round's solves for this long: a failed attempt
 
-    def __init__(self, problem, settings: NlpSettings, address: str):
-        self.problem, self.settings, self.address = problem, settings, address
+    def __init__(self, problem, settings: NlpSettings, address: str, kind):
+        self.problem, self.settings, self.address, self.kind = problem, settings, address, kind
         self.client = connect(address, self.CONNECT_TIMEOUT_S)
         self.slots: list = []     # (worker address, actor future, actor), by worker address
         self.size = 1             # workers to wait for after a loss
@@ -183,8 +185,8 @@ class DaskPool:
         self._release([s[1] for s in self.slots if not any(s is k for k in keep)])
         taken = {s[0] for s in keep}
         free = [w for w in live if w not in taken]
-        futures = [self.client.submit(SolverActor, self.problem, self.settings, actor=True, workers=[w],
-                                      pure=False) for w in free]
+        futures = [self.client.submit(SolverActor, self.kind, self.problem, self.settings, actor=True,
+                                      workers=[w], pure=False) for w in free]
         got, errors = self._gather(futures, free, self.BUILD_TIMEOUT_S)
         self._release([f for j, f in enumerate(futures) if j not in got])
         self.slots = sorted(keep + [(free[j], futures[j], actor) for j, actor in got.items()],
@@ -227,11 +229,11 @@ class DaskPool:
             pending.remove(j)
         return results, errors
 
-    def solve_all(self, jobs: list) -> list:
+    def solve_all(self, tasks: list) -> list:
         outs: dict = {}
         suspect, last_error = frozenset(), None
         for attempt in range(DASK_RETRIES):
-            todo = [i for i in range(len(jobs)) if i not in outs]
+            todo = [i for i in range(len(tasks)) if i not in outs]
             try:
                 if attempt:
                     self._rebuild(suspect)
@@ -241,7 +243,7 @@ class DaskPool:
                     groups.setdefault(i % n, []).append(i)
                 batches = list(groups.items())
                 where = [self.slots[slot][0] for slot, _ in batches]
-                calls = [self.slots[slot][2].solve_batch([jobs[i] for i in members]) for slot, members in batches]
+                calls = [self.slots[slot][2].solve_batch([tasks[i] for i in members]) for slot, members in batches]
                 got, errors = self._gather(calls, where, self.ROUND_TIMEOUT_S)
             except Exception as exc:
                 suspect, last_error = frozenset(), exc
@@ -249,7 +251,7 @@ class DaskPool:
             for j, results in got.items():
                 outs.update(zip(batches[j][1], results))
             if not errors:
-                return [outs[i] for i in range(len(jobs))]
+                return [outs[i] for i in range(len(tasks))]
             suspect, last_error = frozenset(where[j] for j in errors), next(iter(errors.values()))
         raise RuntimeError(f"the Dask cluster at {self.address} failed a round {DASK_RETRIES} times in a row "
                            f"(lost or unreachable workers); last error: {type(last_error).__name__}: "
@@ -259,13 +261,14 @@ class DaskPool:
         self.client.close()
 
 
-def make_pool(problem, settings: NlpSettings, nlp: HorizonNlp, workers: int, cluster: str | None):
-    """The pool for a run: a Dask cluster when an address is given (or ERGOPLAN_CLUSTER is set), local
-    processes when more than one worker helps (not from a daemonic process, such as a Dask worker
-    running a trial, which may not have children), else this process."""
+def make_pool(problem, settings: NlpSettings, stepper, workers: int, cluster: str | None):
+    """The pool for a run of `stepper` (the planner's own; other workers build theirs alike): a Dask
+    cluster when an address is given (or ERGOPLAN_CLUSTER is set), local processes when more than one
+    worker helps (not from a daemonic process, such as a Dask worker running a trial, which may not
+    have children), else this process."""
     cluster = cluster or os.environ.get(CLUSTER_ENV) or None
     if cluster:
-        return DaskPool(problem, settings, cluster)
+        return DaskPool(problem, settings, cluster, type(stepper))
     if workers > 1 and problem.n_robots > 1 and not multiprocessing.current_process().daemon:
-        return ProcessPool(problem, settings, nlp, workers)
-    return InlinePool(nlp)
+        return ProcessPool(problem, settings, stepper, workers)
+    return InlinePool(stepper)

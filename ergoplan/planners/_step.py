@@ -1,0 +1,99 @@
+"""One robot's part of a planner round, run wherever its solve runs (this process, a local solver
+process or a Dask worker): solve the horizon NLP, check the steps to be executed, solve again with
+more iterations if they are rejected, else fall back to a safe action; and the shifted warm start for
+the next round. It is a pure function of its task, so where it runs never changes the plan, and the
+round's checks and retries are shared between the solvers instead of queuing in the planner."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._nlp import HorizonNlp, NlpSettings
+from .base import PlanningProblem, SafetyChecker, brake
+
+ACCEPT_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
+                 "Search_Direction_Becomes_Too_Small"}
+
+
+@dataclass
+class Warm:
+    """A warm start: decision vector and multipliers."""
+
+    w: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+
+
+@dataclass(frozen=True)
+class StepTask:
+    """What a robot's step needs: the NLP inputs (job: parameters, warm start, multipliers, bounds),
+    its state, last command and tool flag at the round's start, the steps it executes, and its
+    previous plan's controls for the fallback."""
+
+    job: tuple
+    x0: np.ndarray
+    u_prev: np.ndarray
+    tool_on: bool
+    steps: int
+    plan_u: np.ndarray | None
+
+
+class RobotStepper:
+    """A built NLP and safety checker that run robots' steps; `RobotStepper(problem, settings)` is
+    how every solver process builds its own."""
+
+    def __init__(self, problem: PlanningProblem, settings: NlpSettings, nlp: HorizonNlp | None = None):
+        self.nlp = nlp if nlp is not None else HorizonNlp(problem, settings)
+        self.checker = SafetyChecker(problem, self.nlp.sagitta_mm)
+        self.E, self.n = problem.execute_steps, problem.horizon_steps
+
+    def __call__(self, task: StepTask) -> tuple:
+        """(controls (n, 2), states (n, 3), tool flag, warm start or None, counts) for the round."""
+        nlp, checker, E, n = self.nlp, self.checker, self.E, self.n
+        counts = {"solves": 0, "iters": 0, "retries": 0, "failures": 0, "shift": 0, "stop": 0}
+        for attempt in range(2):
+            if attempt == 0:
+                w, lam_x, lam_g, status, iters = nlp.solve(*task.job)
+            else:       # rejected: solve again with more iterations (rare)
+                w, lam_x, lam_g, status, iters = nlp.solve(*task.job, max_iter=nlp.settings.retry_iter)
+                counts["retries"] += 1
+            counts["solves"] += 1
+            counts["iters"] += iters
+            if status in ACCEPT_STATUS and np.all(np.isfinite(w)):
+                cmd = checker.clip(task.u_prev, nlp.split(w)[0])
+                states = checker.simulate(task.x0, cmd)
+                if checker.safe(task.x0, cmd[:task.steps], states[:task.steps], task.tool_on):
+                    warm = None
+                    if E < n:
+                        shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
+                        lx, lg = nlp.shift_multipliers(lam_x, lam_g, E)
+                        warm = Warm(nlp.pack(shifted_u, checker.simulate(states[E - 1], shifted_u)), lx, lg)
+                    return cmd, states, task.tool_on, warm, counts
+        counts["failures"] += 1
+        cmd, states, tool = fallback(checker, task.plan_u, task.x0, task.u_prev, E, n, task.tool_on, counts)
+        warm = None
+        if E < n:   # warm start from the fallback's own continuation
+            shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
+            warm = Warm(nlp.pack(shifted_u, checker.simulate(states[E - 1], shifted_u)),
+                        np.zeros(nlp.nw), np.zeros(nlp.ng))
+        return cmd, states, tool, warm, counts
+
+
+def fallback(checker: SafetyChecker, plan_u, x0, u_prev, E, n, tool_on, counts):
+    """A safe action when a solve fails: the previous plan's tail, else braking, else braking with
+    the tool lifted. Returns controls (n, 2), states (n, 3) and the tool flag."""
+    if plan_u is not None and len(plan_u) >= 2 * E:
+        cmd = checker.clip(u_prev, np.vstack([plan_u[E:], np.repeat(plan_u[-1:], E, axis=0)]))
+        states = checker.simulate(x0, cmd)
+        if checker.safe(x0, cmd[:E], states[:E], tool_on):
+            counts["shift"] += 1
+            return cmd, states, tool_on
+    cmd = brake(u_prev, n, checker.a_dt)
+    states = checker.simulate(x0, cmd)
+    counts["stop"] += 1
+    if checker.safe(x0, cmd[:E], states[:E], tool_on):
+        return cmd, states, tool_on
+    counts["lifted"] = counts.get("lifted", 0) + 1
+    return cmd, states, False

@@ -39,3 +39,21 @@ def test_smc_covers_better_over_time():
         problem = problem_from_polygons(500, 500, SQUARE, K=8, n_robots=2, duration_s=duration)
         metrics.append(plan_metrics(smc.plan(problem), problem).trajectory_metric)
     assert metrics[1] < 0.5 * metrics[0]
+
+
+def test_smc_leaves_the_edge_it_stopped_at():
+    """A robot at rest with its tool 0.4 mm inside the region's edge may only take steps whose arc is
+    at most 0.8 mm: it creeps away (then speeds up) instead of staying pinned to the edge for good."""
+    problem = problem_from_polygons(500, 500, SQUARE, K=8, start_poses=[[42.4, 250.0, 0.0]], duration_s=20.0)
+    traj = smc.plan(problem).trajectories[0]
+    assert traj.tool_on[:-1].all()
+    assert outside_count(problem.region, tool_on_points(traj, problem.robot)) == 0
+    assert traj.pose[:, 0].max() - 42.0 > 20.0
+
+
+def test_smc_without_creeping_steps_stays_pinned(monkeypatch):
+    """The same start without the creeping steps: the grid's shortest straight step is too long."""
+    monkeypatch.setattr(smc, "CREEP_MM_S", ())
+    problem = problem_from_polygons(500, 500, SQUARE, K=8, start_poses=[[42.4, 250.0, 0.0]], duration_s=20.0)
+    traj = smc.plan(problem).trajectories[0]
+    assert traj.pose[:, 0].max() - 42.0 < 1.0

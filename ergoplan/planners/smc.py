@@ -30,6 +30,10 @@ from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverS
 METHOD = "smc"
 GAMMA = 0.3
 GRID = 7               # candidate values per wheel within the reachable acceleration box
+# Short straight steps (mm/s) besides the grid: a step's arc may be at most twice the tool's distance
+# to the edge, so a tool stopped within a millimetre of it can leave only by creeping (its distance
+# can triple per step); without them a robot that braked at the edge stayed there for good.
+CREEP_MM_S = (0.5, 2.0, 6.0)
 
 
 def _descent_direction(points: np.ndarray, weights: np.ndarray, basis) -> np.ndarray:
@@ -48,14 +52,17 @@ def _descent_direction(points: np.ndarray, weights: np.ndarray, basis) -> np.nda
 
 def _candidates(u_prev: np.ndarray, a_dt: float, vmax: float) -> np.ndarray:
     """Brake first (the guaranteed fallback), then a grid over the reachable wheel-speed box within
-    +-vmax (vmax shrinks to a stop at the end of the run; braking always stays within it)."""
+    +-vmax (vmax shrinks to a stop at the end of the run; braking always stays within it), then the
+    creeping steps that lie in the box."""
     lo = np.minimum(np.maximum(u_prev - a_dt, -vmax), vmax)
     hi = np.maximum(np.minimum(u_prev + a_dt, vmax), -vmax)
     gl = np.linspace(lo[0], hi[0], GRID)
     gr = np.linspace(lo[1], hi[1], GRID)
     L, R = np.meshgrid(gl, gr, indexing="ij")
     grid = np.column_stack([L.ravel(), R.ravel()])
-    return np.vstack([brake(u_prev, 1, a_dt), grid])
+    creep = np.array([[s, s] for s in CREEP_MM_S] + [[-s, -s] for s in CREEP_MM_S]).reshape(-1, 2)
+    creep = creep[np.all((creep >= lo - 1e-12) & (creep <= hi + 1e-12), axis=1)]
+    return np.vstack([brake(u_prev, 1, a_dt), grid, creep])
 
 
 class _Filter:

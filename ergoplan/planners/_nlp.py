@@ -16,8 +16,10 @@ by the planner's safety check) and `repair_iter` (a separation repair's re-solve
 With `jit` the NLP's functions and derivative oracles (cost, constraints, gradient, constraint
 Jacobian, structured Hessian) are compiled to C once and cached on disk by a hash of what the code
 depends on; the other problem data are parameters. Measured (callgrind, 30 reference solves): the
-compiled cost and constraints and the reordered dense products cut a solve's instructions by 16 %
-with bit-identical solutions.
+compiled cost and constraints and the reordered dense products cut a solve's instructions by 18 %
+with bit-identical solutions. A solve is now about half MUMPS (85 % of iterations need an inertia
+correction, a second factorization; a convex Hessian without the constraints' curvature avoided most
+of them but doubled the reference job's metric) and a fifth the Hessian.
 
 Parameters (set per solve, never rebuilt): x0, the previous applied control u_prev (for the
 acceleration limit across solves), the residual offset P (K x K) of the known coefficient sums, the

@@ -72,7 +72,8 @@ class _Filter:
         self.p, self.c = problem, checker
         self.brake_steps = int(np.ceil(problem.robot.max_wheel_speed_mm_s / checker.a_dt)) + 1
 
-    def admissible(self, pose: np.ndarray, cands: np.ndarray, tool_on: bool) -> np.ndarray:
+    def admissible(self, poses: np.ndarray, cands: np.ndarray, tool_on: np.ndarray) -> np.ndarray:
+        """For candidate commands (m, 2) from poses (m, 3) with tool flags (m,): admissible or not."""
         c, robot, dt = self.c, self.p.robot, self.p.timestep_s
         m, S = len(cands), self.brake_steps
         seq = np.empty((m, S + 1, 2))
@@ -80,19 +81,20 @@ class _Filter:
         last = cands
         for s in range(1, S + 1):
             last = seq[:, s] = np.sign(last) * np.maximum(np.abs(last) - c.a_dt, 0.0)
-        poses = np.empty((m, S + 2, 3))
-        poses[:, 0] = pose
+        states = np.empty((m, S + 2, 3))
+        states[:, 0] = poses
         for s in range(S + 1):
-            poses[:, s + 1] = step_pose(poses[:, s], seq[:, s], dt, robot.wheel_base_mm)
-        centres = poses[:, 1:, :2]
+            states[:, s + 1] = step_pose(states[:, s], seq[:, s], dt, robot.wheel_base_mm)
+        centres = states[:, 1:, :2]
         ok = np.all((centres >= c.lo - 1e-9) & (centres <= c.hi + 1e-9), axis=(1, 2))
-        if not tool_on:
+        if not np.any(tool_on):
             return ok
-        tools = tool_point(poses, robot.tool_offset_mm)                  # (m, S+2, 2)
-        d = c.distance(tools.reshape(-1, 2)).reshape(m, S + 2)
-        half = 0.5 * tool_step_length_mm(seq, dt, robot)                  # (m, S+1)
-        ok &= np.all(d[:, :-1] >= half, axis=1) & np.all(d[:, 1:] >= half, axis=1)
-        ok &= np.all(d[:, 1:] >= (1 - GAMMA) * d[:, :-1] - 1e-9, axis=1)
+        tools = tool_point(states[tool_on], robot.tool_offset_mm)        # (m_on, S+2, 2)
+        d = c.distance(tools.reshape(-1, 2)).reshape(len(tools), S + 2)
+        half = 0.5 * tool_step_length_mm(seq[tool_on], dt, robot)        # (m_on, S+1)
+        inside = np.all(d[:, :-1] >= half, axis=1) & np.all(d[:, 1:] >= half, axis=1)
+        inside &= np.all(d[:, 1:] >= (1 - GAMMA) * d[:, :-1] - 1e-9, axis=1)
+        ok[tool_on] &= inside
         return ok
 
 
@@ -127,19 +129,25 @@ def plan(problem: PlanningProblem, progress: Progress | None = None) -> PlanResu
         else:
             c = np.where(hist_time[:, None, None] > 0, hist_sum / np.maximum(hist_time, 1e-12)[:, None, None], 0.0)
         B = _descent_direction(tools, weight * (c - phi), basis)
+        # every robot's candidates in one batch: robot i owns rows owner == i
+        vlim = min(checker.vmax, (total - k) * checker.a_dt)
+        cand_sets = [_candidates(u_prev[i], checker.a_dt, vlim) for i in range(N)]
+        cands = np.vstack(cand_sets)
+        owner = np.repeat(np.arange(N), [len(c_i) for c_i in cand_sets])
+        ok = filt.admissible(x[owner], cands, on[owner])
+        nxt = step_pose(x[owner], cands, dt, robot.wheel_base_mm)
+        move = tool_point(nxt, robot.tool_offset_mm) - tools[owner]
+        score = np.where(ok, move[:, 0] * B[owner, 0] + move[:, 1] * B[owner, 1], np.inf)
+        start = 0
         for i in range(N):
-            cands = _candidates(u_prev[i], checker.a_dt, min(checker.vmax, (total - k) * checker.a_dt))
-            ok = filt.admissible(x[i], cands, bool(on[i]))
-            nxt = step_pose(np.broadcast_to(x[i], (len(cands), 3)), cands, dt, robot.wheel_base_mm)
-            move = tool_point(nxt, robot.tool_offset_mm) - tools[i]
-            score = move @ B[i]
-            score = np.where(ok, score, np.inf)
-            j = int(np.argmin(score))
-            if not ok[j]:
+            rows = slice(start, start + len(cand_sets[i]))
+            start = rows.stop
+            j = int(np.argmin(score[rows]))
+            if not ok[rows][j]:
                 # nothing admissible (only if the start itself was unsafe at speed): brake, tool up
                 j, on[i] = 0, False
                 fallbacks += 1
-            u = cands[j]
+            u = cand_sets[i][j]
             wheels[i, k] = u
             poses[i, k + 1] = step_pose(x[i], u, dt, robot.wheel_base_mm)
             tool_on[i, k] = on[i]

@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
-from ..ergodic import axis_cosines, coefficient_sums
-from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake, check_start,
+from ..ergodic import axis_cosines
+from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, check_start,
                    make_trajectory, result_coefficients, step_pose, tool_point, tool_step_length_mm)
 
 METHOD = "smc"
@@ -50,19 +50,23 @@ def _descent_direction(points: np.ndarray, weights: np.ndarray, basis) -> np.nda
     return np.column_stack([bx, by])
 
 
-def _candidates(u_prev: np.ndarray, a_dt: float, vmax: float) -> np.ndarray:
-    """Brake first (the guaranteed fallback), then a grid over the reachable wheel-speed box within
-    +-vmax (vmax shrinks to a stop at the end of the run; braking always stays within it), then the
-    creeping steps that lie in the box."""
+def _candidates(u_prev: np.ndarray, a_dt: float, vmax: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every robot's candidates (M, 2) and the robot owning each row (M,), robot by robot: braking first
+    (the guaranteed fallback), then a grid over the reachable wheel-speed box within +-vmax (vmax
+    shrinks to a stop at the end of the run; braking always stays within it), then the creeping steps
+    that lie in the box. u_prev: (N, 2)."""
+    N = len(u_prev)
     lo = np.minimum(np.maximum(u_prev - a_dt, -vmax), vmax)
     hi = np.maximum(np.minimum(u_prev + a_dt, vmax), -vmax)
-    gl = np.linspace(lo[0], hi[0], GRID)
-    gr = np.linspace(lo[1], hi[1], GRID)
-    L, R = np.meshgrid(gl, gr, indexing="ij")
-    grid = np.column_stack([L.ravel(), R.ravel()])
+    gl = np.linspace(lo[:, 0], hi[:, 0], GRID, axis=1)
+    gr = np.linspace(lo[:, 1], hi[:, 1], GRID, axis=1)
+    grid = np.stack([np.repeat(gl, GRID, axis=1), np.tile(gr, (1, GRID))], axis=2)     # (N, G*G, 2), 'ij'
+    brakes = np.sign(u_prev) * np.maximum(np.abs(u_prev) - a_dt, 0.0)
     creep = np.array([[s, s] for s in CREEP_MM_S] + [[-s, -s] for s in CREEP_MM_S]).reshape(-1, 2)
-    creep = creep[np.all((creep >= lo - 1e-12) & (creep <= hi + 1e-12), axis=1)]
-    return np.vstack([brake(u_prev, 1, a_dt), grid, creep])
+    in_box = np.all((creep[None] >= lo[:, None] - 1e-12) & (creep[None] <= hi[:, None] + 1e-12), axis=2)
+    every = np.concatenate([brakes[:, None], grid, np.broadcast_to(creep, (N,) + creep.shape)], axis=1)
+    keep = np.concatenate([np.ones((N, 1 + GRID * GRID), dtype=bool), in_box], axis=1)
+    return every[keep], np.nonzero(keep)[0]
 
 
 class _Filter:
@@ -131,30 +135,30 @@ def plan(problem: PlanningProblem, progress: Progress | None = None) -> PlanResu
         B = _descent_direction(tools, weight * (c - phi), basis)
         # every robot's candidates in one batch: robot i owns rows owner == i
         vlim = min(checker.vmax, (total - k) * checker.a_dt)
-        cand_sets = [_candidates(u_prev[i], checker.a_dt, vlim) for i in range(N)]
-        cands = np.vstack(cand_sets)
-        owner = np.repeat(np.arange(N), [len(c_i) for c_i in cand_sets])
+        cands, owner = _candidates(u_prev, checker.a_dt, vlim)
         ok = filt.admissible(x[owner], cands, on[owner])
         nxt = step_pose(x[owner], cands, dt, robot.wheel_base_mm)
         move = tool_point(nxt, robot.tool_offset_mm) - tools[owner]
         score = np.where(ok, move[:, 0] * B[owner, 0] + move[:, 1] * B[owner, 1], np.inf)
-        start = 0
+        bounds = np.searchsorted(owner, np.arange(N + 1))
         for i in range(N):
-            rows = slice(start, start + len(cand_sets[i]))
-            start = rows.stop
+            rows = slice(bounds[i], bounds[i + 1])
             j = int(np.argmin(score[rows]))
             if not ok[rows][j]:
                 # nothing admissible (only if the start itself was unsafe at speed): brake, tool up
                 j, on[i] = 0, False
                 fallbacks += 1
-            u = cand_sets[i][j]
+            u = cands[rows][j]
             wheels[i, k] = u
             poses[i, k + 1] = step_pose(x[i], u, dt, robot.wheel_base_mm)
             tool_on[i, k] = on[i]
             u_prev[i] = u
-            if on[i]:
-                hist_sum[i] += dt * coefficient_sums(tool_point(poses[i, k + 1], robot.tool_offset_mm), basis)
-                hist_time[i] += dt
+        # the robots' new tool points enter their histories together (each one point: an outer product)
+        ends = tool_point(poses[:, k + 1], robot.tool_offset_mm)
+        cx_end = axis_cosines(ends[:, 0], K, basis.width_mm)
+        cy_end = axis_cosines(ends[:, 1], K, basis.height_mm)
+        hist_sum[on] += dt * ((cx_end[:, :, None] * cy_end[:, None, :]) / basis.h_k)[on]
+        hist_time[on] += dt
         if progress is not None and (k + 1) % report_every == 0:
             from ..ergodic import ergodic_metric
             t_all = hist_time.sum()

@@ -44,41 +44,47 @@ class RobotStepper:
     """A built NLP and safety checker that run robots' steps; `RobotStepper(problem, settings)` is
     how every solver process builds its own."""
 
-    def __init__(self, problem: PlanningProblem, settings: NlpSettings, nlp: HorizonNlp | None = None):
-        self.nlp = nlp if nlp is not None else HorizonNlp(problem, settings)
+    def __init__(self, problem: PlanningProblem, settings: NlpSettings):
+        self.nlp = HorizonNlp(problem, settings)
         self.checker = SafetyChecker(problem, self.nlp.sagitta_mm)
         self.E, self.n = problem.execute_steps, problem.horizon_steps
 
+    def checked(self, w: np.ndarray, status: str, x0, u_prev, steps: int, tool_on: bool):
+        """A solution's (controls, states) if IPOPT's answer is usable and its first `steps` are safe
+        (the planner's acceptance test, also for the separation repair's re-solves), else None."""
+        if status not in ACCEPT_STATUS or not np.all(np.isfinite(w)):
+            return None
+        cmd = self.checker.clip(u_prev, self.nlp.split(w)[0])
+        states = self.checker.simulate(x0, cmd)
+        return (cmd, states) if self.checker.safe(x0, cmd[:steps], states[:steps], tool_on) else None
+
     def __call__(self, task: StepTask) -> tuple:
         """(controls (n, 2), states (n, 3), tool flag, warm start or None, counts) for the round."""
-        nlp, checker, E, n = self.nlp, self.checker, self.E, self.n
+        nlp = self.nlp
         counts = {"solves": 0, "iters": 0, "retries": 0, "failures": 0, "shift": 0, "stop": 0}
-        for attempt in range(2):
-            if attempt == 0:
-                w, lam_x, lam_g, status, iters = nlp.solve(*task.job)
-            else:       # rejected: solve again with more iterations (rare)
-                w, lam_x, lam_g, status, iters = nlp.solve(*task.job, max_iter=nlp.settings.retry_iter)
-                counts["retries"] += 1
+        for max_iter in (None, nlp.settings.retry_iter):   # a rejected step is solved again, longer (rare)
+            w, lam_x, lam_g, status, iters = nlp.solve(*task.job, max_iter=max_iter)
             counts["solves"] += 1
             counts["iters"] += iters
-            if status in ACCEPT_STATUS and np.all(np.isfinite(w)):
-                cmd = checker.clip(task.u_prev, nlp.split(w)[0])
-                states = checker.simulate(task.x0, cmd)
-                if checker.safe(task.x0, cmd[:task.steps], states[:task.steps], task.tool_on):
-                    warm = None
-                    if E < n:
-                        shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
-                        lx, lg = nlp.shift_multipliers(lam_x, lam_g, E)
-                        warm = Warm(nlp.pack(shifted_u, checker.simulate(states[E - 1], shifted_u)), lx, lg)
-                    return cmd, states, task.tool_on, warm, counts
+            counts["retries"] += max_iter is not None
+            accepted = self.checked(w, status, task.x0, task.u_prev, task.steps, task.tool_on)
+            if accepted is not None:
+                cmd, states = accepted
+                return cmd, states, task.tool_on, self._warm(cmd, states, lam_x, lam_g), counts
         counts["failures"] += 1
-        cmd, states, tool = fallback(checker, task.plan_u, task.x0, task.u_prev, E, n, task.tool_on, counts)
-        warm = None
-        if E < n:   # warm start from the fallback's own continuation
-            shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
-            warm = Warm(nlp.pack(shifted_u, checker.simulate(states[E - 1], shifted_u)),
-                        np.zeros(nlp.nw), np.zeros(nlp.ng))
-        return cmd, states, tool, warm, counts
+        cmd, states, tool = fallback(self.checker, task.plan_u, task.x0, task.u_prev, self.E, self.n,
+                                     task.tool_on, counts)
+        return cmd, states, tool, self._warm(cmd, states, np.zeros(nlp.nw), np.zeros(nlp.ng)), counts
+
+    def _warm(self, cmd, states, lam_x, lam_g) -> Warm | None:
+        """The next round's warm start: plan and multipliers shifted by the executed steps, the tail
+        repeating the last stage (None when the whole horizon is executed)."""
+        E = self.E
+        if E >= self.n:
+            return None
+        shifted_u = np.vstack([cmd[E:], np.repeat(cmd[-1:], E, axis=0)])
+        return Warm(self.nlp.pack(shifted_u, self.checker.simulate(states[E - 1], shifted_u)),
+                    *self.nlp.shift_multipliers(lam_x, lam_g, E))
 
 
 def fallback(checker: SafetyChecker, plan_u, x0, u_prev, E, n, tool_on, counts):

@@ -243,12 +243,17 @@ def exact_signed_distance(region, points: np.ndarray, boundary=None) -> np.ndarr
     return np.where(inside, d, -d)
 
 
+def brake_step(wheels: np.ndarray, a_dt: float) -> np.ndarray:
+    """Wheel speeds (any shape) one step of braking later: each eased towards zero by a_dt."""
+    return np.sign(wheels) * np.maximum(np.abs(wheels) - a_dt, 0.0)
+
+
 def brake(u_last: np.ndarray, steps: int, a_dt: float) -> np.ndarray:
     """Wheel speeds easing to zero at the acceleration limit: (steps, 2)."""
     cmd = np.empty((steps, 2))
     last = np.asarray(u_last, float)
     for t in range(steps):
-        last = cmd[t] = np.sign(last) * np.maximum(np.abs(last) - a_dt, 0.0)
+        last = cmd[t] = brake_step(last, a_dt)
     return cmd
 
 

@@ -49,7 +49,7 @@ from ..ergodic import ergodic_metric
 from ..files import atomic_write_bytes
 from ._nlp import HorizonNlp, NlpSettings
 from ._separation import conflicts, min_pair_distances
-from ._step import ACCEPT_STATUS, RobotStepper, StepTask
+from ._step import RobotStepper, StepTask
 from .pool import make_pool
 from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake,
                    check_start, make_trajectory, result_coefficients, tool_point, tool_step_length_mm)
@@ -140,7 +140,7 @@ def plan(problem: PlanningProblem, progress: Progress | None = None,
     stepper = RobotStepper(problem, settings.nlp)
     pool = make_pool(problem, settings.nlp, stepper, settings.workers, settings.cluster)
     try:
-        result = _run(problem, progress, stepper.nlp, stepper.checker, pool, settings)
+        result = _run(problem, progress, stepper, pool, settings)
     finally:
         pool.shutdown()
     trajectories, counts = result
@@ -153,7 +153,8 @@ def plan(problem: PlanningProblem, progress: Progress | None = None,
                       trajectory_coefficients=traj_c, dimple_coefficients=dimple_c)
 
 
-def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, settings):
+def _run(problem, progress, stepper: RobotStepper, pool, settings):
+    nlp, checker = stepper.nlp, stepper.checker
     N, n, E, dt = problem.n_robots, problem.horizon_steps, problem.execute_steps, problem.timestep_s
     basis, phi = problem.basis, np.asarray(problem.phi_k, float)
     total = problem.steps
@@ -232,7 +233,7 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
             for key, value in delta.items():
                 counts[key] = counts.get(key, 0) + value
         if settings.repair_separation and N > 1:
-            _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jobs, decided,
+            _repair_separation(problem, stepper, x_now, u_prev, offsets, scales, jobs, decided,
                                plan_u, plan_x, warm, steps, rnd, counts)
         for i in range(N):
             cmd, states, tool = decided[i]
@@ -262,8 +263,8 @@ def _run(problem, progress, nlp: HorizonNlp, checker: SafetyChecker, pool, setti
     return trajectories, counts
 
 
-def _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jobs, decided, plan_u, plan_x,
-                       warm, steps, rnd, counts) -> None:
+def _repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, scales, jobs, decided, plan_u,
+                       plan_x, warm, steps, rnd, counts) -> None:
     """Robots replan at the same instant against each other's previous plans, so two may both head
     into the same free space. For each pair whose new plans, over the executed segment and a few steps
     beyond it, come closer than the separation (and closer than they already were), the robot of lower
@@ -273,6 +274,7 @@ def _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jo
     (measured on club, 120 s: dimple metric 0.15 against 0.0012), so there the re-plan is kept. The order is fixed, so the result does
     not depend on where the round's solves ran. Measured on club, 900 s, K = 24: no contacts, dimple
     metric 8.6e-6 (7.3e-6 without the repair, which left three body contacts of up to 3.8 mm)."""
+    nlp, checker = stepper.nlp, stepper.checker
     N = len(decided)
     limit = problem.separation_mm
 
@@ -299,16 +301,12 @@ def _repair_separation(problem, nlp, checker, x_now, u_prev, offsets, scales, jo
         params = nlp.params(x_now[yielder], u_prev[yielder], offsets[yielder], peers, scales[yielder])
         first_cmd, first_states, _ = decided[yielder]
         job = (params, nlp.pack(first_cmd, first_states), np.zeros(nlp.nw), np.zeros(nlp.ng)) + tuple(jobs[yielder][4:])
-        w, lam_x, lam_g, status, iters = nlp.solve(*job, max_iter=nlp.settings.repair_iter)
+        w, _, _, status, iters = nlp.solve(*job, max_iter=nlp.settings.repair_iter)
         counts["solves"] += 1
         counts["iters"] += iters
         tool = decided[yielder][2]
-        candidate = None
-        if status in ACCEPT_STATUS and np.all(np.isfinite(w)):
-            cmd = checker.clip(u_prev[yielder], nlp.split(w)[0])
-            states = checker.simulate(x_now[yielder], cmd)
-            if checker.safe(x_now[yielder], cmd[:steps], states[:steps], tool):
-                candidate = (cmd, states, tool)
+        accepted = stepper.checked(w, status, x_now[yielder], u_prev[yielder], steps, tool)
+        candidate = None if accepted is None else (*accepted, tool)
         if candidate is not None:
             saved = decided[yielder]
             decided[yielder] = candidate

@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from ..ergodic import axis_cosines
-from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, check_start,
+from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake_step, check_start,
                    make_trajectory, result_coefficients, step_pose, tool_point, tool_step_length_mm)
 
 METHOD = "smc"
@@ -61,7 +61,7 @@ def _candidates(u_prev: np.ndarray, a_dt: float, vmax: float) -> tuple[np.ndarra
     gl = np.linspace(lo[:, 0], hi[:, 0], GRID, axis=1)
     gr = np.linspace(lo[:, 1], hi[:, 1], GRID, axis=1)
     grid = np.stack([np.repeat(gl, GRID, axis=1), np.tile(gr, (1, GRID))], axis=2)     # (N, G*G, 2), 'ij'
-    brakes = np.sign(u_prev) * np.maximum(np.abs(u_prev) - a_dt, 0.0)
+    brakes = brake_step(u_prev, a_dt)
     creep = np.array([[s, s] for s in CREEP_MM_S] + [[-s, -s] for s in CREEP_MM_S]).reshape(-1, 2)
     in_box = np.all((creep[None] >= lo[:, None] - 1e-12) & (creep[None] <= hi[:, None] + 1e-12), axis=2)
     every = np.concatenate([brakes[:, None], grid, np.broadcast_to(creep, (N,) + creep.shape)], axis=1)
@@ -84,7 +84,7 @@ class _Filter:
         seq[:, 0] = cands
         last = cands
         for s in range(1, S + 1):
-            last = seq[:, s] = np.sign(last) * np.maximum(np.abs(last) - c.a_dt, 0.0)
+            last = seq[:, s] = brake_step(last, c.a_dt)
         states = np.empty((m, S + 2, 3))
         states[:, 0] = poses
         for s in range(S + 1):

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ergoplan.ergodic import axis_cosines
-from ergoplan.planners.base import (PlanningProblem, PlanResult, SolverStats, make_trajectory,
-                                    result_coefficients, step_pose, tool_point)
+from ergoplan.planners.base import PlanningProblem, PlanResult, SolverStats, make_trajectory, step_pose, tool_point
+from ergoplan.planners.output import trajectory_result
 
 METHOD = "cirp-peer"
 
@@ -193,7 +193,5 @@ def plan(problem: PlanningProblem, settings: PeerSettings | None = None) -> Plan
     poses[:, :, :2] *= L
     trajectories = [make_trajectory(dt, poses[i], wheels[i], np.ones(ticks + 1, bool), problem.rate_hz, robot)
                     for i in range(N)]
-    traj_c, dimple_c = result_coefficients(trajectories, basis, dt)
     stats = SolverStats(solves=ticks * N, failures=clamped, wall_s=time.perf_counter() - wall0)
-    return PlanResult(trajectories=tuple(trajectories), stats=stats, method=METHOD,
-                      trajectory_coefficients=traj_c, dimple_coefficients=dimple_c)
+    return trajectory_result(problem, trajectories, METHOD, stats)

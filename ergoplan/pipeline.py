@@ -6,9 +6,11 @@ import json
 import math
 import os
 import platform
+import shutil
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
+from pathlib import Path
 
 import numpy as np
 
@@ -16,9 +18,10 @@ from . import __version__
 from .density import Density, compile_density
 from .ergodic import FourierBasis, density_coefficients, ergodic_metric
 from .job import Job
-from .plan import CONVENTION, RobotPlan, build_plan_files, make_records, region_geojson
+from .plan import CONVENTION, StreamingPlanWriter, check_plan_destination, move_into_place, region_geojson
 from .planners.base import PlanningError, PlanningProblem, PlanResult, RobotModel
 from .planners.base import plan_metrics as base_plan_metrics
+from .planners.output import PlanOutput
 from .region import signed_distance_field
 
 SDF_CELLS = 250
@@ -26,14 +29,15 @@ SDF_CELLS = 250
 
 @dataclass(frozen=True)
 class CompiledPlan:
-    """Everything compile produced, in memory, before it is written."""
+    """What compile produced: the manifest as written, the planner's result (its trajectories went to
+    the files) and the folder."""
 
     manifest: dict
-    files: dict[str, bytes]
     result: PlanResult
     density: Density
     basis: FourierBasis
     build_info: dict
+    folder: Path
 
 
 def sdf_cell_mm(width_mm: float, height_mm: float) -> float:
@@ -60,8 +64,9 @@ def build_problem(job: Job, density: Density) -> PlanningProblem:
 
 def planner_for(method: str, cluster: str | None = None, checkpoint: str | None = None, resume: bool = False,
                 checkpoint_every_s: float = 60.0):
-    """The planner function for a method; the ergodic one solves on both cores, or on a Dask cluster,
-    and saves its state to `checkpoint` as it goes (`resume`: start from there)."""
+    """The planner function `plan(problem, progress, output)` for a method; the ergodic one solves on
+    both cores, or on a Dask cluster, and saves its state to `checkpoint` as it goes (`resume`: start
+    from there)."""
     if resume and method != "ergodic":
         raise PlanningError(f"--resume is for the ergodic planner ({method} plans take seconds: compile again)")
     if method == "ergodic":
@@ -70,13 +75,23 @@ def planner_for(method: str, cluster: str | None = None, checkpoint: str | None 
         settings = ErgodicSettings(workers=min(2, os.cpu_count() or 1), cluster=cluster, checkpoint=checkpoint,
                                    resume=resume, checkpoint_every_s=checkpoint_every_s)
 
-        def plan(problem, progress=None):
-            return ergodic_plan(problem, progress=progress, settings=settings)
+        def plan(problem, progress=None, output=None):
+            return ergodic_plan(problem, progress=progress, settings=settings, output=output)
     elif method == "smc":
         from .planners.smc import plan
     else:
         from .planners.raster import plan
     return plan
+
+
+def partial_folder(folder: Path) -> Path:
+    """Where a compile of `folder` writes while it runs, with its checkpoint: beside the plan folder,
+    which appears only when the plan is complete."""
+    return folder.with_name(folder.name + ".partial")
+
+
+def checkpoint_path(folder: Path) -> Path:
+    return partial_folder(folder) / "checkpoint"
 
 
 def plan_metrics(result: PlanResult, problem: PlanningProblem) -> dict:
@@ -85,8 +100,7 @@ def plan_metrics(result: PlanResult, problem: PlanningProblem) -> dict:
     basis, phi_k = problem.basis, problem.phi_k
     collective = base_plan_metrics(result, problem)
     robots = []
-    for index, traj in enumerate(result.trajectories):
-        d = len(traj.dimples)
+    for index, d in enumerate(result.dimple_counts):
         robots.append({"id": index + 1, "dimples": int(d),
                        "ergodic_metric_dimples": ergodic_metric(result.dimple_coefficients[index], phi_k, basis)
                        if d else None,
@@ -98,30 +112,57 @@ def plan_metrics(result: PlanResult, problem: PlanningProblem) -> dict:
             "heterogeneity": collective.heterogeneity, "dimples": collective.dimples, "per_robot": robots}
 
 
-def compile_job(job: Job, method: str | None = None, progress=None, cluster: str | None = None,
-                checkpoint: str | None = None, resume: bool = False, checkpoint_every_s: float = 60.0) -> CompiledPlan:
-    """Plan a validated job and build its files in memory (nothing is written here but the planner's
-    checkpoint, when one is asked for)."""
-    import casadi
-
+def compile_job(job: Job, folder: Path, method: str | None = None, progress=None, cluster: str | None = None,
+                resume: bool = False, checkpoint_every_s: float | None = 60.0, overwrite: bool = False
+                ) -> CompiledPlan:
+    """Plan a validated job into the plan folder `folder`. Records and dimples stream into
+    `<folder>.partial` as the planner goes (with the planner's checkpoint every checkpoint_every_s of
+    wall time, None: never); the finished folder is renamed into place. An interrupted compile leaves
+    the partial folder only if it holds a checkpoint to `resume` from."""
+    folder = Path(folder)
+    check_plan_destination(folder, overwrite)
     density = compile_density(job)
     problem = build_problem(job, density)
     method = method or job.plan.method
-    started = time.perf_counter()
-    result = planner_for(method, cluster, checkpoint, resume, checkpoint_every_s)(problem, progress=progress)
-    wall_s = time.perf_counter() - started
     step_ms = int(round(job.plan.timestep_s * 1000))
-    robots = []
-    for index, traj in enumerate(result.trajectories):
-        records = make_records(traj.t_s, traj.pose, traj.speed_mm_s, traj.turn_rad_s, traj.tool_on)
-        d = traj.dimples
-        dimples = np.column_stack([np.round(d[:, 0] * 1000.0), d[:, 1], d[:, 2]]) if len(d) else np.zeros((0, 3))
-        robots.append(RobotPlan(index + 1, records, dimples))
+    partial = partial_folder(folder)
+    checkpoint = checkpoint_path(folder) if checkpoint_every_s is not None else None
+    planner = planner_for(method, cluster, None if checkpoint is None else str(checkpoint), resume,
+                          checkpoint_every_s or 0.0)
+    if not resume:
+        shutil.rmtree(partial, ignore_errors=True)
+        partial.mkdir()
+    elif checkpoint is None or not checkpoint.is_file():
+        raise PlanningError(f"{checkpoint or partial}: no checkpoint to resume from")
+    writer = StreamingPlanWriter(partial, range(1, problem.n_robots + 1), step_ms, density.region, fresh=not resume)
+    started = time.perf_counter()
+    try:
+        result = planner(problem, progress=progress, output=PlanOutput(problem, writer))
+        wall_s = time.perf_counter() - started
+        manifest = writer.finish(_manifest_base(job, problem, density, result, step_ms), density.values)
+        build_info = {"created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                      "wall_s": round(wall_s, 3), "solver_wall_s": round(float(result.stats.wall_s), 3),
+                      "host": platform.node(), "python": platform.python_version(), "plan_id": manifest["plan_id"]}
+        if checkpoint is not None:
+            checkpoint.unlink(missing_ok=True)
+        move_into_place(partial, folder, build_info, overwrite)
+    except BaseException:
+        writer.close_files()
+        if checkpoint is None or not checkpoint.is_file():
+            shutil.rmtree(partial, ignore_errors=True)
+        raise
+    return CompiledPlan(manifest, result, density, problem.basis, build_info, folder)
+
+
+def _manifest_base(job: Job, problem: PlanningProblem, density: Density, result: PlanResult, step_ms: int) -> dict:
+    """The manifest's fields before the per-file entries."""
+    import casadi
+
     metrics = plan_metrics(result, problem)
     budget = job.budget()
     metrics["area_coverage"] = (metrics["dimples"] * math.pi * job.dimpling.dimple_diameter_mm ** 2 / 4
                                 / budget.safe_area_mm2)
-    manifest_base = {
+    return {
         "ergoplan_version": __version__,
         "casadi_version": casadi.__version__,
         "job": {"name": job.name, "hash": job.job_hash, "resolved": json.loads(job.resolved)},
@@ -143,11 +184,6 @@ def compile_job(job: Job, method: str | None = None, progress=None, cluster: str
         "metrics": _rounded(metrics),
         "solver": {"solves": int(result.stats.solves), "failures": int(result.stats.failures)},
     }
-    manifest, files = build_plan_files(manifest_base, robots, density.values, step_ms, density.region)
-    build_info = {"created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                  "wall_s": round(wall_s, 3), "solver_wall_s": round(float(result.stats.wall_s), 3),
-                  "host": platform.node(), "python": platform.python_version(), "plan_id": manifest["plan_id"]}
-    return CompiledPlan(manifest, files, result, density, problem.basis, build_info)
 
 
 def _rounded(value):

@@ -127,21 +127,39 @@ def _f32(values) -> list[str]:
     return [np.format_float_positional(v, unique=True, trim="-") for v in np.asarray(values, np.float32)]
 
 
-def encode_csv(robot: RobotPlan, plan_id: str, step_ms: int) -> bytes:
-    """The CSV twin: a self-describing `#` line, the header, one record per row (exact float32 values)."""
-    r = robot.records
+def csv_head(robot_id: int, plan_id: str, step_ms: int) -> bytes:
+    """The CSV's self-describing `#` line and its header."""
+    return (f"# ergoplan plan {plan_id} robot {robot_id} format {FORMAT_VERSION} step_ms {step_ms}: "
+            "robot-centre pose in mm and rad, speed and turn rate held until the next row, tool 1 = on\n"
+            f"{CSV_HEADER}\n").encode()
+
+
+def csv_rows(records: np.ndarray) -> bytes:
+    """One line per record, exact float32 values."""
+    r = records
     columns = [[str(v) for v in r["t_ms"]], _f32(r["x_mm"]), _f32(r["y_mm"]), _f32(r["heading_rad"]),
                _f32(r["speed_mm_s"]), _f32(r["turn_rad_s"]), [str(int(v & 1)) for v in r["flags"]]]
-    lines = [f"# ergoplan plan {plan_id} robot {robot.robot_id} format {FORMAT_VERSION} step_ms {step_ms}: "
-             "robot-centre pose in mm and rad, speed and turn rate held until the next row, tool 1 = on",
-             CSV_HEADER]
-    lines += [",".join(row) for row in zip(*columns)]
-    return ("\n".join(lines) + "\n").encode()
+    return "".join(",".join(row) + "\n" for row in zip(*columns)).encode()
+
+
+def encode_csv(robot: RobotPlan, plan_id: str, step_ms: int) -> bytes:
+    """The CSV twin of the binary."""
+    return csv_head(robot.robot_id, plan_id, step_ms) + csv_rows(robot.records)
+
+
+def dimple_rows(dimples: np.ndarray) -> bytes:
+    """One line per planned dimple (D, 3): t_ms, x_mm, y_mm."""
+    return "".join(f"{int(t)},{x:.3f},{y:.3f}\n" for t, x, y in dimples).encode()
 
 
 def encode_dimples(robot: RobotPlan) -> bytes:
-    lines = [DIMPLE_HEADER] + [f"{int(t)},{x:.3f},{y:.3f}" for t, x, y in robot.dimples]
-    return ("\n".join(lines) + "\n").encode()
+    return f"{DIMPLE_HEADER}\n".encode() + dimple_rows(robot.dimples)
+
+
+def dimples_ms(dimples_s: np.ndarray) -> np.ndarray:
+    """Planner dimples (D, 3) with t in s as stored: t in integer ms."""
+    d = np.asarray(dimples_s, float).reshape(-1, 3)
+    return np.column_stack([np.round(d[:, 0] * 1000.0), d[:, 1], d[:, 2]])
 
 
 def robot_files(robot_id: int) -> dict[str, str]:
@@ -156,29 +174,42 @@ def sha256(data: bytes) -> str:
 PLAN_ID_EXCLUDED = ("format", "format_version", "plan_id", "robots", "target")
 
 
-def content_plan_id(manifest: dict, binaries: dict[int, bytes], dimple_files: dict[int, bytes],
-                    target_bytes: bytes) -> str:
+def content_plan_id(manifest: dict, parts) -> str:
     """plan_id: a digest of the manifest's own content (less the per-file entries) and of every file the
-    robots and verify read (binaries, planned dimples, target), so editing any of them changes it."""
+    robots and verify read, in `parts` order (binary and planned dimples of each robot by id, then the
+    target), so editing any of them changes it. parts: an iterable of byte chunks."""
     base = {k: v for k, v in manifest.items() if k not in PLAN_ID_EXCLUDED}
     digest = hashlib.sha256(json.dumps(base, sort_keys=True).encode())
-    for rid in sorted(binaries):
-        digest.update(binaries[rid])
-        digest.update(dimple_files[rid])
-    digest.update(target_bytes)
+    for chunk in parts:
+        digest.update(chunk)
     return digest.hexdigest()[:16]
+
+
+def _target_bytes(target: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, target.astype(np.float32), allow_pickle=False)
+    return buf.getvalue()
+
+
+def _robot_entry(robot_id: int, files: dict[str, dict], records: int, duration_ms: int, dimples: int) -> dict:
+    return {"id": robot_id, "files": files, "records": records, "duration_ms": duration_ms, "dimples": dimples}
+
+
+def _final_manifest(manifest_base: dict, plan_id: str, entries: list, target_bytes: bytes, shape) -> dict:
+    return {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "plan_id": plan_id,
+            **manifest_base, "robots": entries,
+            "target": {"name": "target-density.npy", "sha256": sha256(target_bytes), "shape": list(shape)}}
 
 
 def build_plan_files(manifest_base: dict, robots: list[RobotPlan], target: np.ndarray, step_ms: int,
                      region: BaseGeometry) -> tuple[dict, dict[str, bytes]]:
     """Every file of the folder as bytes, and the final manifest with sizes, hashes and plan_id."""
-    files: dict[str, bytes] = {}
-    target_buf = io.BytesIO()
-    np.save(target_buf, target.astype(np.float32), allow_pickle=False)
-    files["target-density.npy"] = target_buf.getvalue()
+    files: dict[str, bytes] = {"target-density.npy": _target_bytes(target)}
+    robots = sorted(robots, key=lambda r: r.robot_id)
     binaries = {r.robot_id: encode_binary(r, step_ms, region) for r in robots}
     dimple_files = {r.robot_id: encode_dimples(r) for r in robots}
-    plan_id = content_plan_id(manifest_base, binaries, dimple_files, files["target-density.npy"])
+    parts = [b for r in robots for b in (binaries[r.robot_id], dimple_files[r.robot_id])]
+    plan_id = content_plan_id(manifest_base, parts + [files["target-density.npy"]])
     entries = []
     for robot in robots:
         names = robot_files(robot.robot_id)
@@ -186,44 +217,176 @@ def build_plan_files(manifest_base: dict, robots: list[RobotPlan], target: np.nd
         files[names["csv"]] = encode_csv(robot, plan_id, step_ms)
         files[names["dimples"]] = dimple_files[robot.robot_id]
         t = robot.records["t_ms"]
-        entries.append({
-            "id": robot.robot_id,
-            "files": {kind: {"name": name, "bytes": len(files[name]), "sha256": sha256(files[name])}
-                      for kind, name in names.items()},
-            "records": int(len(robot.records)),
-            "duration_ms": int(t[-1] - t[0]) if len(t) else 0,
-            "dimples": int(len(robot.dimples)),
-        })
-    manifest = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "plan_id": plan_id,
-                **manifest_base, "robots": entries,
-                "target": {"name": "target-density.npy", "sha256": sha256(files["target-density.npy"]),
-                           "shape": list(target.shape)}}
+        entries.append(_robot_entry(
+            robot.robot_id, {kind: {"name": name, "bytes": len(files[name]), "sha256": sha256(files[name])}
+                             for kind, name in names.items()},
+            int(len(robot.records)), int(t[-1] - t[0]) if len(t) else 0, int(len(robot.dimples))))
+    manifest = _final_manifest(manifest_base, plan_id, entries, files["target-density.npy"], target.shape)
     files["manifest.json"] = (json.dumps(manifest, indent=2) + "\n").encode()
     return manifest, files
+
+
+CHUNK_BYTES = 1 << 20
+CSV_CHUNK_RECORDS = 20000
+
+
+def _file_chunks(path: Path, start: int = 0):
+    with open(path, "rb") as fh:
+        fh.seek(start)
+        while chunk := fh.read(CHUNK_BYTES):
+            yield chunk
+
+
+def _file_entry(path: Path) -> dict:
+    digest = hashlib.sha256()
+    for chunk in _file_chunks(path):
+        digest.update(chunk)
+    return {"name": path.name, "bytes": path.stat().st_size, "sha256": digest.hexdigest()}
+
+
+class StreamingPlanWriter:
+    """A plan folder written while the planner runs (a store for planners.output.PlanOutput).
+
+    Each robot's binary gets its region and then its records as they come (the header, which holds the
+    count and the CRC-32 of the records, is written last); its planned dimples are appended as lines.
+    `snapshot` flushes and says where every file ends, `restore` truncates the files back to such a
+    point (resuming a checkpoint), and `finish` adds the CSVs (from the binaries), the target and the
+    manifest: the same bytes as `build_plan_files` for the same records. Memory holds one segment."""
+
+    def __init__(self, folder: Path, robot_ids, step_ms: int, region: BaseGeometry, fresh: bool = True):
+        """fresh: start the files (else they are opened by `restore`)."""
+        self.folder = Path(folder)
+        self.ids = list(robot_ids)
+        self.step_ms = step_ms
+        self.region_bytes = planfile.encode_region(_ring_list(region))
+        self.records = [0] * len(self.ids)
+        self.crc = [0] * len(self.ids)
+        self.dimples = [0] * len(self.ids)
+        self.t_first = [None] * len(self.ids)
+        self.t_last = [None] * len(self.ids)
+        self.binaries, self.dimple_files = [], []
+        if not fresh:
+            return
+        self._open("wb")
+        for binary, dimples in zip(self.binaries, self.dimple_files):
+            binary.write(bytes(planfile.HEADER_SIZE) + self.region_bytes)
+            dimples.write(f"{DIMPLE_HEADER}\n".encode())
+
+    def _path(self, i: int, kind: str) -> Path:
+        return self.folder / robot_files(self.ids[i])[kind]
+
+    def _open(self, mode: str) -> None:
+        self.binaries = [open(self._path(i, "binary"), mode) for i in range(len(self.ids))]
+        self.dimple_files = [open(self._path(i, "dimples"), mode) for i in range(len(self.ids))]
+
+    def append(self, i: int, t_s, pose, speed_mm_s, turn_rad_s, tool_on, dimples) -> None:
+        records = make_records(t_s, pose, speed_mm_s, turn_rad_s, tool_on)
+        body = records.tobytes()
+        self.binaries[i].write(body)
+        self.crc[i] = planfile.crc32(body, self.crc[i])
+        self.records[i] += len(records)
+        if len(records):
+            self.t_first[i] = int(records["t_ms"][0]) if self.t_first[i] is None else self.t_first[i]
+            self.t_last[i] = int(records["t_ms"][-1])
+        self.dimple_files[i].write(dimple_rows(dimples_ms(dimples)))
+        self.dimples[i] += len(dimples)
+
+    def snapshot(self) -> dict:
+        """Everything written so far is on disk; where each file ends and the running counters."""
+        for fh in self.binaries + self.dimple_files:
+            fh.flush()
+            os.fsync(fh.fileno())
+        return {"ends": [(b.tell(), d.tell()) for b, d in zip(self.binaries, self.dimple_files)],
+                "records": list(self.records), "crc": list(self.crc), "dimples": list(self.dimples),
+                "t_first": list(self.t_first), "t_last": list(self.t_last)}
+
+    def restore(self, snapshot: dict) -> None:
+        """Back to a snapshot: files cut to where they ended then (what came after is written again)."""
+        self.close_files()
+        for i, (b_end, d_end) in enumerate(snapshot["ends"]):
+            for kind, end in (("binary", b_end), ("dimples", d_end)):
+                path = self._path(i, kind)
+                if not path.is_file() or path.stat().st_size < end:
+                    raise InputError(f"{path}: shorter than its checkpoint says (the partial plan was altered)")
+                os.truncate(path, end)
+        self._open("ab")
+        self.records, self.crc, self.dimples = (list(snapshot[k]) for k in ("records", "crc", "dimples"))
+        self.t_first, self.t_last = list(snapshot["t_first"]), list(snapshot["t_last"])
+
+    def close_files(self) -> None:
+        for fh in self.binaries + self.dimple_files:
+            fh.close()
+
+    def finish(self, manifest_base: dict, target: np.ndarray) -> dict:
+        """Headers, CSVs, target and manifest; returns the manifest."""
+        self.close_files()
+        region_crc = planfile.crc32(self.region_bytes)
+        for i, rid in enumerate(self.ids):
+            head = planfile.encode_header(rid, self.step_ms, self.records[i], len(self.region_bytes),
+                                          region_crc, self.crc[i])
+            with open(self._path(i, "binary"), "r+b") as fh:
+                fh.write(head)
+        target_bytes = _target_bytes(target)
+        order = sorted(range(len(self.ids)), key=lambda i: self.ids[i])
+
+        def parts():
+            for i in order:
+                yield from _file_chunks(self._path(i, "binary"))
+                yield from _file_chunks(self._path(i, "dimples"))
+            yield target_bytes
+
+        plan_id = content_plan_id(manifest_base, parts())
+        body_start = planfile.HEADER_SIZE + len(self.region_bytes)
+        entries = []
+        for i in order:
+            rid = self.ids[i]
+            with open(self._path(i, "binary"), "rb") as src, open(self._path(i, "csv"), "wb") as dst:
+                dst.write(csv_head(rid, plan_id, self.step_ms))
+                src.seek(body_start)
+                while chunk := src.read(CSV_CHUNK_RECORDS * RECORD_DTYPE.itemsize):
+                    dst.write(csv_rows(np.frombuffer(chunk, RECORD_DTYPE)))
+            files = {kind: _file_entry(self._path(i, kind)) for kind in ("binary", "csv", "dimples")}
+            duration = self.t_last[i] - self.t_first[i] if self.records[i] else 0
+            entries.append(_robot_entry(rid, files, self.records[i], duration, self.dimples[i]))
+        (self.folder / "target-density.npy").write_bytes(target_bytes)
+        manifest = _final_manifest(manifest_base, plan_id, entries, target_bytes, target.shape)
+        (self.folder / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+        return manifest
 
 
 def write_plan_folder(folder: Path, files: dict[str, bytes], build_info: dict, overwrite: bool) -> None:
     """Write every file into a temporary sibling folder, then rename it into place."""
     folder = Path(folder)
-    if folder.exists() and not overwrite:
-        raise InputError(f"{folder}: already exists (use --overwrite to replace it)")
-    if not folder.parent.exists():
-        raise InputError(f"{folder}: the folder {folder.parent} does not exist")
+    check_plan_destination(folder, overwrite)
     tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".tmp", dir=folder.parent))
     try:
         for name, data in files.items():
             (tmp / name).write_bytes(data)
-        (tmp / "build.json").write_text(json.dumps(build_info, indent=2) + "\n")
-        if folder.exists():
-            old = folder.with_name(f".{folder.name}.old-{os.getpid()}")
-            os.replace(folder, old)
-            os.replace(tmp, folder)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, folder)
+        move_into_place(tmp, folder, build_info, overwrite)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def check_plan_destination(folder: Path, overwrite: bool) -> None:
+    """A one-line error if a plan cannot be written to `folder`."""
+    if folder.exists() and not overwrite:
+        raise InputError(f"{folder}: already exists (use --overwrite to replace it)")
+    if not folder.parent.exists():
+        raise InputError(f"{folder}: the folder {folder.parent} does not exist")
+
+
+def move_into_place(done: Path, folder: Path, build_info: dict, overwrite: bool) -> None:
+    """Add build.json to the complete folder `done` and rename it to `folder` (an old one replaced)."""
+    check_plan_destination(folder, overwrite)
+    (done / "build.json").write_text(json.dumps(build_info, indent=2) + "\n")
+    if folder.exists():
+        old = folder.with_name(f".{folder.name}.old-{os.getpid()}")
+        os.replace(folder, old)
+        os.replace(done, folder)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(done, folder)
 
 
 # ---------------------------------------------------------------- reading

@@ -78,11 +78,11 @@ def interrupting_planner(after_s: float):
     def planner_for(method, *args):
         plan = real(method, *args)
 
-        def run(problem, progress=None):
+        def run(problem, progress=None, output=None):
             def progress_then_interrupt(done_s, total_s, metric):
                 if done_s >= after_s:
                     raise KeyboardInterrupt
-            return plan(problem, progress=progress_then_interrupt)
+            return plan(problem, progress=progress_then_interrupt, output=output)
         return run
     return planner_for
 
@@ -98,19 +98,34 @@ def test_interrupted_compile_leaves_no_output_folder(tmp_path, cli, monkeypatch)
 
 
 def test_resumed_compile_writes_the_same_files(tmp_path, cli, monkeypatch):
-    """Interrupted after 3 s of robot time with a checkpoint every round, then `--resume`: the files
-    are those of an uninterrupted compile, and the checkpoint is gone."""
+    """Interrupted after 3 s of robot time, with only the first round's checkpoint kept (the files
+    ran on past it), then `--resume`: the files are cut back to the checkpoint and end as those of an
+    uninterrupted compile, and the partial folder is gone."""
     import ergoplan.pipeline as pipeline
+    from ergoplan.planners import ergodic
 
     job = short_job(tmp_path)
     assert cli("compile", job, "-o", tmp_path / "whole.plan", "--quiet", "--no-verify").code == 0
+    save = ergodic.save_checkpoint
+    saves = []
+
+    def save_once(*args):
+        saves.append(args[2].rnd)
+        if len(saves) == 1:
+            save(*args)
+
+    partial = tmp_path / "a.plan.partial"
     with monkeypatch.context() as patch:
         patch.setattr(pipeline, "planner_for", interrupting_planner(3.0))
+        patch.setattr(ergodic, "save_checkpoint", save_once)
         cut = cli("compile", job, "-o", tmp_path / "a.plan", "--quiet", "--checkpoint-every", "0")
     assert cut.code == 130 and not (tmp_path / "a.plan").exists()
-    assert (tmp_path / "a.plan.checkpoint").is_file()
+    assert (partial / "checkpoint").is_file() and saves[0] < saves[-1]
+    ran_on = (partial / "robot-1.bin").stat().st_size
     assert cli("compile", job, "-o", tmp_path / "a.plan", "--quiet", "--no-verify", "--resume").code == 0
-    assert not (tmp_path / "a.plan.checkpoint").exists()
+    assert not partial.exists()
+    whole_records = (tmp_path / "whole.plan" / "robot-1.bin").stat().st_size
+    assert ran_on < whole_records
     for name in sorted(p.name for p in (tmp_path / "whole.plan").iterdir() if p.is_file()):
         if name != "build.json":
             assert (tmp_path / "a.plan" / name).read_bytes() == (tmp_path / "whole.plan" / name).read_bytes(), name

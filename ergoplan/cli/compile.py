@@ -11,7 +11,6 @@ from ..errors import InputError, SolverError
 from ..job import load_job
 from ..planners.base import PlanningError
 from ..planners.pool import ClusterError
-from ..plan import write_plan_folder
 from ..pipeline import compile_job
 from .common import err_console, out_console, print_json, progress_bar, warn
 from .main import app
@@ -24,12 +23,6 @@ def _verify_hook():
     except ImportError:
         return None
     return verify_compiled, write_report
-
-
-def checkpoint_path(folder: Path) -> Path:
-    """Where an unfinished compile of `folder` keeps its state: beside it, not inside it (the folder
-    appears only when the plan is complete)."""
-    return folder.with_name(folder.name + ".checkpoint")
 
 
 @app.command("compile")
@@ -46,7 +39,7 @@ def compile_command(
                                     help="Dask scheduler address (tcp://HOST:8786) to solve on."),
         overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing plan folder."),
         resume: bool = typer.Option(False, "--resume", help="Continue an interrupted compile from its checkpoint "
-                                    "(<plan folder>.checkpoint): the same files as a whole run."),
+                                    "(in <plan folder>.partial): the same files as a whole run."),
         checkpoint_every: float = typer.Option(60.0, "--checkpoint-every", min=0.0,
                                                help="Seconds of wall time between checkpoints."),
         no_verify: bool = typer.Option(False, "--no-verify", help="Skip the verification checks at the end."),
@@ -64,22 +57,19 @@ def compile_command(
         raise InputError(f"{folder}: already exists (use --overwrite to replace it)")
     for message in job.warnings:
         warn(message, quiet)
-    checkpoint = checkpoint_path(folder)
     total = job.dimpling.duration_s
     with progress_bar(f"compile {job.name}", total, quiet) as update:
         def progress(done_s, total_s, metric):
             update(done_s, f"E = {metric:.4g}" if metric == metric else "")
         try:
-            compiled = compile_job(job, method=method, progress=progress, cluster=cluster,
-                                   checkpoint=str(checkpoint), resume=resume, checkpoint_every_s=checkpoint_every)
+            compiled = compile_job(job, folder, method=method, progress=progress, cluster=cluster, resume=resume,
+                                   checkpoint_every_s=checkpoint_every, overwrite=overwrite)
         except PlanningError as error:
                 raise InputError(f"{job.source.name}: {error}") from None
         except ClusterError as error:
             raise InputError(f"--cluster: {error}") from None
         except RuntimeError as error:
             raise SolverError(f"the planner failed: {error}") from None
-    write_plan_folder(folder, compiled.files, compiled.build_info, overwrite)
-    checkpoint.unlink(missing_ok=True)
     summary = _summary(compiled, folder)
     hook = None if no_verify else _verify_hook()
     verdict = None

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 import shapely
 
-from ..ergodic import (FourierBasis, coefficient_sums, density_coefficients, ergodic_metric,
-                       heterogeneity, point_coefficients, trajectory_coefficients)
+from ..ergodic import (FourierBasis, density_coefficients, ergodic_metric,
+                       heterogeneity)
 from ..region import SignedDistanceField, effective_tool_region, signed_distance_field
 
 COMMUNICATION_MODES = ("full", "none")
@@ -162,14 +162,17 @@ class SolverStats:
 @dataclass(frozen=True)
 class PlanResult:
     """The planner's output. Coefficient arrays are per robot, (N, K, K): time-history coefficients
-    (tool-on time average of F_k at the tool point) and dimple coefficients (plain average over the
-    robot's dimples), tracked separately while planning."""
+    (tool-on time average of F_k at the tool point, over `trajectory_steps` steps) and dimple
+    coefficients (plain average over the robot's `dimple_counts` dimples). `trajectories` is empty
+    when the records went straight to files (planners.output)."""
 
     trajectories: tuple
     stats: SolverStats
     method: str
-    trajectory_coefficients: np.ndarray | None = field(default=None, repr=False)
-    dimple_coefficients: np.ndarray | None = field(default=None, repr=False)
+    trajectory_coefficients: np.ndarray = field(repr=False)
+    dimple_coefficients: np.ndarray = field(repr=False)
+    trajectory_steps: np.ndarray = field(repr=False)
+    dimple_counts: np.ndarray = field(repr=False)
 
 
 # ----------------------------------------------------------------------------------------- kinematics
@@ -394,19 +397,6 @@ def make_trajectory(dt_s: float, poses: np.ndarray, wheels: np.ndarray, tool_on:
                            speed_mm_s=v, turn_rad_s=w, tool_on=tool_on, dimples=dimples)
 
 
-def result_coefficients(trajectories: Sequence[RobotTrajectory], basis: FourierBasis, dt_s: float
-                        ) -> tuple[np.ndarray, np.ndarray]:
-    """Per-robot (N, K, K) tool-on time-history coefficients and dimple coefficients."""
-    K = basis.K
-    traj, dimp = [], []
-    for tr in trajectories:
-        on = tr.tool_on[:-1]
-        pts = tr.tool_xy[1:][on]   # step i contributes its end point, as in the planners' sums
-        traj.append(coefficient_sums(pts, basis) / max(len(pts), 1) if len(pts) else np.zeros((K, K)))
-        dimp.append(point_coefficients(tr.dimples[:, 1:], basis) if len(tr.dimples) else np.zeros((K, K)))
-    return np.array(traj), np.array(dimp)
-
-
 @dataclass(frozen=True)
 class PlanMetrics:
     """Collective figures of a result: the dimple-set and trajectory metrics and heterogeneity."""
@@ -418,20 +408,18 @@ class PlanMetrics:
 
 
 def plan_metrics(result: PlanResult, problem: PlanningProblem) -> PlanMetrics:
-    basis = problem.basis
-    all_dimples = np.concatenate([t.dimples[:, 1:] for t in result.trajectories]) \
-        if result.trajectories else np.zeros((0, 2))
-    dimple_metric = ergodic_metric(point_coefficients(all_dimples, basis), problem.phi_k, basis) \
-        if len(all_dimples) else float("nan")
-    paths = []
-    for tr in result.trajectories:
-        on = tr.tool_on[:-1]
-        paths.append(tr.tool_xy[1:][on])
-    path = np.concatenate(paths) if paths else np.zeros((0, 2))
-    traj_metric = ergodic_metric(trajectory_coefficients(path, problem.timestep_s, basis), problem.phi_k, basis) \
-        if len(path) else float("nan")
-    het = heterogeneity(result.trajectory_coefficients, basis) if result.trajectory_coefficients is not None else 0.0
-    return PlanMetrics(dimple_metric, traj_metric, het, int(len(all_dimples)))
+    """The collective figures from the per-robot averages, weighted by their counts."""
+    basis, phi = problem.basis, problem.phi_k
+
+    def collective(coefficients, counts):
+        total = int(np.sum(counts))
+        if total == 0:
+            return float("nan")
+        return ergodic_metric(np.tensordot(counts, coefficients, axes=1) / total, phi, basis)
+
+    return PlanMetrics(collective(result.dimple_coefficients, result.dimple_counts),
+                       collective(result.trajectory_coefficients, result.trajectory_steps),
+                       heterogeneity(result.trajectory_coefficients, basis), int(np.sum(result.dimple_counts)))
 
 
 # ------------------------------------------------------------------------------------ test problems

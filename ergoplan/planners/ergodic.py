@@ -50,9 +50,10 @@ from ..files import atomic_write_bytes
 from ._nlp import HorizonNlp, NlpSettings
 from ._separation import conflicts, min_pair_distances
 from ._step import RobotStepper, StepTask
+from .output import PlanOutput
 from .pool import make_pool
 from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake,
-                   check_start, make_trajectory, result_coefficients, tool_point, tool_step_length_mm)
+                   check_start, tool_point, tool_step_length_mm)
 
 METHOD = "ergodic"
 CHECKPOINT_FORMAT = "ergoplan-checkpoint/1"
@@ -78,13 +79,13 @@ class ErgodicSettings:
 
 @dataclass
 class _State:
-    """What a run carries from one round to the next; a checkpoint is this state, pickled. A solve is
-    a pure function of its inputs, so a run resumed from it ends with the same files."""
+    """What a run carries from one round to the next; a checkpoint is this state, pickled, with the
+    output's (its sums and where its files end). A solve is a pure function of its inputs, so a run
+    resumed from it ends with the same files. Nothing here grows with the run's length."""
 
     rnd: int
-    poses: np.ndarray          # (N, steps + 1, 3)
-    wheels: np.ndarray         # (N, steps, 2)
-    tool_on: np.ndarray        # (N, steps + 1)
+    x_now: np.ndarray          # (N, 3) poses at the round's start
+    tool_last: np.ndarray      # (N,) tool flag of the last executed step
     hist_sum: np.ndarray       # (N, K, K) time-weighted tool-on coefficient sums
     hist_time: np.ndarray      # (N,)
     u_prev: np.ndarray         # (N, 2)
@@ -92,13 +93,12 @@ class _State:
     plan_x: list               # ... and the states (n, 3) after each step
     warm: list
     counts: dict
+    output: dict | None = None
 
     @classmethod
     def initial(cls, problem: PlanningProblem) -> "_State":
-        N, total, K = problem.n_robots, problem.steps, problem.basis.K
-        start = np.zeros((N, total + 1, 3))
-        start[:, 0] = problem.start_poses
-        return cls(0, start, np.zeros((N, total, 2)), np.zeros((N, total + 1), dtype=bool), np.zeros((N, K, K)),
+        N, K = problem.n_robots, problem.basis.K
+        return cls(0, np.array(problem.start_poses, float), np.zeros(N, dtype=bool), np.zeros((N, K, K)),
                    np.zeros(N), np.zeros((N, 2)), [None] * N, [None] * N, [None] * N,
                    {"solves": 0, "failures": 0, "shift": 0, "stop": 0, "iters": 0, "retries": 0})
 
@@ -132,28 +132,27 @@ def load_checkpoint(path: str, fingerprint: str) -> _State:
 
 
 def plan(problem: PlanningProblem, progress: Progress | None = None,
-         settings: ErgodicSettings | None = None) -> PlanResult:
-    """Plan every robot's trajectory for `problem.duration_s`; see the module docstring."""
+         settings: ErgodicSettings | None = None, output: PlanOutput | None = None) -> PlanResult:
+    """Plan every robot's trajectory for `problem.duration_s`; see the module docstring. The executed
+    steps go to `output` round by round (by default kept in memory and returned as trajectories)."""
     settings = settings or ErgodicSettings()
+    output = output or PlanOutput(problem)
     wall0 = time.perf_counter()
     check_start(problem, 0.0)
     stepper = RobotStepper(problem, settings.nlp)
     pool = make_pool(problem, settings.nlp, stepper, settings.workers, settings.cluster)
     try:
-        result = _run(problem, progress, stepper, pool, settings)
+        counts = _run(problem, progress, stepper, pool, settings, output)
     finally:
         pool.shutdown()
-    trajectories, counts = result
-    traj_c, dimple_c = result_coefficients(trajectories, problem.basis, problem.timestep_s)
     stats = SolverStats(solves=counts["solves"], failures=counts["failures"],
                         wall_s=time.perf_counter() - wall0, fallbacks_shift=counts["shift"],
                         fallbacks_stop=counts["stop"],
                         mean_iterations=counts["iters"] / max(counts["solves"], 1))
-    return PlanResult(trajectories=tuple(trajectories), stats=stats, method=METHOD,
-                      trajectory_coefficients=traj_c, dimple_coefficients=dimple_c)
+    return output.result(METHOD, stats)
 
 
-def _run(problem, progress, stepper: RobotStepper, pool, settings):
+def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanOutput) -> dict:
     nlp, checker = stepper.nlp, stepper.checker
     N, n, E, dt = problem.n_robots, problem.horizon_steps, problem.execute_steps, problem.timestep_s
     basis, phi = problem.basis, np.asarray(problem.phi_k, float)
@@ -165,7 +164,8 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings):
     spline_all = nlp.spline.map(N)
     fingerprint = run_fingerprint(problem, settings) if settings.checkpoint else ""
     state = load_checkpoint(settings.checkpoint, fingerprint) if settings.resume else _State.initial(problem)
-    poses, wheels, tool_on = state.poses, state.wheels, state.tool_on
+    if settings.resume:
+        output.restore(state.output)
     hist_sum, hist_time, u_prev = state.hist_sum, state.hist_time, state.u_prev
     plan_u, plan_x, warm, counts = state.plan_u, state.plan_x, state.warm, state.counts
     saved_at = time.perf_counter()
@@ -174,7 +174,7 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings):
     for rnd in range(state.rnd, rounds):
         k0 = rnd * E
         steps = min(E, total - k0)
-        x_now = poses[:, k0].copy()
+        x_now = state.x_now
 
         # ---- what each robot knows (from the end of the previous round)
         tools_now = tool_point(x_now, robot.tool_offset_mm)
@@ -235,18 +235,18 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings):
         if settings.repair_separation and N > 1:
             _repair_separation(problem, stepper, x_now, u_prev, offsets, scales, jobs, decided,
                                plan_u, plan_x, warm, steps, rnd, counts)
-        for i in range(N):
-            cmd, states, tool = decided[i]
-            wheels[i, k0:k0 + steps] = cmd[:steps]
-            poses[i, k0 + 1:k0 + steps + 1] = states[:steps]
-            tool_on[i, k0:k0 + steps] = tool
-            u_prev[i] = cmd[steps - 1]
-        pts = tool_point(poses[:, k0 + 1:k0 + steps + 1], robot.tool_offset_mm)
-        executed_on = tool_on[:, k0]
-        hist_sum += (dt * executed_on)[:, None, None] * _sums_per_robot(pts, basis)
-        hist_time += dt * steps * executed_on
+        seg_wheels = np.stack([decided[i][0][:steps] for i in range(N)])
+        seg_poses = np.concatenate([x_now[:, None], np.stack([decided[i][1][:steps] for i in range(N)])], axis=1)
+        seg_tool = np.array([bool(decided[i][2]) for i in range(N)])
+        output.add_steps(k0, seg_poses, seg_wheels, np.repeat(seg_tool[:, None], steps, axis=1))
+        u_prev[:] = seg_wheels[:, -1]
+        pts = tool_point(seg_poses[:, 1:], robot.tool_offset_mm)
+        hist_sum += (dt * seg_tool)[:, None, None] * _sums_per_robot(pts, basis)
+        hist_time += dt * steps * seg_tool
+        state.x_now, state.tool_last = seg_poses[:, -1].copy(), seg_tool
         state.rnd = rnd + 1
         if settings.checkpoint and time.perf_counter() - saved_at >= settings.checkpoint_every_s:
+            state.output = output.snapshot()
             save_checkpoint(settings.checkpoint, fingerprint, state)
             saved_at = time.perf_counter()
         if progress is not None:
@@ -256,11 +256,9 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings):
             progress(done, problem.duration_s, metric)
 
     # last record: tool flag as it would be for a next step
-    tools_end = tool_point(poses[:, -1], robot.tool_offset_mm)
-    tool_on[:, -1] = tool_on[:, -2] & (checker.distance(tools_end) >= 0) if total > 0 else False
-    trajectories = [make_trajectory(dt, poses[i], wheels[i], tool_on[i], problem.rate_hz, robot)
-                    for i in range(N)]
-    return trajectories, counts
+    tools_end = tool_point(state.x_now, robot.tool_offset_mm)
+    output.finish(state.x_now, state.tool_last & (checker.distance(tools_end) >= 0))
+    return counts
 
 
 def _repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, scales, jobs, decided, plan_u,

@@ -50,8 +50,8 @@ from shapely.geometry import LineString
 from ..ergodic import axis_cosines
 from ..region import rasterize
 from .base import (PlanningError, PlanningProblem, PlanResult, SolverStats, check_start,
-                   make_trajectory, result_coefficients, step_pose, tool_point, tool_step_length_mm,
-                   wheel_speeds)
+                   make_trajectory, step_pose, tool_point, tool_step_length_mm, wheel_speeds)
+from .output import PlanOutput, trajectory_result
 
 METHOD = "raster"
 TARGET_CELLS = 240
@@ -898,7 +898,7 @@ class _Planner:
             run.tool[k0 + i] = on
 
     # -- whole problem
-    def solve(self, progress=None) -> PlanResult:
+    def solve(self, progress=None, output: PlanOutput | None = None) -> PlanResult:
         started = time.perf_counter()
         p = self.p
         check_start(p, 0.0)
@@ -993,12 +993,11 @@ class _Planner:
             if progress is not None:
                 progress(p.duration_s * (i + 1) / p.n_robots, p.duration_s, float("nan"))
         self.check(trajectories)
-        traj_c, dimp_c = result_coefficients(trajectories, p.basis, p.timestep_s)
         self.info = {"spacing_mm": s, "rows": len(rows), "lam": lam, "dropped_segments": dropped + sum(lost),
                      "axis": self.frame.axis, "evaluations": evaluations,
                      "finish_s": [len(r.wheels) * p.timestep_s for r in runs]}
         stats = SolverStats(solves=evaluations, failures=0, wall_s=time.perf_counter() - started)
-        return PlanResult(tuple(trajectories), stats, METHOD, traj_c, dimp_c)
+        return trajectory_result(p, trajectories, METHOD, stats, output)
 
     def finish(self, run: _Run, steps: int):
         """Pad with rest to the duration and build the records."""
@@ -1034,6 +1033,7 @@ def dense_tool_path(trajectory, problem: PlanningProblem, spacing_mm: float = 0.
     return np.concatenate([tool_point(poses, robot.tool_offset_mm), trajectory.tool_xy])
 
 
-def plan(problem: PlanningProblem, progress=None, settings: RasterSettings = RasterSettings()) -> PlanResult:
-    """The raster (lawnmower) plan of the problem: method name 'raster'."""
-    return _Planner(problem, settings).solve(progress)
+def plan(problem: PlanningProblem, progress=None, settings: RasterSettings = RasterSettings(),
+         output: PlanOutput | None = None) -> PlanResult:
+    """The raster (lawnmower) plan of the problem: method name 'raster'; records go to `output`."""
+    return _Planner(problem, settings).solve(progress, output)

@@ -65,16 +65,15 @@ def run_case(args) -> dict:
     """Compile, write, simulate one case; returns its figures (a plain dict, for the process pool)."""
     case, duration_s, out_dir, keep_logs = args
     from ..pipeline import compile_job
-    from ..plan import load_plan, write_plan_folder
+    from ..plan import load_plan
     from .conditions import Conditions
     from .metrics import run_metrics
     from .runner import simulate, write_run
 
     started = time.perf_counter()
     job = trial_job(case, duration_s)
-    compiled = compile_job(job)
     folder = Path(out_dir) / "plans" / f"{case.name}.plan"
-    write_plan_folder(folder, compiled.files, compiled.build_info, overwrite=True)
+    compile_job(job, folder, checkpoint_every_s=None, overwrite=True)
     compile_s = time.perf_counter() - started
     plan = load_plan(folder)
     run = simulate(plan, Conditions(), case.seed)

@@ -232,9 +232,9 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
 
     # plan_id: the manifest's own content, the binaries and the target, as the writer derived it
     if all(e["files"]["binary"]["name"] in blobs for e in entries) and tname in blobs:
-        expected = content_plan_id(manifest, {e["id"]: blobs[e["files"]["binary"]["name"]] for e in entries},
-                                   {e["id"]: blobs.get(e["files"]["dimples"]["name"], b"") for e in entries},
-                                   blobs[tname])
+        parts = [blobs.get(e["files"][kind]["name"], b"") for e in sorted(entries, key=lambda e: e["id"])
+                 for kind in ("binary", "dimples")]
+        expected = content_plan_id(manifest, parts + [blobs[tname]])
         ok = expected == manifest["plan_id"]
         checks.append(Check("integrity.plan-id", 0.0 if ok else 1.0, 0.0, "problems", ok,
                             f"plan_id {manifest['plan_id']} matches the content" if ok else

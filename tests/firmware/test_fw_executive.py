@@ -5,7 +5,6 @@ import random
 from ergofw import faults as F
 from ergofw import log as LOG
 from ergofw import protocol as P
-from ergofw import tracking as T
 
 import fwsim
 

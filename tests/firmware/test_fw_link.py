@@ -2,7 +2,7 @@
 import asyncio
 import hashlib
 
-from ergofw import link, planfile as pf, protocol as P
+from ergofw import link, protocol as P
 from ergofw import executive, store
 
 import fwsim

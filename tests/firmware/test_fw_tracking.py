@@ -5,7 +5,6 @@ import pytest
 
 from ergofw import tracking as T
 
-import fwsim
 
 L = 60.0
 VMAX = 100.0

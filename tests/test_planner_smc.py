@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+import shapely
 
 from ergoplan.planners import smc
-from ergoplan.planners.base import plan_metrics, problem_from_polygons, wheel_speeds
+from ergoplan.planners.base import (SafetyChecker, max_sagitta_mm, plan_metrics, problem_from_polygons, step_pose,
+                                    tool_point, wheel_speeds)
 
 from planner_helpers import SQUARE, hole_problem, outside_count, tool_on_points
+
+SMALL_SQUARE = [[74, 74], [126, 74], [126, 126], [74, 126]]   # less the 2 mm margin: 48 mm
 
 
 def test_smc_never_leaves_the_region():
@@ -42,8 +46,8 @@ def test_smc_covers_better_over_time():
 
 
 def test_smc_leaves_the_edge_it_stopped_at():
-    """A robot at rest with its tool 0.4 mm inside the region's edge may only take steps whose arc is
-    at most 0.8 mm: it creeps away (then speeds up) instead of staying pinned to the edge for good."""
+    """A robot at rest with its tool 0.4 mm inside the region's edge, facing into the region, drives
+    away from the edge instead of staying pinned to it."""
     problem = problem_from_polygons(500, 500, SQUARE, K=8, start_poses=[[42.4, 250.0, 0.0]], duration_s=20.0)
     traj = smc.plan(problem).trajectories[0]
     assert traj.tool_on[:-1].all()
@@ -51,9 +55,71 @@ def test_smc_leaves_the_edge_it_stopped_at():
     assert traj.pose[:, 0].max() - 42.0 > 20.0
 
 
-def test_smc_without_creeping_steps_stays_pinned(monkeypatch):
-    """The same start without the creeping steps: the grid's shortest straight step is too long."""
-    monkeypatch.setattr(smc, "CREEP_MM_S", ())
-    problem = problem_from_polygons(500, 500, SQUARE, K=8, start_poses=[[42.4, 250.0, 0.0]], duration_s=20.0)
+def _small_region_problem(duration_s: float, start_x_mm: float = 76.02):
+    """One 75 mm robot on a 48 mm square tool region (smaller than its body), density rising to the
+    left edge x = 76 mm; the tool starts start_x_mm - 76 mm inside that edge, facing into the region."""
+    centres = (np.arange(50) + 0.5) * 4.0
+    inside = (centres > 74) & (centres < 126)
+    ramp = np.where(inside, 1.0 + 9.0 * (126 - centres) / 52, 0.0)
+    return problem_from_polygons(200, 200, SMALL_SQUARE, density=np.outer(inside, ramp), K=12,
+                                 start_poses=[[start_x_mm, 100.0, 0.0]], duration_s=duration_s)
+
+
+def _arc_points(pose: np.ndarray, wheels: np.ndarray, dt_s: float, robot, samples: int) -> np.ndarray:
+    """Tool points (n, samples + 1, 2) along each step's exact arc, ends included."""
+    f = np.linspace(0.0, 1.0, samples + 1)
+    poses = step_pose(pose[:, None, :], wheels[:, None, :] * (f[None, :, None] * dt_s), 1.0, robot.wheel_base_mm)
+    return tool_point(poses, robot.tool_offset_mm)
+
+
+def _signed_distance(region, points: np.ndarray) -> np.ndarray:
+    d = shapely.distance(shapely.points(points), region.boundary)
+    return np.where(shapely.contains_xy(region, points[:, 0], points[:, 1]), d, -d)
+
+
+def test_smc_leaves_the_edge_of_a_region_smaller_than_its_body():
+    """The tool starts 0.02 mm from the edge, closer than half of any candidate step's arc: the
+    distance bound alone kept it there for the whole run (the gradient job's stall); the exact test
+    lets it drive into the region, and the dimples' metric falls as the run goes on."""
+    metrics = []
+    for duration in (10.0, 60.0):
+        problem = _small_region_problem(duration)
+        result = smc.plan(problem)
+        metrics.append(plan_metrics(result, problem).dimple_metric)
+    traj = result.trajectories[0]
+    assert traj.tool_on[:-1].all()
+    assert np.ptp(traj.tool_xy[:, 0]) > 30.0 and np.ptp(traj.tool_xy[:, 1]) > 30.0
+    assert metrics[1] < 0.1 * metrics[0]
+
+
+def test_smc_tool_path_is_inside_the_region_whenever_the_tool_is_on():
+    """Exact arcs of every tool-on step, 64 points each, and the dimples: inside the exact region
+    (shapely), on a region smaller than the body where the tool keeps close to the edges."""
+    problem = _small_region_problem(60.0)
     traj = smc.plan(problem).trajectories[0]
-    assert traj.pose[:, 0].max() - 42.0 < 1.0
+    robot, on = problem.robot, traj.tool_on[:-1]
+    wheels = wheel_speeds(traj, robot)[:-1]
+    arcs = _arc_points(traj.pose[:-1][on], wheels[on], problem.timestep_s, robot, 64).reshape(-1, 2)
+    points = np.concatenate([arcs, traj.dimples[:, 1:]])
+    assert on.sum() > 250
+    assert _signed_distance(problem.region, points).min() >= -1e-9
+    assert _signed_distance(problem.region, arcs).min() < 0.5      # it did work near the edge
+
+
+def test_smc_exact_arc_test_agrees_with_dense_sampling():
+    """The filter's chord-and-sagitta decision against the arcs' exact distance sampled densely:
+    it never admits an arc that leaves the region, and admits every arc that keeps more than twice
+    the largest sagitta inside."""
+    problem = _small_region_problem(1.0)
+    robot, dt = problem.robot, problem.timestep_s
+    filt = smc._Filter(problem, SafetyChecker(problem))
+    rng = np.random.default_rng(3)
+    n = 4000
+    starts = np.column_stack([rng.uniform(76.0, 80.0, n), rng.uniform(78.0, 122.0, n), rng.uniform(-np.pi, np.pi, n)])
+    wheels = rng.uniform(-robot.max_wheel_speed_mm_s, robot.max_wheel_speed_mm_s, (n, 2))
+    arcs = _arc_points(starts, wheels, dt, robot, 400)
+    sampled = _signed_distance(problem.region, arcs.reshape(-1, 2)).reshape(n, -1).min(axis=1)
+    clear = filt._chords_clear(arcs[:, 0], arcs[:, -1], wheels)
+    assert np.all(sampled[clear] >= 0.0)
+    assert np.all(clear[sampled > 2 * max_sagitta_mm(robot, dt)])
+    assert 0.2 < clear.mean() < 0.8

@@ -9,12 +9,16 @@ where c_k are the known time-average coefficients: the collective history of all
 along -B at once, so at each step the robot picks, among a grid of wheel-speed commands reachable
 within the acceleration limit, the one whose next tool point descends B the most.
 
-Safety filter: a command is admissible only if its step keeps the tool's true distance to the region
-boundary at least half the step's arc length at both ends (the arc is inside), keeps the body on
-the workpiece, AND braking to a stop right after it keeps all of that too, with the discrete CBF
-h(p+) >= (1 - gamma) h(p) on every step of the sequence. Braking from the previous command is always among the candidates, and it is admissible
-by induction (it continues the brake sequence checked one step earlier), so a safe command always
-exists: the tool never leaves the region.
+Safety filter: a command is admissible only if its step keeps the tool's exact arc inside the
+region, keeps the body on the workpiece, AND braking to a stop right after it keeps all of that too,
+with the discrete CBF h(p+) >= (1 - gamma) h(p) on every step of the sequence. An arc is inside if the
+tool's true distance to the boundary is at least half the arc's length at both ends (the distance is
+1-Lipschitz), or, with the exact region, if its chord starts inside and keeps farther from the boundary
+than the arc's sagitta. The bound alone rejects every step longer than twice the distance, in any
+direction, so a tool that had braked near the edge could not move away from it; the exact test lets it.
+Braking from the previous command is always among the candidates, and it is admissible by induction
+(it continues the brake sequence checked one step earlier), so a safe command always exists: the
+tool's path never leaves the region.
 """
 
 from __future__ import annotations
@@ -22,18 +26,18 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import shapely
 
 from ..ergodic import axis_cosines
-from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake_step, check_start,
-                   make_trajectory, step_pose, tool_point, tool_step_length_mm)
-from .output import PlanOutput, trajectory_result
+from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, body_speeds, brake_step,
+                   check_start, make_trajectory, result_coefficients, step_pose, tool_point, tool_step_length_mm)
 
 METHOD = "smc"
 GAMMA = 0.3
 GRID = 7               # candidate values per wheel within the reachable acceleration box
-# Short straight steps (mm/s) besides the grid: a step's arc may be at most twice the tool's distance
-# to the edge, so a tool stopped within a millimetre of it can leave only by creeping (its distance
-# can triple per step); without them a robot that braked at the edge stayed there for good.
+# Short straight steps (mm/s) besides the grid, whose shortest straight step from rest is a_dt dt / 3
+# (2.7 mm for the jobs' robots): the CBF lets the tool's distance to the edge shrink by at most GAMMA
+# per step, so near the edge only steps of a fraction of a millimetre may head towards it.
 CREEP_MM_S = (0.5, 2.0, 6.0)
 
 
@@ -97,14 +101,35 @@ class _Filter:
         tools = tool_point(states[tool_on], robot.tool_offset_mm)        # (m_on, S+2, 2)
         d = c.distance(tools.reshape(-1, 2)).reshape(len(tools), S + 2)
         half = 0.5 * tool_step_length_mm(seq[tool_on], dt, robot)        # (m_on, S+1)
-        inside = np.all(d[:, :-1] >= half, axis=1) & np.all(d[:, 1:] >= half, axis=1)
-        inside &= np.all(d[:, 1:] >= (1 - GAMMA) * d[:, :-1] - 1e-9, axis=1)
-        ok[tool_on] &= inside
+        arc_inside = (d[:, :-1] >= half) & (d[:, 1:] >= half)
+        cbf = np.all(d[:, 1:] >= (1 - GAMMA) * d[:, :-1] - 1e-9, axis=1)
+        if c.boundary is not None:
+            # the bound above rejects every step longer than twice the tool's distance, whatever its
+            # direction: a tool near the edge could not even move away from it. Decide those exactly.
+            undecided = ~arc_inside & (d[:, :-1] >= 0) & cbf[:, None]
+            if np.any(undecided):
+                arc_inside[undecided] = self._chords_clear(tools[:, :-1][undecided], tools[:, 1:][undecided],
+                                                           seq[tool_on][undecided])
+        ok[tool_on] &= np.all(arc_inside, axis=1) & cbf
         return ok
 
+    def _chords_clear(self, starts: np.ndarray, ends: np.ndarray, wheels: np.ndarray) -> np.ndarray:
+        """Whether each one-step tool arc (from starts to ends (n, 2) under wheels (n, 2)) is inside the
+        exact region: its chord stays farther from the boundary than the arc's sagitta (the arc turns
+        by |w| dt <= pi, so each of its points lies within the sagitta of the chord), and the chord
+        starts inside."""
+        robot, dt = self.p.robot, self.p.timestep_s
+        _, w = body_speeds(wheels, robot.wheel_base_mm)
+        turn = np.abs(w) * dt
+        length = tool_step_length_mm(wheels, dt, robot)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sagitta = np.where(turn > 1e-12, length * 2.0 * np.sin(0.25 * turn) ** 2 / turn, 0.0)
+        gap = shapely.distance(shapely.linestrings(np.stack([starts, ends], axis=1)), self.c.boundary)
+        return gap > sagitta
 
-def plan(problem: PlanningProblem, progress: Progress | None = None, output: PlanOutput | None = None) -> PlanResult:
-    """SMC trajectories for every robot (records to `output`); see the module docstring."""
+
+def plan(problem: PlanningProblem, progress: Progress | None = None) -> PlanResult:
+    """SMC trajectories for every robot; see the module docstring."""
     wall0 = time.perf_counter()
     check_start(problem, 0.0)
     checker = SafetyChecker(problem)
@@ -168,5 +193,7 @@ def plan(problem: PlanningProblem, progress: Progress | None = None, output: Pla
     tool_on[:, -1] = tool_on[:, -2] if total > 0 else on
     trajectories = [make_trajectory(dt, poses[i], wheels[i], tool_on[i], problem.rate_hz, robot)
                     for i in range(N)]
+    traj_c, dimple_c = result_coefficients(trajectories, basis, dt)
     stats = SolverStats(solves=0, failures=fallbacks, wall_s=time.perf_counter() - wall0)
-    return trajectory_result(problem, trajectories, METHOD, stats, output)
+    return PlanResult(trajectories=tuple(trajectories), stats=stats, method=METHOD,
+                      trajectory_coefficients=traj_c, dimple_coefficients=dimple_c)

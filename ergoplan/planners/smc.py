@@ -30,7 +30,8 @@ import shapely
 
 from ..ergodic import axis_cosines
 from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, body_speeds, brake_step,
-                   check_start, make_trajectory, result_coefficients, step_pose, tool_point, tool_step_length_mm)
+                   check_start, make_trajectory, step_pose, tool_point, tool_step_length_mm)
+from .output import PlanOutput, trajectory_result
 
 METHOD = "smc"
 GAMMA = 0.3
@@ -128,8 +129,8 @@ class _Filter:
         return gap > sagitta
 
 
-def plan(problem: PlanningProblem, progress: Progress | None = None) -> PlanResult:
-    """SMC trajectories for every robot; see the module docstring."""
+def plan(problem: PlanningProblem, progress: Progress | None = None, output: PlanOutput | None = None) -> PlanResult:
+    """SMC trajectories for every robot (records to `output`); see the module docstring."""
     wall0 = time.perf_counter()
     check_start(problem, 0.0)
     checker = SafetyChecker(problem)
@@ -193,7 +194,5 @@ def plan(problem: PlanningProblem, progress: Progress | None = None) -> PlanResu
     tool_on[:, -1] = tool_on[:, -2] if total > 0 else on
     trajectories = [make_trajectory(dt, poses[i], wheels[i], tool_on[i], problem.rate_hz, robot)
                     for i in range(N)]
-    traj_c, dimple_c = result_coefficients(trajectories, basis, dt)
     stats = SolverStats(solves=0, failures=fallbacks, wall_s=time.perf_counter() - wall0)
-    return PlanResult(trajectories=tuple(trajectories), stats=stats, method=METHOD,
-                      trajectory_coefficients=traj_c, dimple_coefficients=dimple_c)
+    return trajectory_result(problem, trajectories, METHOD, stats, output)

@@ -2,12 +2,15 @@
 
     python3 bench/experiment_paper.py paper [--trials 25] [--duration 120] [-o DIR]
     python3 bench/experiment_paper.py contacts [--seeds 20]
+    python3 bench/experiment_paper.py bounce [--seeds 6] [--duration 300] [--heading-diffusion 0]
 
 `paper` is `ergoplan experiment paper` with a longer run (the paper's were 900 s; the planner costs
 about 45 ms per robot per planned second on one core, so 25 x 4 x 900 s is hours). `contacts` runs
 forced collisions (two robots crossing at right angles at the same moment, then each rastering its own
 band of a uniform target) once per seed in each contact mode and prints how many runs finished and the
-median ergodic metric of the dimples placed.
+median ergodic metric of the dimples placed. `bounce` runs the paper's own argument (robots whose
+coverage comes from their straight-line motion, ergoplan.sim.decorrelation) in every contact mode and
+prints the median and worst ergodic metric of their dimples.
 """
 
 from __future__ import annotations
@@ -64,6 +67,24 @@ def contacts(args) -> None:
               f"bumps median {np.median(bumps):.0f}")
 
 
+def bounce(args) -> None:
+    """The paper's collision argument on bounce coverage (ergoplan.sim.decorrelation): robots whose
+    coverage comes from their own straight-line motion, in every contact mode."""
+    from ergoplan.sim.decorrelation import MODES, Study, run_study
+
+    study = Study(heading_diffusion_rad2_s=args.heading_diffusion)
+    print(f"bounce coverage: {study.robots} robots of {study.diameter_mm:g} mm in a {study.arena_mm:g} mm arena, "
+          f"uniform target, {args.duration:g} s, {args.seeds} seeds, heading diffusion "
+          f"{study.heading_diffusion_rad2_s:g} rad^2/s")
+    print(f"{'mode':9s} {'E median':>9s} {'E max':>9s} {'E median at 1/4':>16s} {'bumps median':>13s}")
+    for mode in MODES:
+        runs = [run_study(study, mode, seed, args.duration) for seed in range(args.seeds)]
+        late = [r.metric(study) for r in runs]
+        early = [r.metric(study, args.duration / 4) for r in runs]
+        print(f"{mode:9s} {np.median(late):9.4f} {np.max(late):9.4f} {np.median(early):16.4f} "
+              f"{np.median([r.bumps for r in runs]):13.0f}", flush=True)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="what", required=True)
@@ -74,8 +95,12 @@ def main(argv=None) -> int:
     p.add_argument("-o", "--output", default="bench-experiment-paper")
     c = sub.add_parser("contacts")
     c.add_argument("--seeds", type=int, default=20)
+    b = sub.add_parser("bounce")
+    b.add_argument("--seeds", type=int, default=6)
+    b.add_argument("--duration", type=float, default=300.0)
+    b.add_argument("--heading-diffusion", type=float, default=0.0, help="rad^2/s")
     args = parser.parse_args(argv)
-    paper(args) if args.what == "paper" else contacts(args)
+    {"paper": paper, "contacts": contacts, "bounce": bounce}[args.what](args)
     return 0
 
 

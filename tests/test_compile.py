@@ -118,8 +118,9 @@ def test_resumed_compile_writes_the_same_files(tmp_path, cli, monkeypatch):
     with monkeypatch.context() as patch:
         patch.setattr(pipeline, "planner_for", interrupting_planner(3.0))
         patch.setattr(ergodic, "save_checkpoint", save_once)
-        cut = cli("compile", job, "-o", tmp_path / "a.plan", "--quiet", "--checkpoint-every", "0")
+        cut = cli("compile", job, "-o", tmp_path / "a.plan", "--no-verify", "--checkpoint-every", "0")
     assert cut.code == 130 and not (tmp_path / "a.plan").exists()
+    assert "kept" in cut.err and "--resume` continues it" in cut.err
     assert (partial / "checkpoint").is_file() and saves[0] < saves[-1]
     ran_on = (partial / "robot-1.bin").stat().st_size
     assert cli("compile", job, "-o", tmp_path / "a.plan", "--quiet", "--no-verify", "--resume").code == 0

@@ -11,7 +11,7 @@ from ..errors import InputError, SolverError
 from ..job import load_job
 from ..planners.base import PlanningError
 from ..planners.pool import ClusterError
-from ..pipeline import compile_job
+from ..pipeline import checkpoint_path, compile_job
 from .common import err_console, out_console, print_json, progress_bar, warn
 from .main import app
 
@@ -57,6 +57,9 @@ def compile_command(
         raise InputError(f"{folder}: already exists (use --overwrite to replace it)")
     for message in job.warnings:
         warn(message, quiet)
+    checkpoint = checkpoint_path(folder)
+    if not resume and checkpoint.is_file():
+        warn(f"{checkpoint.parent}: an interrupted compile's partial plan is replaced (--resume continues it)", quiet)
     total = job.dimpling.duration_s
     with progress_bar(f"compile {job.name}", total, quiet) as update:
         def progress(done_s, total_s, metric):
@@ -70,6 +73,11 @@ def compile_command(
             raise InputError(f"--cluster: {error}") from None
         except RuntimeError as error:
             raise SolverError(f"the planner failed: {error}") from None
+        except KeyboardInterrupt:
+            if checkpoint.is_file() and not quiet:
+                err_console.print(f"ergoplan: {checkpoint.parent} kept: `ergoplan compile {job_file} -o {folder} "
+                                  "--resume` continues it", markup=False, soft_wrap=True)
+            raise
     summary = _summary(compiled, folder)
     hook = None if no_verify else _verify_hook()
     verdict = None

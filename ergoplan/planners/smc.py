@@ -42,13 +42,13 @@ GRID = 7               # candidate values per wheel within the reachable acceler
 CREEP_MM_S = (0.5, 2.0, 6.0)
 
 
-def _descent_direction(points: np.ndarray, weights: np.ndarray, basis) -> np.ndarray:
-    """B (n, 2) at points (n, 2) for per-robot weights (n, K, K) = Lambda (c - phi) / h_k."""
+def _descent_direction(points: np.ndarray, cx: np.ndarray, cy: np.ndarray, weights: np.ndarray, basis
+                       ) -> np.ndarray:
+    """B (n, 2) at points (n, 2), given their axis cosines cx, cy (n, K), for per-robot weights (n, K, K) =
+    Lambda (c - phi) / h_k."""
     K, W, H = basis.K, basis.width_mm, basis.height_mm
     ax = np.arange(K) * np.pi / W
     ay = np.arange(K) * np.pi / H
-    cx = axis_cosines(points[:, 0], K, W)
-    cy = axis_cosines(points[:, 1], K, H)
     sx = -np.sin(np.outer(points[:, 0], ax)) * ax
     sy = -np.sin(np.outer(points[:, 1], ay)) * ay
     bx = np.einsum("na,nab,nb->n", sx, weights, cy)
@@ -82,8 +82,9 @@ class _Filter:
         self.p, self.c = problem, checker
         self.brake_steps = int(np.ceil(problem.robot.max_wheel_speed_mm_s / checker.a_dt)) + 1
 
-    def admissible(self, poses: np.ndarray, cands: np.ndarray, tool_on: np.ndarray) -> np.ndarray:
-        """For candidate commands (m, 2) from poses (m, 3) with tool flags (m,): admissible or not."""
+    def admissible(self, poses: np.ndarray, cands: np.ndarray, tool_on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For candidate commands (m, 2) from poses (m, 3) with tool flags (m,): admissible or not, and the
+        pose (m, 3) each one reaches."""
         c, robot, dt = self.c, self.p.robot, self.p.timestep_s
         m, S = len(cands), self.brake_steps
         seq = np.empty((m, S + 1, 2))
@@ -98,7 +99,7 @@ class _Filter:
         centres = states[:, 1:, :2]
         ok = np.all((centres >= c.lo - 1e-9) & (centres <= c.hi + 1e-9), axis=(1, 2))
         if not np.any(tool_on):
-            return ok
+            return ok, states[:, 1]
         tools = tool_point(states[tool_on], robot.tool_offset_mm)        # (m_on, S+2, 2)
         d = c.distance(tools.reshape(-1, 2)).reshape(len(tools), S + 2)
         half = 0.5 * tool_step_length_mm(seq[tool_on], dt, robot)        # (m_on, S+1)
@@ -112,7 +113,7 @@ class _Filter:
                 arc_inside[undecided] = self._chords_clear(tools[:, :-1][undecided], tools[:, 1:][undecided],
                                                            seq[tool_on][undecided])
         ok[tool_on] &= np.all(arc_inside, axis=1) & cbf
-        return ok
+        return ok, states[:, 1]
 
     def _chords_clear(self, starts: np.ndarray, ends: np.ndarray, wheels: np.ndarray) -> np.ndarray:
         """Whether each one-step tool arc (from starts to ends (n, 2) under wheels (n, 2)) is inside the
@@ -150,21 +151,23 @@ def plan(problem: PlanningProblem, progress: Progress | None = None, output: Pla
     on = checker.distance(tool_point(poses[:, 0], robot.tool_offset_mm)) >= 0
     fallbacks = 0
     report_every = max(1, int(round(1.0 / dt)))
+    # both axes' cosines in one recurrence: x values against the width, y values against the height
+    axis_length_mm = np.repeat([basis.width_mm, basis.height_mm], N)
+    tools = tool_point(poses[:, 0], robot.tool_offset_mm)
+    cx, cy = np.split(axis_cosines(tools.T.reshape(-1), K, axis_length_mm), 2)
 
     for k in range(total):
         x = poses[:, k]
-        tools = tool_point(x, robot.tool_offset_mm)
         if problem.communication == "full":
             t_all = hist_time.sum()
             c = np.broadcast_to(hist_sum.sum(0) / t_all if t_all > 0 else np.zeros((K, K)), (N, K, K))
         else:
             c = np.where(hist_time[:, None, None] > 0, hist_sum / np.maximum(hist_time, 1e-12)[:, None, None], 0.0)
-        B = _descent_direction(tools, weight * (c - phi), basis)
+        B = _descent_direction(tools, cx, cy, weight * (c - phi), basis)
         # every robot's candidates in one batch: robot i owns rows owner == i
         vlim = min(checker.vmax, (total - k) * checker.a_dt)
         cands, owner = _candidates(u_prev, checker.a_dt, vlim)
-        ok = filt.admissible(x[owner], cands, on[owner])
-        nxt = step_pose(x[owner], cands, dt, robot.wheel_base_mm)
+        ok, nxt = filt.admissible(x[owner], cands, on[owner])
         move = tool_point(nxt, robot.tool_offset_mm) - tools[owner]
         score = np.where(ok, move[:, 0] * B[owner, 0] + move[:, 1] * B[owner, 1], np.inf)
         bounds = np.searchsorted(owner, np.arange(N + 1))
@@ -177,14 +180,14 @@ def plan(problem: PlanningProblem, progress: Progress | None = None, output: Pla
                 fallbacks += 1
             u = cands[rows][j]
             wheels[i, k] = u
-            poses[i, k + 1] = step_pose(x[i], u, dt, robot.wheel_base_mm)
+            poses[i, k + 1] = nxt[rows][j]
             tool_on[i, k] = on[i]
             u_prev[i] = u
-        # the robots' new tool points enter their histories together (each one point: an outer product)
-        ends = tool_point(poses[:, k + 1], robot.tool_offset_mm)
-        cx_end = axis_cosines(ends[:, 0], K, basis.width_mm)
-        cy_end = axis_cosines(ends[:, 1], K, basis.height_mm)
-        hist_sum[on] += dt * ((cx_end[:, :, None] * cy_end[:, None, :]) / basis.h_k)[on]
+        # the robots' new tool points enter their histories together (each one point: an outer product);
+        # their cosines serve the next step's descent direction too
+        tools = tool_point(poses[:, k + 1], robot.tool_offset_mm)
+        cx, cy = np.split(axis_cosines(tools.T.reshape(-1), K, axis_length_mm), 2)
+        hist_sum[on] += dt * ((cx[:, :, None] * cy[:, None, :]) / basis.h_k)[on]
         hist_time[on] += dt
         if progress is not None and (k + 1) % report_every == 0:
             from ..ergodic import ergodic_metric

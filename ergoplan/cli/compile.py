@@ -12,7 +12,8 @@ from ..job import load_job
 from ..planners.base import PlanningError
 from ..planners.pool import ClusterError
 from ..pipeline import checkpoint_path, compile_job
-from .common import err_console, out_console, print_json, progress_bar, warn
+from . import common
+from .common import out_console, print_json, progress_bar, warn
 from .main import app
 
 
@@ -75,7 +76,7 @@ def compile_command(
             raise SolverError(f"the planner failed: {error}") from None
         except KeyboardInterrupt:
             if checkpoint.is_file() and not quiet:
-                err_console.print(f"ergoplan: {checkpoint.parent} kept: `ergoplan compile {job_file} -o {folder} "
+                common.err_console.print(f"ergoplan: {checkpoint.parent} kept: `ergoplan compile {job_file} -o {folder} "
                                   "--resume` continues it", markup=False, soft_wrap=True)
             raise
     summary = _summary(compiled, folder)
@@ -93,7 +94,7 @@ def compile_command(
         _print_table(summary)
         if verdict is not None and hasattr(verdict, "passed"):
             status = "[green]all checks pass[/]" if verdict.passed else "[red]some checks fail[/]"
-            err_console.print(f"verify: {status} (ergoplan verify {folder} for the table; report in "
+            common.err_console.print(f"verify: {status} (ergoplan verify {folder} for the table; report in "
                               f"{folder / 'report'})")
     if verdict is not None and hasattr(verdict, "passed") and not verdict.passed:
         raise typer.Exit(1)

@@ -85,6 +85,17 @@ def coefficient_sums(points_mm: np.ndarray, basis: FourierBasis, weights: np.nda
     return total / basis.h_k
 
 
+def sums_per_robot(points_mm: np.ndarray, basis: FourierBasis, weights: np.ndarray | None = None) -> np.ndarray:
+    """sum_t w_t F_k(p_t) for each robot's points (N, m, 2) with weights (N, m): (N, K, K) in one batched
+    product (for a round's few points per robot; `coefficient_sums` is faster for long point sets)."""
+    K = basis.K
+    cx = np.cos(points_mm[..., 0, None] * (np.arange(K) * np.pi / basis.width_mm))
+    cy = np.cos(points_mm[..., 1, None] * (np.arange(K) * np.pi / basis.height_mm))
+    if weights is not None:
+        cx = cx * np.asarray(weights, dtype=float)[..., None]
+    return np.einsum("nmk,nml->nkl", cx, cy) / basis.h_k
+
+
 def point_coefficients(points_mm: np.ndarray, basis: FourierBasis) -> np.ndarray:
     """Coefficients of a point set (plain average of F_k)."""
     points = np.asarray(points_mm, dtype=float).reshape(-1, 2)

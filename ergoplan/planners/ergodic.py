@@ -45,7 +45,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..ergodic import ergodic_metric
+from ..ergodic import ergodic_metric, sums_per_robot
 from ..files import atomic_write_bytes
 from ._nlp import HorizonNlp, NlpSettings
 from ._separation import conflicts, min_pair_distances
@@ -195,7 +195,7 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
                 pred_centres[j, n - E:] = tails[j, -1, :2]
                 pred_time[j] = dt * (n - E) if on_now[j] else 0.0
         pred_sum = (dt * (pred_time > 0))[:, None, None] * \
-            _sums_per_robot(tool_point(tails, robot.tool_offset_mm), basis)
+            sums_per_robot(tool_point(tails, robot.tool_offset_mm), basis)
 
         # wheel speeds within reach of a stop at the run's end: the last record's command is zero
         speed_limit = np.clip((total - k0 - np.arange(n)) * checker.a_dt, 0.0, checker.vmax)
@@ -241,7 +241,7 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
         output.add_steps(k0, seg_poses, seg_wheels, np.repeat(seg_tool[:, None], steps, axis=1))
         u_prev[:] = seg_wheels[:, -1]
         pts = tool_point(seg_poses[:, 1:], robot.tool_offset_mm)
-        hist_sum += (dt * seg_tool)[:, None, None] * _sums_per_robot(pts, basis)
+        hist_sum += (dt * seg_tool)[:, None, None] * sums_per_robot(pts, basis)
         hist_time += dt * steps * seg_tool
         state.x_now, state.tool_last = seg_poses[:, -1].copy(), seg_tool
         state.rnd = rnd + 1
@@ -345,14 +345,6 @@ def known_offset(S: np.ndarray, known_s: float, phi: np.ndarray, horizon_s: floa
     if settings.history_cap_s is not None and known_s > settings.history_cap_s:
         alpha *= settings.history_cap_s / known_s
     return alpha * (S - phi * known_s) / horizon_s - phi
-
-
-def _sums_per_robot(points: np.ndarray, basis) -> np.ndarray:
-    """sum_t F_k(p_t) per robot for points (N, m, 2): (N, K, K), in one batched product."""
-    K = basis.K
-    cx = np.cos(points[..., 0, None] * (np.arange(K) * np.pi / basis.width_mm))
-    cy = np.cos(points[..., 1, None] * (np.arange(K) * np.pi / basis.height_mm))
-    return np.einsum("nmk,nml->nkl", cx, cy) / basis.h_k
 
 
 def _cold_start(nlp: HorizonNlp, checker: SafetyChecker, x0: np.ndarray, u_prev: np.ndarray) -> np.ndarray:

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..ergodic import coefficient_sums
-from .base import (PlanningProblem, PlanResult, RobotTrajectory, SolverStats, body_speeds, dimples_on_path,
+from ..ergodic import sums_per_robot
+from .base import (PlanningProblem, PlanResult, RobotTrajectory, SolverStats, body_speeds, dimple_times, step_pose,
                    tool_point)
 
 
@@ -61,17 +61,24 @@ class PlanOutput:
 
     def add_steps(self, k0: int, poses: np.ndarray, wheels: np.ndarray, tool_on: np.ndarray) -> None:
         """Steps k0 .. k0 + s - 1 of every robot: poses (N, s + 1, 3) from step k0's start to the
-        segment's end, the wheel speeds held on each step (N, s, 2), the tool flag of each step (N, s)."""
+        segment's end, the wheel speeds held on each step (N, s, 2), the tool flag of each step (N, s).
+        Dimples fall at the fixed-phase instants n / rate_hz, on the exact arc of the held command."""
         p = self.problem
         s = wheels.shape[1]
         t_s = (k0 + np.arange(s + 1)) * p.timestep_s
+        times = dimple_times(t_s[0], t_s[-1], p.rate_hz)
+        idx = np.clip(np.searchsorted(t_s, times, side="right") - 1, 0, s - 1)
+        lag = (times - t_s[idx])[:, None]
+        # exact arc over the partial step: the held wheel speeds scaled by the lag (step_pose with dt_s=1)
+        dimple_xy = tool_point(step_pose(poses[:, idx], wheels[:, idx] * lag, 1.0, p.robot.wheel_base_mm),
+                               p.robot.tool_offset_mm)
+        placed = tool_on[:, idx]
         ends = tool_point(poses[:, 1:], p.robot.tool_offset_mm)
+        self._add(ends, tool_on, dimple_xy, placed)
+        speed, turn = body_speeds(wheels, p.robot.wheel_base_mm)
         for i in range(p.n_robots):
-            cmd = np.vstack([wheels[i], np.zeros((1, 2))])
-            dimples = dimples_on_path(t_s, poses[i], cmd, np.append(tool_on[i], False), p.rate_hz, p.robot)
-            speed, turn = body_speeds(wheels[i], p.robot.wheel_base_mm)
-            self._add(i, ends[i][tool_on[i]], dimples)
-            self.store.append(i, t_s[:-1], poses[i, :-1], speed, turn, tool_on[i], dimples)
+            dimples = np.column_stack([times[placed[i]], dimple_xy[i][placed[i]]])
+            self.store.append(i, t_s[:-1], poses[i, :-1], speed[i], turn[i], tool_on[i], dimples)
 
     def finish(self, poses: np.ndarray, tool_on: np.ndarray) -> None:
         """The last record of every robot (N, 3): standing still, the tool flag as for a next step."""
@@ -83,17 +90,19 @@ class PlanOutput:
     def add_trajectory(self, i: int, trajectory: RobotTrajectory) -> None:
         """A whole trajectory of robot i at once (planners that build theirs in memory)."""
         tr = trajectory
-        self._add(i, tr.tool_xy[1:][tr.tool_on[:-1]], tr.dimples)
+        rows = slice(i, i + 1)
+        self._add(tr.tool_xy[None, 1:], tr.tool_on[None, :-1], tr.dimples[None, :, 1:],
+                  np.ones((1, len(tr.dimples)), dtype=bool), rows)
         self.store.append(i, tr.t_s, tr.pose, tr.speed_mm_s, tr.turn_rad_s, tr.tool_on, tr.dimples)
 
-    def _add(self, i: int, path_points: np.ndarray, dimples: np.ndarray) -> None:
+    def _add(self, path_points, path_on, dimple_points, dimple_on, rows=slice(None)) -> None:
+        """Sums over the path points (n, m, 2) where path_on (n, m) and the dimples (n, d, 2) where
+        dimple_on (n, d), for the robots `rows`."""
         basis = self.problem.basis
-        if len(path_points):
-            self.path_sums[i] += coefficient_sums(path_points, basis)
-            self.path_steps[i] += len(path_points)
-        if len(dimples):
-            self.dimple_sums[i] += coefficient_sums(dimples[:, 1:], basis)
-            self.dimple_counts[i] += len(dimples)
+        self.path_sums[rows] += sums_per_robot(path_points, basis, path_on)
+        self.path_steps[rows] += np.count_nonzero(path_on, axis=1)
+        self.dimple_sums[rows] += sums_per_robot(dimple_points, basis, dimple_on)
+        self.dimple_counts[rows] += np.count_nonzero(dimple_on, axis=1)
 
     def coefficients(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-robot (N, K, K) tool-on time-average and dimple-average coefficients (zero when empty)."""

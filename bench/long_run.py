@@ -39,10 +39,10 @@ def measure(job_path: str, duration_s: float, folder: Path) -> dict:
     from ergoplan.pipeline import compile_job
 
     job = load_job(Path(job_path), overrides={"dimpling.duration_s": duration_s})
-    held = []
+    held = []         # at the first round and at the latest one
 
     def progress(done_s, total_s, metric):
-        held.append(tracemalloc.get_traced_memory()[0])
+        held[1:] = [tracemalloc.get_traced_memory()[0]]
 
     tracemalloc.start()
     started = time.perf_counter()

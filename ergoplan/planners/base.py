@@ -365,6 +365,21 @@ def dimple_times(t_start_s: float, t_end_s: float, rate_hz: float) -> np.ndarray
     return np.arange(n0, n1) / rate_hz
 
 
+def segment_dimples(k0: int, poses: np.ndarray, wheels: np.ndarray, tool_on: np.ndarray, dt_s: float,
+                    rate_hz: float, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The dimple instants (D,) in steps k0 .. k0 + s - 1 and every robot's tool point at them (N, D, 2),
+    on the exact arc of the held command, with whether its tool was on then (N, D). poses (N, s + 1, 3)
+    from step k0's start, wheels (N, s, 2) held on each step, tool_on (N, s)."""
+    s = wheels.shape[1]
+    t_s = (k0 + np.arange(s + 1)) * dt_s
+    times = dimple_times(t_s[0], t_s[-1], rate_hz)
+    idx = np.clip(np.searchsorted(t_s, times, side="right") - 1, 0, s - 1)
+    lag = (times - t_s[idx])[:, None]
+    # exact arc over the partial step: the held wheel speeds scaled by the lag (step_pose with dt_s=1)
+    xy = tool_point(step_pose(poses[:, idx], wheels[:, idx] * lag, 1.0, robot.wheel_base_mm), robot.tool_offset_mm)
+    return times, xy, tool_on[:, idx]
+
+
 def dimples_on_path(t_s: np.ndarray, pose: np.ndarray, wheels: np.ndarray, tool_on: np.ndarray,
                     rate_hz: float, robot: RobotModel) -> np.ndarray:
     """Dimples (D, 3) [t_s, x, y] at the constant rate, where the record's tool flag is on; positions

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..ergodic import sums_per_robot
-from .base import (PlanningProblem, PlanResult, RobotTrajectory, SolverStats, body_speeds, dimple_times, step_pose,
+from .base import (PlanningProblem, PlanResult, RobotTrajectory, SolverStats, body_speeds, segment_dimples,
                    tool_point)
 
 
@@ -62,17 +62,10 @@ class PlanOutput:
     def add_steps(self, k0: int, poses: np.ndarray, wheels: np.ndarray, tool_on: np.ndarray) -> None:
         """Steps k0 .. k0 + s - 1 of every robot: poses (N, s + 1, 3) from step k0's start to the
         segment's end, the wheel speeds held on each step (N, s, 2), the tool flag of each step (N, s).
-        Dimples fall at the fixed-phase instants n / rate_hz, on the exact arc of the held command."""
+        Dimples fall at the fixed-phase instants n / rate_hz (base.segment_dimples)."""
         p = self.problem
-        s = wheels.shape[1]
-        t_s = (k0 + np.arange(s + 1)) * p.timestep_s
-        times = dimple_times(t_s[0], t_s[-1], p.rate_hz)
-        idx = np.clip(np.searchsorted(t_s, times, side="right") - 1, 0, s - 1)
-        lag = (times - t_s[idx])[:, None]
-        # exact arc over the partial step: the held wheel speeds scaled by the lag (step_pose with dt_s=1)
-        dimple_xy = tool_point(step_pose(poses[:, idx], wheels[:, idx] * lag, 1.0, p.robot.wheel_base_mm),
-                               p.robot.tool_offset_mm)
-        placed = tool_on[:, idx]
+        t_s = (k0 + np.arange(wheels.shape[1] + 1)) * p.timestep_s
+        times, dimple_xy, placed = segment_dimples(k0, poses, wheels, tool_on, p.timestep_s, p.rate_hz, p.robot)
         ends = tool_point(poses[:, 1:], p.robot.tool_offset_mm)
         self._add(ends, tool_on, dimple_xy, placed)
         speed, turn = body_speeds(wheels, p.robot.wheel_base_mm)

@@ -56,7 +56,7 @@ from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyC
                    check_start, tool_point, tool_step_length_mm)
 
 METHOD = "ergodic"
-CHECKPOINT_FORMAT = "ergoplan-checkpoint/1"
+CHECKPOINT_FORMAT = "ergoplan-checkpoint/2"      # 2: the state holds no run arrays; the output records file ends
 SEPARATION_LOOKAHEAD_STEPS = 3      # conflicts are looked for this far past the executed segment
 
 @dataclass(frozen=True)

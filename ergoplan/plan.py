@@ -230,18 +230,19 @@ CHUNK_BYTES = 1 << 20
 CSV_CHUNK_RECORDS = 20000
 
 
-def _file_chunks(path: Path, start: int = 0):
+def _file_chunks(path: Path):
     with open(path, "rb") as fh:
-        fh.seek(start)
         while chunk := fh.read(CHUNK_BYTES):
             yield chunk
 
 
-def _file_entry(path: Path) -> dict:
-    digest = hashlib.sha256()
-    for chunk in _file_chunks(path):
-        digest.update(chunk)
-    return {"name": path.name, "bytes": path.stat().st_size, "sha256": digest.hexdigest()}
+def _csv_pieces(binary: Path, body_start: int, head: bytes):
+    """The CSV of a binary plan file, piece by piece: its head, then its records in chunks."""
+    yield head
+    with open(binary, "rb") as fh:
+        fh.seek(body_start)
+        while chunk := fh.read(CSV_CHUNK_RECORDS * RECORD_DTYPE.itemsize):
+            yield csv_rows(np.frombuffer(chunk, RECORD_DTYPE))
 
 
 class StreamingPlanWriter:
@@ -328,28 +329,37 @@ class StreamingPlanWriter:
                 fh.write(head)
         target_bytes = _target_bytes(target)
         order = sorted(range(len(self.ids)), key=lambda i: self.ids[i])
+        entries = {i: {} for i in order}
 
         def parts():
+            """Every binary and dimple file in plan_id order, hashing each on the way through."""
             for i in order:
-                yield from _file_chunks(self._path(i, "binary"))
-                yield from _file_chunks(self._path(i, "dimples"))
+                for kind in ("binary", "dimples"):
+                    path, digest = self._path(i, kind), hashlib.sha256()
+                    for chunk in _file_chunks(path):
+                        digest.update(chunk)
+                        yield chunk
+                    entries[i][kind] = {"name": path.name, "bytes": path.stat().st_size, "sha256": digest.hexdigest()}
             yield target_bytes
 
         plan_id = content_plan_id(manifest_base, parts())
         body_start = planfile.HEADER_SIZE + len(self.region_bytes)
-        entries = []
+        robots = []
         for i in order:
-            rid = self.ids[i]
-            with open(self._path(i, "binary"), "rb") as src, open(self._path(i, "csv"), "wb") as dst:
-                dst.write(csv_head(rid, plan_id, self.step_ms))
-                src.seek(body_start)
-                while chunk := src.read(CSV_CHUNK_RECORDS * RECORD_DTYPE.itemsize):
-                    dst.write(csv_rows(np.frombuffer(chunk, RECORD_DTYPE)))
-            files = {kind: _file_entry(self._path(i, kind)) for kind in ("binary", "csv", "dimples")}
+            rid, csv_path = self.ids[i], self._path(i, "csv")
+            digest = hashlib.sha256()
+            with open(csv_path, "wb") as dst:
+                for piece in _csv_pieces(self._path(i, "binary"), body_start, csv_head(rid, plan_id, self.step_ms)):
+                    dst.write(piece)
+                    digest.update(piece)
+                size = dst.tell()
+            files = {"binary": entries[i]["binary"],
+                     "csv": {"name": csv_path.name, "bytes": size, "sha256": digest.hexdigest()},
+                     "dimples": entries[i]["dimples"]}
             duration = self.t_last[i] - self.t_first[i] if self.records[i] else 0
-            entries.append(_robot_entry(rid, files, self.records[i], duration, self.dimples[i]))
+            robots.append(_robot_entry(rid, files, self.records[i], duration, self.dimples[i]))
         (self.folder / "target-density.npy").write_bytes(target_bytes)
-        manifest = _final_manifest(manifest_base, plan_id, entries, target_bytes, target.shape)
+        manifest = _final_manifest(manifest_base, plan_id, robots, target_bytes, target.shape)
         (self.folder / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
         return manifest
 

@@ -12,6 +12,7 @@ from ..job import load_job
 from ..planners.base import PlanningError
 from ..planners.pool import ClusterError
 from ..pipeline import checkpoint_path, compile_job
+from ..plan import check_plan_destination
 from . import common
 from .common import out_console, print_json, progress_bar, warn
 from .main import app
@@ -54,8 +55,7 @@ def compile_command(
         overrides["robots.count"] = robots
     job = load_job(job_file, overrides=overrides, drop_start=robots is not None)
     folder = Path(output) if output else Path(f"{job.name}.plan")
-    if folder.exists() and not overwrite:
-        raise InputError(f"{folder}: already exists (use --overwrite to replace it)")
+    check_plan_destination(folder, overwrite)
     for message in job.warnings:
         warn(message, quiet)
     checkpoint = checkpoint_path(folder)

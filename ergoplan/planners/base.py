@@ -365,13 +365,12 @@ def dimple_times(t_start_s: float, t_end_s: float, rate_hz: float) -> np.ndarray
     return np.arange(n0, n1) / rate_hz
 
 
-def segment_dimples(k0: int, poses: np.ndarray, wheels: np.ndarray, tool_on: np.ndarray, dt_s: float,
+def segment_dimples(t_s: np.ndarray, poses: np.ndarray, wheels: np.ndarray, tool_on: np.ndarray,
                     rate_hz: float, robot: RobotModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The dimple instants (D,) in steps k0 .. k0 + s - 1 and every robot's tool point at them (N, D, 2),
-    on the exact arc of the held command, with whether its tool was on then (N, D). poses (N, s + 1, 3)
-    from step k0's start, wheels (N, s, 2) held on each step, tool_on (N, s)."""
+    """The dimple instants (D,) in [t_s[0], t_s[-1]) and every robot's tool point at them (N, D, 2), on
+    the exact arc of the held command, with whether its tool was on then (N, D). t_s (s + 1,) the
+    records' times, poses (N, s + 1, 3) at them, wheels (N, s, 2) held after each, tool_on (N, s)."""
     s = wheels.shape[1]
-    t_s = (k0 + np.arange(s + 1)) * dt_s
     times = dimple_times(t_s[0], t_s[-1], rate_hz)
     idx = np.clip(np.searchsorted(t_s, times, side="right") - 1, 0, s - 1)
     lag = (times - t_s[idx])[:, None]
@@ -382,19 +381,12 @@ def segment_dimples(k0: int, poses: np.ndarray, wheels: np.ndarray, tool_on: np.
 
 def dimples_on_path(t_s: np.ndarray, pose: np.ndarray, wheels: np.ndarray, tool_on: np.ndarray,
                     rate_hz: float, robot: RobotModel) -> np.ndarray:
-    """Dimples (D, 3) [t_s, x, y] at the constant rate, where the record's tool flag is on; positions
-    on the exact arc of the held command (the executed path, not the chord)."""
+    """One robot's dimples (D, 3) [t_s, x, y] along its records (M,): where the record's tool flag is on."""
     if len(t_s) < 2:
         return np.zeros((0, 3))
-    times = dimple_times(t_s[0], t_s[-1], rate_hz)
-    idx = np.clip(np.searchsorted(t_s, times, side="right") - 1, 0, len(t_s) - 2)
-    keep = tool_on[idx]
-    times, idx = times[keep], idx[keep]
-    dt = times - t_s[idx]
-    # exact arc over the partial step: scale the held wheel speeds by dt (step_pose with dt_s=1)
-    poses = step_pose(pose[idx], wheels[idx] * dt[:, None], 1.0, robot.wheel_base_mm)
-    xy = tool_point(poses, robot.tool_offset_mm)
-    return np.column_stack([times, xy]) if len(times) else np.zeros((0, 3))
+    times, xy, placed = segment_dimples(np.asarray(t_s), pose[None], wheels[None, :-1], tool_on[None, :-1],
+                                        rate_hz, robot)
+    return np.column_stack([times[placed[0]], xy[0][placed[0]]])
 
 
 def make_trajectory(dt_s: float, poses: np.ndarray, wheels: np.ndarray, tool_on: np.ndarray,

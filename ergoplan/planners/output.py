@@ -65,7 +65,7 @@ class PlanOutput:
         Dimples fall at the fixed-phase instants n / rate_hz (base.segment_dimples)."""
         p = self.problem
         t_s = (k0 + np.arange(wheels.shape[1] + 1)) * p.timestep_s
-        times, dimple_xy, placed = segment_dimples(k0, poses, wheels, tool_on, p.timestep_s, p.rate_hz, p.robot)
+        times, dimple_xy, placed = segment_dimples(t_s, poses, wheels, tool_on, p.rate_hz, p.robot)
         ends = tool_point(poses[:, 1:], p.robot.tool_offset_mm)
         self._add(ends, tool_on, dimple_xy, placed)
         speed, turn = body_speeds(wheels, p.robot.wheel_base_mm)

@@ -28,7 +28,7 @@ import time
 import numpy as np
 import shapely
 
-from ..ergodic import axis_cosines
+from ..ergodic import axis_cosines, ergodic_metric
 from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, body_speeds, brake_step,
                    check_start, make_trajectory, step_pose, tool_point, tool_step_length_mm)
 from .output import PlanOutput, trajectory_result
@@ -190,7 +190,6 @@ def plan(problem: PlanningProblem, progress: Progress | None = None, output: Pla
         hist_sum[on] += dt * ((cx[:, :, None] * cy[:, None, :]) / basis.h_k)[on]
         hist_time[on] += dt
         if progress is not None and (k + 1) % report_every == 0:
-            from ..ergodic import ergodic_metric
             t_all = hist_time.sum()
             progress((k + 1) * dt, problem.duration_s,
                      ergodic_metric(hist_sum.sum(0) / t_all, phi, basis) if t_all > 0 else float("nan"))

@@ -16,7 +16,8 @@ import numpy as np
 from shapely.geometry import box
 
 from .. import __version__
-from ..plan import CONVENTION, Plan, RobotPlan, build_plan_files, make_records, region_geojson, write_plan_folder
+from ..plan import (CONVENTION, Plan, RobotPlan, build_plan_files, dimples_ms, make_records, region_geojson,
+                    write_plan_folder)
 from ..planners.base import RobotModel, dimples_on_path, tool_point
 
 PAPER_ROBOT = RobotModel(wheel_base_mm=29.6, max_wheel_speed_mm_s=75.0, max_accel_mm_s2=200.0, diameter_mm=75.0)
@@ -85,8 +86,7 @@ def plan_from_trajectories(trajectories, width_mm: float, height_mm: float, *, r
         half = 0.5 * w * robot.wheel_base_mm
         wheels = np.stack([v - half, v + half], 1)
         d = dimples_on_path(records["t_ms"] / 1000.0, f_pose, wheels, on, rate_hz, robot)
-        dimples = np.column_stack([np.round(d[:, 0] * 1000.0), d[:, 1], d[:, 2]]) if len(d) else np.zeros((0, 3))
-        robots.append(RobotPlan(index + 1, records, dimples))
+        robots.append(RobotPlan(index + 1, records, dimples_ms(d)))
     resolved = {"robots": {"count": len(robots), "diameter_mm": robot.diameter_mm,
                            "wheel_base_mm": robot.wheel_base_mm, "max_wheel_speed_mm_s": robot.max_wheel_speed_mm_s,
                            "max_accel_mm_s2": robot.max_accel_mm_s2, "tool_offset_mm": list(robot.tool_offset_mm)},

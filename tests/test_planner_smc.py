@@ -6,8 +6,8 @@ import numpy as np
 import shapely
 
 from ergoplan.planners import smc
-from ergoplan.planners.base import (SafetyChecker, max_sagitta_mm, plan_metrics, problem_from_polygons, step_pose,
-                                    tool_point, wheel_speeds)
+from ergoplan.planners.base import (RobotModel, SafetyChecker, max_sagitta_mm, plan_metrics, problem_from_polygons,
+                                    step_pose, tool_point, wheel_speeds)
 
 from planner_helpers import SQUARE, hole_problem, outside_count, tool_on_points
 
@@ -123,3 +123,54 @@ def test_smc_exact_arc_test_agrees_with_dense_sampling():
     assert np.all(sampled[clear] >= 0.0)
     assert np.all(clear[sampled > 2 * max_sagitta_mm(robot, dt)])
     assert 0.2 < clear.mean() < 0.8
+
+
+def _exact_admissible(filt, poses: np.ndarray, cands: np.ndarray, tool_on: np.ndarray) -> np.ndarray:
+    """The filter's decision with every row decided from the exact distances (no bounds)."""
+    seq = filt._brake_sequences(cands)
+    xy, th, v, w = filt._paths(poses, seq)
+    ok = np.all((xy[:, :, 1:] >= filt.centre_lo) & (xy[:, :, 1:] <= filt.centre_hi[:, None, None]), axis=(0, 2))
+    tx, ty, half = filt._tool_paths(xy[0], xy[1], th, v, w)
+    d = filt.c.distance(np.stack([tx, ty], axis=-1).reshape(-1, 2)).reshape(tx.shape)
+    ok[tool_on] &= filt._decide(tx[tool_on], ty[tool_on], seq[tool_on], half[tool_on], d[tool_on], d[tool_on])[0]
+    return ok
+
+
+def test_smc_distance_bounds_decide_as_the_exact_distances():
+    """On a convex region, one with holes and one with a many-sided boundary, from tool points on and
+    just inside the boundary (down to 1e-13 mm) and elsewhere, with and without a tool offset: the
+    filter's bound-based decisions equal those from the exact distances, row for row."""
+    circle = shapely.Point(250, 250).buffer(60, quad_segs=32).exterior.coords[:-1]
+    offset_robot = RobotModel(29.6, 75.0, 200.0, 75.0, (12.0, -5.0))
+    problems = [_small_region_problem(1.0), hole_problem(),
+                problem_from_polygons(500, 500, SQUARE, holes=[circle], K=6, duration_s=1.0),
+                problem_from_polygons(500, 500, SQUARE, holes=[circle], K=6, duration_s=1.0, robot=offset_robot)]
+    rng = np.random.default_rng(5)
+    for problem in problems:
+        checker = SafetyChecker(problem)
+        filt = smc._Filter(problem, checker)
+        boundary = problem.region.boundary
+        admitted = 0
+        for trial in range(60):
+            along = rng.uniform(0, boundary.length, 30)
+            near = shapely.get_coordinates(shapely.line_interpolate_point(boundary, along))
+            angle = rng.uniform(0, 2 * np.pi, 30)
+            shift = rng.choice([0.0, 1e-13, 1e-9, 1e-6, 1e-3, 0.1, 1.0, 5.0], 30)[:, None]
+            points = near + shift * np.column_stack([np.cos(angle), np.sin(angle)]) if trial % 2 else \
+                rng.uniform(problem.region.bounds[:2], problem.region.bounds[2:], (30, 2))
+            points = points[checker.distance(points) >= 0][:4]
+            if len(points) == 0:
+                continue
+            poses = np.column_stack([points, rng.uniform(-np.pi, np.pi, len(points))])
+            # the tool point at the pose's centre: these poses are tool points shifted back by the offset
+            ox, oy = problem.robot.tool_offset_mm
+            c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+            poses[:, 0] -= c * ox - s * oy
+            poses[:, 1] -= s * ox + c * oy
+            u_prev = rng.uniform(-75, 75, (len(points), 2)) * rng.choice([0.0, 0.05, 1.0], (len(points), 1))
+            cands, owner = smc._candidates(u_prev, checker.a_dt, 75.0)
+            on = checker.distance(tool_point(poses[owner], problem.robot.tool_offset_mm)) >= 0
+            ok = filt.admissible(poses[owner], cands, on)[0]
+            assert np.array_equal(ok, _exact_admissible(filt, poses[owner], cands, on))
+            admitted += ok.sum()
+        assert admitted > 0

@@ -82,3 +82,22 @@ def test_compiled_nlp_solves_as_the_interpreted_one(tmp_path, monkeypatch):
         assert a[3] == b[3] and a[4] == b[4]
         np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-6)
         assert np.max(np.abs(a[0] - w0)) > 1e-3      # the solver moved: the comparison is not vacuous
+
+
+def test_numpy_gauss_newton_block_equals_the_casadi_one():
+    """The finishing window's Gauss-Newton block (numpy, through a callback) gives the same Hessian."""
+    problem = problem_from_polygons(500, 500, SQUARE, K=6, n_robots=2, duration_s=4.0,
+                                    start_poses=[[150, 150, 0], [350, 150, 0]])
+    casadi_nlp = HorizonNlp(problem, NlpSettings(jit=False))
+    numpy_nlp = HorizonNlp(problem, NlpSettings(jit=False, numpy_gauss_newton=True))
+    rng = np.random.default_rng(5)
+    n = casadi_nlp.n
+    w = casadi_nlp.pack(rng.uniform(-60, 60, (n, 2)),
+                        np.column_stack([rng.uniform(100, 400, (n, 2)), rng.uniform(-3, 3, n)]))
+    params = casadi_nlp.params(np.array([250.0, 250.0, 0.3]), np.array([10.0, 20.0]),
+                               rng.normal(0, 0.3, (6, 6)), rng.uniform(100, 400, (1, n, 2)))
+    lam_g = rng.normal(0, 1, casadi_nlp.ng)
+    h_c = np.array(casadi_nlp.solver.get_function("nlp_hess_l")(w, params, 0.7, lam_g).full())
+    h_n = np.array(numpy_nlp.solver.get_function("nlp_hess_l")(w, params, 0.7, lam_g).full())
+    assert np.abs(h_c).max() > 1e-3
+    np.testing.assert_allclose(h_n, h_c, rtol=1e-9, atol=1e-12 * np.abs(h_c).max())

@@ -64,6 +64,8 @@ curvature); the constraints' Hessians are stage-local and come from CasADi's AD.
 IPOPT capped at a few iterations its steps are then less greedy, and measured on the reference job over
 three start variants the dimple metric is 4.7/7.5/7.9e-6 against 13.6/9.1/6.4e-6 with the exact
 curvature (`hessian="structured"`, equal to CasADi's AD Hessian to rounding, tests/test_planner_hessian.py).
+For the finishing window's long horizon (planners/ergodic.py) `numpy_gauss_newton` computes that block
+with numpy's matrix products through a callback (not compiled, so only there).
 """
 
 from __future__ import annotations
@@ -106,6 +108,7 @@ class NlpSettings:
     min_speed_frac: float = 0.0      # ... below this fraction of the wheel-speed limit
     ipopt_options: tuple = ()        # extra (name, value) IPOPT options, for experiments
     lambda_exponent: float = 1.0     # the NLP weighs the metric's terms by Lambda_k ** this (1.4, 1.8: worse)
+    numpy_gauss_newton: bool = False  # the Gauss-Newton block by numpy (long horizons, not compiled)
 
 
 def sinc_series(a):
@@ -221,6 +224,42 @@ def compile_library(functions, name: str, key: str) -> str | None:
     return str(library)
 
 
+class GaussNewtonBlock(ca.Callback):
+    """The Gauss-Newton block (2 / n^2) J^T Lambda J of the ergodic cost in the tool points (n, 2) ->
+    (2n, 2n), with J_x[s, (a, b)] = dcos_a(x_s) cos_b(y_s) / h (and J_y alike), by numpy's matrix
+    products. For the finishing window's 100 steps CasADi's interpreted products took 30 ms of a
+    45 ms iteration; these take a few. A callback is not compiled: for the long horizon only."""
+
+    def __init__(self, problem: PlanningProblem, weights: np.ndarray, n: int):
+        ca.Callback.__init__(self)
+        K = problem.basis.K
+        self.n, self.weights = n, weights.ravel()
+        self.ax, self.ay = np.arange(K) * np.pi / problem.width_mm, np.arange(K) * np.pi / problem.height_mm
+        self.construct("gauss_newton_block", {})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.n, 2)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(2 * self.n, 2 * self.n)
+
+    def eval(self, arg):
+        tools = np.asarray(arg[0])
+        n = self.n
+        cx, cy = np.cos(np.outer(tools[:, 0], self.ax)), np.cos(np.outer(tools[:, 1], self.ay))
+        sx, sy = -np.sin(np.outer(tools[:, 0], self.ax)) * self.ax, -np.sin(np.outer(tools[:, 1], self.ay)) * self.ay
+        Jx = (sx[:, :, None] * cy[:, None, :]).reshape(n, -1)
+        Jy = (cx[:, :, None] * sy[:, None, :]).reshape(n, -1)
+        J = np.vstack([Jx, Jy])
+        return [(2.0 / n ** 2) * ((J * self.weights) @ J.T)]
+
+
 class HorizonNlp:
     """One robot model's horizon problem; `solve` is called every replanning instant."""
 
@@ -306,7 +345,9 @@ class HorizonNlp:
         ay = ca.DM(np.arange(K) * np.pi / problem.height_mm).T
         hinv = ca.DM(1.0 / problem.basis.h_k)
         lam_k = problem.basis.lambda_k ** settings.lambda_exponent
-        lam = ca.DM(lam_k * problem.basis.lambda_k.sum() / lam_k.sum())
+        lam_np = lam_k * problem.basis.lambda_k.sum() / lam_k.sum()
+        self._gauss_newton_weights = lam_np / problem.basis.h_k ** 2
+        lam = ca.DM(lam_np)
         cx = ca.cos(ca.mtimes(tools_m[:, 0], ax))            # (n, K)
         cy = ca.cos(ca.mtimes(tools_m[:, 1], ay))
         R = P + ca.mtimes(cx.T, cy) * hinv / n
@@ -400,6 +441,32 @@ class HorizonNlp:
         n = self.n
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", g.numel())
+        curvature = 0.0 if self.settings.hessian == "gauss-newton" else 1.0
+        if self.settings.numpy_gauss_newton and not curvature:
+            self._gn_block = GaussNewtonBlock(self.problem, self._gauss_newton_weights, n)
+            Hpp = self._gn_block(tools_m)
+        else:
+            Hpp = self._casadi_block(tools_m, cx, cy, R, ax, ay, hinv, lam, curvature)
+        # tool points (x_1..x_n, y_1..y_n) as functions of w: with zero offset a selection of w
+        p_flat = ca.vertcat(tools_m[:, 0], tools_m[:, 1])
+        Tj = ca.jacobian(p_flat, w)
+        H = ca.mtimes([Tj.T, Hpp, Tj])
+        ox, oy = self.problem.robot.tool_offset_mm
+        if (ox != 0.0 or oy != 0.0) and curvature:
+            M = lam * R * hinv
+            sx = -ca.sin(ca.mtimes(tools_m[:, 0], ax)) * ca.repmat(ax, n, 1)
+            sy = -ca.sin(ca.mtimes(tools_m[:, 1], ay)) * ca.repmat(ay, n, 1)
+            gp = ca.MX.sym("gp", 2 * n)
+            grad_p = (2.0 / n) * ca.vertcat(ca.sum2(ca.mtimes(sx, M) * cy), ca.sum2(ca.mtimes(cx, M) * sy))
+            curv = ca.Function("curv", [w, gp], [ca.hessian(ca.dot(gp, p_flat), w)[0]])
+            H = H + curv(w, grad_p)
+        H_rest, _ = ca.hessian(lam_f * f_rest + ca.dot(lam_g, g), w)
+        return ca.Function("nlp_hess_l", [w, params, lam_f, lam_g], [ca.triu(lam_f * H + H_rest)],
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+
+    def _casadi_block(self, tools_m, cx, cy, R, ax, ay, hinv, lam, curvature):
+        """The ergodic cost's Hessian in the tool points (2n, 2n), as CasADi expressions."""
+        n = self.n
         sx = -ca.sin(ca.mtimes(tools_m[:, 0], ax)) * ca.repmat(ax, n, 1)     # d cx / d px
         sy = -ca.sin(ca.mtimes(tools_m[:, 1], ay)) * ca.repmat(ay, n, 1)
         cxx = -cx * ca.repmat(ax * ax, n, 1)                                  # d2 cx / d px2
@@ -431,22 +498,8 @@ class HorizonNlp:
         dxx = (2.0 / n) * ca.sum2(ca.mtimes(cxx, M) * cy)
         dyy = (2.0 / n) * ca.sum2(ca.mtimes(cx, M) * cyy)
         dxy = (2.0 / n) * ca.sum2(ca.mtimes(sx, M) * sy)
-        curvature = 0.0 if self.settings.hessian == "gauss-newton" else 1.0
-        Hpp = ca.blockcat([[scale * Gxx + curvature * ca.diag(dxx), scale * Gxy + curvature * ca.diag(dxy)],
-                           [scale * Gxy.T + curvature * ca.diag(dxy), scale * Gyy + curvature * ca.diag(dyy)]])
-        # tool points (x_1..x_n, y_1..y_n) as functions of w: with zero offset a selection of w
-        p_flat = ca.vertcat(tools_m[:, 0], tools_m[:, 1])
-        Tj = ca.jacobian(p_flat, w)
-        H = ca.mtimes([Tj.T, Hpp, Tj])
-        ox, oy = self.problem.robot.tool_offset_mm
-        if (ox != 0.0 or oy != 0.0) and curvature:
-            gp = ca.MX.sym("gp", 2 * n)
-            grad_p = (2.0 / n) * ca.vertcat(ca.sum2(ca.mtimes(sx, M) * cy), ca.sum2(ca.mtimes(cx, M) * sy))
-            curv = ca.Function("curv", [w, gp], [ca.hessian(ca.dot(gp, p_flat), w)[0]])
-            H = H + curv(w, grad_p)
-        H_rest, _ = ca.hessian(lam_f * f_rest + ca.dot(lam_g, g), w)
-        return ca.Function("nlp_hess_l", [w, params, lam_f, lam_g], [ca.triu(lam_f * H + H_rest)],
-                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        return ca.blockcat([[scale * Gxx + curvature * ca.diag(dxx), scale * Gxy + curvature * ca.diag(dxy)],
+                            [scale * Gxy.T + curvature * ca.diag(dxy), scale * Gyy + curvature * ca.diag(dyy)]])
 
     # ------------------------------------------------------------------------------- solving
 

@@ -6,13 +6,16 @@ round's checks and retries are shared between the solvers instead of queuing in 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ._nlp import HorizonNlp, NlpSettings
 from .base import PlanningProblem, SafetyChecker, brake
 
+# the finishing window's objective is small (alpha = 1); scaled, IPOPT does not stop at its acceptable
+# level after a few iterations (measured on dog: 9.0e-6 against 8.3e-6 with 40 iterations, two passes)
+FINISH_IPOPT = (("ipopt.obj_scaling_factor", 100.0),)
 ACCEPT_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
                  "Search_Direction_Becomes_Too_Small"}
 
@@ -40,6 +43,21 @@ class StepTask:
     plan_u: np.ndarray | None
 
 
+@dataclass(frozen=True)
+class FinishTask:
+    """A finishing-window solve (planners/ergodic.py): the robot's pose and last command at the window's
+    start, the offset P of the known sums, the nearest peers' window centres (p, m, 2), its current
+    window plan (controls (m, 2), states (m, 3)) as the warm start, and the iteration cap."""
+
+    x0: np.ndarray
+    u_prev: np.ndarray
+    P: np.ndarray
+    peers: np.ndarray
+    controls: np.ndarray
+    states: np.ndarray
+    max_iter: int
+
+
 class RobotStepper:
     """A built NLP and safety checker that run robots' steps; `RobotStepper(problem, settings)` is
     how every solver process builds its own."""
@@ -48,6 +66,7 @@ class RobotStepper:
         self.nlp = HorizonNlp(problem, settings)
         self.checker = SafetyChecker(problem, self.nlp.sagitta_mm)
         self.E, self.n = problem.execute_steps, problem.horizon_steps
+        self.problem, self._finishing = problem, {}
 
     def checked(self, w: np.ndarray, status: str, x0, u_prev, steps: int, tool_on: bool):
         """A solution's (controls, states) if IPOPT's answer is usable and its first `steps` are safe
@@ -58,8 +77,32 @@ class RobotStepper:
         states = self.checker.simulate(x0, cmd)
         return (cmd, states) if self.checker.safe(x0, cmd[:steps], states[:steps], tool_on) else None
 
-    def __call__(self, task: StepTask) -> tuple:
-        """(controls (n, 2), states (n, 3), tool flag, warm start or None, counts) for the round."""
+    def finishing_nlp(self, steps: int) -> HorizonNlp:
+        """The NLP over a finishing window of `steps` (built on first use, with numpy's Gauss-Newton
+        block: interpreted, since compiling a 100-step NLP takes minutes)."""
+        if steps not in self._finishing:
+            settings = self.nlp.settings
+            self._finishing[steps] = HorizonNlp(
+                replace(self.problem, horizon_s=steps * self.problem.timestep_s),
+                replace(settings, jit=False, numpy_gauss_newton=True,
+                        ipopt_options=settings.ipopt_options + FINISH_IPOPT))
+        return self._finishing[steps]
+
+    def finish(self, task: FinishTask) -> tuple:
+        """(controls (m, 2), IPOPT status, iterations) of a finishing solve; the planner checks them."""
+        m = len(task.controls)
+        nlp = self.finishing_nlp(m)
+        lbx, ubx = nlp.bounds(np.clip((m - np.arange(m)) * self.checker.a_dt, 0.0, self.checker.vmax))
+        params = nlp.params(task.x0, task.u_prev, task.P, task.peers)
+        w, _, _, status, iters = nlp.solve(params, nlp.pack(task.controls, task.states), np.zeros(nlp.nw),
+                                           np.zeros(nlp.ng), nlp.lbg(0.0, 0.0), lbx, ubx, max_iter=task.max_iter)
+        return (nlp.split(w)[0] if np.all(np.isfinite(w)) else None), status, iters
+
+    def __call__(self, task: StepTask | FinishTask) -> tuple:
+        """(controls (n, 2), states (n, 3), tool flag, warm start or None, counts) for the round; a
+        FinishTask goes to `finish`."""
+        if isinstance(task, FinishTask):
+            return self.finish(task)
         nlp = self.nlp
         counts = {"solves": 0, "iters": 0, "retries": 0, "failures": 0, "shift": 0, "stop": 0}
         for max_iter in (None, nlp.settings.retry_iter):   # a rejected step is solved again, longer (rare)

@@ -21,6 +21,15 @@ separation is soft); capping the history (`history_cap_s`, alpha < 1) is much wo
 (`scale_separation`, off: measured to slow the robots and raise the metric) the separation weight
 follows the ergodic term, sum Lambda P^2 (at least 1).
 
+Finishing window (`finish_s`, 20 s; `finish_window` below): a 2 s horizon leaves the metric at the
+run's end wherever the last strokes happen to take it (dog, 900 s: between 1.0e-5 and 1.9e-5 over
+the last 20 s). The last `finish_s` are planned by the receding horizon as usual, held back, and then
+re-planned on the exact final metric, every robot's whole window as one NLP, and only then written.
+Measured on the reference job and dog (900 s, three start variants each: bench/variants.py), the
+final dimple metric falls from 4.7/9.1/6.1e-6 to 3.7/6.3/5.4e-6 on club and from 1.10/1.90/0.86e-5
+to 0.89/0.94/0.70e-5 on dog, for about 4 s of planning (a Gauss-Seidel turn of one robot at a time
+gave nearly the same figures in twice the time).
+
 A robot's tool is on for a round when the tool point's exact distance to the region boundary is at
 least half the last step's arc length; where the planner's (conservative) distance spline is below
 that, the NLP's barrier and path bounds are relaxed by exactly the gap (the exact check below still
@@ -49,7 +58,7 @@ from ..ergodic import ergodic_metric, sums_per_robot
 from ..files import atomic_write_bytes
 from ._nlp import HorizonNlp, NlpSettings
 from ._separation import conflicts, min_pair_distances
-from ._step import RobotStepper, StepTask
+from ._step import ACCEPT_STATUS, FinishTask, RobotStepper, StepTask
 from .output import PlanOutput
 from .pool import make_pool
 from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake,
@@ -58,6 +67,7 @@ from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyC
 METHOD = "ergodic"
 CHECKPOINT_FORMAT = "ergoplan-checkpoint/2"      # 2: the state holds no run arrays; the output records file ends
 SEPARATION_LOOKAHEAD_STEPS = 3      # conflicts are looked for this far past the executed segment
+FINISH_GROUP = 2                    # robots whose finishing solves run side by side
 
 @dataclass(frozen=True)
 class ErgodicSettings:
@@ -75,6 +85,9 @@ class ErgodicSettings:
     checkpoint: str | None = None        # file the run's state is saved to between rounds
     checkpoint_every_s: float = 60.0     # wall time between saves
     resume: bool = False                 # start from `checkpoint` instead of the beginning
+    finish_s: float = 20.0               # the last finish_s are re-planned on the final metric (0: off)
+    finish_passes: int = 2               # ... in this many turns of every robot
+    finish_iter: int = 20                # ... each a solve capped at this many iterations
 
 
 @dataclass
@@ -171,10 +184,15 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
     saved_at = time.perf_counter()
 
     rounds = -(-total // E)
+    window = finishing_window(problem, settings)
+    k_window = total - window
+    held, at_window = [], None        # the window's rounds, emitted after its re-planning
     for rnd in range(state.rnd, rounds):
         k0 = rnd * E
         steps = min(E, total - k0)
         x_now = state.x_now
+        if window and k0 == k_window:
+            at_window = (x_now.copy(), u_prev.copy(), hist_sum.copy(), hist_time.copy())
 
         # ---- what each robot knows (from the end of the previous round)
         tools_now = tool_point(x_now, robot.tool_offset_mm)
@@ -238,14 +256,18 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
         seg_wheels = np.stack([decided[i][0][:steps] for i in range(N)])
         seg_poses = np.concatenate([x_now[:, None], np.stack([decided[i][1][:steps] for i in range(N)])], axis=1)
         seg_tool = np.array([bool(decided[i][2]) for i in range(N)])
-        output.add_steps(k0, seg_poses, seg_wheels, np.repeat(seg_tool[:, None], steps, axis=1))
+        seg_tools = np.repeat(seg_tool[:, None], steps, axis=1)
+        if at_window is None:
+            output.add_steps(k0, seg_poses, seg_wheels, seg_tools)
+        else:
+            held.append((seg_poses, seg_wheels, seg_tools))
         u_prev[:] = seg_wheels[:, -1]
         pts = tool_point(seg_poses[:, 1:], robot.tool_offset_mm)
         hist_sum += (dt * seg_tool)[:, None, None] * sums_per_robot(pts, basis)
         hist_time += dt * steps * seg_tool
         state.x_now, state.tool_last = seg_poses[:, -1].copy(), seg_tool
         state.rnd = rnd + 1
-        if settings.checkpoint and time.perf_counter() - saved_at >= settings.checkpoint_every_s:
+        if settings.checkpoint and at_window is None and time.perf_counter() - saved_at >= settings.checkpoint_every_s:
             state.output = output.snapshot()
             save_checkpoint(settings.checkpoint, fingerprint, state)
             saved_at = time.perf_counter()
@@ -255,10 +277,92 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
                 if hist_time.sum() > 0 else float("nan")
             progress(done, problem.duration_s, metric)
 
+    if held:
+        poses = np.concatenate([held[0][0][:, :1]] + [seg[0][:, 1:] for seg in held], axis=1)
+        wheels = np.concatenate([seg[1] for seg in held], axis=1)
+        tools = np.concatenate([seg[2] for seg in held], axis=1)
+        poses, wheels = finish_window(problem, stepper, pool, settings, at_window, poses, wheels, tools, counts)
+        output.add_steps(k_window, poses, wheels, tools)
+        state.x_now = poses[:, -1].copy()
     # last record: tool flag as it would be for a next step
     tools_end = tool_point(state.x_now, robot.tool_offset_mm)
     output.finish(state.x_now, state.tool_last & (checker.distance(tools_end) >= 0))
     return counts
+
+
+def finishing_window(problem: PlanningProblem, settings: ErgodicSettings) -> int:
+    """Steps of the finishing window: `finish_s` rounded up to whole rounds (it starts at a round's
+    start); 0 (no window) when off, shorter than the horizon, or longer than a fifth of the run."""
+    E, total = problem.execute_steps, problem.steps
+    if settings.finish_s <= 0:
+        return 0
+    steps = E * -(-int(round(settings.finish_s / problem.timestep_s)) // E)
+    steps += (total - steps) % E
+    return steps if problem.horizon_steps <= steps and 5 * steps <= total else 0
+
+
+def finish_window(problem: PlanningProblem, stepper: RobotStepper, pool, settings: ErgodicSettings, start,
+                  poses: np.ndarray, wheels: np.ndarray, tools: np.ndarray, counts: dict):
+    """The window's plans (poses (N, m+1, 3), wheels (N, m, 2)) re-planned on the exact final metric.
+
+    The receding horizon sees 2 s ahead, so the metric at the run's end is the level its last strokes
+    happen to leave (on dog it swings 1.0-1.9e-5 over the last 20 s). Here the robots, two at a time
+    (the pair's solves run in parallel), `finish_passes` times over, each solve one NLP over the whole
+    window, warm-started from their current window plans, with alpha = 1 and P from the history before
+    the window plus the other robots' current window plans: the residual is then exactly the final
+    coefficients' error (times the run's tool-on time over the window's). A new plan is kept only if
+    the tool was on over the robot's whole window, the exact safety check passes on every step, the
+    final metric (with every plan kept so far) falls, and it comes no closer to any peer than the
+    separation limit or its previous plan did; otherwise the previous plan stays. The pairs are fixed,
+    so the plan does not depend on where the solves ran."""
+    x_start, u_start, hist_sum, hist_time = start
+    N, m = wheels.shape[:2]
+    dt, robot, basis = problem.timestep_s, problem.robot, problem.basis
+    phi = np.asarray(problem.phi_k, float)
+    T_w = m * dt
+    checker = stepper.checker
+    n_peers = min(N - 1, settings.nlp.max_peers)
+    poses, wheels = poses.copy(), wheels.copy()
+    sums = dt * sums_per_robot(tool_point(poses[:, 1:], robot.tool_offset_mm), basis, tools)
+    times = dt * tools.sum(axis=1)
+
+    def known(i):
+        if problem.communication == "full":
+            return hist_sum.sum(0) + sums.sum(0) - sums[i], hist_time.sum() + times.sum() - times[i]
+        return hist_sum[i], hist_time[i]
+
+    def task(i):
+        S, M = known(i)
+        peers = poses[nearest_peers(x_start, i, n_peers), 1:, :2]
+        return FinishTask(x_start[i], u_start[i], (S - phi * M) / T_w - phi, peers, wheels[i], poses[i, 1:],
+                          settings.finish_iter)
+
+    order = [int(i) for i in np.nonzero(np.all(tools, axis=1))[0]]
+    groups = [order[g:g + FINISH_GROUP] for g in range(0, len(order), FINISH_GROUP)]
+    for _ in range(settings.finish_passes):
+        for group in groups:
+            for i, (controls, status, iters) in zip(group, pool.solve_all([task(i) for i in group])):
+                counts["solves"] += 1
+                counts["iters"] += iters
+                if controls is None or status not in ACCEPT_STATUS:
+                    continue
+                cmd = checker.clip(u_start[i], controls)
+                states = checker.simulate(x_start[i], cmd)
+                if not checker.safe(x_start[i], cmd, states, True):
+                    continue
+                S, M = known(i)
+                new_sum = dt * sums_per_robot(tool_point(states[None], robot.tool_offset_mm), basis)[0]
+                if ergodic_metric((S + new_sum) / (M + T_w), phi, basis) >= \
+                        ergodic_metric((S + sums[i]) / (M + T_w), phi, basis):
+                    continue
+                trial = poses[:, :, :2].copy()
+                trial[i, 1:] = states[:, :2]
+                before, after = min_pair_distances(poses[:, :, :2])[i], min_pair_distances(trial)[i]
+                if np.any(after < np.minimum(problem.separation_mm, before)):
+                    continue
+                wheels[i], poses[i, 1:], sums[i] = cmd, states, new_sum
+                counts["finish_accepted"] = counts.get("finish_accepted", 0) + 1
+    return poses, wheels
 
 
 def _repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, scales, jobs, decided, plan_u,

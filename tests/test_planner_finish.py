@@ -1,0 +1,87 @@
+"""The ergodic planner's finishing window: the last seconds re-planned on the exact final metric."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ergoplan.ergodic import coefficient_sums, ergodic_metric
+from ergoplan.planners import ergodic
+from ergoplan.planners._separation import min_pair_distances
+from ergoplan.planners.base import problem_from_polygons, wheel_speeds
+
+from planner_helpers import SQUARE, outside_count, tool_on_points
+
+WINDOW_S = 10.0
+
+
+def two_robots(duration_s: float = 150.0):
+    x = (np.arange(50) + 0.5) * 10.0
+    density = np.exp(-((x[None, :] - 330) ** 2 + (x[:, None] - 200) ** 2) / (2 * 90.0 ** 2)) + 0.1
+    return problem_from_polygons(500, 500, SQUARE, density=density, K=8, n_robots=2, duration_s=duration_s,
+                                 start_poses=[[150, 150, 0.4], [350, 350, 3.5]])
+
+
+def collective_metric(problem, trajectories) -> float:
+    """The tool-on trajectory metric from the records alone (ergoplan.ergodic on the tool points)."""
+    pts = np.concatenate([t.tool_xy[1:][t.tool_on[:-1]] for t in trajectories])
+    return ergodic_metric(coefficient_sums(pts, problem.basis) / len(pts), problem.phi_k, problem.basis)
+
+
+@pytest.fixture(scope="module")
+def plans():
+    problem = two_robots()
+    plain = ergodic.plan(problem, settings=ergodic.ErgodicSettings(finish_s=0.0))
+    finished = ergodic.plan(problem, settings=ergodic.ErgodicSettings(finish_s=WINDOW_S))
+    return problem, plain, finished
+
+
+def test_window_is_whole_rounds_at_the_end_and_only_for_long_enough_runs():
+    settings = ergodic.ErgodicSettings(finish_s=20.0)
+    assert ergodic.finishing_window(two_robots(900.0), settings) == 100
+    assert ergodic.finishing_window(two_robots(900.0), dataclasses.replace(settings, finish_s=20.4)) == 105
+    assert ergodic.finishing_window(two_robots(99.0), settings) == 0          # a window over a fifth of the run
+    assert ergodic.finishing_window(two_robots(900.0), dataclasses.replace(settings, finish_s=1.0)) == 0
+    assert ergodic.finishing_window(two_robots(900.0), dataclasses.replace(settings, finish_s=0.0)) == 0
+    odd = two_robots(300.3)                                 # 1502 steps: rounds start at multiples of 5
+    window = ergodic.finishing_window(odd, ergodic.ErgodicSettings(finish_s=WINDOW_S))
+    assert (odd.steps - window) % odd.execute_steps == 0 and window >= 50
+
+
+def test_finishing_lowers_the_final_metric_and_leaves_the_run_before_it_alone(plans):
+    problem, plain, finished = plans
+    start = problem.steps - ergodic.finishing_window(problem, ergodic.ErgodicSettings(finish_s=WINDOW_S))
+    changed = False
+    for a, b in zip(plain.trajectories, finished.trajectories):
+        for name in ("pose", "tool_xy"):                       # records up to the window's first pose
+            assert np.array_equal(getattr(a, name)[:start + 1], getattr(b, name)[:start + 1]), name
+        for name in ("speed_mm_s", "turn_rad_s", "tool_on"):   # the commands before it
+            assert np.array_equal(getattr(a, name)[:start], getattr(b, name)[:start]), name
+        changed |= not np.array_equal(a.pose, b.pose)
+    assert changed
+    before, after = collective_metric(problem, plain.trajectories), collective_metric(problem, finished.trajectories)
+    assert after < 0.5 * before
+    assert plain.stats.solves < finished.stats.solves
+
+
+def test_the_window_keeps_every_limit_the_receding_plan_keeps(plans):
+    problem, plain, finished = plans
+    robot, dt = problem.robot, problem.timestep_s
+    for traj in finished.trajectories:
+        wheels = wheel_speeds(traj, robot)[:-1]
+        assert np.all(np.abs(wheels) <= robot.max_wheel_speed_mm_s + 1e-9)
+        assert np.all(np.abs(np.diff(wheels, axis=0)) <= robot.max_accel_mm_s2 * dt + 1e-6)
+        assert np.all(np.abs(wheels[-1]) <= robot.max_accel_mm_s2 * dt + 1e-6)     # stops at the end
+        assert outside_count(problem.region, tool_on_points(traj, robot)) == 0
+    gap = min_pair_distances(np.stack([t.pose[:, :2] for t in finished.trajectories]))[0, 1]
+    plain_gap = min_pair_distances(np.stack([t.pose[:, :2] for t in plain.trajectories]))[0, 1]
+    assert gap >= min(problem.separation_mm, plain_gap) - 1e-9
+
+
+def test_finishing_on_two_solver_processes_gives_the_same_plan(plans):
+    problem, _, finished = plans
+    again = ergodic.plan(problem, settings=ergodic.ErgodicSettings(finish_s=WINDOW_S, workers=2))
+    for a, b in zip(finished.trajectories, again.trajectories):
+        assert np.array_equal(a.pose, b.pose) and np.array_equal(a.dimples, b.dimples)

@@ -62,7 +62,7 @@ from ._step import ACCEPT_STATUS, FinishTask, RobotStepper, StepTask
 from .output import PlanOutput
 from .pool import make_pool
 from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake,
-                   check_start, tool_point, tool_step_length_mm)
+                   check_start, segment_dimples, tool_point, tool_step_length_mm)
 
 METHOD = "ergodic"
 CHECKPOINT_FORMAT = "ergoplan-checkpoint/2"      # 2: the state holds no run arrays; the output records file ends
@@ -281,7 +281,9 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
         poses = np.concatenate([held[0][0][:, :1]] + [seg[0][:, 1:] for seg in held], axis=1)
         wheels = np.concatenate([seg[1] for seg in held], axis=1)
         tools = np.concatenate([seg[2] for seg in held], axis=1)
-        poses, wheels = finish_window(problem, stepper, pool, settings, at_window, poses, wheels, tools, counts)
+        poses, wheels = finish_window(problem, stepper, pool, settings, at_window,
+                                      (output.dimple_sums.copy(), output.dimple_counts.copy()), poses, wheels,
+                                      tools, counts)
         output.add_steps(k_window, poses, wheels, tools)
         state.x_now = poses[:, -1].copy()
     # last record: tool flag as it would be for a next step
@@ -302,7 +304,7 @@ def finishing_window(problem: PlanningProblem, settings: ErgodicSettings) -> int
 
 
 def finish_window(problem: PlanningProblem, stepper: RobotStepper, pool, settings: ErgodicSettings, start,
-                  poses: np.ndarray, wheels: np.ndarray, tools: np.ndarray, counts: dict):
+                  dimples_before, poses: np.ndarray, wheels: np.ndarray, tools: np.ndarray, counts: dict):
     """The window's plans (poses (N, m+1, 3), wheels (N, m, 2)) re-planned on the exact final metric.
 
     The receding horizon sees 2 s ahead, so the metric at the run's end is the level its last strokes
@@ -312,9 +314,12 @@ def finish_window(problem: PlanningProblem, stepper: RobotStepper, pool, setting
     the window plus the other robots' current window plans: the residual is then exactly the final
     coefficients' error (times the run's tool-on time over the window's). A new plan is kept only if
     the tool was on over the robot's whole window, the exact safety check passes on every step, the
-    final metric (with every plan kept so far) falls, and it comes no closer to any peer than the
-    separation limit or its previous plan did; otherwise the previous plan stays. The pairs are fixed,
-    so the plan does not depend on where the solves ran."""
+    final metric of the dimples (`dimples_before`: their sums and counts before the window, per robot;
+    with every plan kept so far) falls, and it comes no closer to any peer than the separation limit
+    or its previous plan did; otherwise the previous plan stays. The dimples decide, not the NLP's
+    0.2 s samples: on the one-robot gradient job, whose K = 24 modes over 200 mm are finer than a
+    step's 15 mm, a window better at its samples left the dimples worse (2.35e-6 -> 2.64e-6). The
+    pairs are fixed, so the plan does not depend on where the solves ran."""
     x_start, u_start, hist_sum, hist_time = start
     N, m = wheels.shape[:2]
     dt, robot, basis = problem.timestep_s, problem.robot, problem.basis
@@ -325,6 +330,25 @@ def finish_window(problem: PlanningProblem, stepper: RobotStepper, pool, setting
     poses, wheels = poses.copy(), wheels.copy()
     sums = dt * sums_per_robot(tool_point(poses[:, 1:], robot.tool_offset_mm), basis, tools)
     times = dt * tools.sum(axis=1)
+    t_s = (problem.steps - m + np.arange(m + 1)) * dt
+    dimple_sums_before, dimple_counts_before = dimples_before
+
+    def window_dimples(pose, wheel, tool):
+        """Sums (N', K, K) and counts (N',) of the window's dimples of plans (N', m + 1, 3), (N', m, 2)."""
+        _, xy, placed = segment_dimples(t_s, pose, wheel, tool, problem.rate_hz, robot)
+        return sums_per_robot(xy, basis, placed), placed.sum(axis=1)
+
+    d_sums, d_counts = window_dimples(poses, wheels, tools)
+
+    def dimple_metric(i, sum_i, count_i):
+        """The final dimple metric with robot i's window dimples replaced (collective with full
+        communication, its own without)."""
+        if problem.communication == "full":
+            S = dimple_sums_before.sum(0) + d_sums.sum(0) - d_sums[i] + sum_i
+            C = dimple_counts_before.sum() + d_counts.sum() - d_counts[i] + count_i
+        else:
+            S, C = dimple_sums_before[i] + sum_i, dimple_counts_before[i] + count_i
+        return ergodic_metric(S / max(C, 1), phi, basis)
 
     def known(i):
         if problem.communication == "full":
@@ -350,17 +374,18 @@ def finish_window(problem: PlanningProblem, stepper: RobotStepper, pool, setting
                 states = checker.simulate(x_start[i], cmd)
                 if not checker.safe(x_start[i], cmd, states, True):
                     continue
-                S, M = known(i)
-                new_sum = dt * sums_per_robot(tool_point(states[None], robot.tool_offset_mm), basis)[0]
-                if ergodic_metric((S + new_sum) / (M + T_w), phi, basis) >= \
-                        ergodic_metric((S + sums[i]) / (M + T_w), phi, basis):
+                new_poses = np.vstack([x_start[i][None], states])[None]
+                new_d_sum, new_d_count = window_dimples(new_poses, cmd[None], tools[i][None])
+                if dimple_metric(i, new_d_sum[0], new_d_count[0]) >= dimple_metric(i, d_sums[i], d_counts[i]):
                     continue
                 trial = poses[:, :, :2].copy()
                 trial[i, 1:] = states[:, :2]
                 before, after = min_pair_distances(poses[:, :, :2])[i], min_pair_distances(trial)[i]
                 if np.any(after < np.minimum(problem.separation_mm, before)):
                     continue
-                wheels[i], poses[i, 1:], sums[i] = cmd, states, new_sum
+                wheels[i], poses[i, 1:] = cmd, states
+                sums[i] = dt * sums_per_robot(tool_point(states[None], robot.tool_offset_mm), basis)[0]
+                d_sums[i], d_counts[i] = new_d_sum[0], new_d_count[0]
                 counts["finish_accepted"] = counts.get("finish_accepted", 0) + 1
     return poses, wheels
 

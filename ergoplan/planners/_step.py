@@ -13,8 +13,8 @@ import numpy as np
 from ._nlp import HorizonNlp, NlpSettings
 from .base import PlanningProblem, SafetyChecker, brake
 
-# the finishing window's objective is small (alpha = 1); scaled, IPOPT does not stop at its acceptable
-# level after a few iterations (measured on dog: 9.0e-6 against 8.3e-6 with 40 iterations, two passes)
+# the finishing window's objective is small (alpha = 1): unscaled, IPOPT called it acceptable after as
+# few as 6 iterations (dog, two passes: 8.7e-6 against 8.3e-6 scaled)
 FINISH_IPOPT = (("ipopt.obj_scaling_factor", 100.0),)
 ACCEPT_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
                  "Search_Direction_Becomes_Too_Small"}
@@ -77,25 +77,25 @@ class RobotStepper:
         states = self.checker.simulate(x0, cmd)
         return (cmd, states) if self.checker.safe(x0, cmd[:steps], states[:steps], tool_on) else None
 
-    def finishing_nlp(self, steps: int) -> HorizonNlp:
-        """The NLP over a finishing window of `steps` (built on first use, with numpy's Gauss-Newton
-        block: interpreted, since compiling a 100-step NLP takes minutes)."""
-        if steps not in self._finishing:
+    def finishing_nlp(self, steps: int, max_iter: int) -> HorizonNlp:
+        """The NLP over a finishing window of `steps`, capped at max_iter (built on first use, with
+        numpy's Gauss-Newton block: interpreted, since compiling a 100-step NLP takes minutes)."""
+        if (steps, max_iter) not in self._finishing:
             settings = self.nlp.settings
-            self._finishing[steps] = HorizonNlp(
+            self._finishing[steps, max_iter] = HorizonNlp(
                 replace(self.problem, horizon_s=steps * self.problem.timestep_s),
-                replace(settings, jit=False, numpy_gauss_newton=True,
+                replace(settings, jit=False, numpy_gauss_newton=True, max_iter=max_iter,
                         ipopt_options=settings.ipopt_options + FINISH_IPOPT))
-        return self._finishing[steps]
+        return self._finishing[steps, max_iter]
 
     def finish(self, task: FinishTask) -> tuple:
         """(controls (m, 2), IPOPT status, iterations) of a finishing solve; the planner checks them."""
         m = len(task.controls)
-        nlp = self.finishing_nlp(m)
+        nlp = self.finishing_nlp(m, task.max_iter)
         lbx, ubx = nlp.bounds(np.clip((m - np.arange(m)) * self.checker.a_dt, 0.0, self.checker.vmax))
         params = nlp.params(task.x0, task.u_prev, task.P, task.peers)
         w, _, _, status, iters = nlp.solve(params, nlp.pack(task.controls, task.states), np.zeros(nlp.nw),
-                                           np.zeros(nlp.ng), nlp.lbg(0.0, 0.0), lbx, ubx, max_iter=task.max_iter)
+                                           np.zeros(nlp.ng), nlp.lbg(0.0, 0.0), lbx, ubx)
         return (nlp.split(w)[0] if np.all(np.isfinite(w)) else None), status, iters
 
     def __call__(self, task: StepTask | FinishTask) -> tuple:

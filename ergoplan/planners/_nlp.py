@@ -228,7 +228,7 @@ class GaussNewtonBlock(ca.Callback):
     """The Gauss-Newton block (2 / n^2) J^T Lambda J of the ergodic cost in the tool points (n, 2) ->
     (2n, 2n), with J_x[s, (a, b)] = dcos_a(x_s) cos_b(y_s) / h (and J_y alike), by numpy's matrix
     products. For the finishing window's 100 steps CasADi's interpreted products took 30 ms of a
-    45 ms iteration; these take a few. A callback is not compiled: for the long horizon only."""
+    45 ms iteration; these take about 3 ms. A callback is not compiled: for the long horizon only."""
 
     def __init__(self, problem: PlanningProblem, weights: np.ndarray, n: int):
         ca.Callback.__init__(self)
@@ -442,20 +442,20 @@ class HorizonNlp:
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", g.numel())
         curvature = 0.0 if self.settings.hessian == "gauss-newton" else 1.0
+        sx = -ca.sin(ca.mtimes(tools_m[:, 0], ax)) * ca.repmat(ax, n, 1)     # d cx / d px
+        sy = -ca.sin(ca.mtimes(tools_m[:, 1], ay)) * ca.repmat(ay, n, 1)
+        M = lam * R * hinv
         if self.settings.numpy_gauss_newton and not curvature:
             self._gn_block = GaussNewtonBlock(self.problem, self._gauss_newton_weights, n)
             Hpp = self._gn_block(tools_m)
         else:
-            Hpp = self._casadi_block(tools_m, cx, cy, R, ax, ay, hinv, lam, curvature)
+            Hpp = self._casadi_block(cx, cy, sx, sy, M, ax, ay, lam, hinv, curvature)
         # tool points (x_1..x_n, y_1..y_n) as functions of w: with zero offset a selection of w
         p_flat = ca.vertcat(tools_m[:, 0], tools_m[:, 1])
         Tj = ca.jacobian(p_flat, w)
         H = ca.mtimes([Tj.T, Hpp, Tj])
         ox, oy = self.problem.robot.tool_offset_mm
         if (ox != 0.0 or oy != 0.0) and curvature:
-            M = lam * R * hinv
-            sx = -ca.sin(ca.mtimes(tools_m[:, 0], ax)) * ca.repmat(ax, n, 1)
-            sy = -ca.sin(ca.mtimes(tools_m[:, 1], ay)) * ca.repmat(ay, n, 1)
             gp = ca.MX.sym("gp", 2 * n)
             grad_p = (2.0 / n) * ca.vertcat(ca.sum2(ca.mtimes(sx, M) * cy), ca.sum2(ca.mtimes(cx, M) * sy))
             curv = ca.Function("curv", [w, gp], [ca.hessian(ca.dot(gp, p_flat), w)[0]])
@@ -464,15 +464,13 @@ class HorizonNlp:
         return ca.Function("nlp_hess_l", [w, params, lam_f, lam_g], [ca.triu(lam_f * H + H_rest)],
                            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
-    def _casadi_block(self, tools_m, cx, cy, R, ax, ay, hinv, lam, curvature):
-        """The ergodic cost's Hessian in the tool points (2n, 2n), as CasADi expressions."""
+    def _casadi_block(self, cx, cy, sx, sy, M, ax, ay, lam, hinv, curvature):
+        """The ergodic cost's Hessian in the tool points (2n, 2n), as CasADi expressions, from the
+        cosine tables, their derivatives and M = Lambda R / h (curvature 0: its Gauss-Newton part)."""
         n = self.n
-        sx = -ca.sin(ca.mtimes(tools_m[:, 0], ax)) * ca.repmat(ax, n, 1)     # d cx / d px
-        sy = -ca.sin(ca.mtimes(tools_m[:, 1], ay)) * ca.repmat(ay, n, 1)
         cxx = -cx * ca.repmat(ax * ax, n, 1)                                  # d2 cx / d px2
         cyy = -cy * ca.repmat(ay * ay, n, 1)
         Wt = lam * hinv * hinv
-        M = lam * R * hinv
         # Gauss-Newton block: G_ab[s, t] = sum_k W (A[s] A[t]) (B[s] B[t]), via Khatri-Rao rows; the
         # diagonal blocks are symmetric, so only the pairs s <= t are computed and then mirrored
         ii = [s for s in range(n) for _ in range(n)]

@@ -174,3 +174,20 @@ def test_smc_distance_bounds_decide_as_the_exact_distances():
             assert np.array_equal(ok, _exact_admissible(filt, poses[owner], cands, on))
             admitted += ok.sum()
         assert admitted > 0
+
+
+def test_smc_fast_tables_are_the_library_numbers():
+    """SMC's per-step cosine recurrence and candidate grid (plain Python floats, for speed) give exactly
+    ergodic.axis_cosines' numbers and np.linspace's over the robots' wheel columns."""
+    from ergoplan.ergodic import axis_cosines
+
+    rng = np.random.default_rng(8)
+    values = rng.uniform(0, 500, 8)
+    lengths = np.repeat([500.0, 300.0], 4)
+    expected = np.concatenate([axis_cosines(values[:4], 24, 500.0), axis_cosines(values[4:], 24, 300.0)])
+    assert np.array_equal(smc._axis_cosines(values, 24, lengths), expected)
+    lo = rng.uniform(-75, 0, (3, 2))
+    hi = lo + np.array([[40.0, 40.0], [0.0, 12.5], [7.0, 0.0]])
+    grid = smc._grid_axis(lo, hi)
+    for wheel in range(2):     # the robots' wheel columns at once, as the planner called it before
+        assert np.array_equal(grid[:, :, wheel], np.linspace(lo[:, wheel], hi[:, wheel], smc.GRID, axis=1))

@@ -446,6 +446,7 @@ class HorizonNlp:
         sy = -ca.sin(ca.mtimes(tools_m[:, 1], ay)) * ca.repmat(ay, n, 1)
         M = lam * R * hinv
         if self.settings.numpy_gauss_newton and not curvature:
+            # kept on the NLP: CasADi holds a callback by reference only
             self._gn_block = GaussNewtonBlock(self.problem, self._gauss_newton_weights, n)
             Hpp = self._gn_block(tools_m)
         else:

@@ -21,7 +21,7 @@ separation is soft); capping the history (`history_cap_s`, alpha < 1) is much wo
 (`scale_separation`, off: measured to slow the robots and raise the metric) the separation weight
 follows the ergodic term, sum Lambda P^2 (at least 1).
 
-Finishing window (`finish_s`, 20 s; `finish_window` below): a 2 s horizon leaves the metric at the
+Finishing window (`finish_s`, 20 s; `replan_window` below): a 2 s horizon leaves the metric at the
 run's end wherever the last strokes happen to take it (dog, 900 s: between 1.0e-5 and 1.9e-5 over
 the last 20 s). The last `finish_s` are planned by the receding horizon as usual, held back, and then
 re-planned on the exact final metric, every robot's whole window as one NLP, and only then written.
@@ -281,7 +281,7 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
         poses = np.concatenate([held[0][0][:, :1]] + [seg[0][:, 1:] for seg in held], axis=1)
         wheels = np.concatenate([seg[1] for seg in held], axis=1)
         tools = np.concatenate([seg[2] for seg in held], axis=1)
-        poses, wheels = finish_window(problem, stepper, pool, settings, at_window,
+        poses, wheels = replan_window(problem, stepper, pool, settings, at_window,
                                       (output.dimple_sums.copy(), output.dimple_counts.copy()), poses, wheels,
                                       tools, counts)
         output.add_steps(k_window, poses, wheels, tools)
@@ -303,7 +303,7 @@ def finishing_window(problem: PlanningProblem, settings: ErgodicSettings) -> int
     return steps if problem.horizon_steps <= steps and 5 * steps <= total else 0
 
 
-def finish_window(problem: PlanningProblem, stepper: RobotStepper, pool, settings: ErgodicSettings, start,
+def replan_window(problem: PlanningProblem, stepper: RobotStepper, pool, settings: ErgodicSettings, start,
                   dimples_before, poses: np.ndarray, wheels: np.ndarray, tools: np.ndarray, counts: dict):
     """The window's plans (poses (N, m+1, 3), wheels (N, m, 2)) re-planned on the exact final metric.
 
@@ -386,7 +386,6 @@ def finish_window(problem: PlanningProblem, stepper: RobotStepper, pool, setting
                 wheels[i], poses[i, 1:] = cmd, states
                 sums[i] = dt * sums_per_robot(tool_point(states[None], robot.tool_offset_mm), basis)[0]
                 d_sums[i], d_counts[i] = new_d_sum[0], new_d_count[0]
-                counts["finish_accepted"] = counts.get("finish_accepted", 0) + 1
     return poses, wheels
 
 

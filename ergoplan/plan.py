@@ -2,7 +2,7 @@
 
     <name>.plan/
       manifest.json            what, from which job, per-robot files with sizes and SHA-256, metrics
-      robot-<id>.bin           the firmware's binary (layout in firmware/planfile.py, shared with the robot)
+      robot-<id>.bin           the firmware's binary (layout in firmware/ergofw/planfile.py, shared with the robot)
       robot-<id>.csv           the same records for people and spreadsheets
       robot-<id>-dimples.csv   the planned dimples
       target-density.npy       the target density grid (float32, row 0 at y = 0)

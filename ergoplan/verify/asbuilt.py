@@ -2,7 +2,7 @@
 
 A log folder holds, per robot, either
 - the firmware's binary log (any file starting with the magic b"ERGL"; layout and decoder in
-  firmware/log.py, imported here as `ergofw.log`; the robot id comes from its header), or
+  firmware/ergofw/log.py, imported here as `ergofw.log`; the robot id comes from its header), or
 - two CSV files with a header line each:
     robot-<id>-poses.csv     t_ms,x_mm,y_mm,heading_rad[,plan_ms]   estimated robot centre
     robot-<id>-dimples.csv   t_ms,x_mm,y_mm[,plan_ms]               tool point where each dimple was fired

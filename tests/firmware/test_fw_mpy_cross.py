@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-FIRMWARE = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "firmware")
+FIRMWARE = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "firmware", "ergofw")
 SOURCES = sorted(f for f in os.listdir(FIRMWARE) if f.endswith(".py"))
 
 # what the device has (MicroPython builtin modules) plus the firmware's own package

@@ -23,6 +23,7 @@ import yaml
 from shapely.geometry import Point, Polygon, box
 from shapely.validation import explain_validity
 
+from . import safeyaml
 from .errors import JobError
 from .region import effective_tool_region, reachable_tool_box
 
@@ -171,7 +172,7 @@ class _Located:
 def _load_yaml(text: str, filename: str) -> tuple[Any, _Located, list[str]]:
     located = _Located()
     problems: list[str] = []
-    loader = yaml.SafeLoader(text)
+    loader = safeyaml.BoundedLoader(text)
     try:
         node = loader.get_single_node()
     except yaml.YAMLError as exc:
@@ -211,11 +212,13 @@ def _load_yaml(text: str, filename: str) -> tuple[Any, _Located, list[str]]:
     return data, located, problems
 
 
-def _dotted(path) -> str:
-    out = ""
+_dotted = safeyaml.dotted
+
+
+def _value_at(data, path):
     for part in path:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "(top level)"
+        data = data[part]
+    return data
 
 
 # ---------------------------------------------------------------- schema
@@ -296,6 +299,8 @@ def load_job(path: str | os.PathLike, overrides: dict | None = None, drop_start:
         text = raw_bytes.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise JobError([f"{path}: cannot read the job file: {exc}"]) from None
+    if (large := safeyaml.too_large(len(raw_bytes))) is not None:
+        raise JobError([f"{path}: {large}"])
     data, located, problems = _load_yaml(text, filename)
     if not isinstance(data, dict):
         raise JobError([f"{filename}:1:1: a job is a mapping of fields (version, name, workpiece, ...)"])
@@ -312,6 +317,9 @@ def load_job(path: str | os.PathLike, overrides: dict | None = None, drop_start:
             node[leaf] = value
             if dotted == "dimpling.duration_s":
                 node.pop("area_coverage", None)
+    for bad in safeyaml.nonfinite_paths(data):
+        line, col = located.at(bad)
+        problems.append(f"{filename}:{line}:{col}: {_dotted(bad)}: expected a finite number, found {_value_at(data, bad)}")
     problems += _schema_problems(data, located, filename)
     if problems:
         raise JobError(problems)

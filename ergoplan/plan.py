@@ -386,10 +386,22 @@ def check_plan_destination(folder: Path, overwrite: bool) -> None:
         raise InputError(f"{folder}: the folder {folder.parent} does not exist")
 
 
+def build_info_checksum(build_info: dict) -> str:
+    """SHA-256 of build.json's fields but the checksum itself (sorted keys, no spaces): a flipped byte
+    in build.json shows, though its content differs from compile to compile and so is not in the plan id."""
+    rest = {k: v for k, v in build_info.items() if k != "checksum_sha256"}
+    return hashlib.sha256(json.dumps(rest, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def build_json_text(build_info: dict) -> str:
+    """build.json's text: the build fields and their checksum."""
+    return json.dumps({**build_info, "checksum_sha256": build_info_checksum(build_info)}, indent=2) + "\n"
+
+
 def move_into_place(done: Path, folder: Path, build_info: dict, overwrite: bool) -> None:
     """Add build.json to the complete folder `done` and rename it to `folder` (an old one replaced)."""
     check_plan_destination(folder, overwrite)
-    (done / "build.json").write_text(json.dumps(build_info, indent=2) + "\n")
+    (done / "build.json").write_text(build_json_text(build_info))
     if folder.exists():
         old = folder.with_name(f".{folder.name}.old-{os.getpid()}")
         os.replace(folder, old)

@@ -399,3 +399,39 @@ def test_a_first_command_out_of_reach_from_rest_fails(tmp_path):
     check = run_checks(tmp_path / "p").check("dynamics.wheel-accel")
     assert not check.passed and check.figure == pytest.approx(300.0, rel=1e-5)
     assert check.where.t_s == pytest.approx(0.0)
+
+
+def test_any_flipped_byte_in_any_plan_file_fails_and_names_the_file(tmp_path):
+    """Property over 100 random trials: a bit flipped anywhere in manifest, robot files, target or build.json."""
+    from ergoplan.plan import build_json_text
+    source = tmp_path / "source.plan"
+    scene_plan(source)
+    (source / "build.json").write_text(build_json_text({"created_utc": "2026-12-17T00:00:00+00:00", "wall_s": 1.5}))
+    names = sorted(p.name for p in source.iterdir())
+    rng = np.random.default_rng(20)
+    for trial in range(100):
+        plan = tmp_path / f"t{trial}.plan"
+        shutil.copytree(source, plan)
+        name = names[rng.integers(len(names))]
+        path = plan / name
+        flip_byte(path, int(rng.integers(path.stat().st_size)))
+        try:
+            report = run_checks(plan)
+        except InputError as error:
+            assert "manifest.json" in str(error), (name, error)
+            shutil.rmtree(plan)
+            continue
+        assert report.failures, name
+        named = {w.file for c in report.failures for w in (c.items or ((c.where,) if c.where else ()))}
+        assert name in named, (name, [(c.name, c.detail) for c in report.failures])
+        shutil.rmtree(plan)
+
+
+def test_a_symlink_in_a_plan_folder_is_refused(good, tmp_path, cli):
+    plan = copy_plan(good, tmp_path)
+    target = plan / "robot-1.bin"
+    outside = tmp_path / "elsewhere.bin"
+    target.rename(outside)
+    target.symlink_to(outside)
+    result = cli("verify", plan)
+    assert result.code == 2 and "robot-1.bin: a symbolic link" in result.err

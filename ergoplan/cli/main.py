@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import math
 import sys
 
 import typer
@@ -12,6 +13,22 @@ from . import common
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Plan, check and deliver multi-robot ergodic surface micro-patterning jobs.")
+
+
+def _nonfinite_flag(argv: list[str]) -> str | None:
+    """The first flag given NaN or infinity (`--duration nan`, `--timeout=inf`): no flag takes one."""
+    for i, token in enumerate(argv):
+        name, value = token.split("=", 1) if token.startswith("--") and "=" in token else \
+            (token, argv[i + 1] if token.startswith("-") and i + 1 < len(argv) else None)
+        if value is None:
+            continue
+        try:
+            number = float(value)
+        except ValueError:
+            continue
+        if not math.isfinite(number):
+            return f"{name}: expected a finite number, found {value!r}"
+    return None
 
 
 @app.callback()
@@ -55,6 +72,9 @@ def run(argv: list[str] | None = None) -> int:
     _register()
     argv = list(sys.argv[1:] if argv is None else argv)
     common.STATE["debug"] = "--debug" in argv
+    if (problem := _nonfinite_flag(argv)) is not None:
+        common.err_console.print(f"ergoplan: {problem}", markup=False, soft_wrap=True)
+        sys.exit(EXIT_INVALID_INPUT)
     try:
         code = app(args=argv, prog_name="ergoplan", standalone_mode=False)
         sys.exit(code if isinstance(code, int) else 0)

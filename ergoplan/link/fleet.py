@@ -20,6 +20,7 @@ import yaml
 
 from ergofw import log as fwlog
 
+from .. import safeyaml
 from ..errors import ErgoplanError, InputError, RobotError
 from ..plan import load_plan
 from .client import RobotClient
@@ -101,7 +102,10 @@ def load_robots_file(path: Path) -> dict[int, str]:
     """A YAML or JSON mapping robot id -> address (optionally under a top-level `robots` key)."""
     path = Path(path)
     try:
-        document = yaml.safe_load(path.read_text())
+        raw = path.read_bytes()
+        if (large := safeyaml.too_large(len(raw))) is not None:
+            raise InputError(f"{path}: {large}")
+        document = safeyaml.load(raw.decode("utf-8", errors="replace"))
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import yaml
 
+from .. import safeyaml
 from ..errors import InputError
 
 CONTACT_MODES = ("protocol", "reflect", "elastic", "ghost")
@@ -157,14 +158,21 @@ def load_conditions(path: Path | None) -> Conditions:
         return Conditions()
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
+        text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read the conditions file: {exc}") from None
+    if (large := safeyaml.too_large(len(raw))) is not None:
+        raise InputError(f"{path}: {large}")
     try:
-        data = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+        data = json.loads(text) if path.suffix.lower() == ".json" else safeyaml.load(text)
     except (json.JSONDecodeError, yaml.YAMLError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise InputError(f"{path}: not valid {'JSON' if path.suffix.lower() == '.json' else 'YAML'}: {first}") from None
     if data is None:
         data = {}
+    bad = safeyaml.nonfinite_paths(data)
+    if bad:
+        problems = [f"{path}: {safeyaml.dotted(p)}: expected a finite number" for p in bad]
+        raise InputError(problems[0], problems)
     return conditions_from_dict(data, str(path))

@@ -54,6 +54,10 @@ def looks_like_plan(folder: Path) -> dict | None:
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: not a plan folder (no such directory)")
+    links = sorted(p.relative_to(folder) for p in folder.rglob("*") if p.is_symlink())
+    if links:
+        raise InputError(f"{folder / links[0]}: a symbolic link; a plan folder holds only its own files "
+                         f"({len(links)} link{'s' if len(links) > 1 else ''} in all)")
     path = folder / "manifest.json"
     if not path.is_file():
         raise InputError(f"{folder}: not a plan folder (no manifest.json)")
@@ -111,8 +115,14 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
             file_problems.append(Where(file=name, note=f"{len(data)} bytes, the manifest says {spec['bytes']}"))
         elif sha256(data) != spec["sha256"]:
             file_problems.append(Where(file=name, note="SHA-256 differs from the manifest"))
+    if file_problems and _content_matches_plan_id(manifest, blobs):
+        # the files are the ones compiled (the plan id says so): the manifest's record of them is damaged
+        file_problems = [Where(file="manifest.json", note=f"its entry for {w.file}: {w.note}") for w in file_problems]
     checks.append(_count_check("integrity.files", [w.note for w in file_problems],
                                f"{len(listed)} files: sizes and SHA-256 match the manifest", file_problems))
+    build_check = build_info_check(folder)
+    if build_check is not None:
+        checks.append(build_check)
 
     # ids: unique, and the file names carry them
     ids = [e["id"] for e in entries]
@@ -248,6 +258,33 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
     checks.append(job_hash_check(manifest, job))
     usable = target is not None and len(robots) > 0
     return OpenedPlan(folder, manifest, tuple(robots), target, step_ms, tuple(checks), usable)
+
+
+def _content_matches_plan_id(manifest: dict, blobs: dict[str, bytes]) -> bool:
+    """The plan_id recomputed from the files on disk equals the manifest's (every binary and the target read)."""
+    entries = manifest["robots"]
+    target_name = manifest["target"]["name"]
+    if target_name not in blobs or any(e["files"]["binary"]["name"] not in blobs for e in entries):
+        return False
+    parts = [blobs.get(e["files"][kind]["name"], b"") for e in sorted(entries, key=lambda e: e["id"])
+             for kind in ("binary", "dimples")]
+    return content_plan_id(manifest, parts + [blobs[target_name]]) == manifest["plan_id"]
+
+
+def build_info_check(folder: Path) -> Check | None:
+    """build.json (not hashed by the manifest: it differs between compiles) against its own checksum."""
+    path = folder / "build.json"
+    if not path.is_file():
+        return None
+    try:
+        info = json.loads(path.read_bytes().decode("utf-8"))
+        ok = isinstance(info, dict) and info.get("checksum_sha256") == plan_mod.build_info_checksum(info)
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        ok = False
+    detail = "build.json matches its checksum" if ok else "build.json does not match its checksum (damaged?)"
+    where = None if ok else Where(file="build.json")
+    return Check("integrity.build-info", 0.0 if ok else 1.0, 0.0, "problems", ok, detail, where=where,
+                 items=() if ok else (where,))
 
 
 def job_hash_check(manifest: dict, job) -> Check:

@@ -17,6 +17,7 @@ import numpy as np
 from . import __version__
 from .density import Density, compile_density
 from .ergodic import FourierBasis, density_coefficients, ergodic_metric
+from .errors import InputError
 from .job import Job
 from .plan import CONVENTION, StreamingPlanWriter, check_plan_destination, move_into_place, region_geojson
 from .planners.base import PlanningError, PlanningProblem, PlanResult, RobotModel
@@ -62,26 +63,40 @@ def build_problem(job: Job, density: Density) -> PlanningProblem:
         region=density.region)
 
 
+def _ergodic(cluster, checkpoint, resume, checkpoint_every_s):
+    from .planners.ergodic import ErgodicSettings, plan as ergodic_plan
+
+    settings = ErgodicSettings(workers=min(2, os.cpu_count() or 1), cluster=cluster, checkpoint=checkpoint,
+                               resume=resume, checkpoint_every_s=checkpoint_every_s)
+
+    def plan(problem, progress=None, output=None):
+        return ergodic_plan(problem, progress=progress, settings=settings, output=output)
+    return plan
+
+
+def _smc(*_):
+    from .planners.smc import plan
+    return plan
+
+
+def _raster(*_):
+    from .planners.raster import plan
+    return plan
+
+
+PLANNERS = {"ergodic": _ergodic, "smc": _smc, "raster": _raster}  # method -> planner factory (imports lazily)
+
+
 def planner_for(method: str, cluster: str | None = None, checkpoint: str | None = None, resume: bool = False,
                 checkpoint_every_s: float = 60.0):
     """The planner function `plan(problem, progress, output)` for a method; the ergodic one solves on
     both cores, or on a Dask cluster, and saves its state to `checkpoint` as it goes (`resume`: start
-    from there)."""
+    from there). An unknown method is an input error."""
+    if method not in PLANNERS:
+        raise InputError(f"method {method!r}: not a planner; expected one of {', '.join(PLANNERS)}")
     if resume and method != "ergodic":
         raise PlanningError(f"--resume is for the ergodic planner ({method} plans take seconds: compile again)")
-    if method == "ergodic":
-        from .planners.ergodic import ErgodicSettings, plan as ergodic_plan
-
-        settings = ErgodicSettings(workers=min(2, os.cpu_count() or 1), cluster=cluster, checkpoint=checkpoint,
-                                   resume=resume, checkpoint_every_s=checkpoint_every_s)
-
-        def plan(problem, progress=None, output=None):
-            return ergodic_plan(problem, progress=progress, settings=settings, output=output)
-    elif method == "smc":
-        from .planners.smc import plan
-    else:
-        from .planners.raster import plan
-    return plan
+    return PLANNERS[method](cluster, checkpoint, resume, checkpoint_every_s)
 
 
 def partial_folder(folder: Path) -> Path:

@@ -158,3 +158,33 @@ def test_overrides_from_the_command_line(tmp_path, cli):
     summary = result.json()
     assert summary["communication"] == "none" and len(summary["robots"]) == 3
     assert all(r["records"] == 16 for r in summary["robots"])
+
+
+def test_compile_runs_the_verify_gate_and_exits_1_when_a_check_fails(tmp_path, cli):
+    """The gate is imported normally: with an unreachable metric threshold the same plan fails it."""
+    data = json.loads(json.dumps(SHORT))
+    data["acceptance"] = {"max_ergodic_metric": 1e-12}
+    job = tmp_path / "strict.yaml"
+    job.write_text(yaml.safe_dump(data, sort_keys=False))
+    result = cli("compile", job, "-o", tmp_path / "s.plan", "--quiet", "--json")
+    assert result.code == 1, result.err
+    verdict = result.json()["verify"]
+    failed = [c["name"] for c in verdict["checks"] if c["status"] == "FAIL"]
+    assert failed == ["coverage.dimple-metric"], failed
+    assert (tmp_path / "s.plan" / "report" / "report.html").is_file()
+
+
+def test_an_unknown_planner_is_an_input_error():
+    import pytest
+
+    from ergoplan.errors import InputError
+    from ergoplan.pipeline import PLANNERS, planner_for
+    with pytest.raises(InputError, match="'stipple': not a planner; expected one of ergodic, smc, raster"):
+        planner_for("stipple")
+    assert sorted(PLANNERS) == ["ergodic", "raster", "smc"]
+
+
+def test_version(cli):
+    from ergoplan import __version__
+    result = cli("--version")
+    assert result.code == 0 and result.out.startswith(f"ergoplan {__version__} (firmware ")

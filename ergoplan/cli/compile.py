@@ -13,18 +13,10 @@ from ..planners.base import PlanningError
 from ..planners.pool import ClusterError
 from ..pipeline import checkpoint_path, compile_job
 from ..plan import check_plan_destination
+from ..verify import verify_compiled, write_report
 from . import common
 from .common import out_console, print_json, progress_bar, warn
 from .main import app
-
-
-def _verify_hook():
-    """The verify stage, when it is installed (it lands separately)."""
-    try:
-        from ..verify import verify_compiled, write_report
-    except ImportError:
-        return None
-    return verify_compiled, write_report
 
 
 @app.command("compile")
@@ -69,34 +61,31 @@ def compile_command(
             compiled = compile_job(job, folder, method=method, progress=progress, cluster=cluster, resume=resume,
                                    checkpoint_every_s=checkpoint_every, overwrite=overwrite)
         except PlanningError as error:
-                raise InputError(f"{job.source.name}: {error}") from None
+            raise InputError(f"{job.source.name}: {error}") from error
         except ClusterError as error:
-            raise InputError(f"--cluster: {error}") from None
+            raise InputError(f"--cluster: {error}") from error
         except RuntimeError as error:
-            raise SolverError(f"the planner failed: {error}") from None
+            raise SolverError(f"the planner failed: {error}") from error
         except KeyboardInterrupt:
             if checkpoint.is_file() and not quiet:
                 common.err_console.print(f"ergoplan: {checkpoint.parent} kept: `ergoplan compile {job_file} -o {folder} "
                                   "--resume` continues it", markup=False, soft_wrap=True)
             raise
     summary = _summary(compiled, folder)
-    hook = None if no_verify else _verify_hook()
     verdict = None
-    if hook:
-        verify_compiled, write_report = hook
-        report = verify_compiled(folder, job)
-        write_report(report, folder / "report")
-        verdict = report
-        summary["verify"] = report.to_json() if hasattr(report, "to_json") else None
+    if not no_verify:
+        verdict = verify_compiled(folder, job)
+        write_report(verdict, folder / "report")
+        summary["verify"] = verdict.to_json()
     if json_output:
         print_json(summary)
     elif not quiet:
         _print_table(summary)
-        if verdict is not None and hasattr(verdict, "passed"):
+        if verdict is not None:
             status = "[green]all checks pass[/]" if verdict.passed else "[red]some checks fail[/]"
             common.err_console.print(f"verify: {status} (ergoplan verify {folder} for the table; report in "
                               f"{folder / 'report'})")
-    if verdict is not None and hasattr(verdict, "passed") and not verdict.passed:
+    if verdict is not None and not verdict.passed:
         raise typer.Exit(1)
 
 

@@ -31,8 +31,20 @@ def _nonfinite_flag(argv: list[str]) -> str | None:
     return None
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from .. import __version__
+        from ergofw import protocol
+        firmware = ".".join(map(str, protocol.FIRMWARE_VERSION))
+        common.out_console.print(f"ergoplan {__version__} (firmware {firmware}, "
+                                 f"protocol {protocol.PROTOCOL_VERSION})", markup=False)
+        raise typer.Exit(0)
+
+
 @app.callback()
-def _options(debug: bool = typer.Option(False, "--debug", help="Show tracebacks of errors.")) -> None:
+def _options(debug: bool = typer.Option(False, "--debug", help="Show tracebacks of errors."),
+             version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                          help="Print the versions of ergoplan, its firmware and protocol.")) -> None:
     common.STATE["debug"] = debug
 
 

@@ -17,6 +17,7 @@ import shapely
 
 from ..ergodic import (FourierBasis, density_coefficients, ergodic_metric,
                        heterogeneity)
+from ..errors import InputError
 from ..region import SignedDistanceField, effective_tool_region, signed_distance_field
 
 COMMUNICATION_MODES = ("full", "none")
@@ -24,8 +25,8 @@ COMMUNICATION_MODES = ("full", "none")
 Progress = Callable[[float, float, float], None]
 
 
-class PlanningError(ValueError):
-    """The problem cannot be planned as given (e.g. a robot starts with its tool in a hole)."""
+class PlanningError(InputError, ValueError):
+    """The problem cannot be planned as given (e.g. a robot starts with its tool in a hole): exit 2."""
 
 
 @dataclass(frozen=True)

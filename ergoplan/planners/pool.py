@@ -14,14 +14,16 @@ import multiprocessing
 import os
 import time
 
+from ..errors import InputError
 from ._nlp import NlpSettings
 
 CLUSTER_ENV = "ERGOPLAN_CLUSTER"
 DASK_RETRIES = 3
 
 
-class ClusterError(RuntimeError):
-    """The Dask cluster could not be used (unreachable, no workers, workers lost); a one-line message."""
+class ClusterError(InputError, RuntimeError):
+    """The Dask cluster could not be used (unreachable, no workers, workers lost); a one-line message, exit 2
+    (a bad --cluster / ERGOPLAN_CLUSTER, like any bad flag)."""
 
 
 def one_line(error: BaseException) -> str:

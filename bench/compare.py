@@ -82,9 +82,10 @@ class Setting:
     budget: int
 
 
-def load_setting(name: str, duration_s: float | None) -> Setting:
+def load_setting(name: str, duration_s: float | None, path: Path | None = None) -> Setting:
+    """A shipped job by name, or the job file at `path`, resolved once for all methods."""
     overrides = {"dimpling.duration_s": duration_s} if duration_s else None
-    job = load_job(ROOT / "jobs" / f"{name}.yaml", overrides=overrides)
+    job = load_job(path or ROOT / "jobs" / f"{name}.yaml", overrides=overrides)
     density = compile_density(job)
     problem = build_problem(job, density)
     b = problem.basis
@@ -124,6 +125,11 @@ def evaluate(setting: Setting, method: str, wall_s: float, points: np.ndarray, r
 
 
 def run_method(setting: Setting, method: str, rng_seed: int = 0) -> Row:
+    return evaluate(setting, method, *plan_points(setting, method, rng_seed))
+
+
+def plan_points(setting: Setting, method: str, rng_seed: int = 0):
+    """One method's dimple points (D, 2) on a setting: (wall_s, points, planner result or None, note)."""
     p = setting.problem
     if method in ("iid", "optimized"):
         rng = np.random.default_rng(rng_seed)
@@ -132,12 +138,11 @@ def run_method(setting: Setting, method: str, rng_seed: int = 0) -> Row:
                                     region=setting.density.region)
         wall = time.perf_counter() - t0
         if method == "iid":
-            return evaluate(setting, method, wall, pts, note=f"{setting.budget} samples of the target")
+            return wall, pts, None, f"{setting.budget} samples of the target"
         t0 = time.perf_counter()
         opt = yardsticks.optimized_points(pts, p.phi_k, p.basis)
         wall += time.perf_counter() - t0
-        return evaluate(setting, method, wall, opt.points,
-                        note=f"L-BFGS on the metric at K from iid, {opt.iterations} iterations")
+        return wall, opt.points, None, f"L-BFGS on the metric at K from iid, {opt.iterations} iterations"
     base, _, comm = method.partition("-")
     problem = dataclasses.replace(p, communication=comm) if comm else p
     t0 = time.perf_counter()
@@ -152,7 +157,7 @@ def run_method(setting: Setting, method: str, rng_seed: int = 0) -> Row:
         note = f"{result.stats.solves} solves, {result.stats.failures} failed"
     elif base == "cirp" and result.stats.failures:
         note = f"body held on the sheet in {result.stats.failures} ticks"
-    return evaluate(setting, method, wall, pts, result, note)
+    return wall, pts, result, note
 
 
 # ------------------------------------------------------------------------------------------ output

@@ -187,4 +187,4 @@ def test_an_unknown_planner_is_an_input_error():
 def test_version(cli):
     from ergoplan import __version__
     result = cli("--version")
-    assert result.code == 0 and result.out.startswith(f"ergoplan {__version__} (firmware ")
+    assert result.code == 0 and result.out.startswith(f"ergoplan {__version__} (CasADi ")

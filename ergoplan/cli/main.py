@@ -35,8 +35,9 @@ def _print_version(value: bool) -> None:
     if value:
         from .. import __version__
         from ergofw import protocol
+        from importlib.metadata import version as package_version
         firmware = ".".join(map(str, protocol.FIRMWARE_VERSION))
-        common.out_console.print(f"ergoplan {__version__} (firmware {firmware}, "
+        common.out_console.print(f"ergoplan {__version__} (CasADi {package_version('casadi')}, firmware {firmware}, "
                                  f"protocol {protocol.PROTOCOL_VERSION})", markup=False)
         raise typer.Exit(0)
 
@@ -44,7 +45,7 @@ def _print_version(value: bool) -> None:
 @app.callback()
 def _options(debug: bool = typer.Option(False, "--debug", help="Show tracebacks of errors."),
              version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
-                                          help="Print the versions of ergoplan, its firmware and protocol.")) -> None:
+                                          help="Print the versions of ergoplan, CasADi, the firmware and the protocol.")) -> None:
     common.STATE["debug"] = debug
 
 

@@ -98,6 +98,7 @@ class Acceptance:
     min_safe_margin_mm: float
     allow_contacts: bool
     max_tv_distance: float
+    min_dimple_spacing_mm: float | None = None    # None: the dimple diameter
 
 
 @dataclass(frozen=True)
@@ -119,6 +120,12 @@ class Job:
         """The tool region every later stage uses (see ergoplan.region)."""
         return _effective_region(self.safe_region, self.workpiece, self.robots.diameter_mm,
                                  self.robots.tool_offset_mm)
+
+    @property
+    def min_dimple_spacing_mm(self) -> float:
+        """Least spacing between planned dimples: acceptance.min_dimple_spacing_mm, else the dimple diameter."""
+        given = self.acceptance.min_dimple_spacing_mm
+        return self.dimpling.dimple_diameter_mm if given is None else given
 
     def budget(self) -> "JobBudget":
         return job_budget(self.robots.count, self.dimpling.rate_hz, self.dimpling.duration_s,
@@ -445,7 +452,8 @@ def _build(d: dict, located: _Located, path: Path, raw_bytes: bytes) -> tuple[Jo
         problem(("plan", "timestep_s"), f"{plan.timestep_s:g} s is not a whole number of milliseconds")
     a = _fill_defaults(d.get("acceptance") or {}, job_schema(), job_schema()["properties"]["acceptance"])
     acceptance = Acceptance(float(a["max_ergodic_metric"]), float(a["min_safe_margin_mm"]),
-                            bool(a["allow_contacts"]), float(a["max_tv_distance"]))
+                            bool(a["allow_contacts"]), float(a["max_tv_distance"]),
+                            None if a.get("min_dimple_spacing_mm") is None else float(a["min_dimple_spacing_mm"]))
     if problems:
         return None, problems
 

@@ -60,7 +60,7 @@ def build_problem(job: Job, density: Density) -> PlanningProblem:
         start_poses=np.array(r.start, dtype=float), duration_s=job.dimpling.duration_s,
         timestep_s=job.plan.timestep_s, horizon_s=job.plan.horizon_s, execute_s=job.plan.execute_s,
         rate_hz=job.dimpling.rate_hz, communication=job.plan.communication, seed=job.plan.seed,
-        region=density.region)
+        region=density.region, target_density=density.values, min_dimple_spacing_mm=job.min_dimple_spacing_mm)
 
 
 def _ergodic(cluster, checkpoint, resume, checkpoint_every_s):
@@ -84,7 +84,12 @@ def _raster(*_):
     return plan
 
 
-PLANNERS = {"ergodic": _ergodic, "smc": _smc, "raster": _raster}  # method -> planner factory (imports lazily)
+def _stipple(*_):
+    from .planners.stipple import plan
+    return plan
+
+
+PLANNERS = {"ergodic": _ergodic, "smc": _smc, "raster": _raster, "stipple": _stipple}  # method -> planner factory (imports lazily)
 
 
 def planner_for(method: str, cluster: str | None = None, checkpoint: str | None = None, resume: bool = False,

@@ -67,6 +67,9 @@ class PlanningProblem:
       None means `sdf.cell_mm`.
     - `region`: the exact effective tool region (shapely geometry), optional. When given, the planner
       calibrates its distance-field margin against it and checks emitted waypoints with exact distances.
+    - `target_density`: the target on its cell-centred (ny, nx) workpiece grid (row 0 at y = 0), for
+      planners that place dimples at the image's own resolution (stipple); None: only phi_k is known.
+    - `min_dimple_spacing_mm`: least distance between planned dimples (the job's acceptance).
     """
 
     width_mm: float
@@ -86,6 +89,8 @@ class PlanningProblem:
     min_separation_mm: float | None = None
     sdf_cell_mm: float | None = None
     region: object | None = field(default=None, repr=False, compare=False)
+    target_density: np.ndarray | None = field(default=None, repr=False, compare=False)
+    min_dimple_spacing_mm: float = 0.17
 
     def __post_init__(self) -> None:
         poses = np.array(self.start_poses, dtype=float)
@@ -158,6 +163,7 @@ class SolverStats:
     fallbacks_shift: int = 0   # failed solves answered by the previous plan's tail
     fallbacks_stop: int = 0    # failed solves answered by braking to a stop
     mean_iterations: float = 0.0
+    notes: tuple[str, ...] = ()   # what a planner reports beyond the counts (e.g. dimples that do not fit)
 
 
 @dataclass(frozen=True)

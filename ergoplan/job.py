@@ -232,7 +232,11 @@ def _value_at(data, path):
 
 @lru_cache(maxsize=None)
 def job_schema() -> dict:
-    """The job schema shipped with the package."""
+    """The job schema shipped with the package (a source checkout's own `schemas/`, when there is one:
+    an editable install elsewhere must not lend this tree its schema)."""
+    local = Path(__file__).resolve().parents[1] / "schemas" / "job.schema.json"
+    if local.is_file():
+        return json.loads(local.read_text())
     return json.loads(resources.files("ergoplan.schemas").joinpath("job.schema.json").read_text())
 
 

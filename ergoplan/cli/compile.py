@@ -27,7 +27,7 @@ def compile_command(
         seed: int = typer.Option(None, "--seed", help="Random seed (overrides the job)."),
         robots: int = typer.Option(None, "--robots", help="Number of robots (overrides the job; default starts)."),
         duration: float = typer.Option(None, "--duration", help="Robot time in s (overrides the job)."),
-        method: str = typer.Option(None, "--method", help="Planner: ergodic, smc or raster (overrides the job)."),
+        method: str = typer.Option(None, "--method", help="Planner: ergodic, smc, raster or stipple (overrides the job)."),
         fourier_terms: int = typer.Option(None, "--fourier-terms", "-K", help="K per axis (overrides the job)."),
         cluster: str = typer.Option(None, "--cluster", envvar="ERGOPLAN_CLUSTER",
                                     help="Dask scheduler address (tcp://HOST:8786) to solve on."),

@@ -4,16 +4,17 @@
    herding with a spacing guard, every dimple at least `clearance_mm` inside the tool region (exact);
 2. split: equal counts per robot in compact box cells (recursive bisection), parts to the nearest robot;
 3. tour: each robot's dimples in an open path from its start (nearest neighbour, then 2-opt);
-4. drive: whole firing periods per hop under the wheel limits, tracked on the plan's step grid.
+4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py).
 
 The wheel limits, not the path length, set how many periods a hop takes: the heading must follow the
-tour's turns, and a zigzag through blue noise asks for ~2-3 periods per dimple whatever the spacing.
+tour's turns, and a zigzag through blue noise asks for several periods per dimple whatever the spacing.
 So the set is placed again with the count that fits (`fit_rounds` times, scaled by what fitted);
 dimples that still do not fit are reported in the result's notes, not dropped silently.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -48,6 +49,29 @@ def target_grid(problem: PlanningProblem) -> np.ndarray:
     return np.maximum(grid, 0.0)
 
 
+def keep_apart(options) -> tuple[tuple[int, ...], float]:
+    """Which direction of each robot's tour (from its start, or ending there) keeps the bodies'
+    centres farthest apart at the records: every combination (2^N; greedy, robot by robot, past 8)."""
+    poses = [[d.trajectory.pose[:, :2] for _, d in robot] for robot in options]
+    n = len(options)
+
+    def least(choice):
+        best = math.inf
+        for a in range(n):
+            for b in range(a + 1, n):
+                best = min(best, float(np.min(np.hypot(*(poses[a][choice[a]] - poses[b][choice[b]]).T))))
+        return best
+    if n < 2:
+        return (0,) * n, math.inf
+    if n <= 8:
+        combos = itertools.product(*[range(len(o)) for o in options])
+        return max(((c, least(c)) for c in combos), key=lambda cs: cs[1])
+    choice = [0] * n
+    for i in range(n):
+        choice[i] = max(range(len(options[i])), key=lambda c: least(choice[:i] + [c] + choice[i + 1:]))
+    return tuple(choice), least(choice)
+
+
 def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = None,
          settings: StippleSettings = StippleSettings()) -> PlanResult:
     p = problem
@@ -57,6 +81,9 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
                             f"({1.0 / p.rate_hz:.4f} s): each step holds at most one dimple")
     if p.region is None:
         raise PlanningError("stipple: the problem carries no exact tool region")
+    if any(abs(v) > 1e-9 for v in p.robot.tool_offset_mm):
+        raise PlanningError("stipple: plans robots whose tool is at the axle centre (tool_offset_mm [0, 0]): "
+                            "it fires while turning in place on a dimple")
     check_start(p)
     budget = int(math.floor(p.duration_s * p.rate_hz + 1e-9)) * p.n_robots
     target = target_grid(p)
@@ -66,11 +93,17 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         placement = place(target, p.region, p.width_mm, p.height_mm, count, p.min_dimple_spacing_mm,
                           settings.clearance_mm)
         parts = assign(placement.points_mm, starts)
-        drives = []
+        options = []
         for i, part in enumerate(parts):
             pts = placement.points_mm[part]
-            order = two_opt(pts, nearest_neighbour(pts, starts[i]))
-            drives.append(drive_robot(p, i, pts[order]))
+            order = part[two_opt(pts, nearest_neighbour(pts, starts[i]))]
+            options.append([(order, drive_robot(p, i, placement.points_mm[order]))])
+            if p.n_robots > 1:
+                back = order[::-1]
+                options[-1].append((back, drive_robot(p, i, placement.points_mm[back])))
+        choice, separation_mm = keep_apart(options)
+        parts = [options[i][c][0] for i, c in enumerate(choice)]
+        drives = [options[i][c][1] for i, c in enumerate(choice)]
         dropped = sum(d.dropped for d in drives)
         if progress is not None:
             progress(p.duration_s * (round_ + 1) / settings.fit_rounds, p.duration_s, float("nan"))
@@ -82,9 +115,13 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
              f"limits set the periods per hop)"]
     if dropped:
         notes.append(f"stipple: {dropped} placed dimples do not fit in {p.duration_s:g} s and are not planned")
-    errors = np.concatenate([d.error_mm for d in drives] + [np.zeros(0)])
+    if separation_mm < p.separation_mm:
+        notes.append(f"stipple: robot centres come within {separation_mm:.1f} mm at the records (the problem "
+                     f"asks {p.separation_mm:g} mm): their cells touch and the tours do not wait for each other")
+    fired = [d.trajectory.dimples[:, 1:3] for d in drives]
+    planned = [placement.points_mm[part][:d.placed] for part, d in zip(parts, drives)]
+    errors = np.concatenate([np.hypot(*(f - q).T) for f, q in zip(fired, planned)] + [np.zeros(0)])
     if len(errors):
-        notes.append(f"stipple: fired dimples lie {np.nanmedian(errors):.3f} mm (median), "
-                     f"{np.nanmax(errors):.3f} mm (max) from their stipple points")
+        notes.append(f"stipple: fired dimples lie at most {errors.max():.2g} mm from their stipple points")
     stats = SolverStats(solves=0, failures=0, wall_s=time.perf_counter() - started, notes=tuple(notes))
     return trajectory_result(p, [d.trajectory for d in drives], METHOD, stats, output)

@@ -1,17 +1,21 @@
-"""Drive one robot through its ordered dimples, each at a firing instant n / rate_hz.
+"""Drive one robot through its ordered dimples, each at a firing instant n / rate_hz, at rest there.
 
-Timing: dimple k is given the instant index n_k (n_k - n_{k-1} >= 1 whole firing periods). The
-reference is a C^2 cubic spline through the start tool point (at rest, after turning in place to face
-the way the spline leaves) and the dimples at their instants, at rest at the end. A hop gets another
-period wherever the spline asks for more than `speed_share` of the wheel speed limit or `accel_share`
-of the acceleration limit (sampled at a quarter step, accelerations over a step); repeated until every
-hop passes or `max_rounds` is reached.
+Every move is rest to rest on the plan's step grid, so the robot is exactly at each dimple when it
+fires: at the dimple it turns in place to face the next one (or away from it, driving backwards, when
+that turns less), resting after the turn only if no firing instant fell during it (with the tool at
+the axle centre a turn in place leaves the tool on the dimple; the tool is on for the step that holds
+the instant only), then drives the straight chord and stops. A turn and a drive are speed profiles rising and falling by at
+most `accel_share` of the acceleration limit per step, starting and ending at half a step's change
+(so a turn's last step and a drive's first step together stay within the limit), scaled to the exact
+angle and length: a pure turn and a straight drive are exact arcs, so the dimple lands on its point
+to float precision. Hops therefore take whole firing periods, and a hop that would end after the
+duration is not planned (reported by the caller).
 
-Tracking: the wheel commands on the plan's step grid come from a unicycle tracking law on the exact
-arcs (v = v_d cos e3 + k1 e1, w = w_d + k2 v_d e2 + k3 sin e3, Kanayama et al. 1990, with the
-reference's chord speed and heading change over the step as v_d, w_d), clipped to the acceleration
-and speed limits; after the last dimple the robot brakes to rest. The tool is on for the steps that
-hold a dimple's instant, so dimples fall where the tool is at those instants (base.make_trajectory).
+Why rest to rest: the heading must follow the tour's turns (56 degrees median on a 2-opt tour through
+blue noise), and the wheel acceleration limit (200 mm/s^2 on a 29.6 mm base: 13.5 rad/s^2) makes a turn,
+not the distance, the cost. A C^2 spline through the dimples in whole periods, tracked on the step grid,
+was measured first: 8.6 periods per dimple on club (120 s); rest to rest with a rest step after each
+turn 6.0; firing during the turn 4.8 (388 of 1,872 dimples fit in 120 s).
 """
 
 from __future__ import annotations
@@ -20,138 +24,89 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
-from ..base import PlanningProblem, RobotTrajectory, brake_step, make_trajectory, step_pose, tool_point
-
-GAINS = (2.5, 0.004, 3.0)     # k1 1/s, k2 1/mm^2, k3 1/s
+from ..base import PlanningProblem, RobotTrajectory, make_trajectory, step_pose
 
 
 @dataclass(frozen=True)
 class Drive:
     trajectory: RobotTrajectory
-    instants: np.ndarray       # (n,) instant index of each dimple that fits
     placed: int                # dimples that fit in the duration
     dropped: int               # dimples that did not fit
-    error_mm: np.ndarray       # (placed,) distance of each fired dimple from its target
 
 
-def turn_steps(dtheta: float, problem: PlanningProblem) -> np.ndarray:
-    """Wheel speeds (n, 2) turning in place by dtheta: a triangular speed profile at the accel limit."""
-    dt, b = problem.timestep_s, problem.robot.wheel_base_mm
-    a_dt = 0.9 * problem.robot.max_accel_mm_s2 * dt
-    vmax = 0.9 * problem.robot.max_wheel_speed_mm_s
-    if abs(dtheta) < 1e-9:
-        return np.zeros((0, 2))
+def profile(amount: float, per_step: float, cap: float) -> np.ndarray:
+    """Speeds (n,) rising and falling by `per_step` (half of it at both ends), capped at `cap`, whose
+    sum is `amount` exactly (n the least that reaches it)."""
+    if amount <= 1e-12:
+        return np.zeros(0)
     n = 1
     while True:
-        profile = np.minimum(np.minimum(np.arange(1, n + 1), np.arange(n, 0, -1)) * a_dt, vmax)
-        if 2.0 * profile.sum() * dt / b >= abs(dtheta):
-            break
+        ramp = np.minimum(np.arange(n) + 0.5, n - np.arange(n) - 0.5) * per_step
+        shape = np.minimum(ramp, cap)
+        if shape.sum() >= amount:
+            return shape * (amount / shape.sum())
         n += 1
-    profile *= abs(dtheta) * b / (2.0 * profile.sum() * dt)
-    s = math.copysign(1.0, dtheta)
-    return np.column_stack([-s * profile, s * profile])
 
 
-def hop_limits(spline: CubicSpline, times: np.ndarray, problem: PlanningProblem, per_step: int = 4
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """Largest wheel speed and wheel acceleration (over a plan step) the spline asks for on each hop
-    [times[k], times[k + 1]], sampled at `per_step` points per plan step."""
-    dt, b = problem.timestep_s, problem.robot.wheel_base_mm
-    h = dt / per_step
-    t = np.arange(times[0] - dt, times[-1] + h, h)
-    d1, d2 = spline(t, 1), spline(t, 2)
-    v = np.hypot(d1[:, 0], d1[:, 1])
-    w = (d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]) / np.maximum(v * v, 1e-9)
-    wheels = np.column_stack([v - 0.5 * b * w, v + 0.5 * b * w])
-    speed = np.abs(wheels).max(1)
-    accel = np.zeros(len(t))
-    accel[per_step:] = np.abs(wheels[per_step:] - wheels[:-per_step]).max(1) / dt
-    cuts = np.searchsorted(t, times[:-1], side="left")
-    return np.maximum.reduceat(speed, cuts), np.maximum.reduceat(accel, cuts)
-
-
-def hop_times(start_xy: np.ndarray, points_mm: np.ndarray, t_ready_s: float, problem: PlanningProblem,
-              speed_share: float = 0.9, accel_share: float = 0.85, max_rounds: int = 60
-              ) -> tuple[np.ndarray, CubicSpline]:
-    """Instant indices (n,) of the dimples and the reference spline through them."""
-    T = 1.0 / problem.rate_hz
-    knots = np.vstack([start_xy, points_mm])
-    hop = np.hypot(*np.diff(knots, axis=0).T)
-    gaps = np.maximum(1, np.ceil(hop / (0.5 * speed_share * problem.robot.max_wheel_speed_mm_s * T))).astype(int)
-    first = int(math.ceil(t_ready_s / T - 1e-9))
-    vmax, amax = problem.robot.max_wheel_speed_mm_s, problem.robot.max_accel_mm_s2
-    for _ in range(max_rounds):
-        times = np.concatenate([[t_ready_s], (first + np.cumsum(gaps)) * T])
-        spline = CubicSpline(times, knots, bc_type=((1, np.zeros(2)), (1, np.zeros(2))))
-        speed, accel = hop_limits(spline, times, problem)
-        bad = (speed > speed_share * vmax) | (accel > accel_share * amax)
-        if not bad.any():
-            break
-        gaps = gaps + bad
-    return first + np.cumsum(gaps), spline
+def move(pose: np.ndarray, target_xy: np.ndarray, problem: PlanningProblem, accel_share: float = 0.95
+         ) -> tuple[np.ndarray, float]:
+    """Wheel speeds (n, 2) turning in place then driving straight from `pose` to `target_xy`, and
+    the heading at the end."""
+    b, dt = problem.robot.wheel_base_mm, problem.timestep_s
+    a_dt = accel_share * problem.robot.max_accel_mm_s2 * dt
+    cap = 0.95 * problem.robot.max_wheel_speed_mm_s
+    d = np.asarray(target_xy, float) - pose[:2]
+    length = float(np.hypot(*d))
+    if length < 1e-9:
+        return np.zeros((0, 2)), float(pose[2])
+    heading = math.atan2(d[1], d[0])
+    turn = (heading - pose[2] + math.pi) % (2 * math.pi) - math.pi
+    direction = 1.0
+    if abs(turn) > math.pi / 2:                      # backwards turns less
+        turn -= math.copysign(math.pi, turn)
+        direction = -1.0
+    spin = profile(abs(turn) * b / (2.0 * dt), a_dt, cap)        # wheel speed sum for the angle
+    drive = profile(length / dt, a_dt, cap)
+    s = math.copysign(1.0, turn)
+    wheels = np.vstack([np.column_stack([-s * spin, s * spin]),
+                        np.column_stack([direction * drive, direction * drive])])
+    return wheels, float(pose[2] + turn)
 
 
 def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray) -> Drive:
-    """The robot's records through its ordered dimples (n, 2), within the job's duration."""
+    """The robot's records through its ordered dimples (n, 2) within the job's duration (tool offset 0)."""
     p = problem
     dt, rate, b = p.timestep_s, p.rate_hz, p.robot.wheel_base_mm
-    steps = p.steps
-    T = 1.0 / rate
-    pose0 = np.array(p.start_poses[robot_index], float)
-    start_xy = tool_point(pose0, p.robot.tool_offset_mm)
-    last_instant = int(math.ceil(p.duration_s * rate - 1e-9)) - 1
-    if len(points_mm) == 0:
-        poses = np.repeat(pose0[None], steps + 1, 0)
-        traj = make_trajectory(dt, poses, np.zeros((steps, 2)), np.zeros(steps + 1, bool), rate, p.robot)
-        return Drive(traj, np.zeros(0, int), 0, 0, np.zeros(0))
-    # face the way the spline leaves the start, turning in place first
-    lead = points_mm[0] - start_xy
-    dtheta = (math.atan2(lead[1], lead[0]) - pose0[2] + math.pi) % (2 * math.pi) - math.pi
-    turn = turn_steps(dtheta, p)
-    t_ready = len(turn) * dt
-    instants, spline = hop_times(start_xy, points_mm, t_ready, p)
-    fits = instants <= last_instant
-    placed = int(fits.sum())
-    instants = instants[:placed]
-    t_end_ref = instants[-1] * T if placed else t_ready
-    k1, k2, k3 = GAINS
-    amax_dt = p.robot.max_accel_mm_s2 * dt
-    vmax = p.robot.max_wheel_speed_mm_s
-    poses = np.empty((steps + 1, 3))
+    steps, T = p.steps, 1.0 / p.rate_hz
+    pose = np.array(p.start_poses[robot_index], float)
     wheels = np.zeros((steps, 2))
-    poses[0] = pose0
-    last = np.zeros(2)
-    for j in range(steps):
-        t0, t1 = j * dt, (j + 1) * dt
-        x, y, th = poses[j]
-        if j < len(turn):
-            cmd = turn[j]
-        elif t0 < t_end_ref and placed:
-            r0, r1 = spline(t0), spline(min(t1, t_end_ref))
-            d0, d1 = spline(t0, 1), spline(min(t1, t_end_ref), 1)
-            h0 = math.atan2(d0[1], d0[0]) if np.hypot(*d0) > 1e-6 else th
-            h1 = math.atan2(d1[1], d1[0]) if np.hypot(*d1) > 1e-6 else h0
-            v_d = float(np.hypot(*(r1 - r0))) / dt
-            w_d = ((h1 - h0 + math.pi) % (2 * math.pi) - math.pi) / dt
-            ex, ey = r0[0] - x, r0[1] - y
-            e1 = math.cos(th) * ex + math.sin(th) * ey
-            e2 = -math.sin(th) * ex + math.cos(th) * ey
-            e3 = (h0 - th + math.pi) % (2 * math.pi) - math.pi
-            v = v_d * math.cos(e3) + k1 * e1
-            w = w_d + k2 * v_d * e2 + k3 * math.sin(e3)
-            cmd = np.array([v - 0.5 * b * w, v + 0.5 * b * w])
-        else:
-            cmd = brake_step(last, amax_dt)
-        cmd = np.clip(np.clip(cmd, last - amax_dt, last + amax_dt), -vmax, vmax)
-        wheels[j] = cmd
-        last = cmd
-        poses[j + 1] = step_pose(poses[j], cmd, dt, b)
     tool_on = np.zeros(steps + 1, bool)
-    hold = np.floor(instants * T / dt + 1e-9).astype(int)
-    tool_on[np.clip(hold, 0, steps - 1)] = True
+    j, placed = 0, 0                                  # j: the step the robot reaches the next dimple at
+    cmd, _ = move(pose, points_mm[0], p) if len(points_mm) else (np.zeros((0, 2)), 0.0)
+    for k, point in enumerate(points_mm):
+        arrive = j + len(cmd)
+        for c in cmd:
+            pose = step_pose(pose, c, dt, b)
+        n = int(math.ceil(arrive * dt * rate - 1e-9))  # first instant at or after the arrival
+        fire = int(math.floor(n * T / dt + 1e-9))       # the step that holds it
+        if fire >= steps or n * T >= p.duration_s - 1e-9:
+            break
+        wheels[j:arrive] = cmd
+        tool_on[fire] = True
+        placed += 1
+        if k + 1 == len(points_mm):
+            break
+        # the turn towards the next dimple starts at once: turning in place, the tool stays on this
+        # dimple, so it fires during the turn; rest only for what is left of the wait after the turn
+        cmd, _ = move(pose, points_mm[k + 1], p)
+        spin = int(np.count_nonzero(cmd[:, 0] != cmd[:, 1]))
+        wait = max(0, fire + 1 - (arrive + spin))
+        cmd = np.vstack([cmd[:spin], np.zeros((wait, 2)), cmd[spin:]])
+        j = arrive
+    poses = np.empty((steps + 1, 3))
+    poses[0] = p.start_poses[robot_index]
+    for k in range(steps):
+        poses[k + 1] = step_pose(poses[k], wheels[k], dt, b)
     traj = make_trajectory(dt, poses, wheels, tool_on, rate, p.robot)
-    fired = traj.dimples
-    err = np.hypot(*(fired[:, 1:3] - points_mm[:len(fired)]).T) if len(fired) == placed else np.full(placed, np.nan)
-    return Drive(traj, instants, placed, len(points_mm) - placed, err)
+    return Drive(traj, placed, len(points_mm) - placed)

@@ -42,12 +42,16 @@ def verify(plan: Path = typer.Argument(..., help="The plan folder (manifest.json
            on_plan_mm: float = typer.Option(None, "--on-plan-mm",
                                             help="As-built: a dimple farther than this from the plan is "
                                                  "off plan (default 2)."),
+           min_dimple_spacing_mm: float = typer.Option(None, "--min-dimple-spacing-mm",
+                                                       help="Override acceptance.min_dimple_spacing_mm "
+                                                            "(default: the dimple diameter)."),
            quiet: bool = typer.Option(False, "--quiet", "-q", help="No messages on stderr.")) -> None:
     """Check a plan folder (and optionally what was built) against the job's acceptance thresholds."""
     job = load_job(job_file) if job_file is not None else None
     overrides = {"max_ergodic_metric": max_ergodic_metric, "min_safe_margin_mm": min_safe_margin_mm,
                  "allow_contacts": allow_contacts, "max_tv_distance": max_tv_distance,
-                 "feature_mm": feature_mm, "on_plan_mm": on_plan_mm}
+                 "feature_mm": feature_mm, "on_plan_mm": on_plan_mm,
+                 "min_dimple_spacing_mm": min_dimple_spacing_mm}
     report = run_checks(plan, job=job, overrides=overrides, as_built=as_built)
     html_path = write_report(report, report_dir) if report_dir is not None else None
     if json_output:

@@ -10,6 +10,8 @@
     robots.separation         least distance between any two bodies over time (< 0: contact)
     plan.dimples-on-path      every planned dimple lies on the tool path at its time, with the tool on
     coverage.dimple-metric    ergodic metric of all dimples vs the target <= max_ergodic_metric
+    coverage.dimple-metric-64   the dimple metric at K = 64, where sharp edges show (reported)
+    coverage.dimple-spacing   least distance between two planned dimples >= min_dimple_spacing_mm
     coverage.trajectory-metric  the same of the time-weighted tool-on path (reported)
     coverage.tv-distance      TV distance of the smoothed dimple density to the smoothed target <= max
     coverage.high|medium|low  area coverage achieved in each third of the target vs asked (reported)
@@ -31,8 +33,8 @@ from shapely.geometry import Polygon
 from ..ergodic import (FourierBasis, coefficient_sums, density_coefficients, ergodic_metric, heterogeneity,
                        pairwise_heterogeneity)
 from ..errors import InputError
-from .coverage import (feature_grid, feature_sigma_mm, metric_over_time, smoothed_densities, tercile_coverage,
-                       tv_distance, visited_fraction)
+from .coverage import (HIGH_K, dimple_spacing, feature_grid, feature_sigma_mm, high_k_metric, metric_over_time,
+                       smoothed_densities, tercile_coverage, tv_distance, visited_fraction)
 from .integrity import open_plan
 from .model import Check, Pictures, RobotPicture, Thresholds, VerifyReport, Where, gate, info, skip
 from .motion import DEFAULT_TOL_MM, Motion, path_minimum
@@ -311,6 +313,8 @@ def coverage_checks(dimples: dict[int, np.ndarray], motions: list[Motion], targe
         checks.append(gate(prefix + "coverage.dimple-metric", None, "<=", thresholds.max_ergodic_metric, "",
                            "no dimples"))
 
+    checks.extend(sharp_checks(all_d, target, W, H, thresholds.min_dimple_spacing_mm, prefix))
+
     # time-weighted tool-on path: midpoint rule along the exact path
     c_robot = []
     total_sum, total_w = np.zeros((basis.K, basis.K)), 0.0
@@ -372,6 +376,27 @@ def coverage_checks(dimples: dict[int, np.ndarray], motions: list[Motion], targe
     return CoverageResult(tuple(checks), t_s, d_s, sigma, times, collective, per_robot, pairs, terciles)
 
 
+def sharp_checks(points: np.ndarray, target: np.ndarray, W: float, H: float, spacing_mm: float,
+                 prefix: str = "") -> list[Check]:
+    """The dimple metric at K = 64 (reported) and the least spacing between dimples (a gate for a plan,
+    reported for as-built dimples, which the robots place)."""
+    if len(points) == 0:
+        return [info(prefix + "coverage.dimple-metric-64", None, "", "no dimples")]
+    out = [info(prefix + "coverage.dimple-metric-64", high_k_metric(points, target, W, H), "",
+                f"{len(points)} dimples vs the target, K = {HIGH_K} (pinned convention)")]
+    s = dimple_spacing(points, spacing_mm)
+    if len(points) < 2:
+        return out
+    a, b = points[s.pair[0]], points[s.pair[1]]
+    where = Where((), None, float(0.5 * (a[0] + b[0])), float(0.5 * (a[1] + b[1])), s.least_mm)
+    detail = (f"least {s.least_mm:.3f} mm between two dimples; {s.close_pairs} pairs closer than "
+              f"{spacing_mm:g} mm (acceptance.min_dimple_spacing_mm, default the dimple diameter)")
+    name = prefix + "coverage.dimple-spacing"
+    out.append(gate(name, s.least_mm, ">=", spacing_mm, "mm", detail, where) if not prefix else
+               info(name, s.least_mm, "mm", detail))
+    return out
+
+
 # ---------------------------------------------------------------- the whole run
 
 def resolve_thresholds(manifest: dict, job=None, overrides: dict | None = None) -> Thresholds:
@@ -388,13 +413,14 @@ def resolve_thresholds(manifest: dict, job=None, overrides: dict | None = None) 
                   "allow_contacts": bool(a.get("allow_contacts", False)),
                   "max_tv_distance": float(a.get("max_tv_distance", 0.35))}
         source = "manifest"
-    extra = {"feature_mm": None, "on_plan_mm": 2.0}
+    extra = {"feature_mm": None, "on_plan_mm": 2.0, "min_dimple_spacing_mm": None}
     given = {k: v for k, v in (overrides or {}).items() if v is not None}
     unknown = set(given) - set(values) - set(extra)
     if unknown:
         raise InputError(f"unknown threshold override(s): {', '.join(sorted(unknown))}; expected one of "
                          f"{', '.join(sorted(set(values) | set(extra)))}")
-    for key in ("max_ergodic_metric", "min_safe_margin_mm", "max_tv_distance", "feature_mm", "on_plan_mm"):
+    for key in ("max_ergodic_metric", "min_safe_margin_mm", "max_tv_distance", "feature_mm", "on_plan_mm",
+                "min_dimple_spacing_mm"):
         if key in given and not float(given[key]) >= 0:
             raise InputError(f"--{key.replace('_', '-')}: must be >= 0, got {given[key]!r}")
     if "max_tv_distance" in given and float(given["max_tv_distance"]) > 1:
@@ -404,10 +430,19 @@ def resolve_thresholds(manifest: dict, job=None, overrides: dict | None = None) 
     merged = {**values, **extra, **given}
     if given.keys() & values.keys():
         source += " + command line"
+    spacing = given.get("min_dimple_spacing_mm", _min_dimple_spacing_mm(manifest, job))
     return Thresholds(float(merged["max_ergodic_metric"]), float(merged["min_safe_margin_mm"]),
                       bool(merged["allow_contacts"]), float(merged["max_tv_distance"]),
                       None if merged["feature_mm"] is None else float(merged["feature_mm"]),
-                      float(merged["on_plan_mm"]), source)
+                      float(merged["on_plan_mm"]), source, float(spacing))
+
+
+def _min_dimple_spacing_mm(manifest: dict, job=None) -> float:
+    """acceptance.min_dimple_spacing_mm of the job (or the manifest), else the dimple diameter."""
+    if job is not None:
+        return job.min_dimple_spacing_mm
+    given = (manifest.get("acceptance") or {}).get("min_dimple_spacing_mm")
+    return float(given) if given is not None else float((manifest.get("dimpling") or {}).get("dimple_diameter_mm", 0.17))
 
 
 def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_built: Path | None = None

@@ -11,6 +11,10 @@
   target would give: total dimples x dimple area x the part's share of the target mass / its area.
 - The ergodic metric of the dimples placed so far, over time, for all robots and each one.
 - The fraction of the region each robot's tool-on path visits on a grid of feature-scale cells.
+- The dimple metric at a high K (HIGH_K = 64, separable cosine tables): with Lambda_k ~ |k|^-3 a
+  plan's K barely sees sharp edges, so the benches and verify report it beside the job's K.
+- The least spacing between two dimples (a k-d tree) and the pairs closer than a threshold: stacked
+  dimples are a defect, and a point-set metric can be lowered by stacking.
 """
 
 from __future__ import annotations
@@ -21,10 +25,43 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from scipy.ndimage import gaussian_filter
+from scipy.spatial import cKDTree
 
-from ..ergodic import FourierBasis, coefficient_sums, ergodic_metric
+from ..ergodic import FourierBasis, coefficient_sums, density_coefficients, ergodic_metric
 
 TERCILE_NAMES = ("high", "medium", "low")
+HIGH_K = 64
+
+
+def high_k_metric(points_mm: np.ndarray, target: np.ndarray, width_mm: float, height_mm: float,
+                  K: int = HIGH_K) -> float:
+    """Ergodic metric (pinned convention) of a point set against the target grid at K terms per axis."""
+    pts = np.asarray(points_mm, float).reshape(-1, 2)
+    if len(pts) == 0:
+        return float("nan")
+    basis = FourierBasis(K, width_mm, height_mm)
+    return ergodic_metric(coefficient_sums(pts, basis) / len(pts), density_coefficients(target, basis), basis)
+
+
+@dataclass(frozen=True)
+class Spacing:
+    """The least distance between two points, which pair, and how many pairs are closer than a threshold."""
+
+    least_mm: float
+    pair: tuple[int, int]
+    close_pairs: int
+
+
+def dimple_spacing(points_mm: np.ndarray, threshold_mm: float) -> Spacing:
+    """Least pairwise distance of a point set (inf below two points) and the pairs closer than threshold_mm."""
+    pts = np.asarray(points_mm, float).reshape(-1, 2)
+    if len(pts) < 2:
+        return Spacing(float("inf"), (-1, -1), 0)
+    tree = cKDTree(pts)
+    d, j = tree.query(pts, k=2)
+    i = int(np.argmin(d[:, 1]))
+    close = len(tree.query_pairs(threshold_mm * (1 - 1e-9))) if threshold_mm > 0 else 0
+    return Spacing(float(d[i, 1]), (i, int(j[i, 1])), close)
 
 
 def feature_sigma_mm(width_mm: float, height_mm: float, K: int, feature_mm: float | None = None

@@ -111,11 +111,13 @@ class Thresholds:
     feature_mm: float | None = None        # smoothing sigma for the density figures; None: Fourier resolution
     on_plan_mm: float = 2.0                 # as-built: a dimple farther than this from the plan is off plan
     source: str = "manifest"
+    min_dimple_spacing_mm: float = 0.17     # planned dimples closer than this are a defect
 
     def to_dict(self) -> dict:
         return {"max_ergodic_metric": self.max_ergodic_metric, "min_safe_margin_mm": self.min_safe_margin_mm,
                 "allow_contacts": self.allow_contacts, "max_tv_distance": self.max_tv_distance,
-                "feature_mm": self.feature_mm, "on_plan_mm": self.on_plan_mm, "source": self.source}
+                "feature_mm": self.feature_mm, "on_plan_mm": self.on_plan_mm, "source": self.source,
+                "min_dimple_spacing_mm": self.min_dimple_spacing_mm}
 
 
 @dataclass(frozen=True)

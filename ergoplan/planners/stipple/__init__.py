@@ -3,6 +3,8 @@
 1. placement: an equal-mass blue-noise dimple set for the budget (robots x rate x duration), kernel
    herding with a spacing guard, every dimple at least `clearance_mm` inside the tool region (exact);
 2. split: equal counts per robot in compact box cells (recursive bisection), parts to the nearest robot;
+   each tour runs from its robot's start or towards it, whichever keeps the bodies farther apart, and
+   robots planned later put off a hop that would bring them near one planned before;
 3. tour: each robot's dimples in an open path from its start (nearest neighbour, then 2-opt);
 4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py).
 
@@ -37,8 +39,8 @@ class StippleSettings:
     """Tuning of the stipple planner (defaults are the measured ones)."""
 
     clearance_mm: float = 1.5      # dimples at least this far inside the region (the path bends between)
-    fit_rounds: int = 3            # placements with the count scaled to what fitted
-    fit_margin: float = 0.985      # the scaled count, times this
+    fit_rounds: int = 4            # placements with the count scaled to what fitted
+    fit_margin: float = 0.95       # the scaled count, times this
 
 
 def target_grid(problem: PlanningProblem) -> np.ndarray:
@@ -49,6 +51,15 @@ def target_grid(problem: PlanningProblem) -> np.ndarray:
     return np.maximum(grid, 0.0)
 
 
+def least_separation(centres) -> float:
+    """Least distance between two robots' centres at the records."""
+    best = math.inf
+    for a in range(len(centres)):
+        for b in range(a + 1, len(centres)):
+            best = min(best, float(np.min(np.hypot(*(centres[a] - centres[b]).T))))
+    return best
+
+
 def keep_apart(options) -> tuple[tuple[int, ...], float]:
     """Which direction of each robot's tour (from its start, or ending there) keeps the bodies'
     centres farthest apart at the records: every combination (2^N; greedy, robot by robot, past 8)."""
@@ -56,11 +67,7 @@ def keep_apart(options) -> tuple[tuple[int, ...], float]:
     n = len(options)
 
     def least(choice):
-        best = math.inf
-        for a in range(n):
-            for b in range(a + 1, n):
-                best = min(best, float(np.min(np.hypot(*(poses[a][choice[a]] - poses[b][choice[b]]).T))))
-        return best
+        return least_separation([poses[i][c] for i, c in enumerate(choice)])
     if n < 2:
         return (0,) * n, math.inf
     if n <= 8:
@@ -103,7 +110,10 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
                 options[-1].append((back, drive_robot(p, i, placement.points_mm[back])))
         choice, separation_mm = keep_apart(options)
         parts = [options[i][c][0] for i, c in enumerate(choice)]
-        drives = [options[i][c][1] for i, c in enumerate(choice)]
+        drives = []
+        for i, order in enumerate(parts):
+            drives.append(drive_robot(p, i, placement.points_mm[order], [d.trajectory.pose[:, :2] for d in drives]))
+        separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
         dropped = sum(d.dropped for d in drives)
         if progress is not None:
             progress(p.duration_s * (round_ + 1) / settings.fit_rounds, p.duration_s, float("nan"))
@@ -117,9 +127,9 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         notes.append(f"stipple: {dropped} placed dimples do not fit in {p.duration_s:g} s and are not planned")
     if separation_mm < p.separation_mm:
         notes.append(f"stipple: robot centres come within {separation_mm:.1f} mm at the records (the problem "
-                     f"asks {p.separation_mm:g} mm): their cells touch and the tours do not wait for each other")
+                     f"asks {p.separation_mm:g} mm): a robot waited the most it may at a dimple")
     fired = [d.trajectory.dimples[:, 1:3] for d in drives]
-    planned = [placement.points_mm[part][:d.placed] for part, d in zip(parts, drives)]
+    planned = [placement.points_mm[part][d.order] for part, d in zip(parts, drives)]
     errors = np.concatenate([np.hypot(*(f - q).T) for f, q in zip(fired, planned)] + [np.zeros(0)])
     if len(errors):
         notes.append(f"stipple: fired dimples lie at most {errors.max():.2g} mm from their stipple points")

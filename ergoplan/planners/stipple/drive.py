@@ -33,6 +33,7 @@ class Drive:
     trajectory: RobotTrajectory
     placed: int                # dimples that fit in the duration
     dropped: int               # dimples that did not fit
+    order: np.ndarray          # (placed,) indices into the given points, in the order they were fired
 
 
 def profile(amount: float, per_step: float, cap: float) -> np.ndarray:
@@ -74,39 +75,98 @@ def move(pose: np.ndarray, target_xy: np.ndarray, problem: PlanningProblem, acce
     return wheels, float(pose[2] + turn)
 
 
-def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray) -> Drive:
-    """The robot's records through its ordered dimples (n, 2) within the job's duration (tool offset 0)."""
+def margin_mm(pose: np.ndarray, cmd: np.ndarray, j: int, others, problem: PlanningProblem, stay_steps: int = 6
+              ) -> float:
+    """Least distance from the others, less what the separation needs (the problem's separation plus two
+    steps' travel of both bodies at full speed, for the motion between records), of the centre driven
+    by `cmd` from step j and then staying `stay_steps` (a quarter turn and the wait for the next instant)."""
+    p = problem
+    dt, b = p.timestep_s, p.robot.wheel_base_mm
+    path = [pose[:2]]
+    x = pose
+    for c in cmd:
+        x = step_pose(x, c, dt, b)
+        path.append(x[:2])
+    path += [x[:2]] * stay_steps
+    path = np.array(path)
+    rows = np.arange(j, j + len(path))
+    keep = rows <= p.steps
+    need = p.separation_mm + 2 * p.robot.max_wheel_speed_mm_s * dt
+    least = np.inf
+    for other in others:
+        if keep.any():
+            least = min(least, float(np.min(np.hypot(*(path[keep] - other[rows[keep]]).T))))
+    return least - need
+
+
+def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, others=(),
+                max_wait_steps: int = 150, look_ahead: int = 30) -> Drive:
+    """The robot's records through its ordered dimples (n, 2) within the job's duration (tool offset 0).
+
+    `others`: centre positions (steps + 1, 2) of robots planned before this one. A hop whose motion,
+    or the first steps at its dimple, comes closer to one of them than the problem's separation plus
+    the distance two bodies can close in two steps is put off: the robot takes the first of the next
+    `look_ahead` dimples of its tour that is clear, else of the `look_ahead` nearest remaining ones, or
+    waits a step where it is (up to `max_wait_steps`,
+    then it goes anyway and verify reports the contact)."""
     p = problem
     dt, rate, b = p.timestep_s, p.rate_hz, p.robot.wheel_base_mm
     steps, T = p.steps, 1.0 / p.rate_hz
     pose = np.array(p.start_poses[robot_index], float)
     wheels = np.zeros((steps, 2))
     tool_on = np.zeros(steps + 1, bool)
-    j, placed = 0, 0                                  # j: the step the robot reaches the next dimple at
-    cmd, _ = move(pose, points_mm[0], p) if len(points_mm) else (np.zeros((0, 2)), 0.0)
-    for k, point in enumerate(points_mm):
+    j, placed = 0, 0                                  # j: the step the robot leaves its position at
+    remaining = list(range(len(points_mm)))
+    fired_at = None                                   # the step that fires the dimple the robot is on
+    visited = []
+    waited = 0
+    while remaining:
+        cmd = None
+        candidates = range(min(look_ahead, len(remaining))) if len(others) else range(1)
+        if len(others) and len(remaining) > look_ahead:
+            rest = np.array(remaining[look_ahead:])
+            near = np.argsort(np.hypot(*(points_mm[rest] - pose[:2]).T), kind="stable")[:look_ahead]
+            candidates = list(candidates) + [look_ahead + int(i) for i in near]
+        best = (-np.inf, None, None)
+        for pick in candidates:
+            c, _ = move(pose, points_mm[remaining[pick]], p)
+            if fired_at is not None:
+                spin = int(np.count_nonzero(c[:, 0] != c[:, 1]))
+                c = np.vstack([c[:spin], np.zeros((max(0, fired_at + 1 - (j + spin)), 2)), c[spin:]])
+            m = margin_mm(pose, c, j, others, p) if len(others) else np.inf
+            if m >= 0 or waited >= max_wait_steps:
+                cmd = c
+                break
+            if m > best[0]:
+                best = (m, pick, c)
+        if cmd is None and margin_mm(pose, np.zeros((0, 2)), j, others, p) < 0 and best[1] is not None:
+            pick, cmd = best[1], best[2]              # staying is not safe either: the best way out
+        if cmd is None:                               # nothing near is clear: wait a step where it is
+            j += 1
+            waited += 1
+            if j >= steps:
+                break
+            continue
+        waited = 0
+        point = remaining.pop(pick)
         arrive = j + len(cmd)
-        for c in cmd:
-            pose = step_pose(pose, c, dt, b)
         n = int(math.ceil(arrive * dt * rate - 1e-9))  # first instant at or after the arrival
         fire = int(math.floor(n * T / dt + 1e-9))       # the step that holds it
         if fire >= steps or n * T >= p.duration_s - 1e-9:
+            remaining.insert(0, point)
             break
         wheels[j:arrive] = cmd
+        for c in cmd:
+            pose = step_pose(pose, c, dt, b)
         tool_on[fire] = True
         placed += 1
-        if k + 1 == len(points_mm):
-            break
-        # the turn towards the next dimple starts at once: turning in place, the tool stays on this
-        # dimple, so it fires during the turn; rest only for what is left of the wait after the turn
-        cmd, _ = move(pose, points_mm[k + 1], p)
-        spin = int(np.count_nonzero(cmd[:, 0] != cmd[:, 1]))
-        wait = max(0, fire + 1 - (arrive + spin))
-        cmd = np.vstack([cmd[:spin], np.zeros((wait, 2)), cmd[spin:]])
-        j = arrive
+        visited.append(point)
+        # the next turn starts at once: turning in place, the tool stays on this dimple, so it fires
+        # during the turn; the robot rests after the turn only for what is left of the wait
+        fired_at, j = fire, arrive
     poses = np.empty((steps + 1, 3))
     poses[0] = p.start_poses[robot_index]
     for k in range(steps):
         poses[k + 1] = step_pose(poses[k], wheels[k], dt, b)
     traj = make_trajectory(dt, poses, wheels, tool_on, rate, p.robot)
-    return Drive(traj, placed, len(points_mm) - placed)
+    return Drive(traj, placed, len(points_mm) - placed, np.array(visited, int))

@@ -9,7 +9,7 @@ density to the target (ergoplan.verify.coverage, sigma = W/2K), heterogeneity (m
 the robots' tool-on time histories), dimples outside the effective tool region (the safe region less
 its margin, exact shapely test), and the minimum centre-to-centre robot separation over the records.
 
-Methods: ergodic-full, ergodic-none, smc-full, smc-none, raster (the package's planners), cirp-full,
+Methods: ergodic-full, ergodic-none, smc-full, smc-none, raster, stipple (the package's planners), cirp-full,
 cirp-none (the CIRP 2025 onboard controller, bench/cirp_peer.py), iid and optimized (yardsticks with
 the job's dimple budget, bench/yardsticks.py). With one robot, "-none" equals "-full" and is not
 planned twice. Prints a markdown table and writes compare.md, compare.json and compare.png to --out.
@@ -51,7 +51,7 @@ from bench import cirp_peer, yardsticks  # noqa: E402
 
 JOBS = ("club", "dog", "gradient")
 METHODS = ("ergodic-full", "ergodic-none", "smc-full", "smc-none", "raster", "cirp-full", "iid", "optimized")
-ALL_METHODS = METHODS + ("cirp-none",)
+ALL_METHODS = METHODS + ("cirp-none", "stipple")
 
 
 @dataclass(frozen=True)
@@ -155,6 +155,8 @@ def plan_points(setting: Setting, method: str, rng_seed: int = 0):
     note = ""
     if base == "ergodic":
         note = f"{result.stats.solves} solves, {result.stats.failures} failed"
+    elif base == "stipple":
+        note = "; ".join(n.removeprefix("stipple: ") for n in result.stats.notes[:2])
     elif base == "cirp" and result.stats.failures:
         note = f"body held on the sheet in {result.stats.failures} ticks"
     return wall, pts, result, note

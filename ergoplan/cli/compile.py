@@ -71,6 +71,8 @@ def compile_command(
                 common.err_console.print(f"ergoplan: {checkpoint.parent} kept: `ergoplan compile {job_file} -o {folder} "
                                   "--resume` continues it", markup=False, soft_wrap=True)
             raise
+    for note in compiled.result.stats.notes:
+        warn(note, quiet)
     summary = _summary(compiled, folder)
     verdict = None
     if not no_verify:

@@ -6,7 +6,7 @@ target mass m on a candidate grid is kept; each dimple goes to the candidate wit
 that no earlier dimple excludes, and its kernel is subtracted. The kernel's sigma is a fraction of the
 mean spacing, so the set matches the target at its own resolution (not at a band limit K). Each dimple
 excludes the candidates closer than its guard: max(the required spacing, `guard_fraction` x the local
-mean spacing 1 / sqrt(local dimples per mm^2)), so no two dimples are closer than the required spacing
+mean spacing 1 / sqrt(local dimples per mm^2), at most the mean spacing over the region), so no two dimples are closer than the required spacing
 and the set is blue noise. Candidates are cell centres at least `clearance_mm` inside the region by the
 exact signed distance. Deterministic: ties go to the lowest flat index.
 """
@@ -88,7 +88,7 @@ def place(target: np.ndarray, region, width_mm: float, height_mm: float, count: 
         px, py = xs[ix], ys[iy]
         points[n] = px, py
         local = max(float(density_per_mm2[iy, ix]), 1e-12)
-        guard = max(min_spacing_mm, guard_fraction / math.sqrt(local))
+        guard = max(min_spacing_mm, min(guard_fraction / math.sqrt(local), spacing))
         guards[n] = guard
         y0, y1, x0, x1 = max(iy - ry, 0), min(iy + ry + 1, gy), max(ix - rx, 0), min(ix + rx + 1, gx)
         residual[y0:y1, x0:x1] -= kernel[y0 - iy + ry:y1 - iy + ry, x0 - ix + rx:x1 - ix + rx]

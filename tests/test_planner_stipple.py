@@ -1,0 +1,170 @@
+"""The stipple planner: the dimple set against i.i.d. samples, spacing, region, wheel limits, the
+firing grid, determinism and the input error when the budget does not fit the spacing."""
+
+import json
+import math
+from itertools import combinations
+
+import numpy as np
+import pytest
+import shapely
+import yaml
+
+from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
+from ergoplan.planners.base import PlanningError, problem_from_polygons, wheel_speeds
+from ergoplan.planners.stipple import plan
+from ergoplan.planners.stipple.placement import place
+from ergoplan.planners.stipple.split import assign
+from ergoplan.planners.stipple.tour import nearest_neighbour, path_length_mm, two_opt
+
+SQUARE = [[40, 40], [460, 40], [460, 460], [40, 460]]
+
+
+def ring_density(n: int = 200) -> np.ndarray:
+    """A sharp ring (dense) on a faint floor: edges a band-limited plan blurs."""
+    c = (np.arange(n) + 0.5) * 500 / n
+    r = np.hypot(*np.meshgrid(c - 250, c - 250))
+    return np.where((r > 90) & (r < 150), 1.0, 0.05)
+
+
+def iid_points(density: np.ndarray, count: int, rng, region) -> np.ndarray:
+    """i.i.d. samples of the density, restricted to the region (rejection), on the same grid."""
+    ny, nx = density.shape
+    p = (density / density.sum()).ravel()
+    out = []
+    while sum(len(o) for o in out) < count:
+        cells = rng.choice(len(p), size=count, p=p)
+        iy, ix = np.divmod(cells, nx)
+        pts = np.column_stack([(ix + rng.random(count)) * 500 / nx, (iy + rng.random(count)) * 500 / ny])
+        out.append(pts[shapely.contains_xy(region, pts[:, 0], pts[:, 1])])
+    return np.concatenate(out)[:count]
+
+
+@pytest.fixture(scope="module")
+def ring():
+    density = ring_density()
+    problem = problem_from_polygons(500, 500, SQUARE, density=density, K=16)
+    return density, problem
+
+
+def test_dimple_set_beats_iid_samples_of_the_same_size(ring):
+    density, problem = ring
+    count = 600
+    points = place(density, problem.region, 500, 500, count, 0.17).points_mm
+    for K in (16, 64):
+        basis = FourierBasis(K, 500, 500)
+        phi = density_coefficients(density * (shapely.contains_xy(problem.region, *np.meshgrid(
+            (np.arange(200) + 0.5) * 2.5, (np.arange(200) + 0.5) * 2.5))), basis)
+        stipple = ergodic_metric(point_coefficients(points, basis), phi, basis)
+        rng = np.random.default_rng(5)
+        iid = np.mean([ergodic_metric(point_coefficients(iid_points(density, count, rng, problem.region), basis),
+                                      phi, basis) for _ in range(4)])
+        assert stipple < iid / 10, (K, stipple, iid)
+
+
+def test_minimum_spacing_holds_by_brute_force(ring):
+    density, problem = ring
+    points = place(density, problem.region, 500, 500, 150, 12.0).points_mm
+    least = min(math.dist(a, b) for a, b in combinations(points.tolist(), 2))
+    assert least >= 12.0 - 1e-9
+
+
+def test_every_dimple_is_inside_the_region(ring):
+    density, problem = ring
+    points = place(density, problem.region, 500, 500, 800, 0.17, clearance_mm=1.5).points_mm
+    distance = shapely.distance(shapely.points(points), problem.region.boundary)
+    assert shapely.contains_xy(problem.region, points[:, 0], points[:, 1]).all()
+    assert distance.min() >= 1.5 - 1e-9
+
+
+def test_split_gives_equal_counts_and_tours_beat_nearest_neighbour():
+    rng = np.random.default_rng(2)
+    points = rng.uniform(50, 450, (403, 2))
+    parts = assign(points, np.array([[60, 60], [440, 60], [440, 440], [60, 440.0]]))
+    assert sorted(len(p) for p in parts) == [100, 101, 101, 101]
+    assert np.array_equal(np.sort(np.concatenate(parts)), np.arange(403))
+    pts = points[parts[0]]
+    nn = nearest_neighbour(pts, np.array([60.0, 60.0]))
+    opt = two_opt(pts, nn)
+    assert sorted(opt.tolist()) == list(range(len(pts))) and opt[0] == nn[0]
+    assert path_length_mm(pts, opt) < 0.95 * path_length_mm(pts, nn)
+
+
+@pytest.fixture(scope="module")
+def planned():
+    problem = problem_from_polygons(500, 500, SQUARE, density=ring_density(), K=12, n_robots=2, duration_s=20.0,
+                                    start_poses=[[150, 150, 0.0], [350, 350, math.pi]])
+    return problem, plan(problem)
+
+
+def test_wheel_limits_hold_on_every_record(planned):
+    problem, result = planned
+    robot = problem.robot
+    for tr in result.trajectories:
+        wheels = wheel_speeds(tr, robot)
+        assert np.abs(wheels).max() <= robot.max_wheel_speed_mm_s + 1e-9
+        from_rest = np.vstack([np.zeros((1, 2)), wheels])
+        assert np.abs(np.diff(from_rest, axis=0)).max() / problem.timestep_s <= robot.max_accel_mm_s2 + 1e-9
+
+
+def test_dimples_are_on_the_firing_grid_inside_and_apart(planned):
+    problem, result = planned
+    dimples = np.concatenate([tr.dimples for tr in result.trajectories])
+    assert len(dimples) > 10
+    n = dimples[:, 0] * problem.rate_hz
+    assert np.allclose(n, np.round(n), atol=1e-6)
+    assert shapely.contains_xy(problem.region, dimples[:, 1], dimples[:, 2]).all()
+    for tr in result.trajectories:
+        assert len(np.unique(np.round(tr.dimples[:, 0] * problem.rate_hz))) == len(tr.dimples)
+    least = min(math.dist(a, b) for a, b in combinations(dimples[:, 1:3].tolist(), 2))
+    assert least >= problem.min_dimple_spacing_mm
+    centres = [tr.pose[:, :2] for tr in result.trajectories]
+    assert np.hypot(*(centres[0] - centres[1]).T).min() >= problem.robot.diameter_mm
+
+
+def test_a_spacing_the_region_cannot_hold_is_a_planning_error(ring):
+    density, problem = ring
+    with pytest.raises(PlanningError, match="cannot place"):
+        place(density, problem.region, 500, 500, 500, 40.0)
+
+
+STIPPLE_JOB = {
+    "version": 1, "name": "stipple-short",
+    "workpiece": {"width_mm": 500, "height_mm": 300},
+    "target": {"gradient": {"direction_deg": 0, "low": 0.2, "high": 1.0}},
+    "safe_region": {"polygon": [[20, 20], [480, 20], [480, 280], [20, 280]], "holes": [], "margin_mm": 2},
+    "robots": {"count": 2, "start": [[80, 150, 0], [420, 150, 180]]},
+    "dimpling": {"rate_hz": 3.9, "duration_s": 30},
+    "plan": {"method": "stipple", "fourier_terms": 6, "timestep_s": 0.2, "horizon_s": 2.0, "execute_s": 1.0,
+             "seed": 3},
+}
+
+
+def write_job(tmp_path, **acceptance):
+    data = json.loads(json.dumps(STIPPLE_JOB))
+    if acceptance:
+        data["acceptance"] = acceptance
+    path = tmp_path / "stipple.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def test_same_job_gives_byte_identical_files_and_verify_passes(tmp_path, cli):
+    job = write_job(tmp_path)
+    for name in ("a.plan", "b.plan"):
+        result = cli("compile", job, "-o", tmp_path / name, "--quiet")
+        assert result.code == 0, result.err
+    a = {p.name: p.read_bytes() for p in (tmp_path / "a.plan").iterdir() if p.is_file()}
+    b = {p.name: p.read_bytes() for p in (tmp_path / "b.plan").iterdir() if p.is_file()}
+    assert a.keys() == b.keys()
+    assert {k for k in a if a[k] != b[k]} <= {"build.json"}
+    verdict = cli("verify", tmp_path / "a.plan", "--job", job, "--json")
+    checks = {c["name"]: c for c in verdict.json()["checks"]}
+    assert verdict.code == 0 and checks["coverage.dimple-spacing"]["passed"]
+
+
+def test_budget_that_cannot_keep_the_spacing_exits_2(tmp_path, cli):
+    job = write_job(tmp_path, min_dimple_spacing_mm=60)
+    result = cli("compile", job, "-o", tmp_path / "c.plan", "--quiet")
+    assert result.code == 2
+    assert "cannot place" in result.err

@@ -45,7 +45,8 @@ from ergoplan.ergodic import (FourierBasis, density_coefficients, ergodic_metric
                               point_coefficients)
 from ergoplan.job import load_job  # noqa: E402
 from ergoplan.pipeline import build_problem, planner_for  # noqa: E402
-from ergoplan.verify.coverage import feature_sigma_mm, smoothed_densities, tv_distance  # noqa: E402
+from ergoplan.verify.coverage import (dimple_spacing, feature_sigma_mm, high_k_metric,  # noqa: E402
+                                     smoothed_densities, tv_distance)
 
 from bench import cirp_peer, yardsticks  # noqa: E402
 
@@ -67,6 +68,8 @@ class Row:
     outside: int
     min_separation_mm: float | None
     note: str = ""
+    metric_64: float | None = None          # at K = 64, where sharp edges show
+    least_spacing_mm: float | None = None   # between two dimples (stacking is a defect)
 
 
 @dataclass(frozen=True)
@@ -121,7 +124,9 @@ def evaluate(setting: Setting, method: str, wall_s: float, points: np.ndarray, r
         if result.trajectory_coefficients is not None:
             het = heterogeneity(result.trajectory_coefficients, p.basis)
         sep = min_separation(result.trajectories)
-    return Row(setting.name, method, wall_s, len(points), mK, m2K, tv, het, outside, sep, note)
+    m64 = high_k_metric(points, d.values, p.width_mm, p.height_mm) if len(points) else float("nan")
+    spacing = dimple_spacing(points, 0.0).least_mm if len(points) > 1 else None
+    return Row(setting.name, method, wall_s, len(points), mK, m2K, tv, het, outside, sep, note, m64, spacing)
 
 
 def run_method(setting: Setting, method: str, rng_seed: int = 0) -> Row:
@@ -195,12 +200,13 @@ def _fmt(v, spec):
 
 
 def table(rows: list[Row]) -> str:
-    head = ("| job | method | wall s | dimples | E at K | E at 2K | TV | heterogeneity | outside | "
-            "min sep mm | note |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    head = ("| job | method | wall s | dimples | E at K | E at 2K | E at 64 | TV | least spacing mm | heterogeneity | "
+            "outside | min sep mm | note |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     lines = [head]
     for r in rows:
         lines.append(f"| {r.job} | {r.method} | {r.wall_s:.1f} | {r.dimples} | {r.metric_K:.2e} | "
-                     f"{r.metric_2K:.2e} | {r.tv:.3f} | {_fmt(r.heterogeneity, '.2e')} | {r.outside} | "
+                     f"{r.metric_2K:.2e} | {_fmt(r.metric_64, '.2e')} | {r.tv:.3f} | "
+                     f"{_fmt(r.least_spacing_mm, '.2f')} | {_fmt(r.heterogeneity, '.2e')} | {r.outside} | "
                      f"{_fmt(r.min_separation_mm, '.1f')} | {r.note} |")
     return "\n".join(lines)
 

@@ -25,7 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..base import PlanningProblem, RobotTrajectory, make_trajectory, step_pose
+import shapely
+
+from ..base import PlanningProblem, RobotTrajectory, exact_signed_distance, make_trajectory, step_pose
 
 
 @dataclass(frozen=True)
@@ -99,6 +101,14 @@ def margin_mm(pose: np.ndarray, cmd: np.ndarray, j: int, others, problem: Planni
     return least - need
 
 
+def chord_inside(region, a: np.ndarray, b: np.ndarray, room_a_mm: float, room_b_mm: float) -> bool:
+    """Whether the straight chord a-b lies in the region: by the 1-Lipschitz distance when both ends
+    have room for half its length, else by shapely's exact containment."""
+    if min(room_a_mm, room_b_mm) >= 0.5 * float(np.hypot(*(b - a))):
+        return True
+    return bool(shapely.contains(region, shapely.LineString([a, b])))
+
+
 def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, others=(),
                 max_wait_steps: int = 150, look_ahead: int = 30) -> Drive:
     """The robot's records through its ordered dimples (n, 2) within the job's duration (tool offset 0).
@@ -107,8 +117,9 @@ def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarra
     or the first steps at its dimple, comes closer to one of them than the problem's separation plus
     the distance two bodies can close in two steps is put off: the robot takes the first of the next
     `look_ahead` dimples of its tour that is clear, else of the `look_ahead` nearest remaining ones, or
-    waits a step where it is (up to `max_wait_steps`,
-    then it goes anyway and verify reports the contact)."""
+    waits a step where it is (up to `max_wait_steps`, then it goes anyway and verify reports the
+    contact). A hop whose straight chord leaves the region (a keep-out between) is put off the same way;
+    a dimple no chord reaches stays unplanned and is reported."""
     p = problem
     dt, rate, b = p.timestep_s, p.rate_hz, p.robot.wheel_base_mm
     steps, T = p.steps, 1.0 / p.rate_hz
@@ -120,15 +131,22 @@ def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarra
     fired_at = None                                   # the step that fires the dimple the robot is on
     visited = []
     waited = 0
+    region = p.region
+    boundary = region.boundary
+    shapely.prepare(region)
+    room = exact_signed_distance(region, points_mm, boundary)
+    here = float(exact_signed_distance(region, pose[None, :2], boundary)[0])
     while remaining:
         cmd = None
-        candidates = range(min(look_ahead, len(remaining))) if len(others) else range(1)
-        if len(others) and len(remaining) > look_ahead:
+        candidates = range(min(look_ahead, len(remaining)))
+        if len(remaining) > look_ahead:
             rest = np.array(remaining[look_ahead:])
             near = np.argsort(np.hypot(*(points_mm[rest] - pose[:2]).T), kind="stable")[:look_ahead]
             candidates = list(candidates) + [look_ahead + int(i) for i in near]
         best = (-np.inf, None, None)
         for pick in candidates:
+            if not chord_inside(region, pose[:2], points_mm[remaining[pick]], here, room[remaining[pick]]):
+                continue
             c, _ = move(pose, points_mm[remaining[pick]], p)
             if fired_at is not None:
                 spin = int(np.count_nonzero(c[:, 0] != c[:, 1]))
@@ -159,6 +177,7 @@ def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarra
         for c in cmd:
             pose = step_pose(pose, c, dt, b)
         tool_on[fire] = True
+        here = float(room[point])
         placed += 1
         visited.append(point)
         # the next turn starts at once: turning in place, the tool stays on this dimple, so it fires

@@ -91,14 +91,12 @@ def margin_mm(pose: np.ndarray, cmd: np.ndarray, j: int, others, problem: Planni
         path.append(x[:2])
     path += [x[:2]] * stay_steps
     path = np.array(path)
-    rows = np.arange(j, j + len(path))
-    keep = rows <= p.steps
+    rows = np.arange(j, min(j + len(path), p.steps + 1))
     need = p.separation_mm + 2 * p.robot.max_wheel_speed_mm_s * dt
-    least = np.inf
-    for other in others:
-        if keep.any():
-            least = min(least, float(np.min(np.hypot(*(path[keep] - other[rows[keep]]).T))))
-    return least - need
+    if not len(rows) or not len(others):
+        return np.inf
+    gap = np.asarray(others)[:, rows] - path[None, :len(rows)]
+    return float(np.sqrt(np.min(np.einsum("nlk,nlk->nl", gap, gap)))) - need
 
 
 def chord_inside(region, a: np.ndarray, b: np.ndarray, room_a_mm: float, room_b_mm: float) -> bool:
@@ -128,6 +126,7 @@ def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarra
     tool_on = np.zeros(steps + 1, bool)
     j, placed = 0, 0                                  # j: the step the robot leaves its position at
     remaining = list(range(len(points_mm)))
+    others = np.asarray(others, float).reshape(-1, steps + 1, 2)
     fired_at = None                                   # the step that fires the dimple the robot is on
     visited = []
     waited = 0

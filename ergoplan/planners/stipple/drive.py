@@ -2,13 +2,13 @@
 
 Every move is rest to rest on the plan's step grid, so the robot is exactly at each dimple when it
 fires: at the dimple it turns in place to face the next one (or away from it, driving backwards, when
-that turns less), resting after the turn only if no firing instant fell during it (with the tool at
-the axle centre a turn in place leaves the tool on the dimple; the tool is on for the step that holds
-the instant only), then drives the straight chord and stops. A turn and a drive are speed profiles rising and falling by at
-most `accel_share` of the acceleration limit per step, starting and ending at half a step's change
-(so a turn's last step and a drive's first step together stay within the limit), scaled to the exact
-angle and length: a pure turn and a straight drive are exact arcs, so the dimple lands on its point
-to float precision. Hops therefore take whole firing periods, and a hop that would end after the
+that turns less), resting after the turn only if no firing instant fell during it (with the tool at the
+axle centre a turn in place leaves the tool on the dimple; the tool is on for the step that holds the
+instant only), then drives the straight chord and stops. A turn and a drive are speed profiles rising
+and falling by at most `accel_share` of the acceleration limit per step, starting and ending at half a
+step's change (so a turn's last step and a drive's first step together stay within the limit), scaled to
+the exact angle and length: a pure turn and a straight drive are exact arcs, so the dimple lands on its
+point to float precision. Hops therefore take whole firing periods, and a hop that would end after the
 duration is not planned (reported by the caller).
 
 Why rest to rest: the heading must follow the tour's turns (56 degrees median on a 2-opt tour through
@@ -24,7 +24,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
 import shapely
 
 from ..base import PlanningProblem, RobotTrajectory, exact_signed_distance, make_trajectory, step_pose

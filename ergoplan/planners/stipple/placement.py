@@ -1,14 +1,15 @@
 """An equal-mass dimple set with a minimum spacing: kernel herding with an exclusion guard.
 
-Greedy herding on a Gaussian kernel (the MMD between the dimples and the target, Chen, Welling and
-Smola 2010; the anchors' "herding with spacing"): the residual R = G * (n m - sum_j delta_{x_j}) of the
-target mass m on a candidate grid is kept; each dimple goes to the candidate with the largest residual
-that no earlier dimple excludes, and its kernel is subtracted. The kernel's sigma is a fraction of the
-mean spacing, so the set matches the target at its own resolution (not at a band limit K). Each dimple
+Greedy herding on a Gaussian kernel (the MMD between the dimples and the target, Chen, Welling and Smola
+2010; the anchors' "herding with spacing"): the residual R = G * (n m - sum_j delta_{x_j}) of the target
+mass m on a candidate grid is kept; each dimple goes to the candidate with the largest residual that no
+earlier dimple excludes, and its kernel is subtracted. The kernel's sigma is a fraction of the mean
+spacing, so the set matches the target at its own resolution (not at a band limit K). Each dimple
 excludes the candidates closer than its guard: max(the required spacing, `guard_fraction` x the local
-mean spacing 1 / sqrt(local dimples per mm^2), at most the mean spacing over the region), so no two dimples are closer than the required spacing
-and the set is blue noise. Candidates are cell centres at least `clearance_mm` inside the region by the
-exact signed distance. Deterministic: ties go to the lowest flat index.
+mean spacing 1 / sqrt(local dimples per mm^2), at most the mean spacing over the region), so no two
+dimples are closer than the required spacing and the set is blue noise. Candidates are cell centres at
+least `clearance_mm` inside the region by the exact signed distance. Deterministic: ties go to the
+lowest flat index.
 """
 
 from __future__ import annotations

@@ -179,9 +179,9 @@ def test_an_unknown_planner_is_an_input_error():
 
     from ergoplan.errors import InputError
     from ergoplan.pipeline import PLANNERS, planner_for
-    with pytest.raises(InputError, match="'stipple': not a planner; expected one of ergodic, smc, raster"):
-        planner_for("stipple")
-    assert sorted(PLANNERS) == ["ergodic", "raster", "smc"]
+    with pytest.raises(InputError, match="'stippel': not a planner; expected one of ergodic, smc, raster, stipple"):
+        planner_for("stippel")
+    assert sorted(PLANNERS) == ["ergodic", "raster", "smc", "stipple"]
 
 
 def test_version(cli):

@@ -160,7 +160,11 @@ def test_same_job_gives_byte_identical_files_and_verify_passes(tmp_path, cli):
     assert {k for k in a if a[k] != b[k]} <= {"build.json"}
     verdict = cli("verify", tmp_path / "a.plan", "--job", job, "--json")
     checks = {c["name"]: c for c in verdict.json()["checks"]}
-    assert verdict.code == 0 and checks["coverage.dimple-spacing"]["passed"]
+    assert verdict.code == 0, [c["name"] for c in checks.values() if c["status"] == "FAIL"]
+    spacing = checks["coverage.dimple-spacing"]["figure"]
+    strict = cli("verify", tmp_path / "a.plan", "--job", job, "--json", "--min-dimple-spacing-mm", spacing * 1.01)
+    failed = [c["name"] for c in strict.json()["checks"] if c["status"] == "FAIL"]
+    assert strict.code == 1 and failed == ["coverage.dimple-spacing"]
 
 
 def test_budget_that_cannot_keep_the_spacing_exits_2(tmp_path, cli):

@@ -43,8 +43,8 @@ def verify(plan: Path = typer.Argument(..., help="The plan folder (manifest.json
                                             help="As-built: a dimple farther than this from the plan is "
                                                  "off plan (default 2)."),
            min_dimple_spacing_mm: float = typer.Option(None, "--min-dimple-spacing-mm",
-                                                       help="Override acceptance.min_dimple_spacing_mm "
-                                                            "(default: the dimple diameter)."),
+                                                       help="Gate the least dimple spacing at this (mm; "
+                                                            "overrides acceptance.min_dimple_spacing_mm)."),
            quiet: bool = typer.Option(False, "--quiet", "-q", help="No messages on stderr.")) -> None:
     """Check a plan folder (and optionally what was built) against the job's acceptance thresholds."""
     job = load_job(job_file) if job_file is not None else None

@@ -313,7 +313,7 @@ def coverage_checks(dimples: dict[int, np.ndarray], motions: list[Motion], targe
         checks.append(gate(prefix + "coverage.dimple-metric", None, "<=", thresholds.max_ergodic_metric, "",
                            "no dimples"))
 
-    checks.extend(sharp_checks(all_d, target, W, H, thresholds.min_dimple_spacing_mm, prefix))
+    checks.extend(sharp_checks(all_d, target, W, H, thresholds.min_dimple_spacing_mm, dimple_diameter_mm, prefix))
 
     # time-weighted tool-on path: midpoint rule along the exact path
     c_robot = []
@@ -376,24 +376,27 @@ def coverage_checks(dimples: dict[int, np.ndarray], motions: list[Motion], targe
     return CoverageResult(tuple(checks), t_s, d_s, sigma, times, collective, per_robot, pairs, terciles)
 
 
-def sharp_checks(points: np.ndarray, target: np.ndarray, W: float, H: float, spacing_mm: float,
-                 prefix: str = "") -> list[Check]:
-    """The dimple metric at K = 64 (reported) and the least spacing between dimples (a gate for a plan,
-    reported for as-built dimples, which the robots place)."""
+def sharp_checks(points: np.ndarray, target: np.ndarray, W: float, H: float, spacing_mm: float | None,
+                 dimple_diameter_mm: float, prefix: str = "") -> list[Check]:
+    """The dimple metric at K = 64 (reported) and the least spacing between dimples: a gate for a plan
+    whose job sets acceptance.min_dimple_spacing_mm, else reported with the pairs closer than the dimple
+    diameter (stacked); reported for as-built dimples, which the robots place."""
     if len(points) == 0:
         return [info(prefix + "coverage.dimple-metric-64", None, "", "no dimples")]
     out = [info(prefix + "coverage.dimple-metric-64", high_k_metric(points, target, W, H), "",
                 f"{len(points)} dimples vs the target, K = {HIGH_K} (pinned convention)")]
-    s = dimple_spacing(points, spacing_mm)
     if len(points) < 2:
         return out
+    limit = dimple_diameter_mm if spacing_mm is None else spacing_mm
+    s = dimple_spacing(points, limit)
     a, b = points[s.pair[0]], points[s.pair[1]]
     where = Where((), None, float(0.5 * (a[0] + b[0])), float(0.5 * (a[1] + b[1])), s.least_mm)
-    detail = (f"least {s.least_mm:.3f} mm between two dimples; {s.close_pairs} pairs closer than "
-              f"{spacing_mm:g} mm (acceptance.min_dimple_spacing_mm, default the dimple diameter)")
+    what = ("acceptance.min_dimple_spacing_mm" if spacing_mm is not None else
+            "the dimple diameter: stacked; set acceptance.min_dimple_spacing_mm to gate it")
+    detail = f"least {s.least_mm:.3f} mm between two dimples; {s.close_pairs} pairs closer than {limit:g} mm ({what})"
     name = prefix + "coverage.dimple-spacing"
-    out.append(gate(name, s.least_mm, ">=", spacing_mm, "mm", detail, where) if not prefix else
-               info(name, s.least_mm, "mm", detail))
+    out.append(gate(name, s.least_mm, ">=", spacing_mm, "mm", detail, where) if spacing_mm is not None and not prefix
+               else info(name, s.least_mm, "mm", detail, where, reference=limit))
     return out
 
 
@@ -434,15 +437,15 @@ def resolve_thresholds(manifest: dict, job=None, overrides: dict | None = None) 
     return Thresholds(float(merged["max_ergodic_metric"]), float(merged["min_safe_margin_mm"]),
                       bool(merged["allow_contacts"]), float(merged["max_tv_distance"]),
                       None if merged["feature_mm"] is None else float(merged["feature_mm"]),
-                      float(merged["on_plan_mm"]), source, float(spacing))
+                      float(merged["on_plan_mm"]), source, None if spacing is None else float(spacing))
 
 
-def _min_dimple_spacing_mm(manifest: dict, job=None) -> float:
-    """acceptance.min_dimple_spacing_mm of the job (or the manifest), else the dimple diameter."""
+def _min_dimple_spacing_mm(manifest: dict, job=None) -> float | None:
+    """acceptance.min_dimple_spacing_mm as the job (or the manifest) gives it; None when it is not given
+    (the path planners stack dimples by design: the spacing is then reported against the diameter)."""
     if job is not None:
-        return job.min_dimple_spacing_mm
-    given = (manifest.get("acceptance") or {}).get("min_dimple_spacing_mm")
-    return float(given) if given is not None else float((manifest.get("dimpling") or {}).get("dimple_diameter_mm", 0.17))
+        return job.acceptance.min_dimple_spacing_mm
+    return (manifest.get("acceptance") or {}).get("min_dimple_spacing_mm")
 
 
 def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_built: Path | None = None

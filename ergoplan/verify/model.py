@@ -111,7 +111,7 @@ class Thresholds:
     feature_mm: float | None = None        # smoothing sigma for the density figures; None: Fourier resolution
     on_plan_mm: float = 2.0                 # as-built: a dimple farther than this from the plan is off plan
     source: str = "manifest"
-    min_dimple_spacing_mm: float = 0.17     # planned dimples closer than this are a defect
+    min_dimple_spacing_mm: float | None = None   # gate: planned dimples closer than this; None: reported only
 
     def to_dict(self) -> dict:
         return {"max_ergodic_metric": self.max_ergodic_metric, "min_safe_margin_mm": self.min_safe_margin_mm,

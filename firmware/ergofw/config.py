@@ -1,5 +1,12 @@
 """Robot configuration: defaults here, overrides from /config.json on the robot.
 
+The robot model (body_diameter_mm, wheel_base_mm, max_wheel_mm_s, max_accel_mm_s2, tool_offset_mm,
+dimple_rate_hz: `ergofw.contract`) must match the plan's, or the robot refuses to arm it; write
+/config.json with `ergoplan robot-config PLAN --robot-id N`. Its defaults are the shipped jobs'
+robot (75 mm body, 29.6 mm wheel base, 75 mm/s, 200 mm/s^2, tool at the centre, 3.9 Hz), not
+required settings: a robot without a config.json still boots and answers HELLO (whose config hash
+shows the mismatch), and the arm check refuses any plan made for another robot.
+
 `load(path)` merges the JSON object in path over DEFAULTS and validates it: an unknown key or a
 value of the wrong type is an error that names the key, the expected type and the value found
 (all problems at once). Units are in the names. Pins are ESP32-S3 GPIO numbers (XIAO labels:
@@ -10,9 +17,11 @@ import json
 DEFAULTS = {
     "robot_id": 1,
     "seed": 0,                    # run seed mixed with robot_id for the bump generator
-    # body (match the job's robot model)
-    "wheel_base_mm": 60.0,
-    "max_wheel_mm_s": 100.0,
+    # robot model (the plan's must match: ergofw.contract)
+    "body_diameter_mm": 75.0,
+    "wheel_base_mm": 29.6,
+    "max_wheel_mm_s": 75.0,
+    "max_accel_mm_s2": 200.0,
     "tool_offset_mm": [0.0, 0.0],  # tool point (forward, left) of the robot centre
     # control
     "control_hz": 50,
@@ -38,7 +47,7 @@ DEFAULTS = {
     "fault_retry_ms": 2000,
     "max_retries": 5,
     # dimpling
-    "dimple_rate_hz": 2.0,
+    "dimple_rate_hz": 3.9,
     "tolerance_mm": 3.0,
     "region_margin_mm": 0.0,
     "tool_pulse_ms": 60,
@@ -64,6 +73,8 @@ DEFAULTS = {
     "bump_pins": [7, 8],          # to ground when pressed, internal pull-up
     "bump_hard_irq": True,        # hard interrupt: the wheels stop within microseconds
     "led_pin": 21,
+    "battery_adc_pin": -1,        # ADC pin on the battery divider; -1: the board has none
+    "battery_divider": 2.0,       # battery voltage / ADC pin voltage
     # link and files
     "link": "usb",                # "usb" (the USB serial port) or "tcp"
     "tcp_port": 3333,

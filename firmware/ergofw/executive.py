@@ -17,6 +17,7 @@ Every log entry carries the plan clock as well as the run time.
 import math
 import os
 
+from ergofw import contract
 from ergofw import planfile
 from ergofw import protocol
 from ergofw import region as region_mod
@@ -55,6 +56,9 @@ class Executive:
                                       cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms,
                                       wait_doublings=cfg.wait_doublings)
         self.reader = None
+        self.plan_error = ""      # why the armed plan was not loaded ("" if it was, or there is none)
+        self.plan_error_code = 0  # its protocol.E_* code
+        self.refusal = ""         # why the last START was refused
         self.region = None
         self.dimpler = None
         self.log = None
@@ -76,8 +80,11 @@ class Executive:
 
     # --- plan
     def load_plan(self):
-        """(Re)open the armed plan; state IDLE if there is none or it does not read."""
+        """(Re)open the armed plan; state IDLE if there is none, it does not read, or it was made for
+        another robot model than this robot's config (plan_error says which fields)."""
         self.close_plan()
+        self.plan_error = ""
+        self.plan_error_code = 0
         self.faults.set(faults_mod.F_NO_PLAN | faults_mod.F_PLAN_READ, False)
         if not self.store.has_plan():
             self.faults.set(faults_mod.F_NO_PLAN)
@@ -85,11 +92,21 @@ class Executive:
             return False
         try:
             self.reader = self.store.open_armed()
-        except Exception:
+        except Exception as e:
+            self.plan_error = "armed plan does not read: %s" % (e,)
+            self.plan_error_code = protocol.E_FORMAT
             self.faults.set(faults_mod.F_PLAN_READ)
             self.state = protocol.S_IDLE
             return False
         cfg = self.cfg
+        problem = contract.mismatch(self.reader.model, contract.from_config(cfg))
+        if problem is not None:
+            self.close_plan()
+            self.plan_error = "armed plan made for another robot: " + problem
+            self.plan_error_code = protocol.E_MODEL
+            self.faults.set(faults_mod.F_PLAN_READ)
+            self.state = protocol.S_IDLE
+            return False
         self.region = region_mod.Region(self.reader.rings, cfg.region_margin_mm)
         self.dimpler = dimpler_mod.Dimpler(cfg.dimple_rate_hz, cfg.tolerance_mm, self.region,
                                            self.act.fire_tool)
@@ -106,12 +123,29 @@ class Executive:
         return self.state == protocol.S_RUNNING or self.state == protocol.S_WAITING
 
     # --- commands
+    def fix_age_ms(self, now_ms):
+        """ms since the last localization fix arrived, None if none has."""
+        if self.estimator.last_fix_ms is None:
+            return None
+        return self.ticks_diff(now_ms, self.estimator.last_fix_ms)
+
     def start(self, now_ms, delay_ms):
-        """Arm the run to begin delay_ms after now_ms; returns a protocol.E_* code or 0."""
+        """Arm the run to begin delay_ms after now_ms; returns a protocol.E_* code or 0 (`refusal`
+        then says why). With require_localization, a fix older than loc_timeout_ms refuses."""
+        self.refusal = ""
         if self.busy():
+            self.refusal = "already running: send STOP first"
             return protocol.E_STATE
         if self.reader is None and not self.load_plan():
-            return protocol.E_NO_PLAN
+            self.refusal = self.plan_error or "no plan armed"
+            return self.plan_error_code or protocol.E_NO_PLAN
+        age = self.fix_age_ms(now_ms)
+        if self.cfg.require_localization and (age is None or age > self.cfg.loc_timeout_ms):
+            if age is None:
+                self.refusal = "no localization fix yet (require_localization is on)"
+            else:
+                self.refusal = "last localization fix %d ms old, over loc_timeout_ms %d" % (age, self.cfg.loc_timeout_ms)
+            return protocol.E_NO_FIX
         self.start_at = clock.ticks_add(now_ms, delay_ms) if delay_ms else now_ms
         self.state = protocol.S_WAITING
         return 0

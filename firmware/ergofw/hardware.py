@@ -57,6 +57,10 @@ class Hardware:
         self.max_wheel = cfg.max_wheel_mm_s
         self.min_duty = cfg.min_duty
         self.stop_wheels = self._stop  # bound once, so the interrupt does not allocate it
+        self.battery = None
+        if cfg.battery_adc_pin >= 0:
+            self.battery = machine.ADC(machine.Pin(cfg.battery_adc_pin))
+            self.battery.atten(machine.ADC.ATTN_11DB)  # full range about 0..3.1 V on the ESP32-S3
 
     def _stop(self):
         self.left.stop()
@@ -95,3 +99,14 @@ class Hardware:
 
     def set_led(self, on):
         self.led.value(0 if on else 1)
+
+    def reset_cause(self):
+        """machine.reset_cause() where the port has it (ESP32: 1 power-on ... 5 soft), else None."""
+        cause = getattr(machine, "reset_cause", None)
+        return cause() if cause is not None else None
+
+    def battery_mv(self):
+        """Battery voltage in mV through the configured divider, None if the board has no battery input."""
+        if self.battery is None:
+            return None
+        return int(self.battery.read_uv() * self.cfg.battery_divider / 1000)

@@ -3,20 +3,46 @@
 `LinkHandler.handle(msg_id, payload)` is pure dispatch (the virtual robot on the host and the
 tests call it directly); `serve(reader, writer, handler)` runs it over any asyncio stream pair
 (TCP on Wi-Fi, the USB serial port), under MicroPython's asyncio and CPython's alike.
+
+`board` (optional) reports the hardware's part of HELLO_REPLY: `reset_cause()` (an int or None)
+and `battery_mv()` (an int, or None without a battery input).
 """
 import asyncio
 
+from ergofw import contract
 from ergofw import protocol
 from ergofw import store as store_mod
 from ergofw import clock
 
 
 class LinkHandler:
-    def __init__(self, robot_id, store, executive=None, ticks_ms=clock.ticks_ms):
+    def __init__(self, robot_id, store, executive=None, ticks_ms=clock.ticks_ms, board=None):
         self.robot_id = robot_id
         self.store = store
         self.exe = executive
         self.ticks_ms = ticks_ms
+        self.board = board
+        self.config_hash = 0
+        if executive is not None:
+            self.config_hash = contract.config_hash(executive.cfg)
+        self.reset_cause = protocol.NO_RESET_CAUSE
+        if board is not None:
+            cause = board.reset_cause()
+            if cause is not None:
+                self.reset_cause = cause & 0xFF
+
+    def _hello(self):
+        P = protocol
+        state, faults = self._state()
+        age = None
+        if self.exe is not None:
+            age = self.exe.fix_age_ms(self.ticks_ms())
+        battery = self.board.battery_mv() if self.board is not None else None
+        return P.encode_hello_reply(self.robot_id, self.store.armed_plan_id(), state, faults,
+                                    config_hash=self.config_hash,
+                                    fix_age_ms=P.NO_FIX_AGE if age is None else max(0, age),
+                                    reset_cause=self.reset_cause,
+                                    battery_mv=P.NO_BATTERY if battery is None else max(1, min(0xFFFF, battery)))
 
     def _state(self):
         if self.exe is not None:
@@ -48,8 +74,7 @@ class LinkHandler:
                 self.exe.on_fix(self.ticks_ms(), x, y, th, age)
             return None
         if msg_id == P.HELLO:
-            state, faults = self._state()
-            return P.HELLO_REPLY, P.encode_hello_reply(self.robot_id, self.store.armed_plan_id(), state, faults)
+            return P.HELLO_REPLY, self._hello()
         if msg_id == P.STOP:
             if self.exe is not None:
                 self.exe.stop(self.ticks_ms())
@@ -60,7 +85,7 @@ class LinkHandler:
                 return P.ERR, P.encode_err(P.E_STATE, "no executive")
             code = self.exe.start(self.ticks_ms(), delay)
             if code:
-                return P.ERR, P.encode_err(code, P.ERROR_NAMES.get(code, ""))
+                return P.ERR, P.encode_err(code, self.exe.refusal or P.ERROR_NAMES.get(code, ""))
             return P.OK, P.encode_ok("starting in %d ms" % delay)
         if msg_id == P.LOG_REQ:
             return self._log(payload)

@@ -8,6 +8,7 @@ import sys
 
 from ergofw import clock
 from ergofw import config
+from ergofw import contract
 from ergofw import store as store_mod
 from ergofw import executive as executive_mod
 from ergofw import link
@@ -73,10 +74,10 @@ async def tcp_link(handler, cfg):
 async def run(cfg, hw):
     _mkdir(cfg.store_dir)
     _mkdir(cfg.log_dir)
-    store = store_mod.PlanStore(cfg.store_dir, cfg.robot_id)
+    store = store_mod.PlanStore(cfg.store_dir, cfg.robot_id, contract.from_config(cfg))
     exe = executive_mod.Executive(cfg, store, hw, cfg.log_dir)
     hw.attach_bumps(exe.bumps)
-    handler = link.LinkHandler(cfg.robot_id, store, exe)
+    handler = link.LinkHandler(cfg.robot_id, store, exe, board=hw)
     asyncio.create_task(control_task(exe, hw, 1000 // cfg.control_hz))
     asyncio.create_task(log_flush_task(exe))
     try:

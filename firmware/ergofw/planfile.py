@@ -2,15 +2,20 @@
 
 Everything little-endian. Layout (offsets in bytes):
 
-    header   HEADER_FMT, HEADER_SIZE (40) bytes; header_len says how many, so later versions
-             may append fields that older readers skip
+    header   HEADER_FMT, HEADER_SIZE (68) bytes; header_len says how many
     region   region_len bytes at header_len: the effective safe tool region
     records  record_count * record_len bytes at header_len + region_len
 
-Header fields, in order (HEADER_FMT = "<4sHHHHIIIIIII"):
+Header fields, in order (HEADER_FMT = "<4sHHHHIIIIII7fI"):
     magic b"ERGP", version (FORMAT_VERSION), header_len, record_len (RECORD_SIZE), robot_id,
-    flags (0), record_count, step_ms, region_len, region_crc32, records_crc32,
-    header_crc32 = crc32 of the header bytes before this field.
+    flags (0), record_count, step_ms (the plan's control step: each record's command is held this
+    long), region_len, region_crc32, records_crc32, the robot model the plan was made for (7 float32,
+    MODEL_FMT, in `ergofw.contract.MODEL_FIELDS` order: body_diameter_mm, wheel_base_mm,
+    max_wheel_mm_s, max_accel_mm_s2, tool_offset_x_mm, tool_offset_y_mm, dimple_rate_hz),
+    header_crc32 = crc32 of the header bytes before this field (the model included).
+
+Version 1 (a 40-byte header without the model) is refused: a plan that does not say which robot
+it was made for cannot be checked against the robot (recompile it).
 
 Region section: REGION_HEAD_FMT "<HH" ring_count, reserved 0; then per ring RING_HEAD_FMT "<BBH"
 kind (RING_EXTERIOR 0 | RING_HOLE 1), reserved 0, point_count; then point_count float32 (x_mm, y_mm)
@@ -37,10 +42,13 @@ except ImportError:  # a port built without binascii.crc32
     _crc32 = None
 
 MAGIC = b"ERGP"
-FORMAT_VERSION = const(1)
-HEADER_FMT = "<4sHHHHIIIIIII"
-HEADER_SIZE = const(40)
-HEADER_CRC_OFFSET = const(36)  # header_crc32 covers bytes [0, 36)
+FORMAT_VERSION = const(2)
+HEADER_FMT = "<4sHHHHIIIIII7fI"
+HEADER_SIZE = const(68)
+HEADER_CRC_OFFSET = const(64)  # header_crc32 covers bytes [0, 64)
+MODEL_OFFSET = const(36)
+MODEL_FMT = "<7f"
+MODEL_COUNT = const(7)
 RECORD_FMT = "<I5fB3x"
 RECORD_SIZE = const(28)
 REGION_HEAD_FMT = "<HH"
@@ -109,7 +117,7 @@ class Header:
     """The decoded header; attribute names are the field names of the module docstring."""
 
     def __init__(self, version, header_len, record_len, robot_id, flags, record_count, step_ms,
-                 region_len, region_crc32, records_crc32, header_crc32):
+                 region_len, region_crc32, records_crc32, model, header_crc32):
         self.version = version
         self.header_len = header_len
         self.record_len = record_len
@@ -120,6 +128,7 @@ class Header:
         self.region_len = region_len
         self.region_crc32 = region_crc32
         self.records_crc32 = records_crc32
+        self.model = model
         self.header_crc32 = header_crc32
 
     @property
@@ -184,18 +193,29 @@ def encode_record(rec):
     return struct.pack(RECORD_FMT, int(rec[0]), rec[1], rec[2], rec[3], rec[4], rec[5], int(rec[6]) & 0xFF)
 
 
-def encode_header(robot_id, step_ms, record_count, region_len, region_crc, records_crc, flags=0):
-    """The 40 header bytes, header_crc32 included."""
-    head = struct.pack(HEADER_FMT, MAGIC, FORMAT_VERSION, HEADER_SIZE, RECORD_SIZE, robot_id, flags,
-                       record_count, step_ms, region_len, region_crc, records_crc, 0)
+def _check_model(model):
+    if len(model) != MODEL_COUNT:
+        raise PlanFormatError(E_VALUE, "a robot model has %d values, got %d" % (MODEL_COUNT, len(model)))
+    for v in model:
+        if v != v or abs(v) == float("inf"):
+            raise PlanFormatError(E_VALUE, "robot model values must be finite, got %r" % (v,))
+
+
+def encode_header(robot_id, step_ms, record_count, region_len, region_crc, records_crc, model, flags=0):
+    """The HEADER_SIZE header bytes, header_crc32 included; model: MODEL_COUNT floats."""
+    _check_model(model)
+    fields = (MAGIC, FORMAT_VERSION, HEADER_SIZE, RECORD_SIZE, robot_id, flags, record_count, step_ms,
+              region_len, region_crc, records_crc) + tuple(float(v) for v in model) + (0,)
+    head = struct.pack(HEADER_FMT, *fields)
     hcrc = crc32(head[:HEADER_CRC_OFFSET])
     return head[:HEADER_CRC_OFFSET] + struct.pack("<I", hcrc)
 
 
-def encode(robot_id, step_ms, region_rings, records, flags=0):
+def encode(robot_id, step_ms, region_rings, records, model, flags=0):
     """The whole plan file as bytes.
 
     robot_id: 0..65535; step_ms: the nominal record step; region_rings: [(kind, points), ...];
+    model: the robot model (MODEL_COUNT floats, `ergofw.contract.MODEL_FIELDS` order);
     records: tuples (t_ms, x_mm, y_mm, heading_rad, speed_mm_s, turn_rad_s, flags) with t_ms
     non-decreasing (flags may be a bool meaning tool on).
     """
@@ -213,22 +233,28 @@ def encode(robot_id, step_ms, region_rings, records, flags=0):
         last_t = t
         parts.append(encode_record(rec))
     body = b"".join(parts)
-    head = encode_header(robot_id, int(step_ms), len(parts), len(region), crc32(region), crc32(body), flags)
+    head = encode_header(robot_id, int(step_ms), len(parts), len(region), crc32(region), crc32(body), model,
+                         flags)
     return head + region + body
 
 
 def decode_header(data):
     """Header from the first HEADER_SIZE bytes; checks magic, version, header CRC and record size."""
+    if len(data) < 6:
+        raise PlanFormatError(E_TRUNCATED, "plan header needs %d bytes, got %d" % (HEADER_SIZE, len(data)))
+    magic, version = struct.unpack_from("<4sH", data, 0)
+    if magic != MAGIC:
+        raise PlanFormatError(E_MAGIC, "not a plan file: magic %r, expected %r" % (magic, MAGIC))
+    if version != FORMAT_VERSION:
+        extra = " (format 1 has no robot model: recompile the plan)" if version == 1 else ""
+        raise PlanFormatError(E_VERSION, "plan format version %d, this firmware reads %d%s"
+                              % (version, FORMAT_VERSION, extra))
     if len(data) < HEADER_SIZE:
         raise PlanFormatError(E_TRUNCATED, "plan header needs %d bytes, got %d" % (HEADER_SIZE, len(data)))
     f = struct.unpack_from(HEADER_FMT, data, 0)
-    if f[0] != MAGIC:
-        raise PlanFormatError(E_MAGIC, "not a plan file: magic %r, expected %r" % (f[0], MAGIC))
-    if f[1] != FORMAT_VERSION:
-        raise PlanFormatError(E_VERSION, "plan format version %d, this firmware reads %d" % (f[1], FORMAT_VERSION))
-    if crc32(data[:HEADER_CRC_OFFSET]) != f[11]:
+    if crc32(data[:HEADER_CRC_OFFSET]) != f[18]:
         raise PlanFormatError(E_HEADER_CRC, "plan header CRC mismatch")
-    h = Header(*f[1:])
+    h = Header(f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], f[9], f[10], tuple(f[11:18]), f[18])
     if h.header_len < HEADER_SIZE or h.record_len < RECORD_SIZE:
         raise PlanFormatError(E_LAYOUT, "header_len %d / record_len %d below %d / %d"
                               % (h.header_len, h.record_len, HEADER_SIZE, RECORD_SIZE))
@@ -278,6 +304,11 @@ class PlanReader:
     @property
     def step_ms(self):
         return self.header.step_ms
+
+    @property
+    def model(self):
+        """The robot model the plan was made for (float32 values, contract.MODEL_FIELDS order)."""
+        return self.header.model
 
     def record(self, i):
         """Record i as a tuple (t_ms, x_mm, y_mm, heading_rad, speed_mm_s, turn_rad_s, flags)."""

@@ -5,11 +5,16 @@ from msg_id to the end of the payload; little-endian. `encode_frame` builds one,
 finds them in a byte stream and resynchronises after noise or a bad CRC.
 
 Every request gets exactly one reply (FIX, the localization feed, gets none). Upload:
-HELLO -> HELLO_REPLY (fw version, protocol version, robot id, state, faults, armed plan id);
+HELLO -> HELLO_REPLY (fw version, protocol version, robot id, state, faults, config hash, age of
+the last localization fix, reset cause, battery voltage, armed plan id);
 BEGIN(plan id, size, sha256) -> ACK(0, offset to resume from) | ERR;
 CHUNK(seq, offset, crc32, data) -> ACK(seq, next offset) | NAK(seq, expected offset, reason);
-COMMIT(sha256) -> OK | ERR (the robot arms the plan only when OK).
-Run: START(delay_ms) -> OK | ERR; STOP -> OK (always); LOG_REQ(offset, max_len) -> LOG_DATA.
+COMMIT(sha256) -> OK | ERR (the robot arms the plan only when OK; E_MODEL when the plan's robot
+model is not the robot's own, the message naming each field and both values).
+Run: START(delay_ms) -> OK | ERR (E_NO_FIX without a fresh fix when localization is required);
+STOP -> OK (always); LOG_REQ(offset, max_len) -> LOG_DATA.
+
+Protocol 2 (this one) added the HELLO_REPLY fields after faults and the E_MODEL / E_NO_FIX codes.
 """
 import struct
 
@@ -21,8 +26,8 @@ except ImportError:  # CPython
 
 from ergofw import planfile
 
-FIRMWARE_VERSION = (0, 1, 0)
-PROTOCOL_VERSION = const(1)
+FIRMWARE_VERSION = (0, 2, 0)
+PROTOCOL_VERSION = const(2)
 PLAN_FORMAT_VERSION = planfile.FORMAT_VERSION
 
 SYNC = b"\xa5\x5a"
@@ -68,13 +73,23 @@ E_UNKNOWN_MSG = const(10)
 E_PAYLOAD = const(11)
 E_STORAGE = const(12)
 E_NO_UPLOAD = const(13)
+E_MODEL = const(14)
+E_NO_FIX = const(15)
 
 ERROR_NAMES = {E_BAD_CRC: "bad crc", E_BAD_OFFSET: "bad offset", E_SHA256: "sha256 mismatch",
                E_ROBOT_ID: "wrong robot id", E_VERSION: "unknown plan format version",
                E_FORMAT: "bad plan file", E_SIZE: "size mismatch", E_STATE: "not allowed now",
                E_NO_PLAN: "no plan armed", E_UNKNOWN_MSG: "unknown message",
                E_PAYLOAD: "malformed payload", E_STORAGE: "storage error",
-               E_NO_UPLOAD: "no upload in progress"}
+               E_NO_UPLOAD: "no upload in progress", E_MODEL: "robot model mismatch",
+               E_NO_FIX: "no fresh localization fix"}
+
+# HELLO_REPLY "none" values
+NO_FIX_AGE = const(0xFFFFFFFF)   # fix_age_ms: no fix since boot
+NO_RESET_CAUSE = const(0xFF)     # reset_cause: the port has no machine.reset_cause()
+NO_BATTERY = const(0)            # battery_mv: the board has no battery input
+# machine.reset_cause() values of the ESP32 port
+RESET_NAMES = {1: "power-on", 2: "hard", 3: "watchdog", 4: "deep-sleep", 5: "soft"}
 
 # robot states reported in HELLO_REPLY
 S_IDLE = const(0)      # no plan armed
@@ -179,16 +194,32 @@ def decode_hello(payload):
     return _unpack("<H", payload)[0] if len(payload) >= 2 else 0
 
 
-def encode_hello_reply(robot_id, plan_id, state=S_IDLE, faults=0, fw_version=FIRMWARE_VERSION):
-    return struct.pack("<BBBBHHH", fw_version[0], fw_version[1], fw_version[2], state,
-                       PROTOCOL_VERSION, robot_id, faults) + _str_field(plan_id)
+HELLO_HEAD_FMT = "<BBBBHHH"   # fw version a, b, c, state, protocol version, robot id, faults
+HELLO_V2_FMT = "<IIBBH"        # config hash, fix age ms, reset cause, 0, battery mV
+
+
+def encode_hello_reply(robot_id, plan_id, state=S_IDLE, faults=0, fw_version=FIRMWARE_VERSION, config_hash=0,
+                       fix_age_ms=NO_FIX_AGE, reset_cause=NO_RESET_CAUSE, battery_mv=NO_BATTERY):
+    if fix_age_ms != NO_FIX_AGE and fix_age_ms > NO_FIX_AGE - 1:
+        fix_age_ms = NO_FIX_AGE - 1  # an age too big to send is still an age, not "none"
+    return (struct.pack(HELLO_HEAD_FMT, fw_version[0], fw_version[1], fw_version[2], state,
+                        PROTOCOL_VERSION, robot_id, faults)
+            + struct.pack(HELLO_V2_FMT, config_hash, fix_age_ms, reset_cause, 0, battery_mv)
+            + _str_field(plan_id))
 
 
 def decode_hello_reply(payload):
-    """-> (fw_version (a, b, c), protocol_version, robot_id, state, faults, plan_id str)."""
-    a, b, c, state, proto, robot_id, faults = _unpack("<BBBBHHH", payload)
-    plan_id, _ = _get_str(payload, 10)
-    return (a, b, c), proto, robot_id, state, faults, plan_id
+    """-> (fw_version (a, b, c), protocol_version, robot_id, state, faults, plan_id str, extra).
+
+    extra: (config_hash, fix_age_ms, reset_cause, battery_mv) raw (see the NO_* values), or None
+    from a protocol 1 robot (whose reply has only the first six)."""
+    a, b, c, state, proto, robot_id, faults = _unpack(HELLO_HEAD_FMT, payload)
+    if proto < 2:
+        plan_id, _ = _get_str(payload, 10)
+        return (a, b, c), proto, robot_id, state, faults, plan_id, None
+    config_hash, fix_age, reset_cause, _r, battery_mv = _unpack(HELLO_V2_FMT, payload, 10)
+    plan_id, _ = _get_str(payload, 22)
+    return (a, b, c), proto, robot_id, state, faults, plan_id, (config_hash, fix_age, reset_cause, battery_mv)
 
 
 # --- BEGIN
@@ -269,7 +300,7 @@ def decode_ok(payload):
 
 
 def encode_err(code, message=""):
-    return struct.pack("<B", code) + message.encode()[:200]
+    return struct.pack("<B", code) + message.encode()[:400]
 
 
 def decode_err(payload):

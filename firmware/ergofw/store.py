@@ -3,7 +3,7 @@
 Files in the store folder: plan.bin (the armed plan), plan.id ("plan_id\\nsha256 hex\\n" of it),
 upload.tmp and upload.meta (an upload in progress; kept so that a dropped link resumes).
 Arming is `os.rename(upload.tmp, plan.bin)` after the SHA-256, the header (format version, robot
-id) and all CRCs pass; anything that fails leaves plan.bin as it was. plan.id is removed before
+id), all CRCs and the robot model (the plan's against the robot's own, `ergofw.contract`) pass; anything that fails leaves plan.bin as it was. plan.id is removed before
 the rename and rewritten after it, so a power cut in between leaves no id (the host re-uploads)
 rather than a stale one.
 """
@@ -11,6 +11,7 @@ import os
 import hashlib
 import binascii
 
+from ergofw import contract
 from ergofw import planfile
 from ergofw import protocol
 
@@ -85,12 +86,26 @@ def file_sha256(path, bufsize=512):
     return h.digest()
 
 
-class PlanStore:
-    """Plan storage for one robot in folder `root` (created if missing)."""
+def check_model(header, robot_model):
+    """StoreError(E_MODEL) naming every field where the plan's model is not robot_model (None: no check)."""
+    if robot_model is None:
+        return
+    problem = contract.mismatch(header.model, robot_model)
+    if problem is not None:
+        raise StoreError(protocol.E_MODEL, "plan made for another robot: " + problem)
 
-    def __init__(self, root, robot_id):
+
+class PlanStore:
+    """Plan storage for one robot in folder `root` (created if missing).
+
+    robot_model: the robot's own model (`contract.from_config(cfg)`); a plan whose model differs is
+    refused at COMMIT (the executive checks the armed plan again when it loads it). None skips the
+    check (store tests of the transfer alone)."""
+
+    def __init__(self, root, robot_id, robot_model=None):
         self.root = root.rstrip("/") if len(root) > 1 else root
         self.robot_id = robot_id
+        self.robot_model = robot_model
         if not _exists(self.root):
             os.mkdir(self.root)
         self._fh = None
@@ -227,6 +242,7 @@ class PlanStore:
             with open(tmp, "rb") as f:
                 if not planfile.verify_stream(f):
                     raise StoreError(protocol.E_FORMAT, "plan CRC check failed")
+            check_model(h, self.robot_model)
         except StoreError:
             self.abort()
             raise

@@ -3,7 +3,7 @@ import io
 import math
 import random
 
-from ergofw import config, planfile, tracking
+from ergofw import config, contract, planfile, tracking
 from ergofw import executive as executive_mod
 
 SQUARE = [(planfile.RING_EXTERIOR, [(0.0, 0.0), (500.0, 0.0), (500.0, 500.0), (0.0, 500.0)])]
@@ -84,8 +84,11 @@ def wander_records(n, step_ms, seed, x0=250.0, y0=250.0, th0=0.3, max_wheel=80.0
     return recs
 
 
-def plan_bytes(records, rings=SQUARE, robot_id=1, step_ms=200):
-    return planfile.encode(robot_id, step_ms, rings, records)
+def plan_bytes(records, rings=SQUARE, robot_id=1, step_ms=200, model=None):
+    """A plan file; its robot model is `model`, by default make_config()'s."""
+    if model is None:
+        model = contract.from_config(make_config())
+    return planfile.encode(robot_id, step_ms, rings, records, model)
 
 
 class FakeStore:
@@ -109,8 +112,13 @@ class FakeStore:
         return "test"
 
 
+# the robot these tests' plans are made for (wander_records' L = 60 mm; the firmware's defaults
+# before they became the shipped jobs' robot): their tracking and dimpling figures are for it
+TEST_ROBOT = {"wheel_base_mm": 60.0, "max_wheel_mm_s": 100.0, "dimple_rate_hz": 2.0}
+
+
 def make_config(**over):
-    base = {"require_localization": False}
+    base = dict(TEST_ROBOT, require_localization=False)
     base.update(over)
     return config.Config(base)
 
@@ -151,6 +159,6 @@ def run(exe, plant, act, duration_ms, period_ms=20, fix_every_ms=None, latency_m
 def new_executive(records, rings=SQUARE, log_dir=None, **cfg_over):
     cfg = make_config(**cfg_over)
     act = Actuators()
-    store = FakeStore(plan_bytes(records, rings, cfg.robot_id))
+    store = FakeStore(plan_bytes(records, rings, cfg.robot_id, model=contract.from_config(cfg)))
     exe = executive_mod.Executive(cfg, store, act, log_dir)
     return exe, act, cfg

@@ -61,3 +61,17 @@ def test_main_imports_and_builds_the_robot(fake_machine, tmp_path):
     from ergofw import protocol as P
     rid, pid = P.decode_hello_reply(h.handle(P.HELLO, P.encode_hello())[1])[2::3]
     assert rid == 1 and pid == ""
+
+
+
+def test_board_reports_reset_cause_and_battery_through_the_divider(fake_machine, tmp_path):
+    from ergofw import config, link, store
+    from ergofw import protocol as P
+    hw_mod = importlib.import_module("ergofw.hardware")
+    assert hw_mod.Hardware(config.Config()).battery_mv() is None  # no battery pin configured
+    hw = hw_mod.Hardware(config.Config({"battery_adc_pin": 9, "battery_divider": 2.0}))
+    assert hw.battery_mv() == 2 * fake_machine.ADC.voltage_uv // 1000 == 3700
+    assert hw.battery._atten == fake_machine.ADC.ATTN_11DB
+    assert hw.reset_cause() == fake_machine.WDT_RESET
+    h = link.LinkHandler(1, store.PlanStore(str(tmp_path), 1), board=hw)
+    assert P.decode_hello_reply(h.handle(P.HELLO, b"")[1])[6][2:] == (fake_machine.WDT_RESET, 3700)

@@ -11,12 +11,15 @@ RINGS = [(pf.RING_EXTERIOR, [(0, 0), (100, 0), (100, 80), (0, 80), (0, 0)]),
          (pf.RING_EXTERIOR, [(200, 0), (250, 0), (225, 40)])]
 
 
+MODEL = (75.0, 29.6, 75.0, 200.0, 1.5, -2.0, 3.9)
+
+
 def records(n=50, step=200):
     return [(i * step, 1.5 * i, 80 - i, 0.01 * i, 30.0 + i, -0.2 + 0.01 * i, i % 2) for i in range(n)]
 
 
 def test_layout_constants():
-    assert struct.calcsize(pf.HEADER_FMT) == pf.HEADER_SIZE == 40
+    assert struct.calcsize(pf.HEADER_FMT) == pf.HEADER_SIZE == 68
     assert struct.calcsize(pf.RECORD_FMT) == pf.RECORD_SIZE == 28
     assert pf.HEADER_CRC_OFFSET == pf.HEADER_SIZE - 4
 
@@ -30,9 +33,9 @@ def test_crc32_matches_zlib_both_ways():
 
 def test_round_trip():
     recs = records()
-    data = pf.encode(7, 200, RINGS, recs)
+    data = pf.encode(7, 200, RINGS, recs, MODEL)
     h = pf.decode_header(data)
-    assert (h.version, h.robot_id, h.record_count, h.step_ms, h.header_len, h.record_len) == (1, 7, 50, 200, 40, 28)
+    assert (h.version, h.robot_id, h.record_count, h.step_ms, h.header_len, h.record_len) == (2, 7, 50, 200, 68, 28)
     assert len(data) == h.file_size
     r = pf.PlanReader(io.BytesIO(data), robot_id=7)
     assert len(r) == 50
@@ -48,14 +51,14 @@ def test_round_trip():
 
 
 def test_index_at_forward_and_backward():
-    r = pf.PlanReader(io.BytesIO(pf.encode(1, 200, RINGS, records(200))))
+    r = pf.PlanReader(io.BytesIO(pf.encode(1, 200, RINGS, records(200), MODEL)))
     for t, want in [(0, 0), (199, 0), (200, 1), (5000, 25), (5001, 25), (39999, 199), (10 ** 7, 199), (300, 1), (-5, 0)]:
         assert r.index_at(t) == want, t
 
 
 @pytest.mark.parametrize("where", ["header", "region", "records"])
 def test_flipped_byte_is_detected(where):
-    data = bytearray(pf.encode(3, 200, RINGS, records()))
+    data = bytearray(pf.encode(3, 200, RINGS, records(), MODEL))
     h = pf.decode_header(bytes(data))
     pos = {"header": 20, "region": h.header_len + 9, "records": h.records_offset + 28 * 10 + 6}[where]
     data[pos] ^= 0x10
@@ -67,22 +70,22 @@ def test_flipped_byte_is_detected(where):
 
 
 def test_truncated_and_extended_files_fail_verify():
-    data = pf.encode(3, 200, RINGS, records())
+    data = pf.encode(3, 200, RINGS, records(), MODEL)
     assert not pf.verify_stream(io.BytesIO(data[:-1]))
     assert not pf.verify_stream(io.BytesIO(data[:30]))
     assert not pf.verify_stream(io.BytesIO(data + b"\0"))
 
 
 def test_unknown_version_and_magic_and_robot():
-    data = bytearray(pf.encode(3, 200, RINGS, records(3)))
+    data = bytearray(pf.encode(3, 200, RINGS, records(3), MODEL))
     with pytest.raises(pf.PlanFormatError) as e:
         pf.PlanReader(io.BytesIO(bytes(data)), robot_id=4)
     assert "robot 3" in str(e.value)
-    v2 = bytearray(data)
-    struct.pack_into("<H", v2, 4, 2)
-    struct.pack_into("<I", v2, 36, zlib.crc32(bytes(v2[:36])))
+    v3 = bytearray(data)
+    struct.pack_into("<H", v3, 4, 3)
+    struct.pack_into("<I", v3, 64, zlib.crc32(bytes(v3[:64])))
     with pytest.raises(pf.PlanFormatError) as e:
-        pf.decode_header(bytes(v2))
+        pf.decode_header(bytes(v3))
     assert e.value.code == pf.E_VERSION
     with pytest.raises(pf.PlanFormatError) as e:
         pf.decode_header(b"XXXX" + bytes(data[4:]))
@@ -91,11 +94,11 @@ def test_unknown_version_and_magic_and_robot():
 
 def test_encode_validates():
     with pytest.raises(pf.PlanFormatError):
-        pf.encode(1, 200, [(pf.RING_EXTERIOR, [(0, 0), (1, 1)])], [])
+        pf.encode(1, 200, [(pf.RING_EXTERIOR, [(0, 0), (1, 1)])], [], MODEL)
     with pytest.raises(pf.PlanFormatError):
-        pf.encode(1, 200, RINGS, [(200, 0, 0, 0, 0, 0, 0), (0, 0, 0, 0, 0, 0, 0)])
+        pf.encode(1, 200, RINGS, [(200, 0, 0, 0, 0, 0, 0), (0, 0, 0, 0, 0, 0, 0)], MODEL)
     with pytest.raises(pf.PlanFormatError):
-        pf.encode(1, 200, [(5, [(0, 0), (1, 0), (0, 1)])], [])
+        pf.encode(1, 200, [(5, [(0, 0), (1, 0), (0, 1)])], [], MODEL)
 
 
 def test_reader_reads_records_lazily():
@@ -106,7 +109,39 @@ def test_reader_reads_records_lazily():
             CountingIO.biggest = max(CountingIO.biggest, n if n >= 0 else 10 ** 9)
             return super().read(n)
 
-    data = pf.encode(1, 200, RINGS, records(2000))
+    data = pf.encode(1, 200, RINGS, records(2000), MODEL)
     r = pf.PlanReader(CountingIO(data))
     assert sum(1 for _ in r) == 2000
     assert CountingIO.biggest < 1000  # header and region reads only; records go through readinto
+
+
+def test_the_header_carries_the_robot_model_as_float32_under_its_crc():
+    data = pf.encode(7, 200, RINGS, records(), MODEL)
+    want = struct.unpack("<7f", struct.pack("<7f", *MODEL))  # the float32 values
+    assert pf.decode_header(data).model == want
+    assert struct.unpack_from("<7f", data, 36) == want  # at bytes 36..63, as documented
+    assert pf.PlanReader(io.BytesIO(data)).model == want
+    for pos in (36, 40, 63):  # any model byte changed: the header CRC fails
+        bad = bytearray(data)
+        bad[pos] ^= 0x01
+        with pytest.raises(pf.PlanFormatError) as e:
+            pf.decode_header(bytes(bad))
+        assert e.value.code == pf.E_HEADER_CRC
+    with pytest.raises(pf.PlanFormatError):
+        pf.encode(7, 200, RINGS, records(), MODEL[:6])
+    with pytest.raises(pf.PlanFormatError):
+        pf.encode(7, 200, RINGS, records(), MODEL[:6] + (float("nan"),))
+
+
+def test_a_version_1_file_is_refused_with_a_clear_message():
+    """A format-1 file as the old writer made it: 40-byte header, no model."""
+    region = pf.encode_region(RINGS)
+    body = b"".join(pf.encode_record(r) for r in records(5))
+    head = struct.pack("<4sHHHHIIIIII", b"ERGP", 1, 40, 28, 3, 0, 5, 200, len(region), zlib.crc32(region),
+                       zlib.crc32(body))
+    v1 = head + struct.pack("<I", zlib.crc32(head)) + region + body
+    with pytest.raises(pf.PlanFormatError) as e:
+        pf.PlanReader(io.BytesIO(v1))
+    assert e.value.code == pf.E_VERSION
+    assert "version 1" in str(e.value) and "reads 2" in str(e.value) and "recompile" in str(e.value)
+    assert not pf.verify_stream(io.BytesIO(v1))

@@ -1,3 +1,4 @@
+import struct
 import random
 
 import pytest
@@ -41,8 +42,15 @@ def test_message_round_trips():
     assert P.decode_err(P.encode_err(P.E_ROBOT_ID, "no")) == (P.E_ROBOT_ID, "no")
     assert P.decode_log_req(P.encode_log_req(10, 256)) == (10, 256)
     assert P.decode_log_data(P.encode_log_data(10, 99, b"ab")) == (10, 99, b"ab")
-    fw, proto, rid, state, faults, plan_id = P.decode_hello_reply(P.encode_hello_reply(4, "pid", P.S_ARMED, 2))
+    fw, proto, rid, state, faults, plan_id, extra = P.decode_hello_reply(P.encode_hello_reply(4, "pid", P.S_ARMED, 2))
     assert (fw, proto, rid, state, faults, plan_id) == (P.FIRMWARE_VERSION, P.PROTOCOL_VERSION, 4, P.S_ARMED, 2, "pid")
+    assert extra == (0, P.NO_FIX_AGE, P.NO_RESET_CAUSE, P.NO_BATTERY)
+    reply = P.encode_hello_reply(4, "pid", P.S_ARMED, 2, config_hash=0xDEADBEEF, fix_age_ms=10 ** 12,
+                                 reset_cause=3, battery_mv=3700)
+    assert P.decode_hello_reply(reply)[6] == (0xDEADBEEF, P.NO_FIX_AGE - 1, 3, 3700)  # an age too big is capped
+    assert struct.unpack_from("<IIBBH", reply, 10) == (0xDEADBEEF, P.NO_FIX_AGE - 1, 3, 0, 3700)
+    v1 = struct.pack("<BBBBHHH", 0, 1, 0, P.S_IDLE, 1, 4, 0) + b"\x03pid"  # a protocol-1 robot's reply
+    assert P.decode_hello_reply(v1) == ((0, 1, 0), 1, 4, P.S_IDLE, 0, "pid", None)
     x, y, th, age = P.decode_fix(P.encode_fix(1.5, 2.5, -0.25, 40))
     assert (x, y, th, age) == (1.5, 2.5, -0.25, 40)
 

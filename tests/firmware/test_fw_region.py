@@ -35,7 +35,7 @@ def test_grid_matches_analytic_shape():
 
 def test_round_trip_through_the_plan_file_keeps_the_gate():
     import io
-    data = pf.encode(1, 200, RINGS, [(0, 0, 0, 0, 0, 0, 0)])
+    data = pf.encode(1, 200, RINGS, [(0, 0, 0, 0, 0, 0, 0)], (75.0, 29.6, 75.0, 200.0, 0.0, 0.0, 3.9))
     reg = Region(pf.PlanReader(io.BytesIO(data)).rings)
     rng = random.Random(2)
     for _ in range(3000):

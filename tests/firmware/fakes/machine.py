@@ -65,3 +65,27 @@ class PWM:
 
 def reset():
     raise SystemExit("machine.reset()")
+
+
+class ADC:
+    ATTN_11DB = 3
+
+    voltage_uv = 1850000  # what the pin reads (a 3.7 V cell through a 1:2 divider)
+
+    def __init__(self, pin):
+        self.pin = pin
+        self._atten = None
+
+    def atten(self, a):
+        self._atten = a
+
+    def read_uv(self):
+        return ADC.voltage_uv
+
+
+PWRON_RESET = 1
+WDT_RESET = 3
+
+
+def reset_cause():
+    return WDT_RESET

@@ -27,12 +27,12 @@ import numpy as np
 from shapely.geometry import mapping, shape
 from shapely.geometry.base import BaseGeometry
 
-from ergofw import planfile
+from ergofw import contract, planfile
 
 from .errors import InputError
 
 FORMAT_NAME = "ergoplan-plan"
-FORMAT_VERSION = 1
+FORMAT_VERSION = planfile.FORMAT_VERSION  # 2: the binaries carry the robot model; the folder follows them
 CSV_HEADER = "t_ms,x_mm,y_mm,heading_rad,speed_mm_s,turn_rad_s,tool"
 DIMPLE_HEADER = "t_ms,x_mm,y_mm"
 CONVENTION = ("F_k = cos(k1 pi x/W) cos(k2 pi y/H)/h_k, h_k = (1/sqrt2)^nnz(k), unit mean square; "
@@ -97,6 +97,18 @@ class Plan:
         return self.manifest["job"]["resolved"]["robots"][name]
 
 
+def robot_model(manifest: dict) -> tuple[float, ...]:
+    """The robot model the plan was made for, in `ergofw.contract.MODEL_FIELDS` order, from the manifest's
+    robot_model and dimpling (what every robot binary's header carries)."""
+    try:
+        model, rate = manifest["robot_model"], manifest["dimpling"]["rate_hz"]
+        values = (model["diameter_mm"], model["wheel_base_mm"], model["max_wheel_speed_mm_s"],
+                  model["max_accel_mm_s2"], model["tool_offset_mm"][0], model["tool_offset_mm"][1], rate)
+        return tuple(float(v) for v in values)
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        raise InputError(f"manifest: robot_model / dimpling.rate_hz incomplete or not numbers ({exc!r})") from None
+
+
 def make_records(t_s, pose, speed_mm_s, turn_rad_s, tool_on) -> np.ndarray:
     """Records from planner arrays: times rounded to integer ms, values stored as float32."""
     records = np.zeros(len(t_s), RECORD_DTYPE)
@@ -114,12 +126,12 @@ def _ring_list(region: BaseGeometry):
     return [(kind, [(float(x), float(y)) for x, y in points]) for kind, points in region_rings(region)]
 
 
-def encode_binary(robot: RobotPlan, step_ms: int, region: BaseGeometry) -> bytes:
-    """The firmware's binary, through the module the robot itself reads it with."""
+def encode_binary(robot: RobotPlan, step_ms: int, region: BaseGeometry, model) -> bytes:
+    """The firmware's binary, through the module the robot itself reads it with; model: `robot_model`."""
     body = robot.records.tobytes()
     region_bytes = planfile.encode_region(_ring_list(region))
     head = planfile.encode_header(robot.robot_id, step_ms, len(robot.records), len(region_bytes),
-                                  planfile.crc32(region_bytes), planfile.crc32(body))
+                                  planfile.crc32(region_bytes), planfile.crc32(body), model)
     return head + region_bytes + body
 
 
@@ -206,7 +218,8 @@ def build_plan_files(manifest_base: dict, robots: list[RobotPlan], target: np.nd
     """Every file of the folder as bytes, and the final manifest with sizes, hashes and plan_id."""
     files: dict[str, bytes] = {"target-density.npy": _target_bytes(target)}
     robots = sorted(robots, key=lambda r: r.robot_id)
-    binaries = {r.robot_id: encode_binary(r, step_ms, region) for r in robots}
+    model = robot_model(manifest_base)
+    binaries = {r.robot_id: encode_binary(r, step_ms, region, model) for r in robots}
     dimple_files = {r.robot_id: encode_dimples(r) for r in robots}
     parts = [b for r in robots for b in (binaries[r.robot_id], dimple_files[r.robot_id])]
     plan_id = content_plan_id(manifest_base, parts + [files["target-density.npy"]])
@@ -322,9 +335,10 @@ class StreamingPlanWriter:
         """Headers, CSVs, target and manifest; returns the manifest."""
         self.close_files()
         region_crc = planfile.crc32(self.region_bytes)
+        model = robot_model(manifest_base)
         for i, rid in enumerate(self.ids):
             head = planfile.encode_header(rid, self.step_ms, self.records[i], len(self.region_bytes),
-                                          region_crc, self.crc[i])
+                                          region_crc, self.crc[i], model)
             with open(self._path(i, "binary"), "r+b") as fh:
                 fh.write(head)
         target_bytes = _target_bytes(target)
@@ -466,6 +480,7 @@ def load_plan(folder: Path) -> Plan:
     here; `ergoplan verify` reports them as named checks instead."""
     folder = Path(folder)
     manifest = read_manifest(folder)
+    model = robot_model(manifest)
     robots = []
     for entry in manifest["robots"]:
         files = entry["files"]
@@ -477,6 +492,9 @@ def load_plan(folder: Path) -> Plan:
             raise InputError(f"{folder}: robot {entry['id']}: {exc}") from None
         if sha256(binary) != files["binary"]["sha256"]:
             raise InputError(f"{folder / files['binary']['name']}: SHA-256 does not match the manifest")
+        problem = contract.mismatch(planfile.decode_header(binary).model, model)
+        if problem is not None:
+            raise InputError(f"{folder / files['binary']['name']}: its robot model is not the manifest's ({problem})")
         robots.append(RobotPlan(robot_id, records, dimples))
     try:
         target = np.load(folder / manifest["target"]["name"], allow_pickle=False).astype(np.float64)

@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "verify",
     "upload",
     "robot",
+    "robot_config",
     "simulate",
 )
 

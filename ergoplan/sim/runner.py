@@ -5,7 +5,8 @@ Per physics tick (`physics_ms`): camera frames due are taken; fixes that have ar
 the firmware (`on_fix`, at their arrival time); on control ticks (every 1000 / control_hz ms) each
 executive steps; then every body moves under its commanded wheel speeds and contacts are resolved
 (a switch that closes is an interrupt: `BumpMonitor.hit`). Every robot gets START with the same
-delay, so they begin together. The run ends when every robot is done, or at the time limit
+delay, so they begin together: each gets it once it has a localization fix (the firmware refuses
+START without one), all aimed at the same instant. The run ends when every robot is done, or at the time limit
 ((1 + max_overrun) x the plan's duration + 10 s), where the rest get STOP.
 
 Each robot writes its as-built log with the firmware's own code (run.log in a per-robot folder); the
@@ -29,7 +30,8 @@ from ergofw import tracking
 
 from ..errors import InputError
 from ..files import atomic_write_bytes
-from ..plan import Plan, encode_binary
+from ..plan import Plan, encode_binary, robot_model
+from ..robot_config import robot_settings
 from .conditions import Conditions
 from .robot import Actuators, Body, MemoryStore, ReflectRecovery
 from .sensors import Camera
@@ -73,17 +75,16 @@ class SimRun:
 
 
 def robot_config(plan: Plan, robot_id: int, conditions: Conditions, seed: int) -> fw_config.Config:
-    """The firmware settings of one simulated robot: the plan's body, the camera latency, the run seed."""
-    model = plan.manifest["robot_model"]
-    settings = {"robot_id": int(robot_id), "seed": int(seed) & 0x7FFFFFFF,
-                "wheel_base_mm": float(model["wheel_base_mm"]),
-                "max_wheel_mm_s": float(model["max_wheel_speed_mm_s"]),
-                "tool_offset_mm": [float(v) for v in model["tool_offset_mm"]],
-                "dimple_rate_hz": float(plan.manifest["dimpling"]["rate_hz"]),
-                "loc_latency_ms": int(round(conditions.camera_latency_ms)),
-                "require_localization": True}
+    """The firmware settings of one simulated robot: the /config.json `ergoplan robot-config` writes for it
+    (`robot_config.robot_settings`), then the twin's world (loc_latency_ms: its camera's latency), the
+    run seed and `conditions.firmware`'s overrides, in that order."""
+    settings = robot_settings(plan.manifest, int(robot_id))
+    settings.update({"seed": int(seed) & 0x7FFFFFFF, "loc_latency_ms": int(round(conditions.camera_latency_ms))})
     settings.update(conditions.firmware)
-    return fw_config.Config(settings)
+    try:
+        return fw_config.Config(settings)
+    except fw_config.ConfigError as exc:
+        raise InputError(f"conditions: firmware: {exc}") from None
 
 
 def plan_binary(plan: Plan, index: int) -> bytes:
@@ -94,7 +95,7 @@ def plan_binary(plan: Plan, index: int) -> bytes:
         path = Path(plan.folder) / entry["files"]["binary"]["name"]
         if path.is_file():
             return path.read_bytes()
-    return encode_binary(robot, int(plan.manifest["timestep_ms"]), plan.region)
+    return encode_binary(robot, int(plan.manifest["timestep_ms"]), plan.region, robot_model(plan.manifest))
 
 
 def plan_duration_ms(plan: Plan) -> int:
@@ -109,8 +110,6 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
     conditions = conditions or Conditions()
     root = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5EED])
     cam_seq, *robot_seqs = root.spawn(1 + len(plan.robots))
-    model = plan.manifest["robot_model"]
-    radius = 0.5 * float(model["diameter_mm"])
     with tempfile.TemporaryDirectory(prefix="ergoplan-sim-") as tmp:
         robots = []
         for index, robot in enumerate(plan.robots):
@@ -125,7 +124,8 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
             if conditions.placement_error_mm:
                 x0 += conditions.placement_error_mm * rng.standard_normal()
                 y0 += conditions.placement_error_mm * rng.standard_normal()
-            body = Body(x0, y0, float(r0["heading_rad"]), cfg.wheel_base_mm, radius, cfg.tool_offset_mm,
+            body = Body(x0, y0, float(r0["heading_rad"]), cfg.wheel_base_mm, 0.5 * cfg.body_diameter_mm,
+                        cfg.tool_offset_mm,
                         conditions.motor_lag_ms, conditions.wheel_slip, conditions.slip_time_ms, rng)
             act = Actuators(cfg.max_wheel_mm_s)
             log_dir = Path(tmp) / f"robot-{robot.robot_id}"
@@ -148,8 +148,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
         start_ms = int(conditions.start_delay_ms)
         total_ms = plan_duration_ms(plan)
         limit_ms = start_ms + int(total_ms * (1.0 + conditions.max_overrun)) + 10000
-        for r in robots:
-            r.exe.start(0, start_ms)
+        waiting = list(robots)
         dt = conditions.physics_ms
         t = 0
         next_report = 1000
@@ -157,6 +156,8 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
             camera.capture(t, world.bodies)
             for deliver, index, x, y, th in camera.due(t):
                 robots[index].exe.on_fix(deliver, x, y, th, 0)
+            if waiting:
+                waiting = _send_start(waiting, t, start_ms)
             if t % control_ms == 0:
                 running = False
                 for r in robots:
@@ -177,6 +178,20 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                 r.exe.stop(t)
         runs = tuple(r.result(start_ms) for r in robots)
     return SimRun(int(seed), conditions, plan.plan_id, runs, world.contacts, (t - start_ms) / 1000.0, camera.frames)
+
+
+def _send_start(waiting: list, t: int, start_ms: int) -> list:
+    """START (aimed at start_ms) to each robot that accepts it now; the ones still waiting for a fix.
+    A robot that still refuses at start_ms is an error, as `ergoplan start` would refuse the fleet."""
+    still = []
+    for r in waiting:
+        code = r.exe.start(t, start_ms - t)
+        if code == fw_protocol.E_NO_FIX and t < start_ms:
+            still.append(r)
+        elif code:
+            raise InputError(f"robot {r.robot_id}: START refused at {t} ms: {r.exe.refusal} "
+                             f"(start_delay_ms {start_ms} too short for the camera?)")
+    return still
 
 
 class _Robot:

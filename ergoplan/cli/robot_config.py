@@ -1,0 +1,57 @@
+"""`ergoplan robot-config PLAN`: each robot's /config.json from the plan (the robot model it must run with).
+
+One robot (`--robot-id N -o robot-N.json`) or every robot of the plan (`-o FOLDER`, written as
+FOLDER/robot-<id>.json). Copy the file to the robot as /config.json (`mpremote cp robot-1.json :config.json`).
+Files are written atomically.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ergofw import contract
+
+from ..errors import InputError
+from ..plan import read_manifest, robot_model
+from ..robot_config import config_json, load_base, robot_settings
+from . import common
+from .common import atomic_write_bytes, output_folder, output_path, print_json
+from .main import app
+
+FILE_NAME = "robot-{id}.json"
+
+
+@app.command("robot-config")
+def robot_config(plan: Path = typer.Argument(..., help="The plan folder."),
+                 output: Path = typer.Option(..., "-o", "--output",
+                                             help="The JSON file (with --robot-id), else a folder for all robots."),
+                 robot_id: int = typer.Option(None, "--robot-id", help="Only this robot (then -o is a file)."),
+                 base: Path = typer.Option(None, "--base",
+                                           help="A config.json of site settings (pins, link, Wi-Fi) to start from."),
+                 json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+                 quiet: bool = typer.Option(False, "--quiet", "-q", help="No messages on stderr.")) -> None:
+    """Write the robot config(s) that match the plan's robot model: the robot refuses the plan otherwise."""
+    manifest = read_manifest(plan)
+    base_settings = load_base(base)
+    ids = sorted(int(e["id"]) for e in manifest["robots"])
+    if robot_id is not None:
+        if output.is_dir():
+            raise InputError(f"{output}: is a folder; with --robot-id, -o names the file")
+        targets = {robot_id: output_path(output)}
+    else:
+        folder = output_folder(output)
+        targets = {rid: folder / FILE_NAME.format(id=rid) for rid in ids}
+    documents = {rid: robot_settings(manifest, rid, base_settings) for rid in targets}
+    for rid, path in targets.items():
+        atomic_write_bytes(path, config_json(documents[rid]))
+    model_hash = contract.model_hash(robot_model(manifest))
+    if json_output:
+        print_json({"command": "robot-config", "plan": str(plan), "plan_id": manifest["plan_id"],
+                    "config_hash": f"{model_hash:08x}",
+                    "robots": [{"robot": rid, "file": str(path), "settings": documents[rid]}
+                               for rid, path in targets.items()]})
+    elif not quiet:
+        for rid, path in targets.items():
+            common.err_console.print(f"robot {rid}: {path} (config hash {model_hash:08x})", markup=False)

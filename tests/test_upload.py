@@ -19,10 +19,12 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
+from ergofw import config as fwconfig
+from ergofw import contract
 from ergofw import log as fwlog
 from ergofw import protocol as P
 from ergoplan.link.client import LinkError, RobotClient
-from ergoplan.plan import RobotPlan, build_plan_files, make_records, write_plan_folder
+from ergoplan.plan import RobotPlan, build_plan_files, decode_binary, make_records, write_plan_folder
 
 ROBOT_START_S = 10.0
 FAST = ["--timeout", "1.0", "--retries", "3"]
@@ -191,7 +193,8 @@ def test_upload_reads_back_and_a_second_upload_is_skipped(cli, robots, plan2):
     assert first.code == 0, first.err
     got = rows(first)
     assert [got[i]["action"] for i in (1, 2)] == ["uploaded", "uploaded"]
-    assert got[1]["bytes"] == len(binaries[1]) and got[1]["retries"] == 0 and got[1]["firmware"] == "0.1.0"
+    firmware = ".".join(map(str, P.FIRMWARE_VERSION))
+    assert got[1]["bytes"] == len(binaries[1]) and got[1]["retries"] == 0 and got[1]["firmware"] == firmware
     assert r1.armed() == binaries[1] and r2.armed() == binaries[2]
     assert r1.armed_id() == plan_id
     assert (r1.store / "plan.id").read_text().split("\n")[1] == hashlib.sha256(binaries[1]).hexdigest()
@@ -394,3 +397,111 @@ def test_robots_file_errors_exit_2(cli, tmp_path, plan2):
 def test_virtual_robot_rejects_a_bad_listen_address(cli):
     result = cli("robot", "--listen", "nowhere", "--id", "1", "--store", "x")
     assert result.code == 2 and "expected HOST:PORT" in result.err
+
+
+# ------------------------------------------------------------------ the robot contract before START
+
+def feed_fixes(port, pose, stop, period_s=0.05):
+    """A stand-in for the camera hub: FIX frames of `pose` to the robot's TCP link until stop is set."""
+    with socket.create_connection(("127.0.0.1", port), timeout=2) as s:
+        while not stop.is_set():
+            s.sendall(P.encode_frame(P.FIX, P.encode_fix(*pose, age_ms=0)))
+            stop.wait(period_s)
+
+
+def test_hello_reports_the_config_hash_and_a_fix_age(robots, plan2):
+    folder, plan_id, binaries = plan2
+    r1, r2 = robots(1), robots(2, "--no-self-fix")
+    with RobotClient(r1.address, timeout_s=1.0) as client:
+        client.upload(binaries[1], plan_id, 1)
+        hello = client.hello()
+    assert hello.config_hash == contract.config_hash(fwconfig.Config()) == contract.model_hash(
+        (75, 29.6, 75, 200, 0, 0, 3.9))
+    assert hello.fix_age_ms is not None and 0 <= hello.fix_age_ms <= 300  # its own feed, every 100 ms
+    assert hello.reset_cause is None and hello.battery_mv is None  # a host process has neither
+    doc = hello.to_json()
+    assert doc["config_hash"] == f"{hello.config_hash:08x}" and doc["reset_cause"] is None
+    with RobotClient(r2.address, timeout_s=1.0) as client:
+        assert client.hello().fix_age_ms is None
+
+
+def test_start_is_refused_for_the_whole_fleet_while_a_robot_has_no_fix(cli, robots, plan2):
+    folder, _, _ = plan2
+    r1, r2 = robots(1), robots(2, "--no-self-fix")
+    result = cli("start", folder, "--robot", f"1={r1.address}", "--robot", f"2={r2.address}", "--json", *FAST)
+    assert result.code == 4
+    got = rows(result)
+    assert got[1]["action"] == "not started" and got[2]["action"] == "failed"
+    assert "robot 2: no localization fix" in got[2]["error"] and "robot 2 (socket://" in result.err
+    for r in (r1, r2):
+        with RobotClient(r.address, timeout_s=1.0) as client:
+            assert client.hello().state_name == "armed"  # armed by the upload, never started
+
+
+def test_a_robot_without_self_fix_starts_on_fixes_from_its_link_and_refuses_start_without(robots, plan2):
+    """The firmware's own refusal (no host check in between), then FIX messages over TCP as a hub sends."""
+    folder, plan_id, binaries = plan2
+    r2 = robots(2, "--no-self-fix")
+    with RobotClient(r2.address, timeout_s=1.0, retries=1) as client:
+        client.upload(binaries[2], plan_id, 2)
+        with pytest.raises(LinkError) as err:
+            client.start_at(time.monotonic() + 0.3)
+        assert err.value.code == P.E_NO_FIX and "no localization fix yet" in str(err.value)
+        stop = threading.Event()
+        rec0 = decode_binary(binaries[2])[3][0]
+        hub = threading.Thread(target=feed_fixes, args=(r2.port, (float(rec0["x_mm"]), float(rec0["y_mm"]),
+                                                                   float(rec0["heading_rad"])), stop), daemon=True)
+        hub.start()
+        try:
+            deadline = time.monotonic() + 3.0
+            while client.hello().fix_age_ms is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert client.hello().fix_age_ms is not None and client.hello().fix_age_ms < 300
+            client.start_at(time.monotonic() + 0.2)
+            time.sleep(0.5)
+            assert client.hello().state_name in ("running", "fault")
+            client.stop()
+        finally:
+            stop.set()
+            hub.join(timeout=3)
+
+
+def test_start_is_refused_for_a_robot_whose_config_is_another_robot_model(cli, robots, plan2, tmp_path):
+    folder, _, binaries = plan2
+    assert cli("robot-config", folder, "-o", tmp_path / "configs").code == 0
+    wrong = json.loads((tmp_path / "configs" / "robot-2.json").read_text())
+    wrong["wheel_base_mm"] = 60.0
+    (tmp_path / "wrong-2.json").write_text(json.dumps(wrong))
+    r1 = robots(1, "--config", tmp_path / "configs" / "robot-1.json")
+    r2 = robots(2, "--config", tmp_path / "wrong-2.json")
+    result = cli("start", folder, "--robot", f"1={r1.address}", "--robot", f"2={r2.address}", "--json", *FAST)
+    assert result.code == 4
+    got = rows(result)
+    assert got[1]["action"] == "not started" and got[2]["action"] == "failed"
+    assert "robot model mismatch" in got[2]["error"] and "wheel_base_mm: plan 29.6, robot 60" in got[2]["error"]
+    assert r2.armed() is None and r1.armed() == binaries[1]  # the mismatched plan was never armed
+
+
+def test_start_is_refused_when_a_robot_rebooted_with_another_config_under_an_armed_plan(cli, robots, plan2, tmp_path):
+    """The plan is armed (upload skipped), but the robot's config changed: its hash tells the host."""
+    folder, plan_id, binaries = plan2
+    r1 = robots(1)
+    with RobotClient(r1.address, timeout_s=1.0) as client:
+        client.upload(binaries[1], plan_id, 1)
+    r1.proc.terminate()
+    r1.proc.wait(timeout=5)
+    (tmp_path / "wrong-1.json").write_text(json.dumps({"robot_id": 1, "dimple_rate_hz": 2.0}))
+    again = robots(1, "--config", tmp_path / "wrong-1.json")
+    result = cli("start", folder, "--robot", f"1={again.address}", "--json", *FAST)
+    assert result.code == 4
+    error = rows(result)[1]["error"]
+    want = contract.model_hash((75, 29.6, 75, 200, 0, 0, 3.9))
+    have = contract.config_hash(fwconfig.Config({"dimple_rate_hz": 2.0}))
+    assert error == (f"robot 1: its config does not match the plan's robot model (config hash {have:08x}, the plan's "
+                     f"{want:08x}): write its /config.json with `ergoplan robot-config`")
+    with RobotClient(again.address, timeout_s=1.0) as client:
+        hello = client.hello()
+        assert hello.plan_id == plan_id and hello.state_name == "idle"  # on file, but not armed
+        with pytest.raises(LinkError) as err:
+            client.start_at(time.monotonic() + 0.3)
+        assert err.value.code == P.E_MODEL and "dimple_rate_hz: plan 3.9, robot 2" in str(err.value)

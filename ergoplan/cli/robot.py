@@ -16,7 +16,11 @@ def robot(listen: str = typer.Option("127.0.0.1:3333", "--listen",
           robot_id: int = typer.Option(..., "--id", help="The robot id (the plan file it accepts is robot-<id>.bin)."),
           store: Path = typer.Option(..., "--store", help="Folder of its plan store (plan.bin, plan.id, upload.*)."),
           log_dir: Path = typer.Option(None, "--log-dir", help="Folder of its as-built log (default STORE/logs)."),
-          config_file: Path = typer.Option(None, "--config", help="A robot config.json (firmware settings)."),
+          config_file: Path = typer.Option(None, "--config", help="A robot config.json (firmware settings), "
+                                                                  "e.g. from `ergoplan robot-config`."),
+          self_fix: bool = typer.Option(True, "--self-fix/--no-self-fix",
+                                        help="Feed its own localization fixes (--no-self-fix: only FIX messages "
+                                             "on the link, e.g. from a camera hub, locate it)."),
           drop_after_bytes: int = typer.Option(None, "--drop-after-bytes", hidden=True,
                                                help="Test: cut the link once after this many bytes received."),
           corrupt_chunk: list[int] = typer.Option(None, "--corrupt-chunk", hidden=True,
@@ -26,4 +30,4 @@ def robot(listen: str = typer.Option("127.0.0.1:3333", "--listen",
     """Run a virtual robot until Ctrl-C: upload, start, stop and fetch-logs work against it as against a real one."""
     host, port = virtual.parse_listen(listen)
     hooks = virtual.TestHooks(drop_after_bytes, set(corrupt_chunk or ()), set(corrupt_stored or ()))
-    virtual.run(host, port, robot_id, store, log_dir, config_file, hooks)
+    virtual.run(host, port, robot_id, store, log_dir, config_file, hooks, self_fix)

@@ -110,6 +110,9 @@ def start(plan: Path = typer.Argument(..., help="The plan folder."),
           robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
           delay: float = typer.Option(3.0, "--delay", help="Seconds from now until all robots begin together."),
+          max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
+                                          help="Refuse to start unless every robot's last localization fix "
+                                               "is at most this many ms old."),
           timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
           retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
                                       help="Resends per request, and reconnections per robot."),
@@ -117,13 +120,15 @@ def start(plan: Path = typer.Argument(..., help="The plan folder."),
           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
           quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars, table only on failure.")) -> None:
     """Arm every robot (uploading where needed), then start all at one instant --delay s from now.
-    If any robot is not ready, none is started."""
+    If any robot is not ready (another robot model in its config, no fresh localization fix), none is started."""
     if not 0.1 <= delay <= 3600:
         raise InputError(f"--delay must be between 0.1 and 3600 s, got {delay:g}")
+    if not 0 < max_fix_age <= 60000:
+        raise InputError(f"--max-fix-age must be between 1 and 60000 ms, got {max_fix_age}")
     options = _options(timeout, retries, baud)
     addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
     with _bars(addresses, "arm", quiet) as progress_for:
-        results = fleet.start_fleet(addresses, plan_id, files, options, delay, progress_for)
+        results = fleet.start_fleet(addresses, plan_id, files, options, delay, progress_for, max_fix_age)
     if any(r.action == "started" for r in results) and not all(r.ok for r in results):
         warn("some robots did start: `ergoplan stop` stops them", quiet)
     _finish("start", results, json_output, quiet, {"plan": str(plan), "plan_id": plan_id, "delay_s": delay},

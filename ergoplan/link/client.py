@@ -49,7 +49,8 @@ class LinkError(RobotError):
 
 @dataclass(frozen=True)
 class Hello:
-    """The robot's HELLO_REPLY, and the round trip it took."""
+    """The robot's HELLO_REPLY, and the round trip it took. fix_age_ms, reset_cause and battery_mv are
+    None where the robot has none (no fix since boot, no machine.reset_cause(), no battery input)."""
 
     fw_version: tuple[int, int, int]
     protocol_version: int
@@ -58,6 +59,10 @@ class Hello:
     faults: int
     plan_id: str
     rtt_s: float
+    config_hash: int = 0
+    fix_age_ms: int | None = None
+    reset_cause: int | None = None
+    battery_mv: int | None = None
 
     @property
     def state_name(self) -> str:
@@ -67,10 +72,18 @@ class Hello:
     def busy(self) -> bool:
         return self.state in (P.S_WAITING, P.S_RUNNING, P.S_FAULT)
 
+    @property
+    def reset_name(self) -> str | None:
+        if self.reset_cause is None:
+            return None
+        return P.RESET_NAMES.get(self.reset_cause, f"cause {self.reset_cause}")
+
     def to_json(self) -> dict:
         return {"firmware": ".".join(map(str, self.fw_version)), "protocol": self.protocol_version,
                 "robot_id": self.robot_id, "state": self.state_name, "faults": self.faults,
-                "plan_id": self.plan_id, "rtt_ms": round(self.rtt_s * 1000, 2)}
+                "plan_id": self.plan_id, "rtt_ms": round(self.rtt_s * 1000, 2),
+                "config_hash": f"{self.config_hash:08x}", "fix_age_ms": self.fix_age_ms,
+                "reset_cause": self.reset_name, "battery_v": None if self.battery_mv is None else self.battery_mv / 1000}
 
 
 @dataclass(frozen=True)
@@ -205,10 +218,15 @@ class RobotClient:
             _, body = self._request(P.HELLO, P.encode_hello(), lambda rid, _b: rid == P.HELLO_REPLY)
             rtt = time.monotonic() - t0
             try:
-                fw, proto, robot_id, state, faults, plan_id = P.decode_hello_reply(body)
+                fw, proto, robot_id, state, faults, plan_id, extra = P.decode_hello_reply(body)
             except (P.ProtocolError, UnicodeDecodeError) as exc:
                 raise LinkError(f"malformed HELLO_REPLY: {exc}") from None
-            return Hello(tuple(fw), proto, robot_id, state, faults, plan_id, rtt)
+            if extra is None:  # a protocol-1 robot: refused below
+                return Hello(tuple(fw), proto, robot_id, state, faults, plan_id, rtt)
+            config_hash, age, cause, mv = extra
+            return Hello(tuple(fw), proto, robot_id, state, faults, plan_id, rtt, config_hash,
+                         None if age == P.NO_FIX_AGE else age, None if cause == P.NO_RESET_CAUSE else cause,
+                         None if mv == P.NO_BATTERY else mv)
 
         hello = self._resilient(op)
         if hello.protocol_version != P.PROTOCOL_VERSION:

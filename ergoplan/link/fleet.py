@@ -2,8 +2,9 @@
 
 A robot that fails never stops the others: each returns a `RobotResult`, failed or not, and the caller
 decides the exit status. `start_fleet` is the exception that needs every robot: it prepares all of them
-(plan armed, identity checked) and sends START to none unless all are ready, then sends START to all
-with delays that aim at one common instant.
+(plan armed, identity checked, the robot's config hash equal to the hash of the plan's robot model, a
+localization fix at most max_fix_age_ms old) and sends START to none unless all are ready, then sends
+START to all with delays that aim at one common instant.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Callable
 
 import yaml
 
+from ergofw import contract, planfile
 from ergofw import log as fwlog
 
 from ..errors import ErgoplanError, InputError, RobotError
@@ -29,6 +31,7 @@ ProgressFor = Callable[[int], Callable[[int, int], None] | None]  # robot id -> 
 
 LOG_NAME = "robot-{id}.log"
 LOG_INDEX = "logs.json"
+MAX_FIX_AGE_MS = 500  # the firmware's default loc_timeout_ms: an older fix would stop it on its first step
 
 
 @dataclass(frozen=True)
@@ -210,9 +213,26 @@ def stop_fleet(addresses: dict[int, str], options: ClientOptions) -> list[RobotR
     return run_parallel(addresses, work, "stop")
 
 
+def readiness_problem(rid: int, hello, plan_data: bytes, max_fix_age_ms: int) -> str | None:
+    """Why robot rid must not be started (its config is not the plan's robot model, or it has no fresh
+    localization fix), or None."""
+    want = contract.model_hash(planfile.decode_header(plan_data[:planfile.HEADER_SIZE]).model)
+    if hello.config_hash != want:
+        return (f"robot {rid}: its config does not match the plan's robot model (config hash "
+                f"{hello.config_hash:08x}, the plan's {want:08x}): write its /config.json with "
+                "`ergoplan robot-config`")
+    if hello.fix_age_ms is None:
+        return f"robot {rid}: no localization fix (is the camera hub feeding it?)"
+    if hello.fix_age_ms > max_fix_age_ms:
+        return f"robot {rid}: last localization fix {hello.fix_age_ms} ms old, over {max_fix_age_ms} ms"
+    return None
+
+
 def start_fleet(addresses: dict[int, str], plan_id: str, files: dict[int, PlanFile], options: ClientOptions,
-                delay_s: float, progress_for: ProgressFor = lambda rid: None) -> list[RobotResult]:
-    """Arm (upload where needed) every robot, then START all so that they begin at one instant.
+                delay_s: float, progress_for: ProgressFor = lambda rid: None,
+                max_fix_age_ms: int = MAX_FIX_AGE_MS) -> list[RobotResult]:
+    """Arm (upload where needed) every robot, check each is the plan's robot model with a fresh fix,
+    then START all so that they begin at one instant.
 
     If any robot is not ready, none is started.
     """
@@ -228,8 +248,14 @@ def start_fleet(addresses: dict[int, str], plan_id: str, files: dict[int, PlanFi
             raise RobotError(f"robot {rid} has {hello.plan_id or 'no plan'} armed after the upload, not {plan_id}")
         if hello.busy:
             raise RobotError(f"robot {rid} is {hello.state_name}: run `ergoplan stop` first")
+        problem = readiness_problem(rid, hello, files[rid].data, max_fix_age_ms)
+        if problem is not None:
+            raise RobotError(problem)
         return RobotResult(rid, address, "ready", plan_id, r.bytes_sent, time.monotonic() - t0, None,
-                           {"uploaded": not r.skipped, "rtt_ms": round(hello.rtt_s * 1000, 2)})
+                           {"uploaded": not r.skipped, "rtt_ms": round(hello.rtt_s * 1000, 2),
+                            "fix_age_ms": hello.fix_age_ms, "config_hash": f"{hello.config_hash:08x}",
+                            "reset_cause": hello.reset_name,
+                            "battery_v": None if hello.battery_mv is None else hello.battery_mv / 1000})
 
     try:
         ready = run_parallel(addresses, prepare, "prepare", plan_id)

@@ -3,9 +3,12 @@
 Everything a real robot decides is decided by the same code (`ergofw.link.LinkHandler`,
 `ergofw.store.PlanStore`, `ergofw.executive.Executive`, `ergofw.main.control_task`); only the hardware
 is replaced, by `VirtualHardware`: wheels that drive a perfect unicycle, a tool that fires into the
-as-built log, and a localization feed that reports that unicycle's pose every `fix_period_ms`.
+as-built log, and a localization feed that reports that unicycle's pose every `fix_period_ms` (it sits
+at the origin until a plan is armed, then at the plan's start pose until it runs). With
+`--no-self-fix` the feed is off and the robot knows where it is only from FIX messages on its link
+(a camera hub's), as a real robot does; its plant still moves under the wheel commands.
 
-    python -m ergoplan.link.virtual --listen 127.0.0.1:0 --id 1 --store DIR
+    python -m ergoplan.link.virtual --listen 127.0.0.1:0 --id 1 --store DIR [--config robot-1.json] [--no-self-fix]
 
 prints one line `ergoplan robot 1: listening on 127.0.0.1:PORT, store DIR` on stdout once it accepts
 connections (port 0 picks a free port), and serves until interrupted (Ctrl-C, SIGTERM). `ergoplan robot`
@@ -27,7 +30,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ergofw import clock, config, link, tracking
+from ergofw import clock, config, contract, link, tracking
 from ergofw import executive as executive_mod
 from ergofw import main as fw_main
 from ergofw import protocol as P
@@ -50,16 +53,16 @@ class TestHooks:
 class VirtualHardware:
     """The executive's actuators, a perfect plant under them, and a fix feed from that plant."""
 
-    def __init__(self, cfg, fix_period_ms: int = 100):
+    def __init__(self, cfg, fix_period_ms: int = 100, self_fix: bool = True):
         self.cfg = cfg
         self.fix_period_ms = fix_period_ms
+        self.self_fix = self_fix
         self.left = self.right = 0.0
         self.pose = (0.0, 0.0, 0.0)
         self.fired = 0
         self.exe = None
         self._last_ms = None
         self._last_fix = None
-        self._placed = False
 
     # actuators (executive.Executive's interface)
     def set_wheels(self, left, right):
@@ -78,22 +81,27 @@ class VirtualHardware:
     def set_led(self, on):
         pass
 
+    def reset_cause(self):
+        return None  # a process on the host has no reset cause
+
+    def battery_mv(self):
+        return None
+
     def service(self, now_ms):
-        """After each control step: move the plant, and feed the estimator a fix now and then."""
+        """After each control step: move the plant, and (self_fix) feed the estimator a fix now and then."""
         exe = self.exe
         dt = 0 if self._last_ms is None else max(0, clock.ticks_diff(now_ms, self._last_ms))
         self._last_ms = now_ms
-        if exe is None or not exe.busy():
-            self._placed = False
+        if exe is None:
             return
-        if not self._placed and exe.reader is not None:
-            r = exe.reader.record(0)  # the robot was put down at the plan's start pose
+        if exe.busy():
+            v, w = tracking.body_speeds(self.left, self.right, self.cfg.wheel_base_mm)
+            self.pose = tracking.integrate(*self.pose, v, w, dt * 0.001)
+        elif exe.reader is not None:
+            r = exe.reader.record(0)  # not running: the robot sits where its plan starts
             self.pose = (r[1], r[2], r[3])
-            self._placed = True
-            self._last_fix = None
-        v, w = tracking.body_speeds(self.left, self.right, self.cfg.wheel_base_mm)
-        self.pose = tracking.integrate(*self.pose, v, w, dt * 0.001)
-        if self._last_fix is None or clock.ticks_diff(now_ms, self._last_fix) >= self.fix_period_ms:
+        if self.self_fix and (self._last_fix is None
+                              or clock.ticks_diff(now_ms, self._last_fix) >= self.fix_period_ms):
             self._last_fix = now_ms
             exe.on_fix(now_ms, *self.pose, 0)
 
@@ -176,19 +184,20 @@ def load_config(robot_id: int, config_path: Path | None) -> config.Config:
 
 async def serve_robot(host: str, port: int, robot_id: int, store_dir: Path, log_dir: Path | None = None,
                       cfg: config.Config | None = None, hooks: TestHooks | None = None, announce=print,
-                      stop_event: asyncio.Event | None = None) -> None:
-    """Run one virtual robot until stop_event is set (or the task is cancelled)."""
+                      stop_event: asyncio.Event | None = None, self_fix: bool = True) -> None:
+    """Run one virtual robot until stop_event is set (or the task is cancelled); self_fix: feed its own
+    localization fixes (else only FIX messages on the link locate it)."""
     cfg = cfg or load_config(robot_id, None)
     hooks = hooks or TestHooks()
     store_dir = Path(store_dir)
     log_dir = Path(log_dir) if log_dir else store_dir / "logs"
     store_dir.mkdir(parents=True, exist_ok=True)
     log_dir.mkdir(parents=True, exist_ok=True)
-    store = store_mod.PlanStore(str(store_dir), robot_id)
-    hw = VirtualHardware(cfg)
+    store = store_mod.PlanStore(str(store_dir), robot_id, contract.from_config(cfg))
+    hw = VirtualHardware(cfg, self_fix=self_fix)
     exe = executive_mod.Executive(cfg, store, hw, str(log_dir))
     hw.exe = exe
-    handler = _FaultyHandler(link.LinkHandler(robot_id, store, exe), hooks)
+    handler = _FaultyHandler(link.LinkHandler(robot_id, store, exe, board=hw), hooks)
 
     async def client(reader, writer):
         try:
@@ -201,7 +210,8 @@ async def serve_robot(host: str, port: int, robot_id: int, store_dir: Path, log_
     tasks = [asyncio.create_task(fw_main.control_task(exe, hw, 1000 // cfg.control_hz)),
              asyncio.create_task(fw_main.log_flush_task(exe))]
     bound = server.sockets[0].getsockname()
-    announce(f"ergoplan robot {robot_id}: listening on {host}:{bound[1]}, store {store_dir}")
+    announce(f"ergoplan robot {robot_id}: listening on {host}:{bound[1]}, store {store_dir}"
+             + ("" if self_fix else ", fixes from the link only"))
     try:
         await stop_event.wait()
     finally:
@@ -213,7 +223,7 @@ async def serve_robot(host: str, port: int, robot_id: int, store_dir: Path, log_
 
 
 def run(host: str, port: int, robot_id: int, store_dir: Path, log_dir: Path | None = None,
-        config_path: Path | None = None, hooks: TestHooks | None = None) -> None:
+        config_path: Path | None = None, hooks: TestHooks | None = None, self_fix: bool = True) -> None:
     """Serve in the foreground until Ctrl-C or SIGTERM (blocking)."""
     cfg = load_config(robot_id, config_path)
 
@@ -230,7 +240,7 @@ def run(host: str, port: int, robot_id: int, store_dir: Path, log_dir: Path | No
             except (NotImplementedError, RuntimeError, ValueError):
                 pass
         try:
-            await serve_robot(host, port, robot_id, store_dir, log_dir, cfg, hooks, announce, stop_event)
+            await serve_robot(host, port, robot_id, store_dir, log_dir, cfg, hooks, announce, stop_event, self_fix)
         except OSError as exc:
             raise InputError(f"--listen {host}:{port}: {exc.strerror or exc}") from None
 
@@ -244,6 +254,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--store", required=True, type=Path)
     parser.add_argument("--log-dir", type=Path)
     parser.add_argument("--config", type=Path)
+    parser.add_argument("--no-self-fix", action="store_true", help="no own localization feed: FIX messages only")
     parser.add_argument("--drop-after-bytes", type=int)
     parser.add_argument("--corrupt-chunk", type=int, action="append", default=[])
     parser.add_argument("--corrupt-stored", type=int, action="append", default=[])
@@ -251,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         host, port = parse_listen(args.listen)
         run(host, port, args.robot_id, args.store, args.log_dir, args.config,
-            TestHooks(args.drop_after_bytes, set(args.corrupt_chunk), set(args.corrupt_stored)))
+            TestHooks(args.drop_after_bytes, set(args.corrupt_chunk), set(args.corrupt_stored)), not args.no_self_fix)
     except InputError as exc:
         sys.stderr.write(f"ergoplan: {exc}\n")
         return 2

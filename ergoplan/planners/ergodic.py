@@ -65,7 +65,7 @@ from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyC
                    check_start, segment_dimples, tool_point, tool_step_length_mm)
 
 METHOD = "ergodic"
-CHECKPOINT_FORMAT = "ergoplan-checkpoint/2"      # 2: the state holds no run arrays; the output records file ends
+CHECKPOINT_FORMAT = "ergoplan-checkpoint/3"      # 3: the partial binaries have plan format 2's 68-byte header
 SEPARATION_LOOKAHEAD_STEPS = 3      # conflicts are looked for this far past the executed segment
 FINISH_GROUP = 2                    # robots whose finishing solves run side by side
 

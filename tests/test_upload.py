@@ -47,8 +47,8 @@ def make_plan(folder: Path, ids, n=1000, seed=0) -> tuple[str, dict[int, bytes]]
     region = box(10, 10, 290, 290).difference(box(140, 140, 160, 160))
     base = {"job": {"name": "t", "hash": "0" * 64, "resolved": {}}, "domain": {"width_mm": 300, "height_mm": 300},
             "safe_region": {}, "fourier": {"K": 4},
-            "robot_model": {"diameter_mm": 75, "wheel_base_mm": 29.6, "max_wheel_speed_mm_s": 75, "max_accel_mm_s2": 200,
-                            "tool_offset_mm": [0, 0]}, "dimpling": {"rate_hz": 3.9}}
+            "robot_model": {"diameter_mm": 75, "wheel_base_mm": 29.6, "max_wheel_speed_mm_s": 75,
+                            "max_accel_mm_s2": 200, "tool_offset_mm": [0, 0]}, "dimpling": {"rate_hz": 3.9}}
     robots = [synthetic_robot(rid, n, seed * 100 + rid) for rid in ids]
     manifest, files = build_plan_files(base, robots, np.ones((10, 10)), 200, region)
     write_plan_folder(folder, files, {}, overwrite=False)
@@ -505,3 +505,23 @@ def test_start_is_refused_when_a_robot_rebooted_with_another_config_under_an_arm
         with pytest.raises(LinkError) as err:
             client.start_at(time.monotonic() + 0.3)
         assert err.value.code == P.E_MODEL and "dimple_rate_hz: plan 3.9, robot 2" in str(err.value)
+
+
+def test_status_reports_hello_and_with_a_plan_names_the_robot_that_is_not_ready(cli, robots, plan2):
+    folder, plan_id, _ = plan2
+    r1, r2 = robots(1), robots(2, "--no-self-fix")
+    fleet_args = ["--robot", f"1={r1.address}", "--robot", f"2={r2.address}", *FAST]
+    plain = cli("status", *fleet_args, "--json")
+    assert plain.code == 0, plain.err
+    got = rows(plain)
+    assert got[1]["state"] == "idle" and got[1]["config_hash"] == f"{contract.config_hash(fwconfig.Config()):08x}"
+    assert got[1]["fix_age_ms"] is not None and got[2]["fix_age_ms"] is None  # r1 feeds itself from boot
+    assert got[1]["reset_cause"] is None and got[1]["battery_v"] is None
+    checked = cli("status", "--plan", folder, *fleet_args, "--json")
+    assert checked.code == 4
+    got = rows(checked)
+    assert got[1]["action"] == "ready" and got[1]["error"] is None
+    assert got[2]["action"] == "not ready"
+    assert got[2]["error"] == "robot 2: no localization fix (is the camera hub feeding it?)"
+    table = cli("status", *fleet_args)
+    assert table.code == 0 and "config hash" in table.out and "idle" in table.out

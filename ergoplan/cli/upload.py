@@ -136,6 +136,51 @@ def start(plan: Path = typer.Argument(..., help="The plan folder."),
 
 
 @app.command()
+def status(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+           plan: Path = typer.Option(None, "--plan", help="Also check each robot is ready to start this plan "
+                                                          "(its robot model, a fresh fix): exit 4 if one is not."),
+           max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
+                                           help="With --plan: the oldest localization fix that counts as fresh, ms."),
+           timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
+           retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
+                                       help="Resends per request, and reconnections per robot."),
+           baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
+           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+           quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+    """What every robot reports in HELLO: state, armed plan, firmware, config hash, fix age, reset cause, battery."""
+    options = _options(timeout, retries, baud)
+    files = None
+    if plan is not None:
+        addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
+    else:
+        addresses = fleet.robot_addresses(robot, robots_file)
+    results = fleet.status_fleet(addresses, options, files, max_fix_age)
+    failed = [r for r in results if not r.ok]
+    if json_output:
+        print_json({"command": "status", "plan": str(plan) if plan else None, "ok": not failed,
+                    "robots": [r.to_json() for r in results]})
+    elif not quiet or failed:
+        table = Table(title="status", title_justify="left")
+        for column in ("robot", "state", "plan id", "firmware", "config hash", "fix age ms", "reset", "battery V",
+                       "result", "error"):
+            table.add_column(column, overflow="fold")
+        for r in results:
+            d = r.detail
+            table.add_row(str(r.robot_id), d.get("state", "-"), r.plan_id or "-", d.get("firmware", "-"),
+                          d.get("config_hash", "-"), _text(d.get("fix_age_ms")), _text(d.get("reset_cause")),
+                          _text(d.get("battery_v")), r.action, r.error or "")
+        common.out_console.print(table)
+    if failed:
+        raise RobotError(f"{len(failed)} of {len(results)} robots not ready or not answering",
+                         [f"robot {r.robot_id} ({r.address}): {r.error}" for r in failed])
+
+
+def _text(value) -> str:
+    return "-" if value is None else str(value)
+
+
+@app.command()
 def stop(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
          robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
          timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),

@@ -83,7 +83,8 @@ class Hello:
                 "robot_id": self.robot_id, "state": self.state_name, "faults": self.faults,
                 "plan_id": self.plan_id, "rtt_ms": round(self.rtt_s * 1000, 2),
                 "config_hash": f"{self.config_hash:08x}", "fix_age_ms": self.fix_age_ms,
-                "reset_cause": self.reset_name, "battery_v": None if self.battery_mv is None else self.battery_mv / 1000}
+                "reset_cause": self.reset_name,
+                "battery_v": None if self.battery_mv is None else self.battery_mv / 1000}
 
 
 @dataclass(frozen=True)

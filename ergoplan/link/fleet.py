@@ -228,6 +228,23 @@ def readiness_problem(rid: int, hello, plan_data: bytes, max_fix_age_ms: int) ->
     return None
 
 
+def status_fleet(addresses: dict[int, str], options: ClientOptions, files: dict[int, PlanFile] | None = None,
+                 max_fix_age_ms: int = MAX_FIX_AGE_MS) -> list[RobotResult]:
+    """HELLO every robot; with the plan's files, a robot that start would refuse is a failed result."""
+    def work(rid, address):
+        t0 = time.monotonic()
+        with options.client(address) as client:
+            hello = client.expect_robot(rid)
+        detail = hello.to_json()
+        problem = None
+        if files is not None and rid in files:
+            problem = readiness_problem(rid, hello, files[rid].data, max_fix_age_ms)
+        action = "answered" if files is None else ("ready" if problem is None else "not ready")
+        return RobotResult(rid, address, action, hello.plan_id or None, 0, time.monotonic() - t0, problem, detail)
+
+    return run_parallel(addresses, work, "status")
+
+
 def start_fleet(addresses: dict[int, str], plan_id: str, files: dict[int, PlanFile], options: ClientOptions,
                 delay_s: float, progress_for: ProgressFor = lambda rid: None,
                 max_fix_age_ms: int = MAX_FIX_AGE_MS) -> list[RobotResult]:

@@ -144,7 +144,8 @@ class Executive:
             if age is None:
                 self.refusal = "no localization fix yet (require_localization is on)"
             else:
-                self.refusal = "last localization fix %d ms old, over loc_timeout_ms %d" % (age, self.cfg.loc_timeout_ms)
+                self.refusal = ("last localization fix %d ms old, over loc_timeout_ms %d"
+                                % (age, self.cfg.loc_timeout_ms))
             return protocol.E_NO_FIX
         self.start_at = clock.ticks_add(now_ms, delay_ms) if delay_ms else now_ms
         self.state = protocol.S_WAITING

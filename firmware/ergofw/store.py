@@ -3,7 +3,8 @@
 Files in the store folder: plan.bin (the armed plan), plan.id ("plan_id\\nsha256 hex\\n" of it),
 upload.tmp and upload.meta (an upload in progress; kept so that a dropped link resumes).
 Arming is `os.rename(upload.tmp, plan.bin)` after the SHA-256, the header (format version, robot
-id), all CRCs and the robot model (the plan's against the robot's own, `ergofw.contract`) pass; anything that fails leaves plan.bin as it was. plan.id is removed before
+id), all CRCs and the robot model (the plan's against the robot's own, `ergofw.contract`) pass;
+anything that fails leaves plan.bin as it was. plan.id is removed before
 the rename and rewritten after it, so a power cut in between leaves no id (the host re-uploads)
 rather than a stale one.
 """

@@ -177,7 +177,8 @@ def test_start_needs_a_fresh_fix_when_localization_is_required(tmp_path):
     h.handle(P.FIX, P.encode_fix(50.0, 100.0, 0.0, 0))
     t[0] = 1501
     rid, body = h.handle(P.START, P.encode_start(100))
-    assert rid == P.ERR and P.decode_err(body) == (P.E_NO_FIX, "last localization fix 501 ms old, over loc_timeout_ms 500")
+    assert rid == P.ERR
+    assert P.decode_err(body) == (P.E_NO_FIX, "last localization fix 501 ms old, over loc_timeout_ms 500")
     assert exe.state == P.S_ARMED
     t[0] = 1500
     assert h.handle(P.START, P.encode_start(100))[0] == P.OK and exe.state == P.S_WAITING

@@ -492,7 +492,7 @@ def load_plan(folder: Path) -> Plan:
             raise InputError(f"{folder}: robot {entry['id']}: {exc}") from None
         if sha256(binary) != files["binary"]["sha256"]:
             raise InputError(f"{folder / files['binary']['name']}: SHA-256 does not match the manifest")
-        problem = contract.mismatch(planfile.decode_header(binary).model, model)
+        problem = contract.mismatch(planfile.decode_header(binary).model, model, ("binary", "manifest"))
         if problem is not None:
             raise InputError(f"{folder / files['binary']['name']}: its robot model is not the manifest's ({problem})")
         robots.append(RobotPlan(robot_id, records, dimples))

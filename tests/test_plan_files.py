@@ -107,3 +107,20 @@ def test_not_a_plan_folder_is_an_input_error(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps({"format": "something else"}))
     with pytest.raises(InputError, match="not an ergoplan plan manifest"):
         load_plan(tmp_path)
+
+
+def test_every_binary_carries_the_manifests_robot_model_and_load_plan_checks_it(tmp_path):
+    manifest, files = files_for([synthetic_robot(1), synthetic_robot(2, seed=1)])
+    want = np.array([75, 29.6, 75, 200, 0, 0, 3.9], np.float32)
+    for name in ("robot-1.bin", "robot-2.bin"):
+        assert np.array_equal(np.frombuffer(files[name], "<f4", 7, 36), want)  # header bytes 36..63
+        assert planfile.decode_header(files[name]).version == 2
+    folder = tmp_path / "p.plan"
+    write_plan_folder(folder, files, {}, overwrite=False)
+    assert len(load_plan(folder).robots) == 2
+    doc = json.loads((folder / "manifest.json").read_text())
+    doc["robot_model"]["wheel_base_mm"] = 60.0  # the manifest edited, the binaries not
+    (folder / "manifest.json").write_text(json.dumps(doc))
+    with pytest.raises(InputError) as err:
+        load_plan(folder)
+    assert "robot-1.bin: its robot model is not the manifest's (wheel_base_mm: binary 29.6, manifest 60)" in str(err.value)

@@ -60,14 +60,16 @@ def _g(value):
     return "%g" % value
 
 
-def mismatch(plan_model, robot_model):
-    """None if the models match, else "field: plan A, robot B" for every field that differs."""
+def mismatch(plan_model, robot_model, names=("plan", "robot")):
+    """None if the models match, else "field: plan A, robot B" for every field that differs (names: the
+    two sides' words)."""
     problems = []
     qp = quantized(plan_model)
     qr = quantized(robot_model)
     for i in range(MODEL_COUNT):
         if qp[i] != qr[i]:
-            problems.append("%s: plan %s, robot %s" % (MODEL_FIELDS[i][0], _g(plan_model[i]), _g(robot_model[i])))
+            problems.append("%s: %s %s, %s %s" % (MODEL_FIELDS[i][0], names[0], _g(plan_model[i]), names[1],
+                                                   _g(robot_model[i])))
     if not problems:
         return None
     return "; ".join(problems)

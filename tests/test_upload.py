@@ -432,7 +432,8 @@ def test_start_is_refused_for_the_whole_fleet_while_a_robot_has_no_fix(cli, robo
     assert result.code == 4
     got = rows(result)
     assert got[1]["action"] == "not started" and got[2]["action"] == "failed"
-    assert "robot 2: no localization fix" in got[2]["error"] and "robot 2 (socket://" in result.err
+    assert got[2]["error"] == "no localization fix (is the camera hub feeding it?)"
+    assert "ergoplan: robot 2 (socket://127.0.0.1:" in result.err and "no localization fix" in result.err
     for r in (r1, r2):
         with RobotClient(r.address, timeout_s=1.0) as client:
             assert client.hello().state_name == "armed"  # armed by the upload, never started
@@ -497,7 +498,7 @@ def test_start_is_refused_when_a_robot_rebooted_with_another_config_under_an_arm
     error = rows(result)[1]["error"]
     want = contract.model_hash((75, 29.6, 75, 200, 0, 0, 3.9))
     have = contract.config_hash(fwconfig.Config({"dimple_rate_hz": 2.0}))
-    assert error == (f"robot 1: its config does not match the plan's robot model (config hash {have:08x}, the plan's "
+    assert error == (f"its config does not match the plan's robot model (config hash {have:08x}, the plan's "
                      f"{want:08x}): write its /config.json with `ergoplan robot-config`")
     with RobotClient(again.address, timeout_s=1.0) as client:
         hello = client.hello()
@@ -522,6 +523,6 @@ def test_status_reports_hello_and_with_a_plan_names_the_robot_that_is_not_ready(
     got = rows(checked)
     assert got[1]["action"] == "ready" and got[1]["error"] is None
     assert got[2]["action"] == "not ready"
-    assert got[2]["error"] == "robot 2: no localization fix (is the camera hub feeding it?)"
+    assert got[2]["error"] == "no localization fix (is the camera hub feeding it?)"
     table = cli("status", *fleet_args)
     assert table.code == 0 and "config hash" in table.out and "idle" in table.out

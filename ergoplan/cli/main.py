@@ -78,3 +78,9 @@ def run(argv: list[str] | None = None) -> int:
         common.err_console.print(f"ergoplan: {message}", markup=False, soft_wrap=True)
         sys.exit(code)
     return 0
+
+
+if __name__ == "__main__":  # python -m ergoplan.cli.main: run the registered app, not this __main__ copy
+    from ergoplan.cli.main import run as _run
+
+    _run()

@@ -213,18 +213,18 @@ def stop_fleet(addresses: dict[int, str], options: ClientOptions) -> list[RobotR
     return run_parallel(addresses, work, "stop")
 
 
-def readiness_problem(rid: int, hello, plan_data: bytes, max_fix_age_ms: int) -> str | None:
-    """Why robot rid must not be started (its config is not the plan's robot model, or it has no fresh
+def readiness_problem(hello, plan_data: bytes, max_fix_age_ms: int) -> str | None:
+    """Why the robot that sent hello must not be started (its config is not the plan's robot model, or it has no fresh
     localization fix), or None."""
     want = contract.model_hash(planfile.decode_header(plan_data[:planfile.HEADER_SIZE]).model)
     if hello.config_hash != want:
-        return (f"robot {rid}: its config does not match the plan's robot model (config hash "
+        return (f"its config does not match the plan's robot model (config hash "
                 f"{hello.config_hash:08x}, the plan's {want:08x}): write its /config.json with "
                 "`ergoplan robot-config`")
     if hello.fix_age_ms is None:
-        return f"robot {rid}: no localization fix (is the camera hub feeding it?)"
+        return "no localization fix (is the camera hub feeding it?)"
     if hello.fix_age_ms > max_fix_age_ms:
-        return f"robot {rid}: last localization fix {hello.fix_age_ms} ms old, over {max_fix_age_ms} ms"
+        return f"last localization fix {hello.fix_age_ms} ms old, over {max_fix_age_ms} ms"
     return None
 
 
@@ -238,7 +238,7 @@ def status_fleet(addresses: dict[int, str], options: ClientOptions, files: dict[
         detail = hello.to_json()
         problem = None
         if files is not None and rid in files:
-            problem = readiness_problem(rid, hello, files[rid].data, max_fix_age_ms)
+            problem = readiness_problem(hello, files[rid].data, max_fix_age_ms)
         action = "answered" if files is None else ("ready" if problem is None else "not ready")
         return RobotResult(rid, address, action, hello.plan_id or None, 0, time.monotonic() - t0, problem, detail)
 
@@ -265,7 +265,7 @@ def start_fleet(addresses: dict[int, str], plan_id: str, files: dict[int, PlanFi
             raise RobotError(f"robot {rid} has {hello.plan_id or 'no plan'} armed after the upload, not {plan_id}")
         if hello.busy:
             raise RobotError(f"robot {rid} is {hello.state_name}: run `ergoplan stop` first")
-        problem = readiness_problem(rid, hello, files[rid].data, max_fix_age_ms)
+        problem = readiness_problem(hello, files[rid].data, max_fix_age_ms)
         if problem is not None:
             raise RobotError(problem)
         return RobotResult(rid, address, "ready", plan_id, r.bytes_sent, time.monotonic() - t0, None,

@@ -123,4 +123,5 @@ def test_every_binary_carries_the_manifests_robot_model_and_load_plan_checks_it(
     (folder / "manifest.json").write_text(json.dumps(doc))
     with pytest.raises(InputError) as err:
         load_plan(folder)
-    assert "robot-1.bin: its robot model is not the manifest's (wheel_base_mm: binary 29.6, manifest 60)" in str(err.value)
+    assert ("robot-1.bin: its robot model is not the manifest's (wheel_base_mm: binary 29.6, manifest 60)"
+            in str(err.value))

@@ -4,8 +4,9 @@ Defaults are the paper's set-up: an overhead camera tracking the robots at 30 Hz
 from exposure to the robot and half a millimetre of noise, small DC gear motors (60 ms lag), a few
 per cent wheel slip on a steel sheet and a tool tip that lands within a few hundredths of a
 millimetre of where it was aimed. A `--conditions` file (YAML or JSON) is a mapping of any of these
-fields; `firmware` is a mapping of `ergofw.config` settings applied to every robot (on top of those
-the simulator derives from the plan: robot id, body, dimple rate, localization latency, seed).
+fields; `firmware` is a mapping of `ergofw.config` settings applied to every robot, on top of the
+robot's /config.json as `ergoplan robot-config` writes it from the plan (robot id and robot model: those
+it may not set) and of the twin's localization latency and seed.
 
 Contact modes (what happens when two bodies touch):
 - `protocol`: the bump switches fire and the firmware's own de-correlation protocol reacts

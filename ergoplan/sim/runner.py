@@ -6,8 +6,8 @@ the firmware (`on_fix`, at their arrival time); on control ticks (every 1000 / c
 executive steps; then every body moves under its commanded wheel speeds and contacts are resolved
 (a switch that closes is an interrupt: `BumpMonitor.hit`). Every robot gets START with the same
 delay, so they begin together: each gets it once it has a localization fix (the firmware refuses
-START without one), all aimed at the same instant. The run ends when every robot is done, or at the time limit
-((1 + max_overrun) x the plan's duration + 10 s), where the rest get STOP.
+START without one), all aimed at the same instant. The run ends when every robot is done, or at the
+time limit ((1 + max_overrun) x the plan's duration + 10 s), where the rest get STOP.
 
 Each robot writes its as-built log with the firmware's own code (run.log in a per-robot folder); the
 result carries the bytes, written out as `robot-<id>.log` by `write_run`.

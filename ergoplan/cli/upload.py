@@ -110,6 +110,9 @@ def start(plan: Path = typer.Argument(..., help="The plan folder."),
           robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
           delay: float = typer.Option(3.0, "--delay", help="Seconds from now until all robots begin together."),
+          max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
+                                          help="Refuse to start unless every robot's last localization fix "
+                                               "is at most this many ms old."),
           timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
           retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
                                       help="Resends per request, and reconnections per robot."),
@@ -117,17 +120,64 @@ def start(plan: Path = typer.Argument(..., help="The plan folder."),
           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
           quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars, table only on failure.")) -> None:
     """Arm every robot (uploading where needed), then start all at one instant --delay s from now.
-    If any robot is not ready, none is started."""
+    If any robot is not ready (another robot model in its config, no fresh localization fix), none is started."""
     if not 0.1 <= delay <= 3600:
         raise InputError(f"--delay must be between 0.1 and 3600 s, got {delay:g}")
+    if not 0 < max_fix_age <= 60000:
+        raise InputError(f"--max-fix-age must be between 1 and 60000 ms, got {max_fix_age}")
     options = _options(timeout, retries, baud)
     addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
     with _bars(addresses, "arm", quiet) as progress_for:
-        results = fleet.start_fleet(addresses, plan_id, files, options, delay, progress_for)
+        results = fleet.start_fleet(addresses, plan_id, files, options, delay, progress_for, max_fix_age)
     if any(r.action == "started" for r in results) and not all(r.ok for r in results):
         warn("some robots did start: `ergoplan stop` stops them", quiet)
     _finish("start", results, json_output, quiet, {"plan": str(plan), "plan_id": plan_id, "delay_s": delay},
             f"start {plan} ({plan_id}) in {delay:g} s")
+
+
+@app.command()
+def status(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+           plan: Path = typer.Option(None, "--plan", help="Also check each robot is ready to start this plan "
+                                                          "(its robot model, a fresh fix): exit 4 if one is not."),
+           max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
+                                           help="With --plan: the oldest localization fix that counts as fresh, ms."),
+           timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
+           retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
+                                       help="Resends per request, and reconnections per robot."),
+           baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
+           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+           quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+    """What every robot reports in HELLO: state, armed plan, firmware, config hash, fix age, reset cause, battery."""
+    options = _options(timeout, retries, baud)
+    files = None
+    if plan is not None:
+        addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
+    else:
+        addresses = fleet.robot_addresses(robot, robots_file)
+    results = fleet.status_fleet(addresses, options, files, max_fix_age)
+    failed = [r for r in results if not r.ok]
+    if json_output:
+        print_json({"command": "status", "plan": str(plan) if plan else None, "ok": not failed,
+                    "robots": [r.to_json() for r in results]})
+    elif not quiet or failed:
+        table = Table(title="status", title_justify="left")
+        for column in ("robot", "state", "plan id", "firmware", "config hash", "fix age ms", "reset", "battery V",
+                       "result", "error"):
+            table.add_column(column, overflow="fold")
+        for r in results:
+            d = r.detail
+            table.add_row(str(r.robot_id), d.get("state", "-"), r.plan_id or "-", d.get("firmware", "-"),
+                          d.get("config_hash", "-"), _text(d.get("fix_age_ms")), _text(d.get("reset_cause")),
+                          _text(d.get("battery_v")), r.action, r.error or "")
+        common.out_console.print(table)
+    if failed:
+        raise RobotError(f"{len(failed)} of {len(results)} robots not ready or not answering",
+                         [f"robot {r.robot_id} ({r.address}): {r.error}" for r in failed])
+
+
+def _text(value) -> str:
+    return "-" if value is None else str(value)
 
 
 @app.command()

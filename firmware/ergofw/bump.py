@@ -1,6 +1,7 @@
 """Bumps: stop at once, then the paper's de-correlation protocol, then rejoin the plan.
 
-The interrupt handler (`BumpMonitor.hit`) only stops the wheels and sets a flag: no allocation.
+The interrupt handler (`BumpMonitor.hit`) only stops the wheels and sets a flag: no allocation;
+the control task debounces and confirms the contact (`BumpMonitor.take`).
 `Recovery` then runs from the control task: back off from the contact, turn to a new heading drawn
 uniformly from the half plane pointing away from the contact (for a frontal contact, away from the
 current heading, as in the paper), drive that way briefly, wait a random time, and hand back to the
@@ -12,6 +13,9 @@ directions and leave at independent times (two robots whose plans cross at the s
 coming back to the crossing together), and a run is reproducible in the simulator.
 """
 import math
+from array import array
+
+from ergofw import clock
 
 try:
     from micropython import const
@@ -79,21 +83,50 @@ def _wrap(a):
 
 class BumpMonitor:
     """Collects switch hits from interrupts. `switch_angles_rad[i]`: direction of switch i's
-    contact in the robot frame (0 = straight ahead, counter-clockwise positive)."""
+    contact in the robot frame (0 = straight ahead, counter-clockwise positive).
 
-    def __init__(self, switch_angles_rad, stop_wheels):
+    Once `attach(pressed)` gives it the pins (pressed(i) -> True while switch i is closed), it
+    debounces: edges within `debounce_ms` of a switch's first edge are bounce; a contact counts
+    only if the switch still reads closed when `take` runs after that settle time (else it was
+    noise and the wheels resume); and a switch that made a contact is ignored until it has read
+    open for `debounce_ms` (its release bounce, while the robot backs away, is not a new bump).
+    Without pins (the simulator) every hit is a contact, as before.
+    """
+
+    def __init__(self, switch_angles_rad, stop_wheels, debounce_ms=40, ticks_ms=clock.ticks_ms,
+                 ticks_diff=clock.ticks_diff):
         self.switch_angles_rad = switch_angles_rad
         self._stop = stop_wheels
+        self.debounce_ms = debounce_ms
+        self._ticks_ms = ticks_ms
+        self._ticks_diff = ticks_diff
+        self._pressed = None
+        n = len(switch_angles_rad)
+        self._edge_ms = array("i", [0] * n)  # first edge of a pending hit / last edge while held
+        self.held = 0      # switches in contact: edges ignored until they read open again
         self.pending = False
         self.mask = 0
-        self.hits = 0
+        self.hits = 0      # edges seen
+        self.ignored = 0   # edges taken as bounce
+
+    def attach(self, pressed):
+        """pressed(index) -> bool: read switch index now (from the control task, not the IRQ)."""
+        self._pressed = pressed
 
     def hit(self, index):
-        """Interrupt context: stop the wheels, note the switch. Nothing else."""
-        self._stop()
-        self.mask |= 1 << index
-        self.pending = True
+        """Interrupt context: stop the wheels, note the switch. No allocation."""
         self.hits += 1
+        bit = 1 << index
+        if self._pressed is not None:
+            if self.held & bit or self.mask & bit:
+                if self.held & bit:
+                    self._edge_ms[index] = self._ticks_ms()
+                self.ignored += 1
+                return
+            self._edge_ms[index] = self._ticks_ms()
+        self._stop()
+        self.mask |= bit
+        self.pending = True
 
     def handler(self, index):
         """A `Pin.irq` callback for switch index (built once, at setup, outside the interrupt)."""
@@ -101,13 +134,38 @@ class BumpMonitor:
             self.hit(index)
         return _irq
 
-    def take(self):
+    def _settle(self, now_ms):
+        # release held switches that have read open since their last edge settled; confirm or
+        # drop pending hits whose settle time is over. Returns the confirmed mask.
+        td = self._ticks_diff
+        confirmed = 0
+        for i in range(len(self.switch_angles_rad)):
+            bit = 1 << i
+            if self.held & bit and not self._pressed(i) and td(now_ms, self._edge_ms[i]) >= self.debounce_ms:
+                self.held &= ~bit
+            if self.mask & bit and td(now_ms, self._edge_ms[i]) >= self.debounce_ms:
+                self.mask &= ~bit
+                if self._pressed(i):
+                    confirmed |= bit
+                    self.held |= bit
+                    self._edge_ms[i] = now_ms
+        self.pending = self.mask != 0
+        return confirmed
+
+    def take(self, now_ms=None):
         """-> contact direction in the robot frame of the switches hit since the last take, or None."""
-        if not self.pending:
-            return None
-        mask = self.mask
-        self.mask = 0
-        self.pending = False
+        if self._pressed is not None:
+            if not self.pending and not self.held:
+                return None
+            mask = self._settle(self._ticks_ms() if now_ms is None else now_ms)
+            if not mask:
+                return None
+        else:
+            if not self.pending:
+                return None
+            mask = self.mask
+            self.mask = 0
+            self.pending = False
         cx = 0.0
         cy = 0.0
         for i in range(len(self.switch_angles_rad)):

@@ -61,8 +61,9 @@ DEFAULTS = {
     "min_duty": 0.08,             # duty that just overcomes static friction
     "tool_pin": 5,
     "tool_active_high": True,
-    "bump_pins": [7, 8],          # to ground when pressed, internal pull-up
-    "bump_hard_irq": True,        # hard interrupt: the wheels stop within microseconds
+    "bump_pins": [7, 8],          # to ground when pressed, internal pull-up; falling-edge IRQs are
+                                  # scheduled on the ESP32 (soft), so a stop waits for the VM
+    "bump_debounce_ms": 40,       # edges this soon after a hit are bounce; confirmed low after it
     "led_pin": 21,
     # link and files
     "link": "usb",                # "usb" (the USB serial port) or "tcp"
@@ -72,11 +73,45 @@ DEFAULTS = {
     "store_dir": "/plans",
     "log_dir": "/logs",
     "pose_log_ms": 100,
+    "log_ram_entries": 0,         # RAM log capacity in entries; 0: sized from the plan's duration
+    "wdt_timeout_ms": 2000,       # hardware watchdog, fed after each good control step; 0: off
 }
+
+
+# (key, lowest, highest) allowed; None: no bound on that side. Zero in a divisor or a rate
+# would crash or freeze the control step, so those are refused at boot.
+RANGES = (
+    ("robot_id", 0, 65535), ("wheel_base_mm", 1.0, None), ("max_wheel_mm_s", 1.0, None),
+    ("control_hz", 1, 200), ("bandwidth_rad_s", 0.01, None), ("damping", 0.01, None),
+    ("v_ref_mm_s", 0.1, None), ("min_gain_fraction", 0.0, 1.0), ("max_catchup", 0.0, None),
+    ("catchup_time_ms", 1, None), ("hold_slow_mm", 0.0, None), ("hold_mm", 0.0, None),
+    ("rejoin_mm", 0.0, None), ("rejoin_speed_mm_s", 0.0, None), ("rejoin_timeout_ms", 1, None),
+    ("loc_latency_ms", 0, 10000), ("fix_gain", 0.0, 1.0), ("loc_timeout_ms", 1, None),
+    ("track_limit_mm", 0.1, None), ("fault_retry_ms", 0, None), ("max_retries", 0, None),
+    ("dimple_rate_hz", 0.01, 1000.0), ("tolerance_mm", 0.0, None), ("region_margin_mm", 0.0, None),
+    ("tool_pulse_ms", 1, 10000), ("backoff_ms", 0, None), ("escape_ms", 0, None),
+    ("turn_rad_s", 0.01, None), ("wait_max_ms", 0, None), ("wait_doublings", 0, 16),
+    ("max_skip_ms", 0, None), ("max_bump_retries", 0, None), ("pwm_freq_hz", 1, 40000000),
+    ("min_duty", 0.0, 1.0), ("bump_debounce_ms", 0, 1000), ("tcp_port", 1, 65535),
+    ("pose_log_ms", 1, None), ("log_ram_entries", 0, None), ("wdt_timeout_ms", 0, None),
+)
+LINKS = ("usb", "tcp")
 
 
 class ConfigError(ValueError):
     pass
+
+
+def _range_problems(values):
+    problems = []
+    for key, lo, hi in RANGES:
+        v = values[key]
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            problems.append("setting %r: expected %s..%s, found %r"
+                            % (key, "-inf" if lo is None else lo, "inf" if hi is None else hi, v))
+    if values["link"] not in LINKS:
+        problems.append("setting 'link': expected one of %s, found %r" % (", ".join(LINKS), values["link"]))
+    return problems
 
 
 def _type_ok(default, value):
@@ -106,6 +141,8 @@ class Config:
                                 % (key, type(DEFAULTS[key]).__name__, DEFAULTS[key], value))
             else:
                 values[key] = float(value) if isinstance(DEFAULTS[key], float) else value
+        if not problems:
+            problems = _range_problems(values)
         if problems:
             raise ConfigError("; ".join(problems))
         for key, value in values.items():

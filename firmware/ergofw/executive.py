@@ -13,6 +13,11 @@ a bump it rejoins where its plan is now (the plan clock skips ahead to the sched
 left is on the other's way, and going back there re-creates the collision. More than
 `max_bump_retries` bumps without 2 s of tracking in between latch the jam fault (F_JAMMED).
 Every log entry carries the plan clock as well as the run time.
+
+No flash in the control path: START reads the plan's records into RAM, and the run is logged to
+a RAM buffer written to flash only while the robot is halted (a stopping fault, STOP, DONE).
+`guarded_step` contains any exception of a step: wheels and tool off, F_INTERNAL latched (HELLO
+reports FAULT) until the next START, and the caller (the control task) carries on.
 """
 import math
 import os
@@ -49,7 +54,7 @@ class Executive:
         self.faults = faults_mod.FaultMonitor(cfg.loc_timeout_ms, cfg.track_limit_mm, cfg.fault_retry_ms,
                                               cfg.max_retries, cfg.require_localization)
         angles = [a * math.pi / 180.0 for a in cfg.bump_angles_deg]
-        self.bumps = bump.BumpMonitor(angles, actuators.stop_wheels)
+        self.bumps = bump.BumpMonitor(angles, actuators.stop_wheels, cfg.bump_debounce_ms)
         self.rng = bump.robot_rng(cfg.robot_id, cfg.seed)
         self.recovery = bump.Recovery(self.rng, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms,
                                       cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms,
@@ -72,6 +77,8 @@ class Executive:
         self._fault_bits_logged = 0
         self.bumps_in_row = 0     # bumps since the robot last tracked its plan for REJOIN_FLAG_MS
         self.skipped_ms = 0       # plan time skipped after bumps in this run
+        self.last_error = None    # what the last contained exception said
+        self._ram_log = None      # log.RamLog, kept between runs (allocated once)
         self.load_plan()
 
     # --- plan
@@ -112,6 +119,17 @@ class Executive:
             return protocol.E_STATE
         if self.reader is None and not self.load_plan():
             return protocol.E_NO_PLAN
+        if not self.reader.loaded():
+            try:
+                self.reader.load()
+            except MemoryError:
+                return protocol.E_STORAGE
+            except Exception:
+                self.faults.set(faults_mod.F_PLAN_READ)
+                self.close_plan()
+                self.state = protocol.S_IDLE
+                return protocol.E_FORMAT
+        self._prepare_log()
         self.start_at = clock.ticks_add(now_ms, delay_ms) if delay_ms else now_ms
         self.state = protocol.S_WAITING
         return 0
@@ -152,11 +170,11 @@ class Executive:
         self.skipped_ms = 0
         self.ref = None
         self.error_mm = 0.0
-        self.bumps.take()
+        self.bumps.take(now_ms)
         if self.estimator.fixes == 0:
             r = self.reader.record(0)  # no localization yet: assume the planned start pose
             self.estimator.reset(r[1], r[2], r[3], now_ms)
-        self._open_log()
+        self._new_log()
         if self.log is not None:
             self.log.plan_ms = 0
         self._event(log_mod.EV_START)
@@ -164,6 +182,10 @@ class Executive:
     def step(self, now_ms):
         """One control period: returns (left_mm_s, right_mm_s) (already applied to actuators)."""
         td = self.ticks_diff
+        if self.faults.bits & faults_mod.F_INTERNAL:
+            self.act.stop_wheels()  # latched until the next START
+            self.act.tool_off()
+            return 0.0, 0.0
         dt = 0 if self._last_step is None else td(now_ms, self._last_step)
         if dt < 0:
             dt = 0
@@ -182,7 +204,7 @@ class Executive:
         self.run_ms = td(now_ms, self.start_at)
         x, y, th = self.estimator.pose()
 
-        contact = self.bumps.take()
+        contact = self.bumps.take(now_ms)
         if contact is not None:
             self.bumps_in_row += 1
             heading = self.recovery.start(contact, th, self.bumps_in_row)
@@ -320,14 +342,42 @@ class Executive:
                 self.act.stop_wheels()
                 self.act.tool_off()
                 self._event(log_mod.EV_FAULT, stop_bits)
+                self._save_log()  # halted: the one time in a run that flash may be written
             else:
                 self._event(log_mod.EV_FAULT_CLEAR)
             self._fault_bits_logged = stop_bits
 
     def reported_state(self):
+        if self.faults.bits & faults_mod.F_INTERNAL:
+            return protocol.S_FAULT
         if self.state == protocol.S_RUNNING and self.faults.stopped():
             return protocol.S_FAULT
         return self.state
+
+    # --- fault containment
+    def guarded_step(self, now_ms):
+        """step(now_ms), containing any exception: True if the step was good (feed the watchdog)."""
+        try:
+            self.step(now_ms)
+            return True
+        except Exception as e:
+            self.internal_fault(e)
+            return False
+
+    def internal_fault(self, error):
+        """An exception escaped the control step: stop, latch F_INTERNAL, keep what log there is."""
+        try:
+            self.act.stop_wheels()
+        finally:
+            self.act.tool_off()
+        self.faults.set(faults_mod.F_INTERNAL)
+        self.mode = log_mod.MODE_FAULT
+        try:
+            self.last_error = "%s: %s" % (type(error).__name__, error)
+            self._event(log_mod.EV_FAULT, faults_mod.F_INTERNAL)
+            self._save_log()
+        except Exception:
+            pass
 
     # --- log file
     def log_path(self):
@@ -335,36 +385,78 @@ class Executive:
             return None
         return self.log_dir.rstrip("/") + "/" + LOG_FILE
 
-    def _open_log(self):
-        self._close_log()
-        path = self.log_path()
-        if path is None:
+    def _log_capacity(self):
+        """Entries for this plan: poses and dimples over 1.5 times its duration, plus events."""
+        cfg = self.cfg
+        if cfg.log_ram_entries:
+            return cfg.log_ram_entries
+        per_s = 1000.0 / cfg.pose_log_ms + cfg.dimple_rate_hz
+        return int(1.5 * self.end_ms * 0.001 * per_s) + 256
+
+    def _prepare_log(self):
+        """At START, before the run: a RAM log big enough for the plan (allocated once, reused)."""
+        if self.log_dir is None:
             return
-        prev = self.log_dir.rstrip("/") + "/" + PREV_LOG_FILE
+        need = self._log_capacity()
+        if self._ram_log is not None and self._ram_log.capacity >= need:
+            return
+        self._ram_log = None
+        while need >= 256:
+            try:
+                self._ram_log = log_mod.RamLog(need)
+                return
+            except MemoryError:
+                need //= 2
+
+    def _new_log(self):
+        self._close_log()
+        if self._ram_log is None:
+            if self.log_dir is not None:
+                self.faults.set(faults_mod.F_LOG_LOST)  # no RAM for a log
+            return
+        self._ram_log.reset(self.cfg.robot_id, self.store.armed_sha256())
+        self.log = self._ram_log
+
+    def _save_log(self):
+        """Write the RAM log's new bytes to log_dir/run.log (the first save of a run moves the
+        previous run.log to run.prev). Only while halted. An OSError (ENOSPC) sets F_LOG_LOST and
+        leaves the bytes in RAM; the robot stays as it is."""
+        lg = self.log
+        if lg is None:
+            return
+        if lg.dropped:
+            self.faults.set(faults_mod.F_LOG_LOST)
+        if not lg.unsaved():
+            return
+        path = self.log_path()
         try:
+            if lg.saved() == 0:
+                prev = self.log_dir.rstrip("/") + "/" + PREV_LOG_FILE
+                try:
+                    os.remove(prev)
+                except OSError:
+                    pass
+                try:
+                    os.rename(path, prev)
+                except OSError:
+                    pass
+            f = open(path, "wb" if lg.saved() == 0 else "ab")
             try:
-                os.remove(prev)
-            except OSError:
-                pass
-            try:
-                os.rename(path, prev)
-            except OSError:
-                pass
-            self.log = log_mod.LogWriter(open(path, "wb"), self.cfg.robot_id, self.store.armed_sha256())
+                lg.save(f)
+            finally:
+                f.close()
         except OSError:
-            self.log = None
+            self.faults.set(faults_mod.F_LOG_LOST)
 
     def _close_log(self):
         if self.log is not None:
-            try:
-                self.log.close()
-            except OSError:
-                pass
+            self._save_log()
             self.log = None
 
     def flush_log(self):
-        if self.log is not None:
-            self.log.flush()
+        """Write the log to flash, unless a run is in progress (flash stalls the control path)."""
+        if self.log is not None and not self.busy():
+            self._save_log()
 
     def _event(self, code, arg=0):
         if self.log is not None:

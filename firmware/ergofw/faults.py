@@ -9,6 +9,10 @@
 - F_JAMMED: set by the executive when bump recoveries keep failing (more than `max_bump_retries`
   bumps without tracking the plan in between); latched until a new START.
 - F_NO_PLAN / F_PLAN_READ: nothing to run.
+- F_INTERNAL: an exception in a control step (a flash or memory error, a bug): wheels and tool
+  off at once, latched until a new START; the link keeps serving and HELLO reports FAULT.
+- F_LOG_LOST: the as-built log could not be kept whole (its RAM buffer filled, or writing it to
+  flash failed, e.g. ENOSPC); reported, not a stop.
 Any of STOP_MASK set: tool off, wheels stopped, state reported in HELLO_REPLY.
 """
 try:
@@ -24,11 +28,13 @@ F_NO_PLAN = const(8)
 F_PLAN_READ = const(16)
 F_LATCHED = const(32)
 F_JAMMED = const(64)
-STOP_MASK = const(1 | 2 | 8 | 16 | 32 | 64)
+F_INTERNAL = const(128)
+F_LOG_LOST = const(256)
+STOP_MASK = const(1 | 2 | 8 | 16 | 32 | 64 | 128)
 
 NAMES = ((F_LOC_LOST, "localization lost"), (F_TRACKING, "tracking error"), (F_BUMP, "bump"),
          (F_NO_PLAN, "no plan"), (F_PLAN_READ, "plan read error"), (F_LATCHED, "latched"),
-         (F_JAMMED, "jammed"))
+         (F_JAMMED, "jammed"), (F_INTERNAL, "internal error"), (F_LOG_LOST, "log lost"))
 
 
 def describe(bits):

@@ -3,7 +3,10 @@
 Motors: one H-bridge per wheel (DRV8833-style, two PWM inputs per motor, slow decay), speed in
 mm/s mapped linearly to duty with `min_duty` added to overcome static friction. Tool: a digital
 output pulsed for `tool_pulse_ms` per dimple (the cam-flexure driver). Bump switches: inputs
-with pull-ups, falling-edge interrupts into bump.BumpMonitor.hit.
+with pull-ups, falling-edge interrupts into bump.BumpMonitor.hit. The ESP32 port's `Pin.irq`
+takes only handler, trigger and wake: its pin interrupts are scheduled (soft), so a stop runs
+when the VM next runs (after any flash stall), not within microseconds. A watchdog
+(`machine.WDT`) resets the board if the control task stops feeding it.
 """
 import machine
 
@@ -47,13 +50,12 @@ class Hardware:
         self.cfg = cfg
         self.left = Motor(cfg.motor_left_pins[0], cfg.motor_left_pins[1], cfg.pwm_freq_hz, cfg.motor_invert[0])
         self.right = Motor(cfg.motor_right_pins[0], cfg.motor_right_pins[1], cfg.pwm_freq_hz, cfg.motor_invert[1])
-        self.tool = machine.Pin(cfg.tool_pin, machine.Pin.OUT)
         self._tool_on = 1 if cfg.tool_active_high else 0
-        self.tool.value(1 - self._tool_on)
+        self.tool = machine.Pin(cfg.tool_pin, machine.Pin.OUT, value=1 - self._tool_on)  # never glitches on
         self._tool_off_at = None
         self.bump_pins = [machine.Pin(p, machine.Pin.IN, machine.Pin.PULL_UP) for p in cfg.bump_pins]
-        self.led = machine.Pin(cfg.led_pin, machine.Pin.OUT)
-        self.led.value(1)  # active low: off
+        self.led = machine.Pin(cfg.led_pin, machine.Pin.OUT, value=1)  # active low: off
+        self.wdt = None
         self.max_wheel = cfg.max_wheel_mm_s
         self.min_duty = cfg.min_duty
         self.stop_wheels = self._stop  # bound once, so the interrupt does not allocate it
@@ -87,8 +89,19 @@ class Hardware:
             self.tool_off()
 
     def attach_bumps(self, monitor):
+        """Falling-edge interrupts into monitor, which reads the pins back to confirm a contact."""
+        monitor.attach(self.bump_pressed)
         for i, pin in enumerate(self.bump_pins):
-            pin.irq(trigger=machine.Pin.IRQ_FALLING, handler=monitor.handler(i), hard=self.cfg.bump_hard_irq)
+            pin.irq(handler=monitor.handler(i), trigger=machine.Pin.IRQ_FALLING)
+
+    def start_watchdog(self, timeout_ms):
+        """Arm the hardware watchdog (it cannot be stopped again); 0: none."""
+        if timeout_ms > 0:
+            self.wdt = machine.WDT(timeout=timeout_ms)
+
+    def feed_watchdog(self):
+        if self.wdt is not None:
+            self.wdt.feed()
 
     def bump_pressed(self, index):
         return self.bump_pins[index].value() == 0

@@ -1,4 +1,8 @@
-"""The as-built log: what the robot did, compact, written as it goes; and its decoder.
+"""The as-built log: what the robot did, compact; its writers and its decoder.
+
+The robot logs a run into a RAM buffer (`RamLog`) and writes it to flash only while halted (a
+fault, STOP, DONE): on the ESP32-S3 a flash write stalls the cache, both cores and the bump
+interrupt. `LogWriter` streams to a file through a small buffer (host tools).
 
 Little-endian. A header (LOG_HEADER_FMT "<4sHHHH32s", 44 bytes): magic b"ERGL", version
 (LOG_VERSION), header_len, entry_len (20), robot_id, sha256 of the plan that was run (zeros if
@@ -110,6 +114,73 @@ class LogWriter:
     def close(self):
         self.flush()
         self.stream.close()
+
+
+class RamLog:
+    """The run's log in one preallocated RAM buffer, written to flash only when asked (`save`).
+
+    Same entry API as LogWriter. The buffer holds the header and `capacity` entries; entries
+    beyond it are dropped and counted (`dropped`). `save(stream)` writes what was not yet
+    written (the header first), so a run can be saved in parts while the robot is halted."""
+
+    def __init__(self, capacity):
+        self.capacity = capacity
+        self._buf = bytearray(LOG_HEADER_SIZE + ENTRY_SIZE * capacity)
+        self.reset(0, b"")
+
+    def reset(self, robot_id, plan_sha256=b""):
+        """Start a new log (the buffer is reused)."""
+        sha = bytes(plan_sha256)[:32]
+        sha = sha + b"\x00" * (32 - len(sha))
+        struct.pack_into(LOG_HEADER_FMT, self._buf, 0, LOG_MAGIC, LOG_VERSION, LOG_HEADER_SIZE,
+                         ENTRY_SIZE, robot_id, sha)
+        self._end = LOG_HEADER_SIZE
+        self._saved = 0
+        self.entries = 0
+        self.dropped = 0
+        self.plan_ms = None
+
+    def _put(self, kind, flags, aux, t_ms, a, b):
+        if self._end + ENTRY_SIZE > len(self._buf):
+            self.dropped += 1
+            return
+        if aux > 32767:
+            aux = 32767
+        elif aux < -32768:
+            aux = -32768
+        p = t_ms if self.plan_ms is None else self.plan_ms
+        if p < 0:
+            p = 0
+        struct.pack_into(ENTRY_FMT, self._buf, self._end, kind, flags & 0xFF, aux,
+                         t_ms & 0xFFFFFFFF, int(p) & 0xFFFFFFFF, a, b)
+        self._end += ENTRY_SIZE
+        self.entries += 1
+
+    def pose(self, t_ms, x_mm, y_mm, heading_rad, mode):
+        self._put(KIND_POSE, mode, int(heading_rad * HEADING_SCALE), t_ms, x_mm, y_mm)
+
+    def dimple(self, t_ms, x_mm, y_mm, flags=0):
+        self._put(KIND_DIMPLE, flags, 0, t_ms, x_mm, y_mm)
+
+    def event(self, t_ms, code, arg=0, x_mm=0.0, y_mm=0.0):
+        self._put(KIND_EVENT, code, arg, t_ms, x_mm, y_mm)
+
+    def saved(self):
+        """Bytes already written by save (0: the log file has not been started)."""
+        return self._saved
+
+    def unsaved(self):
+        return self._end - self._saved
+
+    def data(self):
+        """The log bytes so far (a memoryview: no copy)."""
+        return memoryview(self._buf)[:self._end]
+
+    def save(self, stream):
+        """Write the bytes not yet written to stream; on an error they stay unsaved."""
+        if self._end > self._saved:
+            stream.write(memoryview(self._buf)[self._saved:self._end])
+            self._saved = self._end
 
 
 class LogFormatError(ValueError):

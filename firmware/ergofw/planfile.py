@@ -24,6 +24,7 @@ to the next), flags u8 (bit 0 REC_TOOL_ON), 3 pad bytes.
 Pure: struct and a crc32 only, so it runs under CPython and MicroPython alike.
 """
 import struct
+from array import array
 
 try:
     from micropython import const
@@ -75,7 +76,7 @@ class PlanFormatError(ValueError):
     """A plan file that is not one this reader accepts; `code` is one of the E_* constants."""
 
     def __init__(self, code, message):
-        ValueError.__init__(self, message)
+        super().__init__(message)
         self.code = code
 
 
@@ -243,11 +244,12 @@ def _read_exact(stream, n):
 
 
 class PlanReader:
-    """Reads a plan from a seekable binary stream with constant memory.
+    """Reads a plan from a seekable binary stream.
 
-    Validates the header (and its CRC) and the region (and its CRC) on opening; records are read
-    from the stream on demand: `record(i)` seeks, iteration yields them in order, `segment(t_ms)`
-    finds the record in force at a plan time. Call `verify_stream` first to check the records' CRC.
+    Validates the header (and its CRC) and the region (and its CRC) on opening. Records are read
+    from the stream on demand (`record(i)` seeks) until `load()` reads them all into RAM (and
+    checks their CRC): from then on the stream is not touched, so a run reads no flash. The last
+    record decoded is cached (the control step asks for the same one ~10 times in a row).
     """
 
     def __init__(self, stream, robot_id=None):
@@ -266,7 +268,31 @@ class PlanReader:
         self._offset = h.records_offset
         self._buf = bytearray(h.record_len)
         self._cached = -1
+        self._cached_rec = None
         self._last = 0
+        self.records = None  # all records' bytes once loaded
+        self._t = None       # their t_ms, as array("i")
+
+    def load(self):
+        """Read every record into RAM and check the records CRC (PlanFormatError if it fails)."""
+        h = self.header
+        size = h.record_count * h.record_len
+        buf = bytearray(size)
+        self.stream.seek(self._offset)
+        got = self.stream.readinto(buf) if size else 0
+        if got != size:
+            raise PlanFormatError(E_TRUNCATED, "file ends inside the records: %d of %d bytes" % (got or 0, size))
+        if crc32(buf) != h.records_crc32:
+            raise PlanFormatError(E_RECORDS_CRC, "plan records CRC mismatch")
+        t = array("i", range(h.record_count))
+        for i in range(h.record_count):
+            t[i] = struct.unpack_from("<I", buf, i * h.record_len)[0]
+        self.records = buf
+        self._t = t
+        self._cached = -1
+
+    def loaded(self):
+        return self.records is not None
 
     def __len__(self):
         return self.header.record_count
@@ -281,13 +307,27 @@ class PlanReader:
 
     def record(self, i):
         """Record i as a tuple (t_ms, x_mm, y_mm, heading_rad, speed_mm_s, turn_rad_s, flags)."""
+        if i == self._cached:
+            return self._cached_rec
         if not 0 <= i < self.header.record_count:
             raise IndexError("record %d of %d" % (i, self.header.record_count))
-        self.stream.seek(self._offset + i * self.header.record_len)
-        n = self.stream.readinto(self._buf)
-        if n != len(self._buf):
-            raise PlanFormatError(E_TRUNCATED, "file ends inside record %d" % i)
-        return struct.unpack_from(RECORD_FMT, self._buf, 0)
+        if self.records is not None:
+            rec = struct.unpack_from(RECORD_FMT, self.records, i * self.header.record_len)
+        else:
+            self.stream.seek(self._offset + i * self.header.record_len)
+            n = self.stream.readinto(self._buf)
+            if n != len(self._buf):
+                raise PlanFormatError(E_TRUNCATED, "file ends inside record %d" % i)
+            rec = struct.unpack_from(RECORD_FMT, self._buf, 0)
+        self._cached = i
+        self._cached_rec = rec
+        return rec
+
+    def t_ms(self, i):
+        """t_ms of record i (no allocation once loaded)."""
+        if self._t is not None:
+            return self._t[i]
+        return self.record(i)[R_T_MS]
 
     def __iter__(self):
         for i in range(self.header.record_count):
@@ -310,9 +350,9 @@ class PlanReader:
         if n == 0:
             raise IndexError("plan has no records")
         i = self._last
-        if self.record(i)[R_T_MS] <= t_ms:
+        if self.t_ms(i) <= t_ms:
             steps = 0
-            while i + 1 < n and self.record(i + 1)[R_T_MS] <= t_ms:
+            while i + 1 < n and self.t_ms(i + 1) <= t_ms:
                 i += 1
                 steps += 1
                 if steps > 8:
@@ -327,7 +367,7 @@ class PlanReader:
         # last index in [lo, hi) with t <= t_ms, or lo
         while hi - lo > 1:
             mid = (lo + hi) // 2
-            if self.record(mid)[R_T_MS] <= t_ms:
+            if self.t_ms(mid) <= t_ms:
                 lo = mid
             else:
                 hi = mid

@@ -24,7 +24,7 @@ class StoreError(Exception):
     """A refused upload step; `code` is a protocol.E_* reason, `offset` the bytes held."""
 
     def __init__(self, code, message, offset=0):
-        Exception.__init__(self, message)
+        super().__init__(message)
         self.code = code
         self.offset = offset
 

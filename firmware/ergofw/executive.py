@@ -130,6 +130,7 @@ class Executive:
                 self.state = protocol.S_IDLE
                 return protocol.E_FORMAT
         self._prepare_log()
+        self.faults.set(faults_mod.F_INTERNAL, False)  # a new START clears the latch
         self.start_at = clock.ticks_add(now_ms, delay_ms) if delay_ms else now_ms
         self.state = protocol.S_WAITING
         return 0
@@ -401,11 +402,13 @@ class Executive:
         if self._ram_log is not None and self._ram_log.capacity >= need:
             return
         self._ram_log = None
-        while need >= 256:
+        while True:
             try:
                 self._ram_log = log_mod.RamLog(need)
                 return
             except MemoryError:
+                if need < 512:
+                    return  # no log this run: F_LOG_LOST at its start
                 need //= 2
 
     def _new_log(self):

@@ -3,6 +3,9 @@
 `LinkHandler.handle(msg_id, payload)` is pure dispatch (the virtual robot on the host and the
 tests call it directly); `serve(reader, writer, handler)` runs it over any asyncio stream pair
 (TCP on Wi-Fi, the USB serial port), under MicroPython's asyncio and CPython's alike.
+`PolledReader` makes the USB serial port such a stream: on the ESP32, `sys.stdin.buffer.read(n)`
+returns only once all n bytes have come (and asyncio's StreamReader asks for 512), so it reads
+single bytes while `select.poll` says one is there, and sleeps a millisecond or two otherwise.
 """
 import asyncio
 
@@ -105,6 +108,46 @@ class LinkHandler:
             total = 0
             data = b""
         return P.LOG_DATA, P.encode_log_data(offset, total, data)
+
+
+class PolledReader:
+    """An asyncio-style reader over a blocking stream: `read(n)` returns the bytes there are.
+
+    poller: an object with poll(timeout_ms) -> a non-empty list while a byte can be read
+    (default: select.poll() registered on stream for POLLIN)."""
+
+    def __init__(self, stream, poller=None, size=256, idle_ms=2):
+        self.stream = stream
+        if poller is None:
+            import select
+            poller = select.poll()
+            poller.register(stream, select.POLLIN)
+        self.poller = poller
+        self._buf = bytearray(size)
+        self.idle_ms = idle_ms
+
+    def _drain(self, n):
+        k = 0
+        buf = self._buf
+        while k < n and self.poller.poll(0):
+            b = self.stream.read(1)
+            if not b:
+                break
+            buf[k] = b[0]
+            k += 1
+        return k
+
+    async def read(self, n):
+        if n > len(self._buf):
+            n = len(self._buf)
+        while True:
+            k = self._drain(n)
+            if k:
+                return bytes(self._buf[:k])
+            if hasattr(asyncio, "sleep_ms"):
+                await asyncio.sleep_ms(self.idle_ms)
+            else:
+                await asyncio.sleep(self.idle_ms / 1000)
 
 
 async def serve(reader, writer, handler, idle_timeout_s=None):

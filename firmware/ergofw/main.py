@@ -2,8 +2,14 @@
 
 Copy to the board's root as /main.py (the package goes to /lib/ergofw/). Hold bump switch 0
 pressed while the board resets to skip the firmware and keep the REPL (for mpremote).
+
+The control task steps the executive through `guarded_step` (an exception stops the robot and
+latches F_INTERNAL; the link keeps serving), feeds the watchdog only after a good step, and
+collects garbage at one fixed point of the cycle (after the step, before the sleep) once
+`gc_every_bytes` have been allocated, so a collection never lands inside a step.
 """
 import asyncio
+import gc
 import sys
 
 from ergofw import clock
@@ -21,22 +27,52 @@ def _mkdir(path):
         pass
 
 
-async def control_task(exe, hw, period_ms):
+GC_EVERY_BYTES = 32768  # allocated since the last collection before the control task collects
+
+
+def _sleep_ms(ms):
+    return asyncio.sleep_ms(ms) if hasattr(asyncio, "sleep_ms") else asyncio.sleep(ms / 1000)
+
+
+def collect_if_due(every_bytes=GC_EVERY_BYTES):
+    """gc.collect() if every_bytes were allocated since the last one (True if it ran)."""
+    if not hasattr(gc, "mem_alloc"):
+        return False  # CPython: its own collector
+    if gc.mem_alloc() >= _gc_mark[0] + every_bytes:
+        gc.collect()
+        _gc_mark[0] = gc.mem_alloc()
+        return True
+    return False
+
+
+_gc_mark = [0]
+
+
+async def control_task(exe, hw, period_ms, feed=None):
+    """Step exe every period_ms; feed() (the watchdog) only after a good step."""
     next_t = clock.ticks_ms()
     while True:
         now = clock.ticks_ms()
-        exe.step(now)
-        hw.service(now)
-        hw.set_led(exe.busy())
+        good = exe.guarded_step(now)
+        try:
+            hw.service(now)
+            hw.set_led(exe.busy())
+        except Exception as e:
+            exe.internal_fault(e)
+            good = False
+        if good and feed is not None:
+            feed()
+        collect_if_due()
         next_t = clock.ticks_add(next_t, period_ms)
         wait = clock.ticks_diff(next_t, clock.ticks_ms())
         if wait < 0:
             next_t = clock.ticks_ms()  # overran: do not try to catch up with a burst
             wait = 0
-        await asyncio.sleep_ms(wait) if hasattr(asyncio, "sleep_ms") else await asyncio.sleep(wait / 1000)
+        await _sleep_ms(wait)
 
 
 async def log_flush_task(exe, every_ms=2000):
+    """Writes the log while the robot is halted (exe.flush_log never writes during a run)."""
     while True:
         await asyncio.sleep(every_ms / 1000)
         exe.flush_log()
@@ -45,29 +81,59 @@ async def log_flush_task(exe, every_ms=2000):
 async def usb_link(handler):
     import micropython
     micropython.kbd_intr(-1)  # binary frames may contain 0x03; see README for the REPL escape
-    reader = asyncio.StreamReader(sys.stdin.buffer)
+    reader = link.PolledReader(sys.stdin.buffer)  # stdin's read(n) blocks for all n bytes
     writer = asyncio.StreamWriter(sys.stdout.buffer, {})
     await link.serve(reader, writer, handler)
 
 
-def _wifi(cfg):
-    import network
+def wifi(cfg, network=None):
+    """Station up with power save off (no DTIM latency jitter on FIX) and hostname ergo-<id>."""
+    if network is None:
+        import network
+    network.hostname("ergo-%d" % cfg.robot_id)  # before connect: DHCP sends it
     wlan = network.WLAN(network.STA_IF)
     wlan.active(True)
+    wlan.config(pm=wlan.PM_NONE)
     if not wlan.isconnected():
         wlan.connect(cfg.wifi_ssid, cfg.wifi_password)
     return wlan
 
 
-async def tcp_link(handler, cfg):
-    _wifi(cfg)
+async def report_ip(wlan, timeout_s=30):
+    """Print the address on USB once connected (the ESP32 port reconnects on its own)."""
+    for _ in range(timeout_s * 4):
+        if wlan.isconnected():
+            print("ergofw: %s on %s" % (wlan.ifconfig()[0], wlan.config("hostname")))
+            return True
+        await asyncio.sleep(0.25)
+    return False
+
+
+async def tcp_client(reader, writer, handler, idle_timeout_s=60):
+    """One host connection; an idle or broken one is closed quietly (no unretrieved exception)."""
+    try:
+        await link.serve(reader, writer, handler, idle_timeout_s=idle_timeout_s)
+    except (asyncio.TimeoutError, OSError):
+        pass
+
+
+async def tcp_link(handler, cfg, network=None):
+    wlan = wifi(cfg, network)
+    asyncio.create_task(report_ip(wlan))
 
     async def client(reader, writer):
-        await link.serve(reader, writer, handler, idle_timeout_s=60)
+        await tcp_client(reader, writer, handler)
 
     await asyncio.start_server(client, "0.0.0.0", cfg.tcp_port)
     while True:
         await asyncio.sleep(3600)
+
+
+def _stop_on_task_error(exe):
+    """An asyncio exception handler: any task that dies stops the robot (F_INTERNAL)."""
+    def handler(loop, context):
+        exe.internal_fault(context.get("exception"))
+    return handler
 
 
 async def run(cfg, hw):
@@ -77,7 +143,9 @@ async def run(cfg, hw):
     exe = executive_mod.Executive(cfg, store, hw, cfg.log_dir)
     hw.attach_bumps(exe.bumps)
     handler = link.LinkHandler(cfg.robot_id, store, exe)
-    asyncio.create_task(control_task(exe, hw, 1000 // cfg.control_hz))
+    asyncio.get_event_loop().set_exception_handler(_stop_on_task_error(exe))
+    hw.start_watchdog(cfg.wdt_timeout_ms)
+    asyncio.create_task(control_task(exe, hw, 1000 // cfg.control_hz, hw.feed_watchdog))
     asyncio.create_task(log_flush_task(exe))
     try:
         if cfg.link == "tcp":

@@ -1,26 +1,5 @@
 """hardware.py and main.py on the host, with the fakes of `machine` and `micropython`."""
 import importlib
-import os
-import sys
-
-import pytest
-
-FAKES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "fakes")
-
-
-@pytest.fixture
-def fake_machine():
-    sys.path.insert(0, FAKES)
-    saved = {k: sys.modules.pop(k) for k in ("machine", "micropython", "ergofw.hardware") if k in sys.modules}
-    try:
-        import machine
-        machine.Pin.instances.clear()
-        yield machine
-    finally:
-        sys.path.remove(FAKES)
-        for k in ("machine", "micropython", "ergofw.hardware"):
-            sys.modules.pop(k, None)
-        sys.modules.update(saved)
 
 
 def test_hardware_drives_pins_and_bump_interrupt_stops(fake_machine):

@@ -1,5 +1,6 @@
 """Every firmware file compiles with mpy-cross, and the firmware keeps to what MicroPython has."""
 import ast
+import builtins
 import os
 import subprocess
 import sys
@@ -11,7 +12,7 @@ SOURCES = sorted(f for f in os.listdir(FIRMWARE) if f.endswith(".py"))
 
 # what the device has (MicroPython builtin modules) plus the firmware's own package
 ALLOWED_IMPORTS = {"micropython", "machine", "network", "time", "math", "struct", "os", "sys", "json",
-                   "hashlib", "binascii", "array", "asyncio", "ergofw", "gc"}
+                   "hashlib", "binascii", "array", "asyncio", "ergofw", "gc", "select"}
 
 
 def test_there_are_sources():
@@ -49,3 +50,30 @@ def test_micropython_subset(name):
         assert not isinstance(node, ast.NamedExpr), "%s: walrus" % name
         if isinstance(node, ast.ClassDef):
             assert not node.decorator_list, "%s: decorated class (dataclass?)" % name
+
+
+BUILTIN_EXCEPTIONS = {name for name, obj in vars(builtins).items()
+                      if isinstance(obj, type) and issubclass(obj, BaseException)}
+
+
+def _base_init_calls(tree):
+    """`<builtin exception>.__init__(...)` calls: MicroPython's exception types have no __init__."""
+    found = []
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "__init__"
+                and isinstance(node.func.value, ast.Name) and node.func.value.id in BUILTIN_EXCEPTIONS):
+            found.append("%s.__init__ at line %d" % (node.func.value.id, node.lineno))
+    return found
+
+
+def test_the_exception_init_rule_catches_the_old_code():
+    old = "class StoreError(Exception):\n    def __init__(self, m):\n        Exception.__init__(self, m)\n"
+    assert _base_init_calls(ast.parse(old)) == ["Exception.__init__ at line 3"]
+    assert _base_init_calls(ast.parse("class E(ValueError):\n    def __init__(self, m):\n"
+                                      "        super().__init__(m)\n")) == []
+
+
+@pytest.mark.parametrize("name", SOURCES)
+def test_no_builtin_exception_init_calls(name):
+    tree = ast.parse(open(os.path.join(FIRMWARE, name)).read(), name)
+    assert _base_init_calls(tree) == [], "%s: use super().__init__(message)" % name

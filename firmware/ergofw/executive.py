@@ -456,6 +456,15 @@ class Executive:
             self._save_log()
             self.log = None
 
+    def log_bytes(self):
+        """The run's log from RAM (a memoryview) while it is being written or could not be
+        saved; None when the file holds it all."""
+        if self.log is not None:
+            return self.log.data()
+        if self._ram_log is not None and self._ram_log.unsaved():
+            return self._ram_log.data()
+        return None
+
     def flush_log(self):
         """Write the log to flash, unless a run is in progress (flash stalls the control path)."""
         if self.log is not None and not self.busy():

@@ -97,7 +97,11 @@ class LinkHandler:
         path = self.exe.log_path() if self.exe is not None else None
         if path is None:
             return P.LOG_DATA, P.encode_log_data(offset, 0, b"")
-        self.exe.flush_log()
+        ram = self.exe.log_bytes()
+        if ram is not None:  # a run in progress (or a log flash refused): served from RAM
+            total = len(ram)
+            data = bytes(ram[offset:offset + max_len]) if offset < total else b""
+            return P.LOG_DATA, P.encode_log_data(offset, total, data)
         try:
             with open(path, "rb") as f:
                 f.seek(0, 2)

@@ -40,16 +40,23 @@ def integrate(x, y, th, v, w, dt_s):
     The chord has length v dt sinc(w dt / 2) along th + w dt / 2. For |w dt| < 1e-3 that form
     (sinc by its series) is used: the arc form (v/w)(sin th2 - sin th) cancels catastrophically
     in float32, the device's float (5.6 mm off at w = 2e-6 rad/s over 0.2 s at 75 mm/s).
+    The heading is wrapped only when it leaves (-pi, pi] (fewer float temporaries per call).
     """
     a = w * dt_s
+    th2 = th + a
     if -1e-3 < a < 1e-3:
         h = 0.5 * a
-        d = v * dt_s * (1.0 - h * h * (1.0 / 6.0))  # sinc(h) to O(h^4): under 1e-14 relative here
+        d = v * dt_s * (1.0 - h * h * 0.16666666666666666)  # sinc(h) to O(h^4): < 1e-14 relative
         m = th + h
-        return x + d * math.cos(m), y + d * math.sin(m), wrap_angle(th + a)
-    th2 = th + a
-    r = v / w
-    return x + r * (math.sin(th2) - math.sin(th)), y - r * (math.cos(th2) - math.cos(th)), wrap_angle(th2)
+        x += d * math.cos(m)
+        y += d * math.sin(m)
+    else:
+        r = v / w
+        x += r * (math.sin(th2) - math.sin(th))
+        y -= r * (math.cos(th2) - math.cos(th))
+    if th2 > math.pi or th2 <= -math.pi:
+        th2 = wrap_angle(th2)
+    return x, y, th2
 
 
 def tool_point(x, y, th, offset_x_mm, offset_y_mm):

@@ -9,6 +9,7 @@ class Actuators:
         self.fired = 0
         self.stops = 0
         self.tool = 0
+        self.steps = 0
 
     def set_wheels(self, left, right):
         self.left = left
@@ -25,6 +26,13 @@ class Actuators:
 
     def tool_off(self):
         self.tool = 0
+
+    # main.control_task's hardware interface
+    def service(self, now_ms):
+        self.steps += 1
+
+    def set_led(self, on):
+        pass
 
 
 class Plant:
@@ -43,11 +51,15 @@ class Plant:
         self.x, self.y, self.th = tracking.integrate(self.x, self.y, self.th, v, w, dt_ms * 0.001)
 
 
-def run(exe, plant, act, start_ms, duration_ms, period_ms=20, fix_every_ms=100, bumps_at=(), on_step=None):
-    """Step exe and plant; a fix of the true pose every fix_every_ms; bumps_at: (ms, switch)."""
+def run(exe, plant, act, start_ms, duration_ms, period_ms=20, fix_every_ms=100, bumps_at=(), settle_ms=0):
+    """Step exe and plant; a fix of the true pose every fix_every_ms; bumps_at: (ms, switch).
+    Returns (end ms, max and mean tracking error while tracking after settle_ms); keeps no
+    per-step list (a long list of floats fragments the heap)."""
     now = start_ms
     end = start_ms + duration_ms
-    errs = []
+    err_max = 0.0
+    err_sum = 0.0
+    n = 0
     while now < end:
         if fix_every_ms and (now - start_ms) % fix_every_ms == 0:
             exe.on_fix(now, plant.x, plant.y, plant.th, 0)
@@ -55,14 +67,16 @@ def run(exe, plant, act, start_ms, duration_ms, period_ms=20, fix_every_ms=100, 
             if t == now:
                 exe.bumps.hit(switch)
         exe.step(now)
-        if on_step is not None:
-            on_step(now)
         plant.step(act.left, act.right, period_ms)
-        if exe.ref is not None and exe.mode == 1:
+        if exe.ref is not None and exe.mode == 1 and now - start_ms >= settle_ms:
             dx = exe.ref[0] - plant.x
             dy = exe.ref[1] - plant.y
-            errs.append((dx * dx + dy * dy) ** 0.5)
+            e = (dx * dx + dy * dy) ** 0.5
+            if e > err_max:
+                err_max = e
+            err_sum += e
+            n += 1
         now += period_ms
         if exe.state == 4:
             break
-    return now, errs
+    return now, err_max, err_sum / n if n else 0.0

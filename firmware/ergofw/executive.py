@@ -83,7 +83,8 @@ class Executive:
 
     # --- plan
     def load_plan(self):
-        """(Re)open the armed plan; state IDLE if there is none or it does not read."""
+        """(Re)open the armed plan and read its records into RAM; state IDLE if there is none or
+        it does not read (a records CRC mismatch included: F_PLAN_READ)."""
         self.close_plan()
         self.faults.set(faults_mod.F_NO_PLAN | faults_mod.F_PLAN_READ, False)
         if not self.store.has_plan():
@@ -92,7 +93,15 @@ class Executive:
             return False
         try:
             self.reader = self.store.open_armed()
+            self.reader.load()  # into RAM now (records CRC checked), so START is instant
+        except MemoryError:
+            pass  # START tries again
         except Exception:
+            self.close_plan()
+            self.faults.set(faults_mod.F_PLAN_READ)
+            self.state = protocol.S_IDLE
+            return False
+        if self.reader is None:
             self.faults.set(faults_mod.F_PLAN_READ)
             self.state = protocol.S_IDLE
             return False

@@ -487,3 +487,23 @@ def test_allocation_per_step_within_budget_and_the_bench_runs(tmp_path):
     assert got["log_entries"] > 300 and got["log_bytes"] == LOG.LOG_HEADER_SIZE + (got["log_entries"] + 1) * LOG.ENTRY_SIZE  # + EV_STOP
     assert got["log_write_us"] > 0 and got["gc_full_us"] > 0
     assert not os.path.exists(tmp_path / "run.log")  # the bench cleans up after itself
+
+
+def test_the_control_task_collects_at_its_fixed_point_once_the_budget_is_spent(tmp_path):
+    out = mpy.run("""
+import gc
+from ergofw import main
+main.collect_if_due()
+base = gc.mem_alloc()
+print("early=%d" % main.collect_if_due())
+junk = [bytearray(100) for _ in range(400)]
+junk = None
+grown = gc.mem_alloc() - base
+print("grown=%d" % grown)
+print("due=%d" % main.collect_if_due())
+print("freed=%d" % (gc.mem_alloc() - base < grown // 4))
+print("again=%d" % main.collect_if_due())
+""", cwd=str(tmp_path))
+    got = mpy.values(out)
+    assert int(got["grown"]) > 32768
+    assert (got["early"], got["due"], got["freed"], got["again"]) == ("0", "1", "1", "0")

@@ -554,3 +554,14 @@ def test_an_idle_tcp_client_is_closed_quietly():
 
     data, waited = asyncio.run(asyncio.wait_for(scenario(), 5))
     assert data == b"" and 0.15 < waited < 2.0 and done == [True]
+
+
+def test_a_corrupt_record_in_the_armed_plan_is_found_at_boot(tmp_path):
+    data = bytearray(fwsim.plan_bytes(fwsim.line_records(30, 200, 30.0)))
+    data[-30] ^= 0x40  # inside the last record: header and region CRCs still pass
+    exe = executive_mod.Executive(fwsim.make_config(), fwsim.FakeStore(bytes(data)), fwsim.Actuators(), None)
+    assert exe.faults.bits & F.F_PLAN_READ and exe.state == P.S_IDLE and exe.reader is None
+    assert exe.start(0, 0) == P.E_NO_PLAN
+    good = executive_mod.Executive(fwsim.make_config(), fwsim.FakeStore(fwsim.plan_bytes(fwsim.line_records(30, 200, 30.0))),
+                                   fwsim.Actuators(), None)
+    assert good.state == P.S_ARMED and good.reader.loaded()

@@ -70,11 +70,12 @@ def values(out):
 class Server:
     """A script run in the background (a server): `wait_for(line)`, then `stop()`."""
 
-    def __init__(self, source, *args, cwd, heap=HEAP):
+    def __init__(self, source, *args, cwd, heap=HEAP, stdin=False):
         self.path = os.path.join(cwd, "_mpy_server.py")
         with open(self.path, "w") as f:
             f.write(source)
         self.proc = subprocess.Popen([binary(), "-X", "heapsize=" + heap, self.path] + [str(a) for a in args],
+                                     stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(), cwd=cwd)
         self.lines = []
 
@@ -93,6 +94,29 @@ class Server:
         self.stop()
         pytest.fail("micropython server never printed %r; stdout %r, stderr %r"
                     % (text, "".join(self.lines), self.proc.stderr.read().decode()))
+
+    def read_frames(self, count, timeout=5):
+        """The next count frames the script writes on stdout (a robot on its USB link)."""
+        dec = __import__("ergofw.protocol", fromlist=["FrameDecoder"]).FrameDecoder()
+        frames = []
+        fd = self.proc.stdout.fileno()
+        deadline = time.monotonic() + timeout
+        while len(frames) < count:
+            left = deadline - time.monotonic()
+            r, _, _ = select.select([fd], [], [], max(0.0, left))
+            if not r:
+                pytest.fail("no frame from micropython within %s s (got %d of %d)" % (timeout, len(frames), count))
+            data = os.read(fd, 4096)
+            if not data:
+                pytest.fail("micropython closed stdout: %r" % self.proc.stderr.read().decode())
+            frames.extend(dec.feed(data))
+        return frames
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.communicate(timeout=5)
+        return self.proc.returncode
 
     def stop(self, timeout=10):
         """Wait for the script to end (kill it after timeout); returns (returncode, stdout, stderr)."""

@@ -507,3 +507,41 @@ print("again=%d" % main.collect_if_due())
     got = mpy.values(out)
     assert int(got["grown"]) > 32768
     assert (got["early"], got["due"], got["freed"], got["again"]) == ("0", "1", "1", "0")
+
+
+USB_ROBOT = """
+import sys
+import asyncio
+import machine
+from ergofw import config, hardware, main
+
+cfg = config.Config({"store_dir": sys.argv[1] + "/plans", "log_dir": sys.argv[1], "link": "usb",
+                     "wdt_timeout_ms": 1500})
+hw = hardware.Hardware(cfg)
+asyncio.run(main.run(cfg, hw))
+"""
+
+
+def test_main_runs_under_micropython_and_answers_on_the_usb_link(tmp_path):
+    """main.run as on the board (strict machine fake, watchdog, exception handler), its USB link
+    read with poll and single bytes from a pipe: frames sent byte-split are answered at once."""
+    robot = mpy.Server(USB_ROBOT, str(tmp_path), cwd=str(tmp_path), stdin=True)
+    try:
+        hello = P.encode_frame(P.HELLO, P.encode_hello())
+        t0 = time.monotonic()
+        robot.proc.stdin.write(hello)
+        robot.proc.stdin.flush()
+        (mid, pl), = robot.read_frames(1, timeout=10)
+        assert mid == P.HELLO_REPLY and P.decode_hello_reply(pl)[2:4] == (1, P.S_IDLE)
+        first = time.monotonic() - t0
+        t0 = time.monotonic()
+        robot.proc.stdin.write(hello[:5])
+        robot.proc.stdin.flush()
+        time.sleep(0.05)
+        robot.proc.stdin.write(hello[5:] + P.encode_frame(P.STOP))
+        robot.proc.stdin.flush()
+        frames = robot.read_frames(2, timeout=5)
+        assert [f[0] for f in frames] == [P.HELLO_REPLY, P.OK]
+        assert time.monotonic() - t0 < 1.0 and first < 10
+    finally:
+        robot.kill()

@@ -38,16 +38,16 @@ def integrate(x, y, th, v, w, dt_s):
     """Exact unicycle step: the pose after driving speed v, turn rate w for dt_s.
 
     The chord has length v dt sinc(w dt / 2) along th + w dt / 2. For |w dt| < 1e-3 that form
-    (sinc by its series) is used: the arc form (v/w)(sin th2 - sin th) cancels catastrophically
-    in float32, the device's float (5.6 mm off at w = 2e-6 rad/s over 0.2 s at 75 mm/s).
+    is used: the arc form (v/w)(sin th2 - sin th) cancels catastrophically in float32, the
+    device's float (5.6 mm off at w = 2e-6 rad/s over 0.2 s at 75 mm/s). There sinc = 1 - h^2/6
+    + ... differs from 1 by under 4.2e-8 (below float32's resolution), so the chord is v dt.
     The heading is wrapped only when it leaves (-pi, pi] (fewer float temporaries per call).
     """
     a = w * dt_s
     th2 = th + a
     if -1e-3 < a < 1e-3:
-        h = 0.5 * a
-        d = v * dt_s * (1.0 - h * h * 0.16666666666666666)  # sinc(h) to O(h^4): < 1e-14 relative
-        m = th + h
+        d = v * dt_s
+        m = th + 0.5 * a
         x += d * math.cos(m)
         y += d * math.sin(m)
     else:

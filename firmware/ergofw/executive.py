@@ -376,12 +376,13 @@ class Executive:
 
     def internal_fault(self, error):
         """An exception escaped the control step: stop, latch F_INTERNAL, keep what log there is."""
-        try:
-            self.act.stop_wheels()
-        finally:
-            self.act.tool_off()
         self.faults.set(faults_mod.F_INTERNAL)
         self.mode = log_mod.MODE_FAULT
+        for off in (self.act.stop_wheels, self.act.tool_off):
+            try:
+                off()
+            except Exception:
+                pass  # the other one still runs; the next step tries again
         try:
             self.last_error = "%s: %s" % (type(error).__name__, error)
             self._event(log_mod.EV_FAULT, faults_mod.F_INTERNAL)

@@ -5,8 +5,8 @@ pressed while the board resets to skip the firmware and keep the REPL (for mprem
 
 The control task steps the executive through `guarded_step` (an exception stops the robot and
 latches F_INTERNAL; the link keeps serving), feeds the watchdog only after a good step, and
-collects garbage at one fixed point of the cycle (after the step, before the sleep) once
-`gc_every_bytes` have been allocated, so a collection never lands inside a step.
+collects garbage at one fixed point of the cycle (after the step, before the sleep) every
+GC_EVERY_STEPS cycles, so a collection never lands inside a step.
 """
 import asyncio
 import gc
@@ -27,31 +27,28 @@ def _mkdir(path):
         pass
 
 
-GC_EVERY_BYTES = 32768  # allocated since the last collection before the control task collects
+GC_EVERY_STEPS = 25  # control cycles between collections (0.5 s at 50 Hz)
 
 
 def _sleep_ms(ms):
     return asyncio.sleep_ms(ms) if hasattr(asyncio, "sleep_ms") else asyncio.sleep(ms / 1000)
 
 
-def collect_if_due(every_bytes=GC_EVERY_BYTES):
-    """gc.collect() if every_bytes were allocated since the last one (True if it ran)."""
-    if not hasattr(gc, "mem_alloc"):
-        return False  # CPython: its own collector
-    if gc.mem_alloc() >= _gc_mark[0] + every_bytes:
-        gc.collect()
-        _gc_mark[0] = gc.mem_alloc()
-        return True
-    return False
-
-
-_gc_mark = [0]
+def collect_if_due(cycle, every=GC_EVERY_STEPS):
+    """gc.collect() on every every-th control cycle (True if it ran). Counted, not measured:
+    gc.mem_alloc() walks the whole allocation table, which on an 8 MB PSRAM heap costs ms."""
+    if cycle % every:
+        return False
+    gc.collect()
+    return True
 
 
 async def control_task(exe, hw, period_ms, feed=None):
     """Step exe every period_ms; feed() (the watchdog) only after a good step."""
     next_t = clock.ticks_ms()
+    cycle = 0
     while True:
+        cycle += 1
         now = clock.ticks_ms()
         good = exe.guarded_step(now)
         try:
@@ -62,7 +59,7 @@ async def control_task(exe, hw, period_ms, feed=None):
             good = False
         if good and feed is not None:
             feed()
-        collect_if_due()
+        collect_if_due(cycle)
         next_t = clock.ticks_add(next_t, period_ms)
         wait = clock.ticks_diff(next_t, clock.ticks_ms())
         if wait < 0:

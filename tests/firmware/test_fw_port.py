@@ -489,24 +489,23 @@ def test_allocation_per_step_within_budget_and_the_bench_runs(tmp_path):
     assert not os.path.exists(tmp_path / "run.log")  # the bench cleans up after itself
 
 
-def test_the_control_task_collects_at_its_fixed_point_once_the_budget_is_spent(tmp_path):
+def test_the_control_task_collects_every_n_cycles_and_frees_the_garbage(tmp_path):
     out = mpy.run("""
 import gc
 from ergofw import main
-main.collect_if_due()
+gc.collect()
 base = gc.mem_alloc()
-print("early=%d" % main.collect_if_due())
+ran = [c for c in range(1, 101) if main.collect_if_due(c, 25)]
+print("ran=%s" % ",".join([str(c) for c in ran]))
 junk = [bytearray(100) for _ in range(400)]
 junk = None
 grown = gc.mem_alloc() - base
 print("grown=%d" % grown)
-print("due=%d" % main.collect_if_due())
+main.collect_if_due(50, 25)
 print("freed=%d" % (gc.mem_alloc() - base < grown // 4))
-print("again=%d" % main.collect_if_due())
 """, cwd=str(tmp_path))
     got = mpy.values(out)
-    assert int(got["grown"]) > 32768
-    assert (got["early"], got["due"], got["freed"], got["again"]) == ("0", "1", "1", "0")
+    assert got["ran"] == "25,50,75,100" and int(got["grown"]) > 40000 and got["freed"] == "1"
 
 
 USB_ROBOT = """

@@ -565,3 +565,38 @@ def test_a_corrupt_record_in_the_armed_plan_is_found_at_boot(tmp_path):
     good = executive_mod.Executive(fwsim.make_config(), fwsim.FakeStore(fwsim.plan_bytes(fwsim.line_records(30, 200, 30.0))),
                                    fwsim.Actuators(), None)
     assert good.state == P.S_ARMED and good.reader.loaded()
+
+
+def test_gc_runs_between_steps_at_a_fixed_cycle(monkeypatch):
+    from ergofw import main as fw_main
+    exe, act, cfg = fwsim.new_executive(fwsim.line_records(100, 200, 30.0))
+    order = []
+    guarded = exe.guarded_step
+    exe.guarded_step = lambda now: order.append("step") or guarded(now)
+
+    class FakeGc:
+        @staticmethod
+        def collect():
+            order.append("gc")
+
+    class Hw:
+        def service(self, now):
+            order.append("service")
+
+        def set_led(self, on):
+            pass
+
+    monkeypatch.setattr(fw_main, "gc", FakeGc)
+
+    async def scenario():
+        task = asyncio.create_task(fw_main.control_task(exe, Hw(), 1))
+        deadline = time.monotonic() + 5
+        while order.count("step") < 60 and time.monotonic() < deadline:
+            await asyncio.sleep(0.005)
+        task.cancel()
+
+    asyncio.run(asyncio.wait_for(scenario(), 10))
+    cycles = "".join("s" if o == "step" else "g" if o == "gc" else "" for o in order)
+    first = cycles.index("g")
+    assert first == fw_main.GC_EVERY_STEPS  # after the 25th step, before the 26th
+    assert cycles[:2 * fw_main.GC_EVERY_STEPS + 2] == ("s" * 25 + "g") * 2

@@ -13,6 +13,7 @@ import time
 
 from ergofw import bump, config, executive, planfile, tracking
 
+GC_EVERY_STEPS = 25  # main.GC_EVERY_STEPS
 SQUARE = [(planfile.RING_EXTERIOR, [(0.0, 0.0), (500.0, 0.0), (500.0, 500.0), (0.0, 500.0)])]
 WHEEL_BASE_MM = 29.6
 MAX_WHEEL_MM_S = 75.0
@@ -109,7 +110,7 @@ def bench(steps=3000, log_dir="/bench", control_hz=50, bump_at=None):
             exe.on_fix(now, x, y, th, 0)
         if k == bump_at:
             exe.bumps.hit(0)
-        if gc.mem_free() < 65536:
+        if k % GC_EVERY_STEPS == 0:  # as the control task does, between steps
             t0 = ticks_us()
             gc.collect()
             dt = tdiff(ticks_us(), t0)

@@ -479,9 +479,10 @@ def test_a_long_plan_through_the_executive_with_fixes_and_bumps(tmp_path):
 
 
 def test_allocation_per_step_within_budget_and_the_bench_runs(tmp_path):
-    out = mpy.run_file(BENCH, 1500, str(tmp_path), cwd=str(tmp_path), timeout=120)
+    out = mpy.run_file(BENCH, 1500, str(tmp_path), cwd=str(tmp_path), timeout=120, heap="1M")
     got = {k: int(v) for k, v in mpy.values(out).items() if k != "platform"}
     assert got["steps"] == 1500 and got["bumps"] == 1 and got["dimples"] > 50
+    assert got["gc_count"] == 1500 // 25
     assert 0 < got["alloc_bytes_mean"] <= ALLOC_BUDGET_BYTES, got["alloc_bytes_mean"]
     assert got["step_us_mean"] > 0 and got["step_us_max"] >= got["step_us_mean"]
     assert got["log_entries"] > 300 and got["log_bytes"] == LOG.LOG_HEADER_SIZE + (got["log_entries"] + 1) * LOG.ENTRY_SIZE  # + EV_STOP

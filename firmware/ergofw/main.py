@@ -96,11 +96,11 @@ def wifi(cfg, network=None):
     return wlan
 
 
-async def report_ip(wlan, timeout_s=30):
+async def report_ip(wlan, name, timeout_s=30):
     """Print the address on USB once connected (the ESP32 port reconnects on its own)."""
     for _ in range(timeout_s * 4):
         if wlan.isconnected():
-            print("ergofw: %s on %s" % (wlan.ifconfig()[0], wlan.config("hostname")))
+            print("ergofw: %s is %s" % (name, wlan.ifconfig()[0]))
             return True
         await asyncio.sleep(0.25)
     return False
@@ -116,7 +116,7 @@ async def tcp_client(reader, writer, handler, idle_timeout_s=60):
 
 async def tcp_link(handler, cfg, network=None):
     wlan = wifi(cfg, network)
-    asyncio.create_task(report_ip(wlan))
+    asyncio.create_task(report_ip(wlan, "ergo-%d" % cfg.robot_id))
 
     async def client(reader, writer):
         await tcp_client(reader, writer, handler)

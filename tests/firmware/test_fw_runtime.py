@@ -600,3 +600,19 @@ def test_gc_runs_between_steps_at_a_fixed_cycle(monkeypatch):
     first = cycles.index("g")
     assert first == fw_main.GC_EVERY_STEPS  # after the 25th step, before the 26th
     assert cycles[:2 * fw_main.GC_EVERY_STEPS + 2] == ("s" * 25 + "g") * 2
+
+
+def test_the_address_is_printed_once_connected(fake_machine, capsys):
+    import network
+    from ergofw import main as fw_main
+    network.reset()
+    wlan = fw_main.wifi(config.Config({"robot_id": 4, "link": "tcp"}), network)
+
+    async def scenario():
+        task = asyncio.create_task(fw_main.report_ip(wlan, "ergo-4", timeout_s=2))
+        await asyncio.sleep(0.3)
+        wlan.connected = True
+        return await asyncio.wait_for(task, 2)
+
+    assert asyncio.run(scenario()) is True
+    assert capsys.readouterr().out == "ergofw: ergo-4 is 127.0.0.1\n"

@@ -77,3 +77,15 @@ def test_the_exception_init_rule_catches_the_old_code():
 def test_no_builtin_exception_init_calls(name):
     tree = ast.parse(open(os.path.join(FIRMWARE, name)).read(), name)
     assert _base_init_calls(tree) == [], "%s: use super().__init__(message)" % name
+
+
+def test_the_device_bench_compiles_and_keeps_to_the_subset(tmp_path):
+    import mpy_cross
+    path = os.path.join(os.path.dirname(FIRMWARE), "tools", "bench_device.py")
+    proc = mpy_cross.run("-o", str(tmp_path / "bench_device.mpy"), path, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    stdout, stderr = proc.communicate(timeout=30)
+    assert proc.returncode == 0, stderr.decode() + stdout.decode()
+    tree = ast.parse(open(path).read(), path)
+    mods = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    mods |= {(n.module or "").split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert mods <= ALLOWED_IMPORTS - {"machine"} and _base_init_calls(tree) == []

@@ -12,7 +12,7 @@ SOURCES = sorted(f for f in os.listdir(FIRMWARE) if f.endswith(".py"))
 
 # what the device has (MicroPython builtin modules) plus the firmware's own package
 ALLOWED_IMPORTS = {"micropython", "machine", "network", "time", "math", "struct", "os", "sys", "json",
-                   "hashlib", "binascii", "array", "asyncio", "ergofw", "gc", "select"}
+                   "hashlib", "binascii", "array", "asyncio", "ergofw", "gc", "select", "io"}
 
 
 def test_there_are_sources():

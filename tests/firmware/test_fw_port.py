@@ -545,3 +545,63 @@ def test_main_runs_under_micropython_and_answers_on_the_usb_link(tmp_path):
         assert time.monotonic() - t0 < 1.0 and first < 10
     finally:
         robot.kill()
+
+
+CONTAINMENT = """
+import sys
+from ergofw import config, executive, faults, planfile, protocol
+import portsim
+
+
+class Store:
+    def __init__(self, path):
+        self.path = path
+
+    def has_plan(self):
+        return True
+
+    def open_armed(self):
+        return planfile.PlanReader(open(self.path, "rb"), 1)
+
+    def armed_sha256(self):
+        return b""
+
+    def armed_plan_id(self):
+        return "c"
+
+
+cfg = config.Config({"require_localization": False})
+act = portsim.Actuators()
+exe = executive.Executive(cfg, Store(sys.argv[1]), act, sys.argv[2])
+exe.start(0, 0)
+now = 0
+oks = []
+for k in range(100):
+    if k == 50:
+        def broken(i):
+            raise OSError(5)
+        exe.reader._cached = -1
+        exe.reader.record = broken
+    oks.append(exe.guarded_step(now))
+    now += 20
+print("oks=%s" % "".join(["1" if ok else "0" for ok in oks]))
+print("wheels=%r" % ([act.left, act.right],))
+print("state=%d" % exe.reported_state())
+print("internal=%d" % (exe.faults.bits & faults.F_INTERNAL))
+print("error=%s" % exe.last_error)
+print("start_running=%d" % exe.start(now, 0))
+exe.stop(now)
+print("start_after_stop=%d" % exe.start(now, 0))
+print("internal_after=%d" % (exe.faults.bits & faults.F_INTERNAL))
+"""
+
+
+def test_an_oserror_mid_run_is_contained_under_micropython(tmp_path):
+    (tmp_path / "plan.bin").write_bytes(fwsim.plan_bytes(fwsim.line_records(100, 200, 30.0)))
+    out = mpy.run(CONTAINMENT, str(tmp_path / "plan.bin"), str(tmp_path), cwd=str(tmp_path))
+    got = mpy.values(out)
+    assert got["oks"] == "1" * 50 + "0" + "1" * 49  # one failed step; the latched steps after it are safe
+    assert got["wheels"] == "[0.0, 0.0]" and got["state"] == str(P.S_FAULT)
+    assert got["internal"] == "128" and got["error"].startswith("OSError")
+    assert got["start_running"] == str(P.E_STATE)  # still a run: STOP first
+    assert got["start_after_stop"] == "0" and got["internal_after"] == "0"  # a new START clears the latch

@@ -35,12 +35,28 @@ def wrap_angle(a):
 
 
 def integrate(x, y, th, v, w, dt_s):
-    """Exact unicycle step: the pose after driving speed v, turn rate w for dt_s."""
-    if abs(w) < 1e-6:
-        return x + v * math.cos(th) * dt_s, y + v * math.sin(th) * dt_s, wrap_angle(th + w * dt_s)
-    th2 = th + w * dt_s
-    r = v / w
-    return x + r * (math.sin(th2) - math.sin(th)), y - r * (math.cos(th2) - math.cos(th)), wrap_angle(th2)
+    """Exact unicycle step: the pose after driving speed v, turn rate w for dt_s.
+
+    The chord has length v dt sinc(w dt / 2) along th + w dt / 2. For |w dt| < 1e-3 that form
+    is used: the arc form (v/w)(sin th2 - sin th) cancels catastrophically in float32, the
+    device's float (5.6 mm off at w = 2e-6 rad/s over 0.2 s at 75 mm/s). There sinc = 1 - h^2/6
+    + ... differs from 1 by under 4.2e-8 (below float32's resolution), so the chord is v dt.
+    The heading is wrapped only when it leaves (-pi, pi] (fewer float temporaries per call).
+    """
+    a = w * dt_s
+    th2 = th + a
+    if -1e-3 < a < 1e-3:
+        d = v * dt_s
+        m = th + 0.5 * a
+        x += d * math.cos(m)
+        y += d * math.sin(m)
+    else:
+        r = v / w
+        x += r * (math.sin(th2) - math.sin(th))
+        y -= r * (math.cos(th2) - math.cos(th))
+    if th2 > math.pi or th2 <= -math.pi:
+        th2 = wrap_angle(th2)
+    return x, y, th2
 
 
 def tool_point(x, y, th, offset_x_mm, offset_y_mm):

@@ -19,3 +19,15 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def schema_text(name: str) -> str:
+    """A JSON Schema shipped with the package. From a source checkout (pyproject.toml beside the
+    package) its own schemas/ folder: an editable install maps `ergoplan.schemas` to the checkout it
+    was installed from, which need not be the one imported."""
+    checkout = Path(__file__).resolve().parent.parent
+    if (checkout / "pyproject.toml").is_file() and (checkout / "schemas" / name).is_file():
+        return (checkout / "schemas" / name).read_text()
+    from importlib import resources
+
+    return resources.files("ergoplan.schemas").joinpath(name).read_text()

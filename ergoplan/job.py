@@ -13,7 +13,6 @@ import math
 import os
 from dataclasses import dataclass
 from functools import lru_cache
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +23,7 @@ from shapely.geometry import Point, Polygon, box
 from shapely.validation import explain_validity
 
 from .errors import JobError
+from .files import schema_text
 from .region import effective_tool_region, reachable_tool_box
 
 MAX_IMAGE_PIXELS = 64_000_000
@@ -70,6 +70,8 @@ class Robots:
     tool_offset_mm: tuple[float, float]
     start: tuple[tuple[float, float, float], ...]    # x_mm, y_mm, heading_rad (resolved)
     start_given: bool
+    headroom_fraction: float = 0.85   # plans use at most this fraction of the wheel speed and accel limits
+    clearance_mm: float = 5.0         # planned bodies keep this much beyond contact
 
 
 @dataclass(frozen=True)
@@ -97,6 +99,9 @@ class Acceptance:
     min_safe_margin_mm: float
     allow_contacts: bool
     max_tv_distance: float
+    min_placed_fraction: float = 0.98
+    max_as_built_ratio: float = 1.5
+    max_tracking_p95_mm: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -223,7 +228,7 @@ def _dotted(path) -> str:
 @lru_cache(maxsize=None)
 def job_schema() -> dict:
     """The job schema shipped with the package."""
-    return json.loads(resources.files("ergoplan.schemas").joinpath("job.schema.json").read_text())
+    return json.loads(schema_text("job.schema.json"))
 
 
 def _schema_at(schema: dict, path) -> dict:
@@ -408,7 +413,8 @@ def _build(d: dict, located: _Located, path: Path, raw_bytes: bytes) -> tuple[Jo
     if reachable_tool_box(wp.width_mm, wp.height_mm, diameter, offset).is_empty:
         problem(("robots", "diameter_mm"), f"a {diameter:g} mm robot does not fit on the workpiece")
     robots = Robots(count, diameter, float(r["wheel_base_mm"]), float(r["max_wheel_speed_mm_s"]),
-                    float(r["max_accel_mm_s2"]), offset, tuple(starts), start_given)
+                    float(r["max_accel_mm_s2"]), offset, tuple(starts), start_given,
+                    float(r["headroom_fraction"]), float(r["clearance_mm"]))
 
     # dimpling budget
     dm = d["dimpling"]
@@ -437,7 +443,8 @@ def _build(d: dict, located: _Located, path: Path, raw_bytes: bytes) -> tuple[Jo
         problem(("plan", "timestep_s"), f"{plan.timestep_s:g} s is not a whole number of milliseconds")
     a = _fill_defaults(d.get("acceptance") or {}, job_schema(), job_schema()["properties"]["acceptance"])
     acceptance = Acceptance(float(a["max_ergodic_metric"]), float(a["min_safe_margin_mm"]),
-                            bool(a["allow_contacts"]), float(a["max_tv_distance"]))
+                            bool(a["allow_contacts"]), float(a["max_tv_distance"]), float(a["min_placed_fraction"]),
+                            float(a["max_as_built_ratio"]), float(a["max_tracking_p95_mm"]))
     if problems:
         return None, problems
 

@@ -47,19 +47,22 @@ def sdf_cell_mm(width_mm: float, height_mm: float) -> float:
 
 
 def build_problem(job: Job, density: Density) -> PlanningProblem:
-    """The planner's whole input, as arrays: no YAML, no files."""
+    """The planner's whole input, as arrays: no YAML, no files. The planners see the robot's limits
+    scaled by its headroom fraction (so every planner keeps the rest for feedback) and a separation of
+    one body diameter plus the clearance."""
     wp = job.workpiece
     basis = FourierBasis(job.plan.fourier_terms, wp.width_mm, wp.height_mm)
     phi_k = density_coefficients(density.values, basis)
     sdf = signed_distance_field(density.region, wp.width_mm, wp.height_mm, sdf_cell_mm(wp.width_mm, wp.height_mm))
     r = job.robots
-    robot = RobotModel(r.wheel_base_mm, r.max_wheel_speed_mm_s, r.max_accel_mm_s2, r.diameter_mm, r.tool_offset_mm)
+    robot = RobotModel(r.wheel_base_mm, r.headroom_fraction * r.max_wheel_speed_mm_s,
+                       r.headroom_fraction * r.max_accel_mm_s2, r.diameter_mm, r.tool_offset_mm)
     return PlanningProblem(
         width_mm=wp.width_mm, height_mm=wp.height_mm, basis=basis, phi_k=phi_k, sdf=sdf, robot=robot,
         start_poses=np.array(r.start, dtype=float), duration_s=job.dimpling.duration_s,
         timestep_s=job.plan.timestep_s, horizon_s=job.plan.horizon_s, execute_s=job.plan.execute_s,
         rate_hz=job.dimpling.rate_hz, communication=job.plan.communication, seed=job.plan.seed,
-        region=density.region)
+        min_separation_mm=r.diameter_mm + r.clearance_mm, region=density.region)
 
 
 def planner_for(method: str, cluster: str | None = None, checkpoint: str | None = None, resume: bool = False,
@@ -179,7 +182,8 @@ def _manifest_base(job: Job, problem: PlanningProblem, density: Density, result:
         "robot_model": {"diameter_mm": job.robots.diameter_mm, "wheel_base_mm": job.robots.wheel_base_mm,
                         "max_wheel_speed_mm_s": job.robots.max_wheel_speed_mm_s,
                         "max_accel_mm_s2": job.robots.max_accel_mm_s2,
-                        "tool_offset_mm": list(job.robots.tool_offset_mm)},
+                        "tool_offset_mm": list(job.robots.tool_offset_mm),
+                        "headroom_fraction": job.robots.headroom_fraction, "clearance_mm": job.robots.clearance_mm},
         "acceptance": json.loads(job.resolved)["acceptance"],
         "metrics": _rounded(metrics),
         "solver": {"solves": int(result.stats.solves), "failures": int(result.stats.failures)},

@@ -54,7 +54,7 @@ def mutate(**changes):
         *parents, leaf = dotted.split("__")
         node = data
         for part in parents:
-            node = node[part]
+            node = node.setdefault(part, {})
         if value is DELETE:
             del node[leaf]
         else:
@@ -87,6 +87,12 @@ BAD_JOBS = [
     ("missing image", mutate(target={"image": "nope.png"}), "target.image: nope.png: no such image file"),
     ("not whole steps", mutate(plan__horizon_s=1.05), "plan.horizon_s: 1.05 s is not a whole number of timesteps"),
     ("too big to fit", mutate(robots__diameter_mm=400, robots__start=DELETE), "robots.diameter_mm"),
+    ("no headroom", mutate(robots__headroom_fraction=0), "robots.headroom_fraction: 0 is less than or equal to"),
+    ("headroom over 1", mutate(robots__headroom_fraction=1.2), "robots.headroom_fraction: 1.2 is greater than"),
+    ("negative clearance", mutate(robots__clearance_mm=-1), "robots.clearance_mm: -1 is less than the minimum of 0"),
+    ("placed fraction over 1", mutate(acceptance__min_placed_fraction=1.5),
+     "acceptance.min_placed_fraction: 1.5 is greater than the maximum of 1"),
+    ("tracking gate", mutate(acceptance__max_tracking_p95_mm="1 mm"), "acceptance.max_tracking_p95_mm: '1 mm' is not of type"),
 ]
 
 
@@ -188,6 +194,9 @@ def test_defaults_are_filled_and_start_poses_spread(tmp_path):
     job = load_job(write_job(tmp_path, mutate(robots__count=4, robots__start=DELETE)))
     assert job.robots.diameter_mm == 75 and job.plan.communication == "full"
     assert job.safe_region.margin_mm == 2
+    assert job.robots.headroom_fraction == 0.85 and job.robots.clearance_mm == 5
+    a = job.acceptance
+    assert (a.min_placed_fraction, a.max_as_built_ratio, a.max_tracking_p95_mm) == (0.98, 1.5, 1.0)
     starts = np.array([s[:2] for s in job.robots.start])
     assert len(starts) == 4
     gaps = [np.hypot(*(starts[i] - starts[j])) for i in range(4) for j in range(i)]

@@ -145,6 +145,22 @@ def test_a_wheel_speed_one_percent_over_fails(tmp_path, factor, passes):
     assert check.figure == pytest.approx(75.0 * factor, rel=1e-6)
 
 
+@pytest.mark.parametrize("top_speed, passes", [(60.0, True), (60.6, False)])
+def test_wheel_checks_hold_a_plan_to_its_headroom(tmp_path, top_speed, passes):
+    # headroom 0.8 of 75 mm/s and 200 mm/s^2: 60 mm/s and 160 mm/s^2; the ramp's steps are top/5 per 0.1 s
+    robot = straight_robot(top_speed)
+    region = scene_region()
+    model = {"headroom_fraction": 0.8}
+    write_synthetic_plan(tmp_path / "p", [robot], region, scene_target(region), 300.0, 300.0, robot_model=model)
+    report = run_checks(tmp_path / "p")
+    speed, accel = report.check("dynamics.wheel-speed"), report.check("dynamics.wheel-accel")
+    assert speed.threshold == pytest.approx(0.8 * 75.0) and accel.threshold == pytest.approx(0.8 * 200.0)
+    assert speed.passed is passes and speed.figure == pytest.approx(top_speed, rel=1e-6)
+    assert accel.figure == pytest.approx(top_speed / 5 / 0.1, rel=1e-5)
+    assert accel.passed is (top_speed / 5 / 0.1 <= 160.0 * (1 + 1e-3))
+    assert "headroom 0.8 x 75" in speed.detail
+
+
 def test_a_turn_counts_on_the_outer_wheel(tmp_path):
     # v = 60, w = 1.2 rad/s, b = 29.6 mm: outer wheel 60 + 1.2 * 14.8 = 77.76 > 75
     robot = robot_from_commands(1, (100.0, 100.0, 0.0), [(20.0, 0.4), (40.0, 0.8), (60.0, 1.2), (40.0, 0.8), (20.0, 0.4)], 0.1)
@@ -203,6 +219,19 @@ def test_separation_is_checked_between_records(tmp_path):
     expected = np.hypot(*(p1 - p2).T).min() - 75.0
     assert check.figure == pytest.approx(expected, abs=2e-3)
     assert not check.passed
+
+
+@pytest.mark.parametrize("clearance_mm, passes", [(0.0, True), (9.9, True), (10.1, False)])
+def test_separation_needs_the_clearance(tmp_path, clearance_mm, passes):
+    # centres 90 mm apart, each drives 2.5 mm towards the other: 85 mm, a gap of 10 mm between 75 mm bodies
+    cmds = [(5.0, 0.0)] * 5
+    robots = [robot_from_commands(1, (60.0, 100.0, 0.0), cmds, 0.1),
+              robot_from_commands(2, (150.0, 100.0, math.pi), cmds, 0.1)]
+    scene_plan(tmp_path / "p", robots, robot_model={"clearance_mm": clearance_mm})
+    check = run_checks(tmp_path / "p").check("robots.separation")
+    assert check.figure == pytest.approx(90.0 - 2 * 2.5 - 75.0, abs=1e-3)
+    assert check.threshold == pytest.approx(clearance_mm)
+    assert check.passed is passes and not check.items
 
 
 # ---------------------------------------------------------------- plan consistency

@@ -212,3 +212,107 @@ def test_csv_logs_may_carry_the_plan_clock(plan, tmp_path):
     report = run_checks(plan, as_built=folder)
     assert report.check("as-built.tracking").figure < 1e-3
     assert report.check("as-built.off-plan-dimples").figure == 0
+
+
+# ---------------------------------------------------------------- gates: placed fraction, metric ratio, tracking
+
+def write_logs_missing(folder, robots, missing: dict, jitter_mm: float = 0.0, seed: int = 3):
+    """CSV logs that follow the plan, without the dimples listed per robot (indices into its plan), the
+    others moved by jitter_mm in a random direction."""
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    kept = {}
+    for r in robots:
+        t, pose, d = logged(r)
+        rows = "\n".join(f"{int(round(ti * 1000))},{x:.4f},{y:.4f},{h:.6f}" for ti, (x, y, h) in zip(t, pose))
+        (folder / f"robot-{r.robot_id}-poses.csv").write_text("t_ms,x_mm,y_mm,heading_rad\n" + rows + "\n")
+        d = np.delete(d, missing.get(r.robot_id, []), axis=0)
+        angle = rng.uniform(0, 2 * np.pi, len(d))
+        d[:, 1:3] += jitter_mm * np.column_stack([np.cos(angle), np.sin(angle)])
+        kept[r.robot_id] = d
+        drows = "\n".join(f"{int(ti)},{x:.4f},{y:.4f}" for ti, x, y in d)
+        (folder / f"robot-{r.robot_id}-dimples.csv").write_text("t_ms,x_mm,y_mm\n" + drows + "\n")
+    return kept
+
+
+def test_missed_dimples_are_counted_and_gate_the_placed_fraction(plan, tmp_path):
+    robots = scene_robots()
+    total = sum(len(r.dimples) for r in robots)
+    missing = {1: [10, 20, 21, 22], 2: [15, 30]}          # on the circle, 7.7 mm from their neighbours
+    kept = write_logs_missing(tmp_path / "logs", robots, missing, jitter_mm=1.5)
+    report = run_checks(plan, as_built=tmp_path / "logs")
+    placed = report.check("as-built.placed-fraction")
+    assert placed.figure == pytest.approx((total - 6) / total)
+    assert placed.passed is ((total - 6) / total >= 0.98)
+    assert f"{total - 6} of {total}" in placed.detail and "6 missed" in placed.detail
+    named = {(w.robots[0], round(w.x_mm, 3), round(w.y_mm, 3)) for w in placed.items}
+    expected = {(r.robot_id, round(float(r.dimples[j, 1]), 3), round(float(r.dimples[j, 2]), 3))
+                for r in robots for j in missing.get(r.robot_id, [])}
+    assert named == expected
+    missed = report.pictures.missed_dimples
+    assert len(missed) == 6 and len(report.pictures.planned_dimples) == total
+    # the dimples moved 1.5 mm are placed within the 2 mm tolerance, not within 1 mm
+    tight = run_checks(plan, as_built=tmp_path / "logs", overrides={"on_plan_mm": 1.0})
+    assert tight.check("as-built.placed-fraction").figure == 0.0
+    loose = run_checks(plan, as_built=tmp_path / "logs", overrides={"min_placed_fraction": 0.5})
+    assert loose.check("as-built.placed-fraction").passed
+    # the metric ratio: an independent sum over the dimples (the scene's own target, K = 8)
+    from ergoplan.ergodic import FourierBasis, coefficient_sums, density_coefficients, ergodic_metric
+    from ergoplan.verify.synthetic import scene_region, scene_target
+
+    basis = FourierBasis(8, 300.0, 300.0)
+    phi = density_coefficients(scene_target(scene_region()), basis)
+
+    def metric(xy):
+        return ergodic_metric(coefficient_sums(xy, basis) / len(xy), phi, basis)
+
+    planned_xy = np.concatenate([r.dimples[:, 1:3] for r in robots])
+    built_xy = np.concatenate([d[:, 1:3] for d in kept.values()])
+    ratio = report.check("as-built.metric-ratio")
+    assert ratio.figure == pytest.approx(metric(built_xy) / metric(planned_xy), rel=1e-6)
+    assert ratio.passed is (ratio.figure <= 1.5)
+
+
+def test_one_logged_dimple_places_one_planned_dimple():
+    from ergoplan.verify.asbuilt import match_dimples
+
+    planned = np.array([[0.0, 0.0], [1.0, 0.0], [10.0, 0.0]])
+    logged = np.array([[0.5, 0.0], [10.0, 3.0], [1.2, 0.0]])
+    fates = match_dimples(planned, logged, 2.0)
+    assert sorted(fates[:2].tolist()) == [0, 2] and fates[2] == -1      # (10, 3) is 3 mm from (10, 0)
+    # a greedy nearest match would leave one of these two unplaced; a maximum matching places both
+    planned = np.array([[0.0, 0.0], [1.9, 0.0]])
+    logged = np.array([[1.0, 0.0], [3.5, 0.0]])
+    assert sorted(match_dimples(planned, logged, 2.0).tolist()) == [0, 1]
+    assert match_dimples(planned, np.zeros((0, 2)), 2.0).tolist() == [-1, -1]
+
+
+def test_the_gates_fail_through_the_cli_and_can_be_overridden(plan, tmp_path, cli):
+    robots = scene_robots()
+    write_logs_missing(tmp_path / "missing", robots, {1: list(range(0, 40, 2))})
+    result = cli("verify", plan, "--as-built", tmp_path / "missing", "--json")
+    assert result.code == 1
+    doc = result.json()
+    assert "as-built.placed-fraction" in doc["failed"]
+    assert doc["thresholds"]["min_placed_fraction"] == 0.98
+    ok = cli("verify", plan, "--as-built", tmp_path / "missing", "--json", "--min-placed-fraction", "0.5",
+             "--max-as-built-ratio", "100")
+    assert ok.code == 0, ok.json()["failed"]
+
+    write_csv_logs(tmp_path / "shifted", robots, {2: (0.0, 3.0)})
+    result = cli("verify", plan, "--as-built", tmp_path / "shifted", "--json", "--on-plan-mm", "3.5")
+    assert result.code == 1 and result.json()["failed"] == ["as-built.tracking"]
+    tracking = next(c for c in result.json()["checks"] if c["name"] == "as-built.tracking")
+    assert tracking["threshold"] == 1.0
+    assert cli("verify", plan, "--as-built", tmp_path / "shifted", "--on-plan-mm", "3.5",
+               "--max-tracking-p95-mm", "3.5").code == 0
+    bad = cli("verify", plan, "--as-built", tmp_path / "shifted", "--min-placed-fraction", "1.5")
+    assert bad.code == 2 and "--min-placed-fraction" in bad.err and len(bad.err.strip().splitlines()) == 1
+
+
+def test_the_report_shows_planned_and_as_built_dimples(plan, tmp_path, cli):
+    write_logs_missing(tmp_path / "logs", scene_robots(), {1: [10, 20]})
+    result = cli("verify", plan, "--as-built", tmp_path / "logs", "--report", tmp_path / "report", "--json")
+    assert next(c for c in result.json()["checks"] if c["name"] == "as-built.placed-fraction")["items"]
+    assert (tmp_path / "report" / "dimples.png").stat().st_size > 0
+    assert "dimples.png" in (tmp_path / "report" / "report.html").read_text()

@@ -42,12 +42,19 @@ def verify(plan: Path = typer.Argument(..., help="The plan folder (manifest.json
            on_plan_mm: float = typer.Option(None, "--on-plan-mm",
                                             help="As-built: a dimple farther than this from the plan is "
                                                  "off plan (default 2)."),
+           min_placed_fraction: float = typer.Option(None, "--min-placed-fraction",
+                                                     help="Override acceptance.min_placed_fraction (as built)."),
+           max_as_built_ratio: float = typer.Option(None, "--max-as-built-ratio",
+                                                    help="Override acceptance.max_as_built_ratio (as built)."),
+           max_tracking_p95_mm: float = typer.Option(None, "--max-tracking-p95-mm",
+                                                     help="Override acceptance.max_tracking_p95_mm (as built)."),
            quiet: bool = typer.Option(False, "--quiet", "-q", help="No messages on stderr.")) -> None:
     """Check a plan folder (and optionally what was built) against the job's acceptance thresholds."""
     job = load_job(job_file) if job_file is not None else None
     overrides = {"max_ergodic_metric": max_ergodic_metric, "min_safe_margin_mm": min_safe_margin_mm,
                  "allow_contacts": allow_contacts, "max_tv_distance": max_tv_distance,
-                 "feature_mm": feature_mm, "on_plan_mm": on_plan_mm}
+                 "feature_mm": feature_mm, "on_plan_mm": on_plan_mm, "min_placed_fraction": min_placed_fraction,
+                 "max_as_built_ratio": max_as_built_ratio, "max_tracking_p95_mm": max_tracking_p95_mm}
     report = run_checks(plan, job=job, overrides=overrides, as_built=as_built)
     html_path = write_report(report, report_dir) if report_dir is not None else None
     if json_output:

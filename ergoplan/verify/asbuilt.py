@@ -20,12 +20,21 @@ excursions while recovering from a bump, rejoining or stopped by a fault reporte
 dimples fired while not on plan (at the logged plan time the plan's tool was off, or the dimple is
 farther than `on_plan_mm` from where the plan's tool was, or the firmware flagged it as fired while
 rejoining).
+
+Gates on what was built (job acceptance.*, command-line overrides):
+- as-built.tracking: the tracking error's 95th percentile <= max_tracking_p95_mm;
+- as-built.placed-fraction: planned dimples placed / planned dimples >= min_placed_fraction. A planned
+  dimple is placed when a logged dimple of the same robot lies within `on_plan_mm` of it, matched one
+  to one (maximum bipartite matching over the pairs within the tolerance, found with a k-d tree), and
+  missed otherwise. A log that records each planned dimple's fate (`RobotLog.dimple_fates`) is taken
+  at its word instead;
+- as-built.metric-ratio: the logged dimples' ergodic metric / the planned dimples' <= max_as_built_ratio.
 """
 
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +64,8 @@ class RobotLog:
     pose_plan_ms: np.ndarray | None = None    # (P,) plan clock of each pose (None: not logged)
     dimple_plan_ms: np.ndarray | None = None  # (D,) plan clock of each dimple (None: not logged)
     pose_mode: np.ndarray | None = None       # (P,) firmware mode of each pose (ergofw.log MODE_*)
+    dimple_fates: np.ndarray | None = None    # (planned D,) logged dimple that placed each planned one, -1
+                                              # missed: from a log that records fates (None: matched here)
 
     def pose_plan_s(self) -> np.ndarray:
         """Plan time of each pose in s (the run time when the log has no plan clock)."""
@@ -200,22 +211,89 @@ def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds
         checks.append(c)
 
     plan_by_id = {m.robot_id: m for m in plan_motions}
-    checks.append(tracking_check(motions, plan_by_id, logs))
+    checks.append(tracking_check(motions, plan_by_id, logs, thresholds.max_tracking_p95_mm))
     checks.append(off_plan_check(logs, used, plan_by_id, thresholds.on_plan_mm))
+    planned = {r.robot_id: r.dimples for r in opened.robots}
+    fates = {rid: planned_dimple_fates(d, logs.get(rid), thresholds.on_plan_mm) for rid, d in planned.items()}
+    checks.append(placed_fraction_check(planned, fates, thresholds.min_placed_fraction, thresholds.on_plan_mm))
     dimple_d = float((manifest.get("dimpling") or {}).get("dimple_diameter_mm", 0.17))
     # the logged path is tool-on throughout for the time-history figures (the log has no tool flag)
     cov = coverage_checks(dimples, motions, opened.target, basis, region, dimple_d, thresholds, PREFIX)
     checks.extend(cov.checks)
+    as_built_metric = next(c.figure for c in cov.checks if c.name == PREFIX + "coverage.dimple-metric")
+    checks.append(metric_ratio_check(planned, as_built_metric, opened.target, basis, thresholds.max_as_built_ratio))
     worst = _worst_safety(checks, (PREFIX + "safety.tool-path", PREFIX + "safety.dimples"))
     logged_xy = {m.robot_id: m.sample(0.05)[1] for m in motions}
     plan_used = [plan_by_id[rid] for rid in used if rid in plan_by_id]
     pictures = _pictures(W, H, region, opened.target, cov, plan_used, dimples, worst, "as-built", logged_xy,
                          diameter_mm=2 * radius)
+    all_planned = np.concatenate([d[:, 1:3] for d in planned.values()] + [np.zeros((0, 2))])
+    missed = np.concatenate([planned[rid][fates[rid] < 0, 1:3] for rid in planned] + [np.zeros((0, 2))])
+    pictures = replace(pictures, planned_dimples=all_planned, missed_dimples=missed)
     return checks, pictures
 
 
-def tracking_check(motions: list[Motion], plan_by_id: dict[int, Motion], logs: dict | None = None) -> Check:
-    """Distance between the logged centre and the planned centre at the logged plan time.
+def match_dimples(planned_xy: np.ndarray, logged_xy: np.ndarray, tol_mm: float) -> np.ndarray:
+    """For each planned dimple (P, 2) the index of the logged dimple (L, 2) matched to it, -1 if none:
+    a maximum one-to-one matching (Hopcroft-Karp) among the pairs closer than tol_mm, so each logged
+    dimple accounts for at most one planned one and as few planned dimples as possible are missed."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import maximum_bipartite_matching
+    from scipy.spatial import cKDTree
+
+    planned_xy = np.asarray(planned_xy, float).reshape(-1, 2)
+    logged_xy = np.asarray(logged_xy, float).reshape(-1, 2)
+    if len(planned_xy) == 0 or len(logged_xy) == 0:
+        return np.full(len(planned_xy), -1, dtype=np.int64)
+    pairs = cKDTree(planned_xy).sparse_distance_matrix(cKDTree(logged_xy), tol_mm, output_type="ndarray")
+    graph = csr_matrix((np.ones(len(pairs)), (pairs["i"], pairs["j"])), shape=(len(planned_xy), len(logged_xy)))
+    return maximum_bipartite_matching(graph, perm_type="column").astype(np.int64)
+
+
+def planned_dimple_fates(planned: np.ndarray, log: RobotLog | None, tol_mm: float) -> np.ndarray:
+    """Each planned dimple (D, 3) [t_ms, x, y]: the index of the logged dimple that placed it, -1 missed.
+    The log's own fates when it records them, else nearest-neighbour matching within tol_mm."""
+    if log is None or len(log.poses) < 2:
+        return np.full(len(planned), -1, dtype=np.int64)
+    if log.dimple_fates is not None:
+        return np.asarray(log.dimple_fates, dtype=np.int64)
+    return match_dimples(planned[:, 1:3], log.dimples[:, 1:3], tol_mm)
+
+
+def placed_fraction_check(planned: dict, fates: dict, min_fraction: float, tol_mm: float) -> Check:
+    """Planned dimples placed (a logged dimple matched within tol_mm) over planned dimples."""
+    total = sum(len(d) for d in planned.values())
+    if total == 0:
+        return info(PREFIX + "placed-fraction", None, "fraction", "the plan has no dimples")
+    placed = sum(int((f >= 0).sum()) for f in fates.values())
+    items = []
+    for rid, d in planned.items():
+        for j in np.flatnonzero(fates[rid] < 0)[:10]:
+            items.append(Where((rid,), float(d[j, 0] / 1000.0), float(d[j, 1]), float(d[j, 2]),
+                               note="missed: no logged dimple within tolerance"))
+    per_robot = ", ".join(f"robot {rid} {int((f >= 0).sum())}/{len(f)}" for rid, f in fates.items())
+    return gate(PREFIX + "placed-fraction", placed / total, ">=", min_fraction, "fraction",
+                f"{placed} of {total} planned dimples placed within {tol_mm:g} mm (matched one to one), "
+                f"{total - placed} missed; {per_robot}", None, tuple(items))
+
+
+def metric_ratio_check(planned: dict, as_built_metric, target: np.ndarray, basis, max_ratio: float) -> Check:
+    """Ergodic metric of the logged dimples over that of the planned dimples (same basis and target)."""
+    from ..ergodic import coefficient_sums, density_coefficients, ergodic_metric
+
+    xy = np.concatenate([d[:, 1:3] for d in planned.values()] + [np.zeros((0, 2))])
+    if len(xy) == 0 or as_built_metric is None:
+        return gate(PREFIX + "metric-ratio", None, "<=", max_ratio, "x", "no planned or no logged dimples")
+    plan_metric = ergodic_metric(coefficient_sums(xy, basis) / len(xy), density_coefficients(target, basis), basis)
+    ratio = as_built_metric / plan_metric if plan_metric > 0 else float("inf")
+    return gate(PREFIX + "metric-ratio", ratio, "<=", max_ratio, "x",
+                f"as-built dimple metric {as_built_metric:.3g} vs planned {plan_metric:.3g}")
+
+
+def tracking_check(motions: list[Motion], plan_by_id: dict[int, Motion], logs: dict | None = None,
+                   max_p95_mm: float | None = None) -> Check:
+    """Distance between the logged centre and the planned centre at the logged plan time; its 95th
+    percentile gated against max_p95_mm (reported only when None).
 
     With the firmware's modes logged, the figure is over the poses logged while tracking; the
     excursions (recovering from a bump, rejoining, stopped by a fault) are counted beside it."""
@@ -247,9 +325,11 @@ def tracking_check(motions: list[Motion], plan_by_id: dict[int, Motion], logs: d
     worst = max(items, key=lambda w: w.value)
     extra = (f"; {away} poses logged away from the plan (recovering, rejoining or stopped), up to {away_max:.1f} mm"
              if away else "")
-    return info(PREFIX + "tracking", p95, "mm",
-                f"plan vs actual centre at the plan clock: median {med:.2f} mm, 95th percentile {p95:.2f} mm, "
-                f"max {mx:.2f} mm ({worst.describe()}){extra}", worst, items=tuple(items))
+    detail = (f"plan vs actual centre at the plan clock: median {med:.2f} mm, 95th percentile {p95:.2f} mm, "
+              f"max {mx:.2f} mm ({worst.describe()}){extra}")
+    if max_p95_mm is None:
+        return info(PREFIX + "tracking", p95, "mm", detail, worst, items=tuple(items))
+    return gate(PREFIX + "tracking", p95, "<=", max_p95_mm, "mm", detail, worst, tuple(items))
 
 
 def off_plan_check(logs: dict, used: list[int], plan_by_id: dict[int, Motion], on_plan_mm: float) -> Check:

@@ -5,9 +5,11 @@
     safety.tool-path          the same for every point of the tool's path, between records included
                               (the exact arc of the held command, certified to 0.001 mm)
     safety.bodies-on-workpiece  every robot body (disc) stays on the workpiece along its path
-    dynamics.wheel-speed      |v -+ w b/2| <= max wheel speed at every record
-    dynamics.wheel-accel      change of each wheel's speed between records / their time step <= max accel
-    robots.separation         least distance between any two bodies over time (< 0: contact)
+    dynamics.wheel-speed      |v -+ w b/2| <= headroom fraction x max wheel speed at every record
+    dynamics.wheel-accel      change of each wheel's speed between records / their time step
+                              <= headroom fraction x max accel
+    robots.separation         least distance between any two bodies over time >= the clearance
+                              (< 0: contact)
     plan.dimples-on-path      every planned dimple lies on the tool path at its time, with the tool on
     coverage.dimple-metric    ergodic metric of all dimples vs the target <= max_ergodic_metric
     coverage.trajectory-metric  the same of the time-weighted tool-on path (reported)
@@ -42,6 +44,7 @@ ON_PATH_TOL_MM = 0.25
 METRIC_POINTS = 80
 MIDPOINTS_PER_PIECE = 4
 MAX_LISTED = 20
+AS_BUILT_DEFAULTS = {"min_placed_fraction": 0.98, "max_as_built_ratio": 1.5, "max_tracking_p95_mm": 1.0}
 
 
 # ---------------------------------------------------------------- geometry helpers
@@ -144,9 +147,10 @@ def path_safety(motions: list[Motion], f, margin_mm: float, name: str, what: str
 
 
 def separation(motions: list[Motion], diameter_mm: float, allow_contacts: bool, name: str = "robots.separation",
-               tol: float = DEFAULT_TOL_MM) -> Check:
-    """Least distance between any two robot bodies over time, along the continuous paths; contacts
-    (distance < 0) listed with their time span and place."""
+               tol: float = DEFAULT_TOL_MM, clearance_mm: float = 0.0) -> Check:
+    """Least distance between any two robot bodies over time, along the continuous paths, against the
+    clearance (passes when it is >= clearance_mm; contacts allowed by allow_contacts pass regardless);
+    contacts (distance < 0) listed with their time span and place."""
     if len(motions) < 2:
         return info(name, None, "mm", "one robot: no one to meet")
     grid = np.unique(np.concatenate([np.append(m.t_s, m.end_s) for m in motions if len(m)]))
@@ -165,7 +169,7 @@ def separation(motions: list[Motion], diameter_mm: float, allow_contacts: bool, 
                 pa, pb = ma.centre_at(*ma.index_at(t)), mb.centre_at(*mb.index_at(t))
                 return np.hypot(*(pa - pb).T) - diameter_mm
 
-            res = path_minimum(gap, rate, dt, 0.0, tol)
+            res = path_minimum(gap, rate, dt, clearance_mm, tol)
             if res.value < worst:
                 t = t0[res.piece] + res.tau_s
                 pa, pb = ma.centre_at(*ma.index_at(np.array([t]))), mb.centre_at(*mb.index_at(np.array([t])))
@@ -190,18 +194,24 @@ def separation(motions: list[Motion], diameter_mm: float, allow_contacts: bool, 
                   f" by acceptance.allow_contacts): {span}" + (" ..." if len(contacts) > 3 else ""))
     else:
         detail = f"no contacts; closest approach {worst:.2f} mm between bodies: {where.describe()}"
-    passed = allow_contacts or not contacts
-    return Check(name, float(worst), 0.0, "mm", passed, detail, where, ">=" if not allow_contacts else "info",
-                 tuple(contacts[:MAX_LISTED]))
+    if clearance_mm > 0:
+        detail += f"; clearance {clearance_mm:g} mm"
+        if not contacts and worst < clearance_mm - tol:
+            detail += " not kept"
+    passed = allow_contacts or (not contacts and worst >= clearance_mm - tol)
+    return Check(name, float(worst), float(clearance_mm), "mm", passed, detail, where,
+                 ">=" if not allow_contacts else "info", tuple(contacts[:MAX_LISTED]))
 
 
 # ---------------------------------------------------------------- dynamics
 
 def wheel_checks(robots, model: dict) -> tuple[Check, Check]:
     """Wheel speeds at every record and wheel accelerations between consecutive records, and from rest
-    to the first record's command."""
+    to the first record's command, against the limits scaled by the plan's headroom fraction (1 when
+    the manifest has none)."""
     b = float(model["wheel_base_mm"])
-    vmax, amax = float(model["max_wheel_speed_mm_s"]), float(model["max_accel_mm_s2"])
+    fraction = float(model.get("headroom_fraction", 1.0))
+    vmax, amax = fraction * float(model["max_wheel_speed_mm_s"]), fraction * float(model["max_accel_mm_s2"])
     worst_v, where_v, worst_a, where_a = 0.0, None, 0.0, None
     over_v, over_a = [], []
     for r in robots:
@@ -234,10 +244,12 @@ def wheel_checks(robots, model: dict) -> tuple[Check, Check]:
                                     float(rec["y_mm"][j]), float(accel[j])))
 
     def detail(worst, limit, where, over, what):
+        headroom = f"headroom {fraction:g} x {limit / fraction:g}"
         if not over:
-            return f"fastest {what} {worst:.2f} of {limit:g} ({worst / limit:.1%})" + (
+            return f"fastest {what} {worst:.2f} of {limit:g} ({worst / limit:.1%}; {headroom})" + (
                 f": {where.describe()}" if where else "")
-        return f"{len(over)} records over the limit; worst {worst:.3f} ({worst / limit - 1:+.2%}): {where.describe()}"
+        return (f"{len(over)} records over the limit ({headroom}); worst {worst:.3f} ({worst / limit - 1:+.2%}): "
+                f"{where.describe()}")
 
     speed_check = gate("dynamics.wheel-speed", worst_v, "<=", vmax, "mm/s",
                        detail(worst_v, vmax, where_v, over_v, "wheel"), where_v, tuple(over_v), vmax * LIMIT_RTOL)
@@ -379,14 +391,17 @@ def resolve_thresholds(manifest: dict, job=None, overrides: dict | None = None) 
     if job is not None:
         a = job.acceptance
         values = {"max_ergodic_metric": a.max_ergodic_metric, "min_safe_margin_mm": a.min_safe_margin_mm,
-                  "allow_contacts": a.allow_contacts, "max_tv_distance": a.max_tv_distance}
+                  "allow_contacts": a.allow_contacts, "max_tv_distance": a.max_tv_distance,
+                  "min_placed_fraction": a.min_placed_fraction, "max_as_built_ratio": a.max_as_built_ratio,
+                  "max_tracking_p95_mm": a.max_tracking_p95_mm}
         source = "job"
     else:
         a = manifest.get("acceptance") or {}
         values = {"max_ergodic_metric": float(a.get("max_ergodic_metric", 0.02)),
                   "min_safe_margin_mm": float(a.get("min_safe_margin_mm", 0.0)),
                   "allow_contacts": bool(a.get("allow_contacts", False)),
-                  "max_tv_distance": float(a.get("max_tv_distance", 0.35))}
+                  "max_tv_distance": float(a.get("max_tv_distance", 0.35)),
+                  **{k: float(a.get(k, v)) for k, v in AS_BUILT_DEFAULTS.items()}}
         source = "manifest"
     extra = {"feature_mm": None, "on_plan_mm": 2.0}
     given = {k: v for k, v in (overrides or {}).items() if v is not None}
@@ -394,11 +409,14 @@ def resolve_thresholds(manifest: dict, job=None, overrides: dict | None = None) 
     if unknown:
         raise InputError(f"unknown threshold override(s): {', '.join(sorted(unknown))}; expected one of "
                          f"{', '.join(sorted(set(values) | set(extra)))}")
-    for key in ("max_ergodic_metric", "min_safe_margin_mm", "max_tv_distance", "feature_mm", "on_plan_mm"):
+    for key in ("max_ergodic_metric", "min_safe_margin_mm", "max_tv_distance", "feature_mm", "on_plan_mm",
+                *AS_BUILT_DEFAULTS):
         if key in given and not float(given[key]) >= 0:
             raise InputError(f"--{key.replace('_', '-')}: must be >= 0, got {given[key]!r}")
     if "max_tv_distance" in given and float(given["max_tv_distance"]) > 1:
         raise InputError(f"--max-tv-distance: a total-variation distance is at most 1, got {given['max_tv_distance']!r}")
+    if "min_placed_fraction" in given and float(given["min_placed_fraction"]) > 1:
+        raise InputError(f"--min-placed-fraction: a fraction is at most 1, got {given['min_placed_fraction']!r}")
     if "feature_mm" in given and float(given["feature_mm"]) == 0:
         raise InputError("--feature-mm: must be > 0")
     merged = {**values, **extra, **given}
@@ -407,7 +425,8 @@ def resolve_thresholds(manifest: dict, job=None, overrides: dict | None = None) 
     return Thresholds(float(merged["max_ergodic_metric"]), float(merged["min_safe_margin_mm"]),
                       bool(merged["allow_contacts"]), float(merged["max_tv_distance"]),
                       None if merged["feature_mm"] is None else float(merged["feature_mm"]),
-                      float(merged["on_plan_mm"]), source)
+                      float(merged["on_plan_mm"]), source, float(merged["min_placed_fraction"]),
+                      float(merged["max_as_built_ratio"]), float(merged["max_tracking_p95_mm"]))
 
 
 def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_built: Path | None = None
@@ -441,7 +460,8 @@ def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_bu
     checks.append(path_safety(motions, box_distance(W, H, radius), 0.0, "safety.bodies-on-workpiece",
                               "of room between a body and the workpiece edge", point="centre"))
     checks.extend(wheel_checks(opened.robots, model))
-    checks.append(separation(motions, 2 * radius, thresholds.allow_contacts))
+    checks.append(separation(motions, 2 * radius, thresholds.allow_contacts,
+                             clearance_mm=float(model.get("clearance_mm", 0.0))))
     checks.append(dimples_on_path(opened.robots, motions))
     dimple_d = float((manifest.get("dimpling") or {}).get("dimple_diameter_mm", 0.17))
     cov = coverage_checks(dimples, motions, opened.target, basis, region, dimple_d, thresholds)

@@ -14,7 +14,6 @@ import io
 import json
 from dataclasses import dataclass
 from functools import lru_cache
-from importlib import resources
 from pathlib import Path
 
 import jsonschema
@@ -24,6 +23,7 @@ from ergofw import planfile
 
 from .. import plan as plan_mod
 from ..errors import InputError
+from ..files import schema_text
 from ..plan import RobotPlan, content_plan_id, decode_binary, decode_csv, decode_dimples, sha256
 from .model import Check, Where, failed, gate, skip
 
@@ -33,7 +33,7 @@ KNOWN_FORMAT_VERSIONS = (plan_mod.FORMAT_VERSION,)
 @lru_cache(maxsize=None)
 def manifest_schema() -> dict:
     """The plan-manifest schema shipped with the package (draft-07)."""
-    return json.loads(resources.files("ergoplan.schemas").joinpath("plan-manifest.schema.json").read_text())
+    return json.loads(schema_text("plan-manifest.schema.json"))
 
 
 @dataclass(frozen=True)

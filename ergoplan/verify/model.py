@@ -111,11 +111,16 @@ class Thresholds:
     feature_mm: float | None = None        # smoothing sigma for the density figures; None: Fourier resolution
     on_plan_mm: float = 2.0                 # as-built: a dimple farther than this from the plan is off plan
     source: str = "manifest"
+    min_placed_fraction: float = 0.98       # as-built gates (job acceptance.*)
+    max_as_built_ratio: float = 1.5
+    max_tracking_p95_mm: float = 1.0
 
     def to_dict(self) -> dict:
         return {"max_ergodic_metric": self.max_ergodic_metric, "min_safe_margin_mm": self.min_safe_margin_mm,
                 "allow_contacts": self.allow_contacts, "max_tv_distance": self.max_tv_distance,
-                "feature_mm": self.feature_mm, "on_plan_mm": self.on_plan_mm, "source": self.source}
+                "feature_mm": self.feature_mm, "on_plan_mm": self.on_plan_mm,
+                "min_placed_fraction": self.min_placed_fraction, "max_as_built_ratio": self.max_as_built_ratio,
+                "max_tracking_p95_mm": self.max_tracking_p95_mm, "source": self.source}
 
 
 @dataclass(frozen=True)
@@ -150,6 +155,8 @@ class Pictures:
     worst: Where | None = None             # worst safety point
     source: str = "plan"                   # "plan" or "as-built"
     robot_diameter_mm: float = 0.0
+    planned_dimples: np.ndarray | None = None   # as built: every planned dimple (P, 2) x_mm, y_mm
+    missed_dimples: np.ndarray | None = None    # as built: the planned dimples no logged dimple placed (M, 2)
 
 
 @dataclass(frozen=True)

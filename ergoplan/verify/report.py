@@ -1,6 +1,7 @@
 """Pictures of a verify report and one report.html that shows them with the table.
 
     density.png        target vs achieved dimple density, side by side, same scale, both smoothed
+    dimples.png        as built: planned and logged dimples side by side, missed planned dimples marked
     paths.png          each robot's tool path in its own colour over the target; worst safety point marked
     safety.png         close-up of the worst safety point: region, path and the margin it keeps
     metric.png         ergodic metric of the dimples placed so far, over time: all robots and each one
@@ -215,6 +216,36 @@ def safety_png(p, path: Path, margin_mm: float) -> None:
     plt.close(fig)
 
 
+def dimples_png(p, path: Path) -> None:
+    """Planned and as-built dimples side by side on the same axes; missed planned dimples marked."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.4), constrained_layout=True, sharex=True, sharey=True)
+    missed = p.missed_dimples if p.missed_dimples is not None else np.zeros((0, 2))
+    logged = [r.dimples for r in p.robots if len(r.dimples)]
+    n_logged = sum(len(d) for d in logged)
+    for ax in axes:
+        _outline(ax, p.region, color="#2e7d32", lw=0.8)
+        ax.set_xlim(0, p.width_mm)
+        ax.set_ylim(0, p.height_mm)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm)")
+    axes[0].set_ylabel("y (mm)")
+    planned = p.planned_dimples
+    axes[0].scatter(planned[:, 0], planned[:, 1], s=2, c="#444", label=f"planned ({len(planned):,})")
+    for i, r in enumerate(p.robots):
+        if len(r.dimples):
+            axes[1].scatter(r.dimples[:, 1], r.dimples[:, 2], s=2, c=colour(i), label=f"robot {r.robot_id}")
+    for ax in axes:
+        if len(missed):
+            ax.scatter(missed[:, 0], missed[:, 1], s=14, marker="x", c="#c62828", lw=0.8,
+                       label=f"missed ({len(missed):,})")
+        ax.legend(fontsize=8, loc="upper right", markerscale=2)
+    axes[0].set_title(f"Planned dimples ({len(planned):,})", fontsize=11)
+    axes[1].set_title(f"As built ({n_logged:,} logged)", fontsize=11)
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
 def metric_png(p, path: Path, threshold: float | None) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8.5, 4.6), constrained_layout=True)
@@ -304,6 +335,11 @@ def write_report(report: VerifyReport, folder: Path) -> Path:
                  "what the target asks for with the same number of dimples."),
                 ("heterogeneity.png", lambda f: heterogeneity_png(p, f),
                  "How differently each pair of robots covered the workpiece (0: they covered it the same way).")]
+        if p.planned_dimples is not None:
+            jobs.insert(1, ("dimples.png", lambda f: dimples_png(p, f),
+                            "Left: the planned dimples. Right: the dimples the robots logged, in each robot's colour. "
+                            "Red crosses: planned dimples that no logged dimple placed within the on-plan tolerance "
+                            "(missed)."))
         for name, draw, caption in jobs:
             if name == "coverage.png" and not p.terciles:
                 continue

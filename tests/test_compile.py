@@ -3,6 +3,8 @@
 import json
 from pathlib import Path
 
+import numpy as np
+import pytest
 import yaml
 from shapely.geometry import Point
 
@@ -158,3 +160,50 @@ def test_overrides_from_the_command_line(tmp_path, cli):
     summary = result.json()
     assert summary["communication"] == "none" and len(summary["robots"]) == 3
     assert all(r["records"] == 16 for r in summary["robots"])
+
+
+@pytest.mark.parametrize("method", ["ergodic", "smc", "raster"])
+def test_every_planner_keeps_the_headroom(tmp_path, cli, method):
+    data = json.loads(json.dumps(SHORT))
+    data["robots"].update(headroom_fraction=0.6, clearance_mm=4.0)
+    data["plan"]["method"] = method
+    if method == "raster":          # its lawnmower rows need the sheet without the keep-out, and the time
+        data["safe_region"]["holes"] = []
+        data["dimpling"]["duration_s"] = 40
+    path = tmp_path / "short.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    result = cli("compile", path, "-o", tmp_path / "a.plan", "--quiet", "--json")
+    assert result.code in (0, 1), result.err
+    plan = load_plan(tmp_path / "a.plan")
+    model = plan.manifest["robot_model"]
+    assert model["headroom_fraction"] == 0.6 and model["clearance_mm"] == 4.0
+    b = model["wheel_base_mm"]
+    for robot in plan.robots:
+        rec = robot.records
+        v, w = rec["speed_mm_s"].astype(float), rec["turn_rad_s"].astype(float)
+        wheels = np.stack([v - 0.5 * w * b, v + 0.5 * w * b], 1)
+        step_s = np.diff(rec["t_ms"].astype(float)) / 1000.0
+        accel = np.abs(np.diff(np.vstack([np.zeros((1, 2)), wheels]), axis=0)).max(1) / np.r_[step_s[:1], step_s]
+        assert np.abs(wheels).max() <= 0.6 * model["max_wheel_speed_mm_s"] * (1 + 1e-5)
+        assert accel.max() <= 0.6 * model["max_accel_mm_s2"] * (1 + 1e-5)
+    checks = {c["name"]: c for c in result.json()["verify"]["checks"]}
+    assert checks["dynamics.wheel-speed"]["passed"] and checks["dynamics.wheel-accel"]["passed"]
+    assert checks["dynamics.wheel-speed"]["threshold"] == pytest.approx(0.6 * 75.0)
+    assert checks["dynamics.wheel-accel"]["threshold"] == pytest.approx(0.6 * 200.0)
+    assert checks["robots.separation"]["threshold"] == 4.0
+
+
+def test_the_planning_problem_carries_the_headroom_and_the_clearance(tmp_path):
+    from ergoplan.density import compile_density
+    from ergoplan.job import load_job
+    from ergoplan.pipeline import build_problem
+
+    data = json.loads(json.dumps(SHORT))
+    data["robots"].update(headroom_fraction=0.7, clearance_mm=9.0, max_wheel_speed_mm_s=80)
+    path = tmp_path / "short.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    job = load_job(path)
+    problem = build_problem(job, compile_density(job))
+    assert problem.robot.max_wheel_speed_mm_s == pytest.approx(0.7 * 80)
+    assert problem.robot.max_accel_mm_s2 == pytest.approx(0.7 * 200)
+    assert problem.separation_mm == pytest.approx(75 + 9.0)

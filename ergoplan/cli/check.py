@@ -24,6 +24,8 @@ def job_summary(job: Job) -> dict:
         "holes": len(job.safe_region.holes),
         "robots": job.robots.count,
         "robot_diameter_mm": job.robots.diameter_mm,
+        "headroom_fraction": job.robots.headroom_fraction,
+        "clearance_mm": job.robots.clearance_mm,
         "duration_s": budget.duration_s,
         "rate_hz": job.dimpling.rate_hz,
         "expected_dimples": budget.expected_dimples,
@@ -55,7 +57,8 @@ def check(job_file: Path = typer.Argument(..., help="The job YAML file."),
     rows = [
         ("workpiece", f"{w:g} x {h:g} mm"),
         ("safe area", f"{summary['safe_area_mm2']:,.0f} mm^2 ({summary['holes']} holes)"),
-        ("robots", f"{summary['robots']} x {summary['robot_diameter_mm']:g} mm"),
+        ("robots", f"{summary['robots']} x {summary['robot_diameter_mm']:g} mm, plans use "
+                   f"{summary['headroom_fraction']:.0%} of the wheel limits, bodies {summary['clearance_mm']:g} mm apart"),
         ("duration", f"{summary['duration_s']:g} s ({summary['duration_s'] / 60:.1f} min)"),
         ("expected dimples", f"{summary['expected_dimples']:,} at {summary['rate_hz']:g} Hz per robot"),
         ("area coverage", f"{summary['area_coverage']:.2%}"),

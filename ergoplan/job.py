@@ -70,8 +70,8 @@ class Robots:
     tool_offset_mm: tuple[float, float]
     start: tuple[tuple[float, float, float], ...]    # x_mm, y_mm, heading_rad (resolved)
     start_given: bool
-    headroom_fraction: float = 0.85   # plans use at most this fraction of the wheel speed and accel limits
-    clearance_mm: float = 5.0         # planned bodies keep this much beyond contact
+    headroom_fraction: float         # plans use at most this fraction of the wheel speed and accel limits
+    clearance_mm: float              # planned bodies keep this much beyond contact
 
 
 @dataclass(frozen=True)
@@ -99,9 +99,9 @@ class Acceptance:
     min_safe_margin_mm: float
     allow_contacts: bool
     max_tv_distance: float
-    min_placed_fraction: float = 0.98
-    max_as_built_ratio: float = 1.5
-    max_tracking_p95_mm: float = 1.0
+    min_placed_fraction: float       # the as-built gates (defaults in the schema)
+    max_as_built_ratio: float
+    max_tracking_p95_mm: float
 
 
 @dataclass(frozen=True)

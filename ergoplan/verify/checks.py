@@ -44,7 +44,7 @@ ON_PATH_TOL_MM = 0.25
 METRIC_POINTS = 80
 MIDPOINTS_PER_PIECE = 4
 MAX_LISTED = 20
-AS_BUILT_DEFAULTS = {"min_placed_fraction": 0.98, "max_as_built_ratio": 1.5, "max_tracking_p95_mm": 1.0}
+AS_BUILT_GATES = ("min_placed_fraction", "max_as_built_ratio", "max_tracking_p95_mm")
 
 
 # ---------------------------------------------------------------- geometry helpers
@@ -401,7 +401,7 @@ def resolve_thresholds(manifest: dict, job=None, overrides: dict | None = None) 
                   "min_safe_margin_mm": float(a.get("min_safe_margin_mm", 0.0)),
                   "allow_contacts": bool(a.get("allow_contacts", False)),
                   "max_tv_distance": float(a.get("max_tv_distance", 0.35)),
-                  **{k: float(a.get(k, v)) for k, v in AS_BUILT_DEFAULTS.items()}}
+                  **{k: float(a.get(k, _acceptance_default(k))) for k in AS_BUILT_GATES}}
         source = "manifest"
     extra = {"feature_mm": None, "on_plan_mm": 2.0}
     given = {k: v for k, v in (overrides or {}).items() if v is not None}
@@ -410,7 +410,7 @@ def resolve_thresholds(manifest: dict, job=None, overrides: dict | None = None) 
         raise InputError(f"unknown threshold override(s): {', '.join(sorted(unknown))}; expected one of "
                          f"{', '.join(sorted(set(values) | set(extra)))}")
     for key in ("max_ergodic_metric", "min_safe_margin_mm", "max_tv_distance", "feature_mm", "on_plan_mm",
-                *AS_BUILT_DEFAULTS):
+                *AS_BUILT_GATES):
         if key in given and not float(given[key]) >= 0:
             raise InputError(f"--{key.replace('_', '-')}: must be >= 0, got {given[key]!r}")
     if "max_tv_distance" in given and float(given["max_tv_distance"]) > 1:
@@ -427,6 +427,13 @@ def resolve_thresholds(manifest: dict, job=None, overrides: dict | None = None) 
                       None if merged["feature_mm"] is None else float(merged["feature_mm"]),
                       float(merged["on_plan_mm"]), source, float(merged["min_placed_fraction"]),
                       float(merged["max_as_built_ratio"]), float(merged["max_tracking_p95_mm"]))
+
+
+def _acceptance_default(key: str) -> float:
+    """The job schema's default of an acceptance field (for manifests written before it existed)."""
+    from ..job import job_schema
+
+    return float(job_schema()["properties"]["acceptance"]["properties"][key]["default"])
 
 
 def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_built: Path | None = None

@@ -11,7 +11,7 @@ import io
 import sys
 import time
 
-from ergofw import bump, config, executive, planfile, tracking
+from ergofw import bump, config, contract, executive, planfile, tracking
 
 GC_EVERY_STEPS = 25  # main.GC_EVERY_STEPS
 SQUARE = [(planfile.RING_EXTERIOR, [(0.0, 0.0), (500.0, 0.0), (500.0, 500.0), (0.0, 500.0)])]
@@ -86,12 +86,18 @@ def bench(steps=3000, log_dir="/bench", control_hz=50, bump_at=None):
                          "dimple_rate_hz": 3.9, "tool_offset_mm": [8.0, 0.0], "control_hz": control_hz,
                          "require_localization": True, "log_dir": log_dir})
     act = Actuators()
-    exe = executive.Executive(cfg, MemoryStore(planfile.encode(1, 200, SQUARE, records)), act, log_dir)
+    # the plan carries the model of the robot it runs on (format 2): this config's
+    plan = planfile.encode(1, 200, SQUARE, records, contract.from_config(cfg))
+    exe = executive.Executive(cfg, MemoryStore(plan), act, log_dir)
+    if exe.reader is None:
+        raise RuntimeError("bench plan not armed: %s" % exe.plan_error)
     r0 = records[0]
     x, y, th = r0[1], r0[2], r0[3]
     now = 1000
-    exe.on_fix(now, x, y, th, 0)
-    exe.start(now, 0)
+    exe.on_fix(now, x, y, th, 0)  # require_localization: START needs a fresh fix
+    code = exe.start(now, 0)
+    if code:
+        raise RuntimeError("START refused (%d): %s" % (code, exe.refusal))
     if bump_at is None:
         bump_at = steps // 2
     gc.collect()

@@ -14,6 +14,8 @@ import time
 
 import pytest
 
+from ergofw import config
+from ergofw import contract
 from ergofw import log as LOG
 from ergofw import planfile
 from ergofw import protocol as P
@@ -24,6 +26,18 @@ import mpy
 PORT_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "port")
 BENCH = os.path.join(mpy.FIRMWARE, "tools", "bench_device.py")
 ALLOC_BUDGET_BYTES = 4600  # mean bytes allocated per Executive.step on the unix port (64-bit)
+
+
+def _model(settings):
+    """The robot model (plan format 2) of a robot running config.Config(settings)."""
+    return contract.from_config(config.Config(settings))
+
+
+def _script(text, **settings):
+    """text with each NAME_CONFIG placeholder replaced by the repr of its settings dict."""
+    for name, value in settings.items():
+        text = text.replace(name, repr(value))
+    return text
 
 
 def test_the_port_is_micropython_and_lacks_exception_init(tmp_path):
@@ -73,17 +87,18 @@ print("plan_error=%s|%d|%d" % (e, e.code, isinstance(e, ValueError)))
     assert got["store_error"] == "refused|7|5" and got["plan_error"] == "bad header|3|1"
 
 
-SERVER = """
+# the robot of the TCP tests: the firmware defaults (the shipped jobs' robot), no localization needed
+SERVER_CONFIG = {"robot_id": 1, "require_localization": False}
+SERVER = _script("""
 import sys
 import asyncio
-from ergofw import config, store, executive, link, main
+from ergofw import config, contract, store, executive, link, main
 import portsim
 
 port = int(sys.argv[1])
 root = sys.argv[2]
-cfg = config.Config({"robot_id": 1, "require_localization": False, "store_dir": root + "/plans",
-                     "log_dir": root})
-st = store.PlanStore(cfg.store_dir, 1)
+cfg = config.Config(dict(SERVER_CONFIG, store_dir=root + "/plans", log_dir=root))
+st = store.PlanStore(cfg.store_dir, 1, contract.from_config(cfg))  # as main.run builds it
 act = portsim.Actuators()
 exe = executive.Executive(cfg, st, act, cfg.log_dir)
 handler = link.LinkHandler(1, st, exe)
@@ -107,7 +122,7 @@ async def go():
 
 
 asyncio.run(go())
-"""
+""", SERVER_CONFIG=SERVER_CONFIG)
 
 
 def _free_port():
@@ -154,8 +169,9 @@ def _chunks(data, size=P.CHUNK_SIZE):
 
 def test_upload_over_tcp_refusals_answered_and_the_session_continues(tmp_path):
     recs = fwsim.wander_records(120, 200, seed=4)
-    good = fwsim.plan_bytes(recs, robot_id=1)
-    other_robot = fwsim.plan_bytes(recs, robot_id=2)
+    model = _model(SERVER_CONFIG)
+    good = fwsim.plan_bytes(recs, robot_id=1, model=model)
+    other_robot = fwsim.plan_bytes(recs, robot_id=2, model=model)
     sha = hashlib.sha256(good).digest()
     port = _free_port()
     server = mpy.Server(SERVER, port, str(tmp_path), cwd=str(tmp_path))
@@ -210,7 +226,7 @@ def test_upload_over_tcp_refusals_answered_and_the_session_continues(tmp_path):
         mid, pl = c.request(P.COMMIT, P.encode_commit(sha))
         assert mid == P.OK and P.decode_ok(pl) == "p1"
         hello = P.decode_hello_reply(c.request(P.HELLO, P.encode_hello())[1])
-        assert hello[3] == P.S_ARMED and hello[5] == "p1"
+        assert hello[3] == P.S_ARMED and hello[5] == "p1" and hello[6][0] == contract.model_hash(model)
         # run it a little, read the log from RAM, stop, read it from flash
         assert c.request(P.START, P.encode_start(0))[0] == P.OK
         time.sleep(0.6)
@@ -316,6 +332,7 @@ f = open(path, "rb")
 r = planfile.PlanReader(f, 1)
 print("count=%d" % len(r))
 print("step=%d" % r.step_ms)
+print("model=%r" % ([float(v) for v in r.model],))
 print("rings=%s" % repr([(k, [(float(x), float(y)) for x, y in p]) for k, p in r.rings]))
 for i in range(len(r)):
     print("rec%d=%r" % (i, list(r.record(i))))
@@ -349,7 +366,8 @@ def test_plan_and_log_round_trips(tmp_path):
     recs = fwsim.wander_records(60, 200, seed=7)
     rings = [(planfile.RING_EXTERIOR, [(0.0, 0.0), (500.0, 0.0), (500.0, 500.0), (0.0, 500.0)]),
              (planfile.RING_HOLE, [(200.0, 200.0), (260.5, 200.0), (230.25, 260.125)])]
-    data = planfile.encode(1, 200, rings, recs)
+    model = _model({})  # the firmware defaults; the reader alone checks no model
+    data = planfile.encode(1, 200, rings, recs, model)
     (tmp_path / "plan.bin").write_bytes(data)
     host = LOG.LogWriter(open(tmp_path / "host.log", "wb"), 2, b"\x01" * 32, buffer_entries=4)
     host.plan_ms = 40
@@ -365,6 +383,7 @@ def test_plan_and_log_round_trips(tmp_path):
     got = mpy.values(out)
     assert got["count"] == str(len(recs)) and got["step"] == "200"
     f32 = np.float32
+    assert eval(got["model"]) == [float(f32(v)) for v in model]
     want_rings = [(k, [(float(f32(x)), float(f32(y))) for x, y in p]) for k, p in rings]
     assert eval(got["rings"]) == want_rings
     for i, r in enumerate(recs):
@@ -391,7 +410,10 @@ def test_plan_and_log_round_trips(tmp_path):
     assert got["host_trailing"] == "3"
 
 
-LONG_RUN = """
+# the shipped jobs' robot, localization required (the script sends a fix before START)
+LONG_CONFIG = {"wheel_base_mm": 29.6, "max_wheel_mm_s": 75.0, "dimple_rate_hz": 3.9,
+               "tool_offset_mm": [8.0, 0.0], "require_localization": True, "wait_max_ms": 1500}
+LONG_RUN = _script("""
 import sys
 from ergofw import config, executive, log, planfile
 import portsim
@@ -414,8 +436,7 @@ class Store:
         return "long"
 
 
-cfg = config.Config({"wheel_base_mm": 29.6, "max_wheel_mm_s": 75.0, "dimple_rate_hz": 3.9,
-                     "tool_offset_mm": [8.0, 0.0], "require_localization": True, "wait_max_ms": 1500})
+cfg = config.Config(LONG_CONFIG)
 act = portsim.Actuators()
 exe = executive.Executive(cfg, Store(sys.argv[1]), act, sys.argv[2])
 r0 = exe.reader.record(0)
@@ -433,12 +454,12 @@ print("late_max=%r" % late_max)
 print("late_mean=%r" % late_mean)
 print("pose=%r" % ([plant.x, plant.y, plant.th],))
 print("faults=%d" % exe.faults.trips)
-"""
+""", LONG_CONFIG=LONG_CONFIG)
 
 
 def test_a_long_plan_through_the_executive_with_fixes_and_bumps(tmp_path):
     recs = fwsim.wander_records(600, 200, seed=11, max_wheel=75.0, L=29.6)  # 120 s
-    (tmp_path / "plan.bin").write_bytes(fwsim.plan_bytes(recs))
+    (tmp_path / "plan.bin").write_bytes(fwsim.plan_bytes(recs, model=_model(LONG_CONFIG)))
     (tmp_path / "mpy").mkdir()
     (tmp_path / "cpy").mkdir()
     t0 = time.monotonic()
@@ -547,7 +568,8 @@ def test_main_runs_under_micropython_and_answers_on_the_usb_link(tmp_path):
         robot.kill()
 
 
-CONTAINMENT = """
+CONTAINMENT_CONFIG = {"require_localization": False}  # the test is about containment, not localization
+CONTAINMENT = _script("""
 import sys
 from ergofw import config, executive, faults, planfile, protocol
 import portsim
@@ -570,7 +592,7 @@ class Store:
         return "c"
 
 
-cfg = config.Config({"require_localization": False})
+cfg = config.Config(CONTAINMENT_CONFIG)
 act = portsim.Actuators()
 exe = executive.Executive(cfg, Store(sys.argv[1]), act, sys.argv[2])
 exe.start(0, 0)
@@ -593,11 +615,12 @@ print("start_running=%d" % exe.start(now, 0))
 exe.stop(now)
 print("start_after_stop=%d" % exe.start(now, 0))
 print("internal_after=%d" % (exe.faults.bits & faults.F_INTERNAL))
-"""
+""", CONTAINMENT_CONFIG=CONTAINMENT_CONFIG)
 
 
 def test_an_oserror_mid_run_is_contained_under_micropython(tmp_path):
-    (tmp_path / "plan.bin").write_bytes(fwsim.plan_bytes(fwsim.line_records(100, 200, 30.0)))
+    (tmp_path / "plan.bin").write_bytes(fwsim.plan_bytes(fwsim.line_records(100, 200, 30.0),
+                                                          model=_model(CONTAINMENT_CONFIG)))
     out = mpy.run(CONTAINMENT, str(tmp_path / "plan.bin"), str(tmp_path), cwd=str(tmp_path))
     got = mpy.values(out)
     assert got["oks"] == "1" * 50 + "0" + "1" * 49  # one failed step; the latched steps after it are safe

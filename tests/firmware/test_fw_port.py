@@ -254,6 +254,68 @@ def test_upload_over_tcp_refusals_answered_and_the_session_continues(tmp_path):
     assert (tmp_path / "plans" / "plan.bin").read_bytes() == good
 
 
+def _upload(c, data, plan_id):
+    """BEGIN, every CHUNK (each ACKed), then COMMIT: COMMIT's reply."""
+    sha = hashlib.sha256(data).digest()
+    mid, pl = c.request(P.BEGIN, P.encode_begin(plan_id, len(data), sha))
+    assert mid == P.ACK and P.decode_ack(pl)[1] == 0
+    for seq, off, piece in _chunks(data):
+        mid, pl = c.request(P.CHUNK, P.encode_chunk(seq, off, piece))
+        assert mid == P.ACK and P.decode_ack(pl)[1] == off + len(piece)
+    return c.request(P.COMMIT, P.encode_commit(sha))
+
+
+def test_commit_of_a_plan_for_another_robot_model_over_tcp_is_refused_and_the_session_continues(tmp_path):
+    """The contract's refusal under MicroPython: store.StoreError(E_MODEL) from COMMIT, its message
+    naming each field that differs with both values, answered as ERR on the same TCP session; the
+    armed plan stays armed and runs."""
+    recs = fwsim.wander_records(60, 200, seed=5)
+    model = _model(SERVER_CONFIG)
+    good = fwsim.plan_bytes(recs, model=model)
+    other_model = contract.from_config(fwsim.make_config())  # the 60 mm, 100 mm/s, 2 Hz test robot
+    other = fwsim.plan_bytes(recs, model=other_model)
+    assert model[0] == other_model[0] and model[1:] != other_model[1:]
+    port = _free_port()
+    server = mpy.Server(SERVER, port, str(tmp_path), cwd=str(tmp_path))
+    try:
+        server.wait_for("READY")
+        c = _connect(port)
+        mid, pl = _upload(c, good, "good")
+        assert mid == P.OK and P.decode_ok(pl) == "good"
+        # every chunk is taken (robot id and CRCs are right); COMMIT refuses the model
+        mid, pl = _upload(c, other, "other")
+        assert mid == P.ERR
+        code, message = P.decode_err(pl)
+        assert code == P.E_MODEL, message
+        assert message.startswith("plan made for another robot: ")
+        assert "wheel_base_mm: plan 60, robot 29.6" in message
+        assert "max_wheel_mm_s: plan 100, robot 75" in message
+        assert "dimple_rate_hz: plan 2, robot 3.9" in message
+        assert "body_diameter_mm" not in message
+        # the session goes on: the old plan is still armed, the robot reports its own model's hash
+        _fw, proto, rid, state, bits, plan_id, extra = P.decode_hello_reply(c.request(P.HELLO, P.encode_hello())[1])
+        assert (proto, rid, state, plan_id) == (P.PROTOCOL_VERSION, 1, P.S_ARMED, "good")
+        assert extra[0] == contract.model_hash(model) != contract.model_hash(other_model)
+        assert c.request(P.START, P.encode_start(0))[0] == P.OK
+        time.sleep(0.3)
+        assert P.decode_hello_reply(c.request(P.HELLO, P.encode_hello())[1])[3] == P.S_RUNNING
+        assert c.request(P.STOP)[0] == P.OK
+        # and a plan of this robot's model is taken on the same session
+        good2 = fwsim.plan_bytes(recs[:40], model=model)
+        mid, pl = _upload(c, good2, "good2")
+        assert mid == P.OK and P.decode_ok(pl) == "good2"
+        hello = P.decode_hello_reply(c.request(P.HELLO, P.encode_hello())[1])
+        assert hello[3] == P.S_ARMED and hello[5] == "good2"
+        c.close()
+        code, out, err = server.stop()
+    finally:
+        server.stop(timeout=1)
+    assert code == 0, err
+    assert mpy.values(out)["state"] == str(P.S_ARMED)
+    assert (tmp_path / "plans" / "plan.bin").read_bytes() == good2
+    assert sorted(os.listdir(tmp_path / "plans")) == ["plan.bin", "plan.id"]
+
+
 STORE = """
 import sys
 import hashlib

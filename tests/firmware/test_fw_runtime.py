@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from ergofw import clock, config, link, planfile, tracking
+from ergofw import clock, config, contract, link, planfile, tracking
 from ergofw import executive as executive_mod
 from ergofw import faults as F
 from ergofw import log as LOG
@@ -156,7 +156,8 @@ def test_exception_in_a_step_stops_latches_and_the_link_serves(fake_machine):
     from ergofw import main as fw_main
     hw, cfg = _hardware(fake_machine, tool_pulse_ms=500)
     recs = fwsim.line_records(100, 200, 30.0)
-    exe = executive_mod.Executive(cfg, fwsim.FakeStore(fwsim.plan_bytes(recs)), hw, None)
+    exe = executive_mod.Executive(cfg, fwsim.FakeStore(fwsim.plan_bytes(recs, model=contract.from_config(cfg))), hw,
+                                  None)
     wdt = fake_machine.WDT(timeout=1000)
     results = []
     guarded = exe.guarded_step
@@ -284,7 +285,8 @@ class _Journal(list):
 
 def _flash_run(tmp_path, monkeypatch, fail_write=None, faults_at=None):
     recs = fwsim.line_records(60, 200, 30.0)
-    data = fwsim.plan_bytes(recs)
+    cfg = fwsim.make_config()
+    data = fwsim.plan_bytes(recs, model=contract.from_config(cfg))
     exe_ref = [None]
     journal = _Journal(exe_ref)
     files = {}
@@ -299,7 +301,6 @@ def _flash_run(tmp_path, monkeypatch, fail_write=None, faults_at=None):
         return f
 
     monkeypatch.setattr(executive_mod, "open", fake_open, raising=False)
-    cfg = fwsim.make_config()
     act = fwsim.Actuators()
     exe = executive_mod.Executive(cfg, Store(data), act, str(tmp_path))
     exe_ref[0] = exe
@@ -370,7 +371,8 @@ def _bounce_run(fake_machine, attach, script, until_ms=9000):
     """Step an executive at 50 Hz on a 1 ms clock while the fake pin plays script {ms: level}."""
     hw, cfg = _hardware(fake_machine)
     recs = fwsim.line_records(60, 200, 30.0)
-    exe = executive_mod.Executive(cfg, fwsim.FakeStore(fwsim.plan_bytes(recs)), hw, None)
+    exe = executive_mod.Executive(cfg, fwsim.FakeStore(fwsim.plan_bytes(recs, model=contract.from_config(cfg))), hw,
+                                  None)
     clk = clock.ManualClock(1000)
     clock.set_source(clk)
     try:
@@ -557,12 +559,19 @@ def test_an_idle_tcp_client_is_closed_quietly():
 
 
 def test_a_corrupt_record_in_the_armed_plan_is_found_at_boot(tmp_path):
-    data = bytearray(fwsim.plan_bytes(fwsim.line_records(30, 200, 30.0)))
+    cfg = fwsim.make_config()
+    model = contract.from_config(cfg)
+    data = bytearray(fwsim.plan_bytes(fwsim.line_records(30, 200, 30.0), model=model))
     data[-30] ^= 0x40  # inside the last record: header and region CRCs still pass
-    exe = executive_mod.Executive(fwsim.make_config(), fwsim.FakeStore(bytes(data)), fwsim.Actuators(), None)
+    exe = executive_mod.Executive(cfg, fwsim.FakeStore(bytes(data)), fwsim.Actuators(), None)
     assert exe.faults.bits & F.F_PLAN_READ and exe.state == P.S_IDLE and exe.reader is None
-    assert exe.start(0, 0) == P.E_NO_PLAN
-    good = executive_mod.Executive(fwsim.make_config(), fwsim.FakeStore(fwsim.plan_bytes(fwsim.line_records(30, 200, 30.0))),
+    assert exe.plan_error == "armed plan does not read: plan records CRC mismatch"
+    # START refuses saying why (the contract's plan_error / plan_error_code): a bad plan file, as
+    # when the records fail their CRC at START itself
+    assert exe.start(0, 0) == P.E_FORMAT and exe.refusal == exe.plan_error
+    assert exe.state == P.S_IDLE and exe.reader is None and exe.faults.bits & F.F_PLAN_READ
+    good = executive_mod.Executive(cfg, fwsim.FakeStore(fwsim.plan_bytes(fwsim.line_records(30, 200, 30.0),
+                                                                         model=model)),
                                    fwsim.Actuators(), None)
     assert good.state == P.S_ARMED and good.reader.loaded()
 

@@ -110,7 +110,9 @@ class Executive:
             self.faults.set(faults_mod.F_PLAN_READ)
             self.state = protocol.S_IDLE
             return False
-        if self.reader is None:
+        if self.reader is None:  # no RAM to open it: START tries again
+            self.plan_error = "no RAM to open the armed plan"
+            self.plan_error_code = protocol.E_STORAGE
             self.faults.set(faults_mod.F_PLAN_READ)
             self.state = protocol.S_IDLE
             return False

@@ -625,3 +625,23 @@ def test_the_address_is_printed_once_connected(fake_machine, capsys):
 
     assert asyncio.run(scenario()) is True
     assert capsys.readouterr().out == "ergofw: ergo-4 is 127.0.0.1\n"
+
+
+def test_no_ram_to_open_the_armed_plan_at_boot_is_said_and_start_retries():
+    cfg = fwsim.make_config()
+    ram = {"short": True}
+
+    class Store(fwsim.FakeStore):
+        def open_armed(self):
+            if ram["short"]:
+                raise MemoryError("memory allocation failed")
+            return super().open_armed()
+
+    store = Store(fwsim.plan_bytes(fwsim.line_records(30, 200, 30.0), model=contract.from_config(cfg)))
+    exe = executive_mod.Executive(cfg, store, fwsim.Actuators(), None)
+    assert exe.reader is None and exe.state == P.S_IDLE and exe.faults.bits & F.F_PLAN_READ
+    assert exe.plan_error == "no RAM to open the armed plan"
+    # a plan is armed: START says it is RAM that is short, not that there is no plan
+    assert exe.start(0, 0) == P.E_STORAGE and exe.refusal == exe.plan_error
+    ram["short"] = False
+    assert exe.start(0, 0) == 0 and exe.reader.loaded() and not exe.faults.bits & F.F_PLAN_READ

@@ -1,0 +1,221 @@
+"""Fiducials: the dictionary, a detector (full frame or windows around known markers) and the board.
+
+Robots carry one marker each (marker id = robot id unless mapped); the workpiece carries four corner
+markers at known positions, which fix the image -> workpiece homography. AprilTag 36h11 by default
+(587 ids); the ArUco dictionaries of OpenCV work the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+
+DICTIONARIES = {
+    "apriltag_36h11": cv2.aruco.DICT_APRILTAG_36h11,
+    "aruco_4x4_250": cv2.aruco.DICT_4X4_250,
+    "aruco_5x5_250": cv2.aruco.DICT_5X5_250,
+    "aruco_6x6_250": cv2.aruco.DICT_6X6_250,
+}
+DEFAULT_DICTIONARY = "apriltag_36h11"
+
+
+def dictionary(name: str):
+    if name not in DICTIONARIES:
+        raise InputError(f"marker dictionary {name!r}: expected one of {', '.join(DICTIONARIES)}")
+    return cv2.aruco.getPredefinedDictionary(DICTIONARIES[name])
+
+
+def dictionary_size(name: str) -> int:
+    return int(dictionary(name).bytesList.shape[0])
+
+
+def marker_cells(name: str) -> int:
+    """Cells along a side, black border included (36h11: 6 data + 2 border = 8)."""
+    return int(dictionary(name).markerSize) + 2
+
+
+def marker_bitmap(name: str, marker_id: int, cell_px: int) -> np.ndarray:
+    """The marker as a uint8 image, black border included, cell_px pixels per cell."""
+    side = marker_cells(name) * cell_px
+    return cv2.aruco.generateImageMarker(dictionary(name), int(marker_id), side, borderBits=1)
+
+
+class Detector:
+    """cv2.aruco.ArucoDetector with sub-pixel corners; `detect` returns {marker id: 4x2 corners (px)}.
+
+    Corners are refined by `refine_quad` and are in OpenCV's order: the marker's top-left, top-right, bottom-right, bottom-left.
+    `detect_windows` looks only in rectangles (x0, y0, x1, y1) around markers seen before, which on a
+    large frame with few markers is several times faster than the full frame.
+    """
+
+    def __init__(self, dictionary_name: str = DEFAULT_DICTIONARY):
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE  # refine_quad does better, see there
+        self.dictionary_name = dictionary_name
+        self._detector = cv2.aruco.ArucoDetector(dictionary(dictionary_name), params)
+
+    def detect(self, gray: np.ndarray, offset_px=(0, 0)) -> dict[int, np.ndarray]:
+        corners, ids, _ = self._detector.detectMarkers(gray)
+        out: dict[int, np.ndarray] = {}
+        if ids is None:
+            return out
+        off = np.asarray(offset_px, float)
+        for marker_id, c in zip(ids.ravel().tolist(), corners):
+            if marker_id in out:  # the same id twice: neither can be trusted
+                out[marker_id] = None
+                continue
+            out[marker_id] = refine_quad(gray, c.reshape(4, 2).astype(float)) + off
+        return {k: v for k, v in out.items() if v is not None}
+
+    def detect_windows(self, gray: np.ndarray, windows) -> dict[int, np.ndarray]:
+        out: dict[int, np.ndarray] = {}
+        h, w = gray.shape[:2]
+        for x0, y0, x1, y1 in windows:
+            x0, y0 = max(0, int(x0)), max(0, int(y0))
+            x1, y1 = min(w, int(np.ceil(x1))), min(h, int(np.ceil(y1)))
+            if x1 - x0 < 16 or y1 - y0 < 16:
+                continue
+            out.update(self.detect(gray[y0:y1, x0:x1], (x0, y0)))
+        return out
+
+
+def refine_quad(gray: np.ndarray, quad_px: np.ndarray, iterations: int = 2, samples: int = 16) -> np.ndarray:
+    """A marker's corners to a few hundredths of a pixel: each side's edge located along its normal at
+    `samples` points, a line fitted through them, and adjacent lines intersected.
+
+    The edge position along a profile p(s) from dark lo to bright hi is s0 + integral of (hi - p) / (hi - lo):
+    exact for any symmetric blur, and without the bias of a 50 % crossing of interpolated samples, which
+    on a sharp edge is up to 0.1 px. OpenCV's corner refinements (cornerSubPix on the corner, contour
+    fitting) were measured on the renderer's frames at 0.4 and 0.55 px median error; this one at 0.1 px
+    with blur and noise, 0.004 px without. The profiles reach 40 % of a cell either way, so they never
+    cross into the data cells or past the white margin.
+    """
+    quad = np.asarray(quad_px, float)
+    lo, hi = np.floor(quad.min(axis=0)).astype(int) - 6, np.ceil(quad.max(axis=0)).astype(int) + 7
+    lo = np.maximum(lo, 0)
+    crop = gray[lo[1]:hi[1], lo[0]:hi[0]].astype(np.float32)
+    local = quad - lo
+    for _ in range(iterations):
+        local = _refine_once(crop, local, samples)
+        if local is None:
+            return quad
+    return local + lo
+
+
+def _refine_once(img: np.ndarray, quad: np.ndarray, samples: int) -> np.ndarray | None:
+    # all four sides at once: side k runs from corner k to corner k + 1
+    ends = np.roll(quad, -1, axis=0)
+    d = ends - quad
+    length = np.linalg.norm(d, axis=1)
+    t = d / length[:, None]
+    normal = np.column_stack([t[:, 1], -t[:, 0]])
+    outward = np.sign(np.einsum("ij,ij->i", (quad + ends) / 2 - quad.mean(axis=0), normal))
+    normal *= np.where(outward == 0, 1.0, outward)[:, None]
+    reach_px = float(np.clip(0.4 * length.mean() / 8, 1.5, 4.0))
+    step_px = reach_px / 10
+    offsets = np.arange(-reach_px, reach_px + 1e-9, step_px)
+    along = np.linspace(0.12, 0.88, samples)
+    base = quad[:, None, :] + along[None, :, None] * d[:, None, :]                 # 4 x samples x 2
+    pts = (base[:, :, None, :] + offsets[None, None, :, None] * normal[:, None, None, :]).astype(np.float32)
+    flat = pts.reshape(4 * samples, len(offsets), 2)
+    profile = cv2.remap(img, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    profile = profile.reshape(4, samples, len(offsets))
+    dark = np.median(profile[:, :, :3].reshape(4, -1), axis=1)[:, None, None]
+    bright = np.median(profile[:, :, -3:].reshape(4, -1), axis=1)[:, None, None]
+    if np.any(bright - dark < 20):
+        return None
+    frac = np.clip((bright - profile) / (bright - dark), -0.5, 1.5)
+    edge = offsets[0] + (frac[..., :-1] + frac[..., 1:]).sum(axis=2) * step_px / 2      # 4 x samples
+    p = base + edge[..., None] * normal[:, None, :]
+    c = p.mean(axis=1)                                                             # a point on each line
+    q = p - c[:, None, :]
+    sxx, syy, sxy = (q[..., 0] ** 2).sum(1), (q[..., 1] ** 2).sum(1), (q[..., 0] * q[..., 1]).sum(1)
+    angle = 0.5 * np.arctan2(2 * sxy, sxx - syy)                                   # total least squares
+    u = np.column_stack([np.cos(angle), np.sin(angle)])
+    # corner k is where side k - 1 meets side k: c1 + a u1 = c2 + b u2
+    c1, u1 = np.roll(c, 1, axis=0), np.roll(u, 1, axis=0)
+    det = u1[:, 0] * (-u[:, 1]) - u1[:, 1] * (-u[:, 0])
+    if np.any(np.abs(det) < 1e-9):
+        return None
+    r = c - c1
+    a = (r[:, 0] * (-u[:, 1]) - r[:, 1] * (-u[:, 0])) / det
+    return c1 + a[:, None] * u1
+
+
+def window_around(corners_px: np.ndarray, grow: float, margin_px: float):
+    """A rectangle around a marker's corners, its size times `grow` plus margin_px on each side."""
+    lo, hi = corners_px.min(axis=0), corners_px.max(axis=0)
+    centre, half = (lo + hi) / 2, (hi - lo) / 2 * grow + margin_px
+    return (centre[0] - half[0], centre[1] - half[1], centre[0] + half[0], centre[1] + half[1])
+
+
+# ------------------------------------------------------------------ the board
+
+@dataclass(frozen=True)
+class Board:
+    """The workpiece and its corner markers: marker id -> centre (x_mm, y_mm), y up; markers are
+    printed upright (their top edge towards +y)."""
+
+    width_mm: float
+    height_mm: float
+    marker_size_mm: float
+    markers: dict[int, tuple[float, float]]
+    dictionary: str = DEFAULT_DICTIONARY
+
+    def corners_mm(self, marker_id: int) -> np.ndarray:
+        """The marker's corners in workpiece mm, OpenCV's order (TL, TR, BR, BL as printed)."""
+        cx, cy = self.markers[marker_id]
+        h = self.marker_size_mm / 2
+        return np.array([[cx - h, cy + h], [cx + h, cy + h], [cx + h, cy - h], [cx - h, cy - h]])
+
+    def to_json(self) -> dict:
+        return {"width_mm": self.width_mm, "height_mm": self.height_mm, "marker_size_mm": self.marker_size_mm,
+                "dictionary": self.dictionary, "markers": {str(k): list(v) for k, v in self.markers.items()}}
+
+    @classmethod
+    def from_json(cls, doc: dict) -> "Board":
+        return cls(float(doc["width_mm"]), float(doc["height_mm"]), float(doc["marker_size_mm"]),
+                   {int(k): (float(v[0]), float(v[1])) for k, v in doc["markers"].items()},
+                   str(doc.get("dictionary", DEFAULT_DICTIONARY)))
+
+
+def corner_board(width_mm: float, height_mm: float, marker_size_mm: float = 30.0, inset_mm: float | None = None,
+                 dictionary_name: str = DEFAULT_DICTIONARY) -> Board:
+    """Four markers, one in each corner of the workpiece, inset by `inset_mm` (default: 0.75 of a marker)
+    from both edges; the highest four ids of the dictionary, so robots keep the low ones."""
+    if not (width_mm > 0 and height_mm > 0 and marker_size_mm > 0):
+        raise InputError(f"board: width, height and marker size must be positive, got "
+                         f"{width_mm:g} x {height_mm:g} mm, marker {marker_size_mm:g} mm")
+    inset = 0.75 * marker_size_mm if inset_mm is None else inset_mm
+    c = inset + marker_size_mm / 2
+    if 2 * c + marker_size_mm > min(width_mm, height_mm):
+        raise InputError(f"board: {marker_size_mm:g} mm corner markers do not fit a {width_mm:g} x {height_mm:g} mm workpiece")
+    top = dictionary_size(dictionary_name) - 1
+    ids = [top - 3, top - 2, top - 1, top]
+    centres = [(c, c), (width_mm - c, c), (width_mm - c, height_mm - c), (c, height_mm - c)]
+    return Board(float(width_mm), float(height_mm), float(marker_size_mm), dict(zip(ids, centres)), dictionary_name)
+
+
+def board_image(board: Board, px_per_mm: float) -> np.ndarray:
+    """The printable board: white workpiece, corner markers at scale, a thin outline of the workpiece.
+    Pixel (i, j) covers workpiece [j, j+1) x [H - i - 1, H - i) / px_per_mm (row 0 at the top, y up)."""
+    if not px_per_mm > 0:
+        raise InputError(f"--px-per-mm must be positive, got {px_per_mm:g}")
+    w, h = int(round(board.width_mm * px_per_mm)), int(round(board.height_mm * px_per_mm))
+    if w * h > 20000 * 20000:
+        raise InputError(f"board of {w} x {h} px is too large: lower --px-per-mm")
+    img = np.full((h, w), 255, np.uint8)
+    cv2.rectangle(img, (0, 0), (w - 1, h - 1), 0, 1)
+    cells = marker_cells(board.dictionary)
+    side = int(round(board.marker_size_mm * px_per_mm))
+    for marker_id, (cx, cy) in board.markers.items():
+        bitmap = cv2.resize(marker_bitmap(board.dictionary, marker_id, max(1, side // cells + 1)), (side, side),
+                            interpolation=cv2.INTER_NEAREST)
+        x0 = int(round((cx - board.marker_size_mm / 2) * px_per_mm))
+        y0 = int(round((board.height_mm - cy - board.marker_size_mm / 2) * px_per_mm))
+        img[y0:y0 + side, x0:x0 + side] = bitmap
+    return img

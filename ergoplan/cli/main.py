@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "upload",
     "robot",
     "simulate",
+    "hub",
 )
 
 

@@ -22,8 +22,13 @@ def robot(listen: str = typer.Option("127.0.0.1:3333", "--listen",
           corrupt_chunk: list[int] = typer.Option(None, "--corrupt-chunk", hidden=True,
                                                   help="Test: damage this CHUNK sequence number once (CRC NAK)."),
           corrupt_stored: list[int] = typer.Option(None, "--corrupt-stored", hidden=True,
-                                                   help="Test: store this CHUNK damaged (caught at COMMIT).")) -> None:
+                                                   help="Test: store this CHUNK damaged (caught at COMMIT)."),
+          no_self_fix: bool = typer.Option(False, "--no-self-fix",
+                                           help="No fixes from the plant itself: only FIX messages on the link "
+                                                "(from `ergoplan hub`) tell the robot where it is."),
+          pose_out: Path = typer.Option(None, "--pose-out", hidden=True,
+                                        help="Test: write the plant's true pose to this JSON file every step.")) -> None:
     """Run a virtual robot until Ctrl-C: upload, start, stop and fetch-logs work against it as against a real one."""
     host, port = virtual.parse_listen(listen)
-    hooks = virtual.TestHooks(drop_after_bytes, set(corrupt_chunk or ()), set(corrupt_stored or ()))
-    virtual.run(host, port, robot_id, store, log_dir, config_file, hooks)
+    hooks = virtual.TestHooks(drop_after_bytes, set(corrupt_chunk or ()), set(corrupt_stored or ()), pose_out)
+    virtual.run(host, port, robot_id, store, log_dir, config_file, hooks, self_fix=not no_self_fix)

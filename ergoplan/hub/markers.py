@@ -56,9 +56,24 @@ class Detector:
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE  # refine_quad does better, see there
         self.dictionary_name = dictionary_name
+        self._params = params
+        self._default_perimeter_rate = params.minMarkerPerimeterRate
+        self._perimeter_rate = params.minMarkerPerimeterRate
         self._detector = cv2.aruco.ArucoDetector(dictionary(dictionary_name), params)
 
-    def detect(self, gray: np.ndarray, offset_px=(0, 0)) -> dict[int, np.ndarray]:
+    def _least_side(self, gray: np.ndarray, min_side_px: float | None) -> None:
+        # in a small window the default least perimeter (3 % of the image side) lets through thousands
+        # of noise contours: 30 ms instead of 2 ms for a 90 px window with one marker
+        rate = self._default_perimeter_rate if min_side_px is None else \
+            float(np.clip(4.0 * min_side_px / max(gray.shape[:2]), 0.01, 3.9))
+        if rate != self._perimeter_rate:
+            self._params.minMarkerPerimeterRate = rate
+            self._detector.setDetectorParameters(self._params)
+            self._perimeter_rate = rate
+
+    def detect(self, gray: np.ndarray, offset_px=(0, 0), min_side_px: float | None = None) -> dict[int, np.ndarray]:
+        """Markers in gray (their corners + offset_px); candidates smaller than min_side_px are skipped."""
+        self._least_side(gray, min_side_px)
         corners, ids, _ = self._detector.detectMarkers(gray)
         out: dict[int, np.ndarray] = {}
         if ids is None:
@@ -72,15 +87,21 @@ class Detector:
         return {k: v for k, v in out.items() if v is not None}
 
     def detect_windows(self, gray: np.ndarray, windows) -> dict[int, np.ndarray]:
+        """Markers in each window ((x0, y0, x1, y1), least marker side px)."""
         out: dict[int, np.ndarray] = {}
         h, w = gray.shape[:2]
-        for x0, y0, x1, y1 in windows:
+        for (x0, y0, x1, y1), min_side_px in windows:
             x0, y0 = max(0, int(x0)), max(0, int(y0))
             x1, y1 = min(w, int(np.ceil(x1))), min(h, int(np.ceil(y1)))
             if x1 - x0 < 16 or y1 - y0 < 16:
                 continue
-            out.update(self.detect(gray[y0:y1, x0:x1], (x0, y0)))
+            out.update(self.detect(gray[y0:y1, x0:x1], (x0, y0), min_side_px))
         return out
+
+
+def side_px(corners_px: np.ndarray) -> float:
+    """A marker's mean side length in pixels."""
+    return float(np.mean(np.linalg.norm(corners_px - np.roll(corners_px, -1, axis=0), axis=1)))
 
 
 def refine_quad(gray: np.ndarray, quad_px: np.ndarray, iterations: int = 2, samples: int = 16) -> np.ndarray:

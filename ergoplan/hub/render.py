@@ -105,11 +105,18 @@ class Renderer:
             self._fill(base, np.array([[cx - s, cy + s], [cx + s, cy + s], [cx + s, cy - s], [cx - s, cy - s]]), 255)
             self._draw_marker(base, marker_id, board.corners_mm(marker_id))
         self._base = base
+        self._base_blurred = self._blur(base)
+        # noise from a bank drawn once, read at a random offset: drawing 1280 x 720 normals per frame
+        # would cost more than the rest of the frame
+        self._noise = self.rng.normal(0.0, 1.0, (2, h + 64, w + 64)).astype(np.float32) if noise_level > 0 else None
         self._maps = self._distortion_maps() if camera.distortion is not None and np.any(camera.distortion) else None
 
     # ---------------------------------------------------------- drawing in ideal pixels
     def _ideal(self, points_mm: np.ndarray) -> np.ndarray:
         return apply_homography(self.camera.mm_to_px, points_mm)
+
+    def _blur(self, img: np.ndarray) -> np.ndarray:
+        return cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px) if self.blur_sigma_px > 0 else img.copy()
 
     def _fill(self, img: np.ndarray, polygon_mm: np.ndarray, value: float) -> None:
         shift = 4
@@ -162,20 +169,36 @@ class Renderer:
         return centre + local @ np.array([[ca, sa], [-sa, ca]])
 
     def render(self, robots: dict[int, tuple[RobotLook, Pose]]) -> np.ndarray:
-        """One grey frame (uint8) with each robot id -> (look, pose) drawn."""
-        img = self._base.copy()
+        """One grey frame (uint8) with each robot id -> (look, pose) drawn.
+
+        Robots are drawn sharp on a copy of the board, then blurred in a box around each (the board is
+        blurred once): the same picture as blurring the whole frame, at a fraction of the cost."""
+        sharp = self._base.copy()
+        img = self._base_blurred.copy()
         angles = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+        boxes = []
         for look, pose in robots.values():
             r = look.diameter_mm / 2
             disc = np.column_stack([pose.x_mm + r * np.cos(angles), pose.y_mm + r * np.sin(angles)])
-            self._fill(img, disc, 245)
-            self._draw_marker(img, look.marker_id, self.marker_corners_mm(look, pose))
+            self._fill(sharp, disc, 245)
+            self._draw_marker(sharp, look.marker_id, self.marker_corners_mm(look, pose))
+            boxes.append(self._ideal(disc))
+        h, w = sharp.shape
+        pad = int(np.ceil(4 * self.blur_sigma_px)) + 2
+        for px in boxes:
+            x0, y0 = np.floor(px.min(axis=0)).astype(int) - pad
+            x1, y1 = np.ceil(px.max(axis=0)).astype(int) + pad + 1
+            x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+            if x1 <= x0 or y1 <= y0:
+                continue
+            bx0, by0, bx1, by1 = max(0, x0 - pad), max(0, y0 - pad), min(w, x1 + pad), min(h, y1 + pad)
+            blurred = self._blur(sharp[by0:by1, bx0:bx1])
+            img[y0:y1, x0:x1] = blurred[y0 - by0:y1 - by0, x0 - bx0:x1 - bx0]
         if self._maps is not None:
             img = cv2.remap(img, self._maps[0], self._maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        if self.blur_sigma_px > 0:
-            img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px)
-        if self.noise_level > 0:
-            img += self.rng.normal(0.0, self.noise_level, img.shape).astype(np.float32)
+        if self._noise is not None:
+            k, dy, dx = self.rng.integers(0, 2), self.rng.integers(0, 64), self.rng.integers(0, 64)
+            img += self.noise_level * self._noise[k, dy:dy + h, dx:dx + w]
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
 

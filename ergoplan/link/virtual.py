@@ -15,6 +15,11 @@ Test hooks (for the transfer tests; a real robot never does this):
     drop_after_bytes  close the first connection that brings the total received to this many bytes
     corrupt_chunks    flip a data byte of these CHUNK sequence numbers (first arrival), CRC kept: a NAK
     corrupt_stored    flip a data byte of these and fix the CRC: stored wrong, caught by COMMIT's SHA-256
+    pose_out          write the plant's true pose, {"t_s" (time.monotonic()), "x_mm", "y_mm", "heading_rad"},
+                      to this JSON file after every control step of a run (the hub's tests draw it)
+
+`self_fix=False` (`--no-self-fix`) removes the plant's own fix feed: the robot then knows where it is only
+from FIX messages on its link, as a real one does from the localization hub.
 """
 
 from __future__ import annotations
@@ -22,8 +27,10 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import signal
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,6 +50,7 @@ class TestHooks:
     drop_after_bytes: int | None = None
     corrupt_chunks: set[int] = field(default_factory=set)
     corrupt_stored: set[int] = field(default_factory=set)
+    pose_out: Path | None = None
     received: int = 0
     dropped: bool = False
 
@@ -50,9 +58,11 @@ class TestHooks:
 class VirtualHardware:
     """The executive's actuators, a perfect plant under them, and a fix feed from that plant."""
 
-    def __init__(self, cfg, fix_period_ms: int = 100):
+    def __init__(self, cfg, fix_period_ms: int = 100, self_fix: bool = True, pose_out: Path | None = None):
         self.cfg = cfg
         self.fix_period_ms = fix_period_ms
+        self.self_fix = self_fix
+        self.pose_out = Path(pose_out) if pose_out else None
         self.left = self.right = 0.0
         self.pose = (0.0, 0.0, 0.0)
         self.fired = 0
@@ -60,6 +70,7 @@ class VirtualHardware:
         self._last_ms = None
         self._last_fix = None
         self._placed = False
+        self._ever_placed = False
 
     # actuators (executive.Executive's interface)
     def set_wheels(self, left, right):
@@ -85,17 +96,29 @@ class VirtualHardware:
         self._last_ms = now_ms
         if exe is None or not exe.busy():
             self._placed = False
+            if self.pose_out is not None and self._ever_placed:
+                self._write_pose()  # standing still where the run left it
             return
         if not self._placed and exe.reader is not None:
             r = exe.reader.record(0)  # the robot was put down at the plan's start pose
             self.pose = (r[1], r[2], r[3])
-            self._placed = True
+            self._placed = self._ever_placed = True
             self._last_fix = None
         v, w = tracking.body_speeds(self.left, self.right, self.cfg.wheel_base_mm)
         self.pose = tracking.integrate(*self.pose, v, w, dt * 0.001)
+        if self.pose_out is not None:
+            self._write_pose()
+        if not self.self_fix:
+            return
         if self._last_fix is None or clock.ticks_diff(now_ms, self._last_fix) >= self.fix_period_ms:
             self._last_fix = now_ms
             exe.on_fix(now_ms, *self.pose, 0)
+
+    def _write_pose(self):
+        x, y, th = self.pose
+        tmp = self.pose_out.with_name(self.pose_out.name + ".tmp")
+        tmp.write_text(json.dumps({"t_s": time.monotonic(), "x_mm": x, "y_mm": y, "heading_rad": th}))
+        os.replace(tmp, self.pose_out)
 
 
 class _FaultyHandler:
@@ -176,7 +199,7 @@ def load_config(robot_id: int, config_path: Path | None) -> config.Config:
 
 async def serve_robot(host: str, port: int, robot_id: int, store_dir: Path, log_dir: Path | None = None,
                       cfg: config.Config | None = None, hooks: TestHooks | None = None, announce=print,
-                      stop_event: asyncio.Event | None = None) -> None:
+                      stop_event: asyncio.Event | None = None, self_fix: bool = True) -> None:
     """Run one virtual robot until stop_event is set (or the task is cancelled)."""
     cfg = cfg or load_config(robot_id, None)
     hooks = hooks or TestHooks()
@@ -185,7 +208,7 @@ async def serve_robot(host: str, port: int, robot_id: int, store_dir: Path, log_
     store_dir.mkdir(parents=True, exist_ok=True)
     log_dir.mkdir(parents=True, exist_ok=True)
     store = store_mod.PlanStore(str(store_dir), robot_id)
-    hw = VirtualHardware(cfg)
+    hw = VirtualHardware(cfg, self_fix=self_fix, pose_out=hooks.pose_out)
     exe = executive_mod.Executive(cfg, store, hw, str(log_dir))
     hw.exe = exe
     handler = _FaultyHandler(link.LinkHandler(robot_id, store, exe), hooks)
@@ -213,7 +236,7 @@ async def serve_robot(host: str, port: int, robot_id: int, store_dir: Path, log_
 
 
 def run(host: str, port: int, robot_id: int, store_dir: Path, log_dir: Path | None = None,
-        config_path: Path | None = None, hooks: TestHooks | None = None) -> None:
+        config_path: Path | None = None, hooks: TestHooks | None = None, self_fix: bool = True) -> None:
     """Serve in the foreground until Ctrl-C or SIGTERM (blocking)."""
     cfg = load_config(robot_id, config_path)
 
@@ -230,7 +253,7 @@ def run(host: str, port: int, robot_id: int, store_dir: Path, log_dir: Path | No
             except (NotImplementedError, RuntimeError, ValueError):
                 pass
         try:
-            await serve_robot(host, port, robot_id, store_dir, log_dir, cfg, hooks, announce, stop_event)
+            await serve_robot(host, port, robot_id, store_dir, log_dir, cfg, hooks, announce, stop_event, self_fix)
         except OSError as exc:
             raise InputError(f"--listen {host}:{port}: {exc.strerror or exc}") from None
 
@@ -247,11 +270,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--drop-after-bytes", type=int)
     parser.add_argument("--corrupt-chunk", type=int, action="append", default=[])
     parser.add_argument("--corrupt-stored", type=int, action="append", default=[])
+    parser.add_argument("--no-self-fix", action="store_true")
+    parser.add_argument("--pose-out", type=Path)
     args = parser.parse_args(argv)
     try:
         host, port = parse_listen(args.listen)
         run(host, port, args.robot_id, args.store, args.log_dir, args.config,
-            TestHooks(args.drop_after_bytes, set(args.corrupt_chunk), set(args.corrupt_stored)))
+            TestHooks(args.drop_after_bytes, set(args.corrupt_chunk), set(args.corrupt_stored), args.pose_out),
+            not args.no_self_fix)
     except InputError as exc:
         sys.stderr.write(f"ergoplan: {exc}\n")
         return 2

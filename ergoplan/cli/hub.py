@@ -19,8 +19,9 @@ import typer
 
 from ..errors import InputError
 from ..hub import calibration as calib
-from ..hub.markers import DEFAULT_DICTIONARY, Detector, board_image, corner_board, dictionary_size
+from ..hub.markers import DEFAULT_DICTIONARY, Detector, corner_board, dictionary_size
 from ..hub.pose import MarkerMount
+from ..hub.render import board_image
 from ..hub.run import Hub, Summary
 from ..hub.sources import open_source
 from ..hub.stream import FixStreamer
@@ -165,9 +166,8 @@ def hub_calibrate(frame: Path = typer.Option(None, "--frame", help="A camera ima
     doc = {"command": "hub-calibrate", "board": board.to_json()}
     if frame is not None:
         output = output_path(output)
-        image = cv2.imread(str(frame), cv2.IMREAD_GRAYSCALE) if Path(frame).is_file() else None
-        if image is None:
-            raise InputError(f"--frame {frame}: not a readable image")
+        if not Path(frame).is_file() and Path(frame) != board_out:
+            raise InputError(f"--frame {frame}: no such image")
     if board_out is not None:
         board_out = output_path(board_out)
         ok, png = cv2.imencode(".png", board_image(board, px_per_mm))
@@ -175,6 +175,9 @@ def hub_calibrate(frame: Path = typer.Option(None, "--frame", help="A camera ima
         doc["board_png"] = str(board_out)
         doc["board_px_per_mm"] = px_per_mm
     if frame is not None:
+        image = cv2.imread(str(frame), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise InputError(f"--frame {frame}: not a readable image")
         h, w = image.shape
         cal = calib.fit(Detector(board.dictionary).detect(image), board, (w, h), intrinsics)
         calib.save(output, cal)

@@ -104,7 +104,8 @@ def side_px(corners_px: np.ndarray) -> float:
     return float(np.mean(np.linalg.norm(corners_px - np.roll(corners_px, -1, axis=0), axis=1)))
 
 
-def refine_quad(gray: np.ndarray, quad_px: np.ndarray, iterations: int = 2, samples: int = 16) -> np.ndarray:
+def refine_quad(gray: np.ndarray, quad_px: np.ndarray, iterations: int = 5, samples: int = 16,
+                tolerance_px: float = 0.01) -> np.ndarray:
     """A marker's corners to a few hundredths of a pixel: each side's edge located along its normal at
     `samples` points, a line fitted through them, and adjacent lines intersected.
 
@@ -113,7 +114,9 @@ def refine_quad(gray: np.ndarray, quad_px: np.ndarray, iterations: int = 2, samp
     on a sharp edge is up to 0.1 px. OpenCV's corner refinements (cornerSubPix on the corner, contour
     fitting) were measured on the renderer's frames at 0.4 and 0.55 px median error; this one at 0.1 px
     with blur and noise, 0.004 px without. The profiles reach 40 % of a cell either way, so they never
-    cross into the data cells or past the white margin.
+    cross into the data cells or past the white margin; a profile cut short of the plateaus pulls the
+    edge towards where it was looked for, so the search repeats from the new corners until they move
+    less than tolerance_px (2 to 4 rounds; at blur 1.3 px the median error falls from 0.17 to 0.08 mm).
     """
     quad = np.asarray(quad_px, float)
     lo, hi = np.floor(quad.min(axis=0)).astype(int) - 6, np.ceil(quad.max(axis=0)).astype(int) + 7
@@ -121,9 +124,13 @@ def refine_quad(gray: np.ndarray, quad_px: np.ndarray, iterations: int = 2, samp
     crop = gray[lo[1]:hi[1], lo[0]:hi[0]].astype(np.float32)
     local = quad - lo
     for _ in range(iterations):
-        local = _refine_once(crop, local, samples)
-        if local is None:
+        moved = _refine_once(crop, local, samples)
+        if moved is None:
             return quad
+        shift = np.abs(moved - local).max()
+        local = moved
+        if shift < tolerance_px:
+            break
     return local + lo
 
 
@@ -219,24 +226,3 @@ def corner_board(width_mm: float, height_mm: float, marker_size_mm: float = 30.0
     ids = [top - 3, top - 2, top - 1, top]
     centres = [(c, c), (width_mm - c, c), (width_mm - c, height_mm - c), (c, height_mm - c)]
     return Board(float(width_mm), float(height_mm), float(marker_size_mm), dict(zip(ids, centres)), dictionary_name)
-
-
-def board_image(board: Board, px_per_mm: float) -> np.ndarray:
-    """The printable board: white workpiece, corner markers at scale, a thin outline of the workpiece.
-    Pixel (i, j) covers workpiece [j, j+1) x [H - i - 1, H - i) / px_per_mm (row 0 at the top, y up)."""
-    if not px_per_mm > 0:
-        raise InputError(f"--px-per-mm must be positive, got {px_per_mm:g}")
-    w, h = int(round(board.width_mm * px_per_mm)), int(round(board.height_mm * px_per_mm))
-    if w * h > 20000 * 20000:
-        raise InputError(f"board of {w} x {h} px is too large: lower --px-per-mm")
-    img = np.full((h, w), 255, np.uint8)
-    cv2.rectangle(img, (0, 0), (w - 1, h - 1), 0, 1)
-    cells = marker_cells(board.dictionary)
-    side = int(round(board.marker_size_mm * px_per_mm))
-    for marker_id, (cx, cy) in board.markers.items():
-        bitmap = cv2.resize(marker_bitmap(board.dictionary, marker_id, max(1, side // cells + 1)), (side, side),
-                            interpolation=cv2.INTER_NEAREST)
-        x0 = int(round((cx - board.marker_size_mm / 2) * px_per_mm))
-        y0 = int(round((board.height_mm - cy - board.marker_size_mm / 2) * px_per_mm))
-        img[y0:y0 + side, x0:x0 + side] = bitmap
-    return img

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..errors import InputError
 from .calibration import Intrinsics, apply_homography
 from .markers import Board, corner_board, marker_bitmap, marker_cells
 from .pose import MarkerMount, Pose
@@ -207,3 +208,17 @@ def demo_renderer(width_mm: float, height_mm: float, image_size=(1280, 720), blu
     """The renderer the hub's `synthetic` source, the tests and the bench use."""
     camera = overhead_camera(width_mm, height_mm, image_size, distortion=distortion)
     return Renderer(camera, corner_board(width_mm, height_mm), blur_sigma_px, noise_level, seed=seed)
+
+
+def board_image(board: Board, px_per_mm: float) -> np.ndarray:
+    """The printable board: white, the corner markers drawn exactly where the board puts them (edges that
+    fall inside a pixel are grey by area). Pixel (i, j) covers workpiece x in [j, j + 1) / px_per_mm and
+    y in (H - (i + 1) / px_per_mm, H - i / px_per_mm] (row 0 at the top, y up)."""
+    if not px_per_mm > 0:
+        raise InputError(f"--px-per-mm must be positive, got {px_per_mm:g}")
+    w, h = int(round(board.width_mm * px_per_mm)), int(round(board.height_mm * px_per_mm))
+    if w * h > 20000 * 20000:
+        raise InputError(f"board of {w} x {h} px is too large: lower --px-per-mm")
+    mm_to_px = np.array([[px_per_mm, 0, -0.5], [0, -px_per_mm, board.height_mm * px_per_mm - 0.5], [0, 0, 1]])
+    paper = SceneCamera((w, h), np.eye(3), mm_to_px)
+    return Renderer(paper, board, blur_sigma_px=0.0, noise_level=0.0, background=255).render({})

@@ -120,6 +120,9 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
     streamer = FixStreamer(addresses)
     runner = Hub(cal, tracker, marker_of, mount, streamer)
     live = show_progress(quiet)
+    if not quiet:
+        common.err_console.print(f"hub: {source.name}, calibration residual {cal.rms_mm:.3f} mm; streaming to "
+                                 f"{len(addresses)} robots at up to {rate_hz:g} Hz", markup=False, soft_wrap=True)
     previous = {}
     for sig in (signal.SIGTERM, signal.SIGINT):
         try:

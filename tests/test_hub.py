@@ -118,21 +118,30 @@ def test_lens_distortion_is_undone_from_an_opencv_calibration_file(tmp_path):
     assert without[0].max() > 2.0   # the same frames, read as if the lens were perfect
 
 
-def test_the_tracker_finds_in_windows_what_the_full_frame_finds():
+@pytest.mark.parametrize("follow", [True, False])
+def test_the_tracker_finds_what_the_full_frame_finds(follow):
+    """Followed markers (predicted, refined, their cells read) and markers found in windows are as
+    close to the truth as markers found in the whole frame."""
     renderer = demo_renderer(500, 500, seed=8)
     rng = np.random.default_rng(3)
     ids = list(range(1, 5))
     truth = random_poses(rng, ids, 500, 500)
-    tracker = Tracker(Detector(), ids, full_every=100)
-    for k in range(4):   # small moves between frames, as at 30 Hz
-        truth = {rid: Pose(p.x_mm + 1.5, p.y_mm - 1.0, p.heading_rad + 0.03) for rid, p in truth.items()}
+    tracker = Tracker(Detector(), ids, full_every=100, follow=follow)
+    for k in range(5):   # moves of 2 mm (2.7 px) and 2 degrees between frames: 60 mm/s at 30 Hz
+        truth = {rid: Pose(p.x_mm + 1.6, p.y_mm - 1.2, p.heading_rad + 0.035) for rid, p in truth.items()}
         image = renderer.render({rid: (RobotLook(rid), p) for rid, p in truth.items()})
-        windowed = tracker.detect(image)
+        tracked = tracker.detect(image)
         full = Detector().detect(image)
-        assert set(windowed) == set(ids)
+        assert set(tracked) == set(ids)
         for rid in ids:
-            assert np.allclose(windowed[rid], full[rid], atol=1e-6)
+            exact = renderer.camera.project_mm(renderer.marker_corners_mm(RobotLook(rid), truth[rid]))
+            assert np.abs(tracked[rid] - exact).max() < 0.3 and np.abs(full[rid] - exact).max() < 0.3
+            if not follow:   # the same detection; refinement rounds end when every marker in the call settles
+                assert np.abs(tracked[rid] - full[rid]).max() < 0.05
     assert tracker.full_frames == 1   # the first frame only
+    # without a velocity yet (the second frame) a 2.7 px jump can defeat following: a window finds those
+    assert tracker.followed + tracker.window_searches == 16
+    assert tracker.followed >= (12 if follow else 0)
 
 
 # ------------------------------------------------------------------ CLI

@@ -79,12 +79,14 @@ class Detector:
         if ids is None:
             return out
         off = np.asarray(offset_px, float)
-        for marker_id, c in zip(ids.ravel().tolist(), corners):
+        raw = np.array([c.reshape(4, 2) for c in corners], float)
+        refined, ok = refine_quads(gray, raw)
+        twice = set()
+        for marker_id, c, good in zip(ids.ravel().tolist(), refined, ok):
             if marker_id in out:  # the same id twice: neither can be trusted
-                out[marker_id] = None
-                continue
-            out[marker_id] = refine_quad(gray, c.reshape(4, 2).astype(float)) + off
-        return {k: v for k, v in out.items() if v is not None}
+                twice.add(marker_id)
+            out[marker_id] = c if good else None
+        return {k: v + off for k, v in out.items() if v is not None and k not in twice}
 
     def detect_windows(self, gray: np.ndarray, windows) -> dict[int, np.ndarray]:
         """Markers in each window ((x0, y0, x1, y1), least marker side px)."""
@@ -104,74 +106,125 @@ def side_px(corners_px: np.ndarray) -> float:
     return float(np.mean(np.linalg.norm(corners_px - np.roll(corners_px, -1, axis=0), axis=1)))
 
 
-def refine_quad(gray: np.ndarray, quad_px: np.ndarray, iterations: int = 5, samples: int = 16,
-                tolerance_px: float = 0.01) -> np.ndarray:
-    """A marker's corners to a few hundredths of a pixel: each side's edge located along its normal at
-    `samples` points, a line fitted through them, and adjacent lines intersected.
+def refine_quads(gray: np.ndarray, quads_px: np.ndarray, iterations: int = 5, samples: int = 16,
+                 tolerance_px: float = 0.01, first_reach_cells: float = 0.4) -> tuple[np.ndarray, np.ndarray]:
+    """Markers' corners (n x 4 x 2) to a few hundredths of a pixel; returns (corners, ok per marker).
 
-    The edge position along a profile p(s) from dark lo to bright hi is s0 + integral of (hi - p) / (hi - lo):
-    exact for any symmetric blur, and without the bias of a 50 % crossing of interpolated samples, which
-    on a sharp edge is up to 0.1 px. OpenCV's corner refinements (cornerSubPix on the corner, contour
-    fitting) were measured on the renderer's frames at 0.4 and 0.55 px median error; this one at 0.1 px
-    with blur and noise, 0.004 px without. The profiles reach 40 % of a cell either way, so they never
-    cross into the data cells or past the white margin; a profile cut short of the plateaus pulls the
-    edge towards where it was looked for, so the search repeats from the new corners until they move
-    less than tolerance_px (2 to 4 rounds; at blur 1.3 px the median error falls from 0.17 to 0.08 mm).
+    Each side's edge is located along its normal at `samples` points, a line is fitted through them,
+    and adjacent lines are intersected. The edge position along a profile p(s) from dark to bright is
+    s0 + integral of (bright - p) / (bright - dark): exact for any symmetric blur, and without the bias of
+    a 50 % crossing of interpolated samples, which on a sharp edge is up to 0.1 px. OpenCV's corner
+    refinements (cornerSubPix on the corner, contour fitting) were measured on the renderer's frames at
+    0.4 and 0.55 px median error; this one at 0.1 px with blur and noise, 0.004 px without. Profiles reach
+    40 % of a cell either way (`first_reach_cells` on the first round, wider when starting from a
+    prediction), so they never cross into the data cells or past the white margin; a profile cut short of
+    the plateaus pulls the edge towards where it was looked for, so the search repeats from the new
+    corners until none moves more than tolerance_px (at blur 1.3 px the median pose error falls from 0.17
+    to 0.08 mm). All markers are refined together: one remap per round for the whole frame.
     """
-    quad = np.asarray(quad_px, float)
-    lo, hi = np.floor(quad.min(axis=0)).astype(int) - 6, np.ceil(quad.max(axis=0)).astype(int) + 7
-    lo = np.maximum(lo, 0)
-    crop = gray[lo[1]:hi[1], lo[0]:hi[0]].astype(np.float32)
-    local = quad - lo
+    quads = np.asarray(quads_px, float).reshape(-1, 4, 2)
+    ok = np.ones(len(quads), bool)
+    if not len(quads):
+        return quads, ok
+    img = gray if gray.dtype == np.float32 else gray.astype(np.float32)
+    reach = first_reach_cells
+    active = np.arange(len(quads))       # the markers still moving
     for _ in range(iterations):
-        moved = _refine_once(crop, local, samples)
-        if moved is None:
-            return quad
-        shift = np.abs(moved - local).max()
-        local = moved
-        if shift < tolerance_px:
+        moved, good = _refine_once(img, quads[active], samples, reach)
+        ok[active] &= good
+        shift = np.abs(moved - quads[active]).max(axis=(1, 2))
+        quads[active] = np.where(good[:, None, None], moved, quads[active])
+        active = active[good & (shift >= tolerance_px)]
+        reach = 0.4
+        if not len(active):
             break
-    return local + lo
+    return quads, ok
 
 
-def _refine_once(img: np.ndarray, quad: np.ndarray, samples: int) -> np.ndarray | None:
-    # all four sides at once: side k runs from corner k to corner k + 1
-    ends = np.roll(quad, -1, axis=0)
-    d = ends - quad
-    length = np.linalg.norm(d, axis=1)
-    t = d / length[:, None]
-    normal = np.column_stack([t[:, 1], -t[:, 0]])
-    outward = np.sign(np.einsum("ij,ij->i", (quad + ends) / 2 - quad.mean(axis=0), normal))
-    normal *= np.where(outward == 0, 1.0, outward)[:, None]
-    reach_px = float(np.clip(0.4 * length.mean() / 8, 1.5, 4.0))
-    step_px = reach_px / 10
-    offsets = np.arange(-reach_px, reach_px + 1e-9, step_px)
+def refine_quad(gray: np.ndarray, quad_px: np.ndarray, **options) -> np.ndarray:
+    """One marker's corners (see refine_quads); unchanged where the edges are not found."""
+    quads, ok = refine_quads(gray, np.asarray(quad_px, float)[None], **options)
+    return quads[0] if ok[0] else np.asarray(quad_px, float)
+
+
+def _refine_once(img: np.ndarray, quads: np.ndarray, samples: int, reach_cells: float):
+    # every side of every marker at once: side k of a marker runs from its corner k to corner k + 1
+    n = len(quads)
+    ends = np.roll(quads, -1, axis=1)
+    d = ends - quads                                                               # n x 4 x 2
+    length = np.maximum(np.linalg.norm(d, axis=2), 1e-9)
+    t = d / length[..., None]
+    normal = np.stack([t[..., 1], -t[..., 0]], axis=-1)
+    outward = np.sign(np.einsum("nkj,nkj->nk", (quads + ends) / 2 - quads.mean(axis=1, keepdims=True), normal))
+    normal *= np.where(outward == 0, 1.0, outward)[..., None]
+    reach_px = np.clip(reach_cells * length.mean(axis=1) / 8, 1.5, 8.0)           # per marker
+    steps = np.linspace(-1.0, 1.0, 21)
+    offsets = reach_px[:, None] * steps[None, :]                                   # n x 21
     along = np.linspace(0.12, 0.88, samples)
-    base = quad[:, None, :] + along[None, :, None] * d[:, None, :]                 # 4 x samples x 2
-    pts = (base[:, :, None, :] + offsets[None, None, :, None] * normal[:, None, None, :]).astype(np.float32)
-    flat = pts.reshape(4 * samples, len(offsets), 2)
+    base = quads[:, :, None, :] + along[None, None, :, None] * d[:, :, None, :]    # n x 4 x s x 2
+    pts = base[:, :, :, None, :] + offsets[:, None, None, :, None] * normal[:, :, None, None, :]
+    flat = pts.reshape(-1, len(steps), 2).astype(np.float32)
     profile = cv2.remap(img, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    profile = profile.reshape(4, samples, len(offsets))
-    dark = np.median(profile[:, :, :3].reshape(4, -1), axis=1)[:, None, None]
-    bright = np.median(profile[:, :, -3:].reshape(4, -1), axis=1)[:, None, None]
-    if np.any(bright - dark < 20):
-        return None
-    frac = np.clip((bright - profile) / (bright - dark), -0.5, 1.5)
-    edge = offsets[0] + (frac[..., :-1] + frac[..., 1:]).sum(axis=2) * step_px / 2      # 4 x samples
-    p = base + edge[..., None] * normal[:, None, :]
-    c = p.mean(axis=1)                                                             # a point on each line
-    q = p - c[:, None, :]
-    sxx, syy, sxy = (q[..., 0] ** 2).sum(1), (q[..., 1] ** 2).sum(1), (q[..., 0] * q[..., 1]).sum(1)
+    profile = profile.reshape(n, 4, samples, len(steps))
+    dark = np.median(profile[..., :3].reshape(n, 4, -1), axis=2)[..., None, None]
+    bright = np.median(profile[..., -3:].reshape(n, 4, -1), axis=2)[..., None, None]
+    contrast = (bright - dark)[..., 0, 0]
+    good = np.all(contrast > 20, axis=1)
+    frac = np.clip((bright - profile) / np.maximum(bright - dark, 1e-3), -0.5, 1.5)
+    step_px = (offsets[:, 1] - offsets[:, 0])[:, None, None]
+    edge = offsets[:, None, None, 0] + (frac[..., :-1] + frac[..., 1:]).sum(axis=3) * step_px / 2   # n x 4 x s
+    p = base + edge[..., None] * normal[:, :, None, :]
+    c = p.mean(axis=2)                                                             # a point on each line
+    q = p - c[:, :, None, :]
+    sxx, syy, sxy = (q[..., 0] ** 2).sum(2), (q[..., 1] ** 2).sum(2), (q[..., 0] * q[..., 1]).sum(2)
     angle = 0.5 * np.arctan2(2 * sxy, sxx - syy)                                   # total least squares
-    u = np.column_stack([np.cos(angle), np.sin(angle)])
+    u = np.stack([np.cos(angle), np.sin(angle)], axis=-1)
     # corner k is where side k - 1 meets side k: c1 + a u1 = c2 + b u2
-    c1, u1 = np.roll(c, 1, axis=0), np.roll(u, 1, axis=0)
-    det = u1[:, 0] * (-u[:, 1]) - u1[:, 1] * (-u[:, 0])
-    if np.any(np.abs(det) < 1e-9):
-        return None
+    c1, u1 = np.roll(c, 1, axis=1), np.roll(u, 1, axis=1)
+    det = u1[..., 1] * u[..., 0] - u1[..., 0] * u[..., 1]
+    good &= np.all(np.abs(det) > 1e-6, axis=1)
     r = c - c1
-    a = (r[:, 0] * (-u[:, 1]) - r[:, 1] * (-u[:, 0])) / det
-    return c1 + a[:, None] * u1
+    a = (r[..., 1] * u[..., 0] - r[..., 0] * u[..., 1]) / np.where(np.abs(det) > 1e-6, det, 1.0)
+    return c1 + a[..., None] * u1, good
+
+
+def markers_match(gray: np.ndarray, corners_px: np.ndarray, expected: np.ndarray, max_wrong: int = 3) -> np.ndarray:
+    """Whether the cells inside each marker's corners (n x 4 x 2) read as its expected cells
+    (n x cells x cells of 0/1), upright: cell centres are sampled through each marker's homography
+    from the unit square and split at the mid grey of its cells."""
+    corners = np.asarray(corners_px, float).reshape(-1, 4, 2)
+    n, cells = len(corners), expected.shape[1]
+    if not n:
+        return np.zeros(0, bool)
+    # the homography unit square -> quad for every marker at once (8 x 8 systems)
+    unit = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    a = np.zeros((n, 8, 8))
+    b = corners.reshape(n, 8)
+    for k, (u, v) in enumerate(unit):
+        a[:, 2 * k, :] = [u, v, 1, 0, 0, 0, 0, 0]
+        a[:, 2 * k + 1, :] = [0, 0, 0, u, v, 1, 0, 0]
+        a[:, 2 * k, 6:] = -np.outer(corners[:, k, 0], [u, v])
+        a[:, 2 * k + 1, 6:] = -np.outer(corners[:, k, 1], [u, v])
+    try:
+        hvec = np.linalg.solve(a, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return np.zeros(n, bool)
+    h = np.concatenate([hvec, np.ones((n, 1))], axis=1).reshape(n, 3, 3)
+    g = (np.arange(cells) + 0.5) / cells
+    uv1 = np.stack([*np.meshgrid(g, g), np.ones((cells, cells))], -1).reshape(-1, 3)   # row-major cells
+    q = np.einsum("nij,kj->nki", h, uv1)
+    px = (q[..., :2] / q[..., 2:3]).astype(np.float32)                                  # n x cells^2 x 2
+    gh, gw = gray.shape[:2]
+    inside = (px.min(axis=(1, 2)) >= 0) & (px[..., 0].max(axis=1) <= gw - 1) & (px[..., 1].max(axis=1) <= gh - 1)
+    values = cv2.remap(gray, px[..., 0], px[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(float)
+    lo, hi = values.min(axis=1), values.max(axis=1)
+    wrong = np.count_nonzero((values > ((lo + hi) / 2)[:, None]) != expected.reshape(n, -1).astype(bool), axis=1)
+    return inside & (hi - lo >= 20) & (wrong <= max_wrong)
+
+
+def expected_bits(name: str, marker_id: int) -> np.ndarray:
+    """The marker's cells, black border included: 1 = white."""
+    return (marker_bitmap(name, marker_id, 1) > 127).astype(np.uint8)
 
 
 def window_around(corners_px: np.ndarray, grow: float, margin_px: float):

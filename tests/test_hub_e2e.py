@@ -130,10 +130,13 @@ def test_a_robot_fed_only_by_the_hub_runs_its_plan_and_verifies(cli, procs, tmp_
     # independent of the robot's own belief: where the plant truly ended against where the plan ends
     truth = json.loads((poses / "robot-1.json").read_text())
     end = robot.records[-1]
-    assert np.hypot(truth["x_mm"] - end["x_mm"], truth["y_mm"] - end["y_mm"]) < 3.0
+    end_error_mm = np.hypot(truth["x_mm"] - end["x_mm"], truth["y_mm"] - end["y_mm"])
     log = fwlog.decode_log((logdir / "robot-1.log").read_bytes())
     last = log.poses[-1]
-    assert np.hypot(last[1] - truth["x_mm"], last[2] - truth["y_mm"]) < 1.5
+    belief_error_mm = np.hypot(last[1] - truth["x_mm"], last[2] - truth["y_mm"])
+    print(f"true end pose {end_error_mm:.2f} mm from the plan's; last logged pose {belief_error_mm:.2f} mm "
+          f"from the truth; as-built tracking: {checks['as-built.tracking']['detail']}")
+    assert end_error_mm < 3.0 and belief_error_mm < 1.5
     assert len(log.dimples) > 0
 
 

@@ -209,17 +209,29 @@ class FixRecorder:
         self.thread.join(5.0)
 
 
-def test_hub_streams_fixes_of_a_folder_of_frames(cli, tmp_path):
+@pytest.mark.parametrize("kind", ["folder", "video"])
+def test_hub_streams_fixes_of_a_folder_of_frames_or_a_video(cli, tmp_path, kind):
     renderer = demo_renderer(500, 500, seed=10)
     cal_path = tmp_path / "hub.json"
     calib.save(cal_path, fitted(renderer))
     frames = tmp_path / "frames"
     frames.mkdir()
     truths = []
+    images = []
     for k in range(10):
         pose = Pose(200.0 + 5 * k, 150.0 + 2 * k, 0.1 * k)
         truths.append(pose)
-        cv2.imwrite(str(frames / f"{k:03d}.png"), renderer.render({3: (RobotLook(3), pose)}))
+        images.append(renderer.render({3: (RobotLook(3), pose)}))
+    if kind == "folder":
+        for k, image in enumerate(images):
+            cv2.imwrite(str(frames / f"{k:03d}.png"), image)
+    else:   # motion JPEG at high quality: its artefacts are part of the test
+        frames = tmp_path / "run.avi"
+        writer = cv2.VideoWriter(str(frames), cv2.VideoWriter_fourcc(*"MJPG"), 10, (1280, 720), isColor=False)
+        writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 95)
+        for image in images:
+            writer.write(image)
+        writer.release()
     recorder = FixRecorder()
     try:
         result = cli("hub", "--camera", frames, "--robot", f"3=socket://127.0.0.1:{recorder.port}",
@@ -269,3 +281,14 @@ def test_calibrate_needs_the_board_in_the_frame(cli, tmp_path):
     result = cli("hub-calibrate", "--frame", blank, "-o", tmp_path / "c.json")
     assert result.code == 2 and "corner markers" in result.err and not (tmp_path / "c.json").exists()
     assert cli("hub-calibrate", "--frame", tmp_path / "none.png", "-o", tmp_path / "c.json").code == 2
+
+
+def test_quiet_prints_nothing_and_a_pipe_gets_no_live_lines(cli):
+    args = ["hub", "--camera", "synthetic:width=300,height=300", "--robot", "1=socket://127.0.0.1:9",
+            "--duration", "1.5", "--rate-hz", "10"]
+    quiet = cli(*args, "--quiet")
+    assert quiet.code == 0 and quiet.out == "" and quiet.err == ""
+    piped = cli(*args)   # the test runner's stderr is not a terminal
+    lines = piped.err.strip().splitlines()
+    assert piped.code == 0 and len(lines) == 2, piped.err
+    assert "streaming to 1 robots" in lines[0] and lines[1].startswith("hub: ") and "found 1:" in lines[1]

@@ -68,7 +68,7 @@ def _stats_line(s: Summary) -> str:
     found = " ".join(f"{rid}:{100 * v:.0f}%" for rid, v in s.detection_rate.items())
     age = "-" if s.age_ms_median is None else f"{s.age_ms_median:.0f} ms (p95 {s.age_ms_p95:.0f})"
     return (f"hub: {s.frames} frames, {s.rate_hz:.1f} Hz, found {found}, detect {s.detect_ms_median:.1f} ms "
-            f"(p95 {s.detect_ms_p95:.1f}), fix age {age}")
+            f"(p95 {s.detect_ms_p95:.1f}), fix age {age}, links up {s.links_up}/{len(s.sent)}")
 
 
 @app.command()
@@ -131,7 +131,7 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
             pass
     try:
         summary = runner.run(source, duration_s,
-                             (lambda s: common.err_console.print(_stats_line(s), markup=False)) if live else None)
+                             (lambda s: common.err_console.print(_stats_line(s), markup=False, soft_wrap=True)) if live else None)
     finally:
         streamer.close()
         for sig, handler in previous.items():
@@ -141,7 +141,7 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
         print_json({"command": "hub", "camera": camera, "calibration_rms_mm": round(cal.rms_mm, 4),
                     "robots": {str(k): v for k, v in addresses.items()}, **summary.to_json()})
     elif not quiet:
-        common.err_console.print(_stats_line(summary), markup=False)
+        common.err_console.print(_stats_line(summary), markup=False, soft_wrap=True)
 
 
 @app.command("hub-calibrate")
@@ -173,7 +173,7 @@ def hub_calibrate(frame: Path = typer.Option(None, "--frame", help="A camera ima
             raise InputError(f"--frame {frame}: no such image")
     if board_out is not None:
         board_out = output_path(board_out)
-        ok, png = cv2.imencode(".png", board_image(board, px_per_mm))
+        _, png = cv2.imencode(".png", board_image(board, px_per_mm))
         atomic_write_bytes(board_out, png.tobytes())
         doc["board_png"] = str(board_out)
         doc["board_px_per_mm"] = px_per_mm

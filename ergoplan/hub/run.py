@@ -37,9 +37,12 @@ class Summary:
     sent: dict[int, int]
     link_failures: dict[int, int]
     full_frames: int
+    links_up: int = 0
 
     def to_json(self) -> dict:
-        r = lambda v: None if v is None else round(float(v), 2)  # noqa: E731
+        def r(v):
+            return None if v is None else round(float(v), 2)
+
         return {"frames": self.frames, "seconds": r(self.seconds), "rate_hz": r(self.rate_hz),
                 "detection_rate": {str(k): round(v, 4) for k, v in self.detection_rate.items()},
                 "detect_ms": {"median": r(self.detect_ms_median), "p95": r(self.detect_ms_p95)},
@@ -47,7 +50,7 @@ class Summary:
                 "age_ms": {"median": r(self.age_ms_median), "p95": r(self.age_ms_p95)},
                 "fixes_sent": {str(k): v for k, v in self.sent.items()},
                 "link_failures": {str(k): v for k, v in self.link_failures.items()},
-                "full_frame_detections": self.full_frames}
+                "full_frame_detections": self.full_frames, "links_up": self.links_up}
 
 
 class Hub:
@@ -110,10 +113,14 @@ class Hub:
         n = max(1, self.frames)
         feeds = self.streamer.feeds if self.streamer is not None else {}
         ages = [a for f in feeds.values() for a in f.stats.ages_ms]
-        pct = lambda v, q: float(np.percentile(v, q)) if len(v) else float("nan")  # noqa: E731
+
+        def pct(values, q):
+            return float(np.percentile(values, q)) if len(values) else float("nan")
+
         return Summary(self.frames, seconds, (self.frames - 1) / seconds if seconds > 0 else 0.0,
                        {rid: c / n for rid, c in self.found.items()},
                        pct(self.detect_ms, 50), pct(self.detect_ms, 95), pct(self.locate_ms, 50),
                        pct(ages, 50) if ages else None, pct(ages, 95) if ages else None,
                        {rid: f.stats.sent for rid, f in feeds.items()},
-                       {rid: f.stats.failures for rid, f in feeds.items()}, self.tracker.full_frames)
+                       {rid: f.stats.failures for rid, f in feeds.items()}, self.tracker.full_frames,
+                       sum(f.stats.connected for f in feeds.values()))

@@ -68,7 +68,12 @@ class CaptureSource:
 
     def __init__(self, target, name: str, rate_hz: float | None):
         self.name = name
-        self._cap = cv2.VideoCapture(target)
+        previous = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # its backend warnings: our one line says it
+        try:
+            self._cap = cv2.VideoCapture(target)
+        finally:
+            cv2.utils.logging.setLogLevel(previous)
         if not self._cap.isOpened():
             raise InputError(f"--camera {name}: cannot open it as a camera or video")
         self._pacer = _Pacer(rate_hz) if rate_hz else None

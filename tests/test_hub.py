@@ -235,7 +235,7 @@ def test_hub_streams_fixes_of_a_folder_of_frames_or_a_video(cli, tmp_path, kind)
     recorder = FixRecorder()
     try:
         result = cli("hub", "--camera", frames, "--robot", f"3=socket://127.0.0.1:{recorder.port}",
-                     "--calibration", cal_path, "--rate-hz", 10, "--json")
+                     "--calibration", cal_path, "--rate-hz", 10, "--capture-latency-ms", 120, "--json")
     finally:
         time.sleep(0.2)
         recorder.close()
@@ -248,7 +248,7 @@ def test_hub_streams_fixes_of_a_folder_of_frames_or_a_video(cli, tmp_path, kind)
         k = int(np.argmin([np.hypot(x - t.x_mm, y - t.y_mm) for t in truths]))
         assert np.hypot(x - truths[k].x_mm, y - truths[k].y_mm) < 0.5
         assert abs(wrap_rad(th - truths[k].heading_rad)) < np.radians(0.5)
-        assert 0 <= age_ms < 2000
+        assert 120 <= age_ms < 2000   # the capture latency, then detection and the send
 
 
 def test_fix_frames_decode_as_the_firmware_reads_them():
@@ -292,3 +292,16 @@ def test_quiet_prints_nothing_and_a_pipe_gets_no_live_lines(cli):
     lines = piped.err.strip().splitlines()
     assert piped.code == 0 and len(lines) == 2, piped.err
     assert "streaming to 1 robots" in lines[0] and lines[1].startswith("hub: ") and "found 1:" in lines[1]
+
+
+def test_robot_markers_print_at_scale(cli, tmp_path):
+    result = cli("hub-calibrate", "--markers-out", tmp_path / "m", "--ids", "2,7", "--robot-marker-mm", 40,
+                 "--px-per-mm", 4, "--json")
+    assert result.code == 0, result.err
+    assert result.json()["markers"] == ["marker-2.png", "marker-7.png"]
+    image = cv2.imread(str(tmp_path / "m" / "marker-7.png"), cv2.IMREAD_GRAYSCALE)
+    assert image.shape == (200, 200)   # 40 mm and a 5 mm margin each side, at 4 px/mm
+    found = Detector().detect(cv2.copyMakeBorder(image, 30, 30, 30, 30, cv2.BORDER_CONSTANT, value=255))
+    side = np.linalg.norm(found[7][1] - found[7][0])
+    assert set(found) == {7} and abs(side - 160) < 0.05
+    assert cli("hub-calibrate", "--markers-out", tmp_path / "m", "--ids", "586").code == 2   # a corner marker

@@ -21,14 +21,14 @@ from ..errors import InputError
 from ..hub import calibration as calib
 from ..hub.markers import DEFAULT_DICTIONARY, Detector, corner_board, dictionary_size
 from ..hub.pose import MarkerMount
-from ..hub.render import board_image
+from ..hub.render import board_image, marker_image
 from ..hub.run import Hub, Summary
 from ..hub.sources import open_source
 from ..hub.stream import FixStreamer
 from ..hub.track import Tracker
 from ..link import fleet
 from . import common
-from .common import atomic_write_bytes, output_path, print_json, show_progress
+from .common import atomic_write_bytes, output_folder, output_path, print_json, show_progress
 from .main import app
 from .upload import ROBOT_HELP, ROBOTS_FILE_HELP
 
@@ -91,11 +91,16 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
         marker_size_mm: float = typer.Option(40.0, "--marker-size-mm", help="Robot marker side (synthetic source)."),
         duration_s: float = typer.Option(None, "--duration", help="Stop after this many seconds."),
         full_every: int = typer.Option(30, "--full-every", help="Search the whole frame every N frames."),
+        capture_latency_ms: float = typer.Option(0.0, "--capture-latency-ms",
+                                                 help="Exposure to delivery of a camera frame, added to every "
+                                                      "fix's age."),
         json_output: bool = typer.Option(False, "--json", help="Print a JSON summary when the hub stops."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No live statistics.")) -> None:
     """Locate every robot's marker in each camera frame and stream its pose to it as FIX messages."""
     if not 0 < rate_hz <= 240:
         raise InputError(f"--rate-hz must be in (0, 240], got {rate_hz:g}")
+    if not 0 <= capture_latency_ms <= 1000:
+        raise InputError(f"--capture-latency-ms must be in 0..1000, got {capture_latency_ms:g}")
     if duration_s is not None and not duration_s > 0:
         raise InputError(f"--duration must be positive, got {duration_s:g}")
     mount = MarkerMount(_pair(marker_offset, "--marker-offset-mm"), math.radians(marker_turn_deg))
@@ -118,7 +123,7 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
         source.looks = {rid: dataclasses.replace(look, marker_id=marker_of[rid]) for rid, look in source.looks.items()}
     tracker = Tracker(Detector(board.dictionary), marker_of.values(), full_every=full_every)
     streamer = FixStreamer(addresses)
-    runner = Hub(cal, tracker, marker_of, mount, streamer)
+    runner = Hub(cal, tracker, marker_of, mount, streamer, capture_latency_ms)
     live = show_progress(quiet)
     if not quiet:
         common.err_console.print(f"hub: {source.name}, calibration residual {cal.rms_mm:.3f} mm; streaming to "
@@ -156,12 +161,17 @@ def hub_calibrate(frame: Path = typer.Option(None, "--frame", help="A camera ima
                                                       help="apriltag_36h11 or aruco_4x4_250, 5x5, 6x6."),
                   intrinsics_file: Path = typer.Option(None, "--intrinsics",
                                                        help="OpenCV camera calibration YAML (lens distortion)."),
+                  markers_out: Path = typer.Option(None, "--markers-out",
+                                                   help="Write each robot's marker to print here (marker-<id>.png)."),
+                  ids: str = typer.Option("1,2,3,4", "--ids", help="Robot marker ids for --markers-out, e.g. 1,2,5."),
+                  robot_marker_mm: float = typer.Option(40.0, "--robot-marker-mm",
+                                                        help="Robot marker side for --markers-out."),
                   json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
                   quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors.")) -> None:
     """Write the corner-marker board to print (--board-out) and/or fit the image -> workpiece homography
     to a frame of it (--frame, -o)."""
-    if board_out is None and frame is None:
-        raise InputError("nothing to do: give --board-out PNG, or --frame IMAGE -o FILE, or both")
+    if board_out is None and frame is None and markers_out is None:
+        raise InputError("nothing to do: give --board-out PNG, --markers-out DIR, or --frame IMAGE -o FILE")
     if frame is not None and output is None:
         raise InputError("--frame needs --output FILE for the calibration")
     board = corner_board(width_mm, height_mm, marker_size_mm, dictionary_name=dictionary_name)
@@ -177,6 +187,8 @@ def hub_calibrate(frame: Path = typer.Option(None, "--frame", help="A camera ima
         atomic_write_bytes(board_out, png.tobytes())
         doc["board_png"] = str(board_out)
         doc["board_px_per_mm"] = px_per_mm
+    if markers_out is not None:
+        doc["markers"] = _write_markers(output_folder(markers_out), ids, board, robot_marker_mm, px_per_mm)
     if frame is not None:
         image = cv2.imread(str(frame), cv2.IMREAD_GRAYSCALE)
         if image is None:
@@ -195,3 +207,21 @@ def hub_calibrate(frame: Path = typer.Option(None, "--frame", help="A camera ima
         if frame is not None:
             common.err_console.print(f"calibration: {output} (fit residual {doc['rms_mm']:.3f} mm over "
                                      f"{doc['markers_used']} markers)", markup=False)
+
+
+def _write_markers(folder: Path, ids_text: str, board, side_mm: float, px_per_mm: float) -> list[str]:
+    try:
+        ids = sorted({int(v) for v in ids_text.split(",") if v.strip()})
+    except ValueError:
+        raise InputError(f"--ids {ids_text!r}: expected marker ids separated by commas, e.g. 1,2,3") from None
+    size = dictionary_size(board.dictionary)
+    for marker_id in ids:
+        if not 0 <= marker_id < size or marker_id in board.markers:
+            raise InputError(f"--ids: marker {marker_id} is not a robot marker of {board.dictionary} "
+                             f"(0..{size - 1}, not the corner markers {sorted(board.markers)})")
+    names = []
+    for marker_id in ids:
+        _, png = cv2.imencode(".png", marker_image(board.dictionary, marker_id, side_mm, px_per_mm))
+        atomic_write_bytes(folder / f"marker-{marker_id}.png", png.tobytes())
+        names.append(f"marker-{marker_id}.png")
+    return names

@@ -222,3 +222,14 @@ def board_image(board: Board, px_per_mm: float) -> np.ndarray:
     mm_to_px = np.array([[px_per_mm, 0, -0.5], [0, -px_per_mm, board.height_mm * px_per_mm - 0.5], [0, 0, 1]])
     paper = SceneCamera((w, h), np.eye(3), mm_to_px)
     return Renderer(paper, board, blur_sigma_px=0.0, noise_level=0.0, background=255).render({})
+
+
+def marker_image(dictionary_name: str, marker_id: int, side_mm: float, px_per_mm: float) -> np.ndarray:
+    """One robot's marker to print: side_mm at px_per_mm, inside a white margin of one cell; its x axis
+    (left to right as printed) goes along the robot's forward direction."""
+    if not (side_mm > 0 and px_per_mm > 0):
+        raise InputError(f"marker side and scale must be positive, got {side_mm:g} mm at {px_per_mm:g} px/mm")
+    cell_mm = side_mm / marker_cells(dictionary_name)
+    look = Board(side_mm + 2 * cell_mm, side_mm + 2 * cell_mm, side_mm,
+                 {int(marker_id): (side_mm / 2 + cell_mm, side_mm / 2 + cell_mm)}, dictionary_name)
+    return board_image(look, px_per_mm)

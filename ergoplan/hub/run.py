@@ -3,7 +3,9 @@
 `Hub.process(frame)` does one frame and returns the poses it found; `run` drives it from a source
 until the source ends, `duration_s` passes or `stop()` is called, reporting every `report_every_s`.
 Latency is measured from the frame's timestamp to the moment its fixes were handed to the senders
-(`locate_ms`), and to the moment they left (`age_ms`, from the senders).
+(`locate_ms`), and to the moment they left (`age_ms`, from the senders). A camera's frame reaches the
+host some time after its exposure; `capture_latency_ms` (measured once, e.g. by filming a running
+millisecond clock) moves the timestamp back by that much.
 """
 
 from __future__ import annotations
@@ -55,8 +57,10 @@ class Summary:
 
 class Hub:
     def __init__(self, calibration: Calibration, tracker: Tracker, marker_of: dict[int, int],
-                 mount: MarkerMount = MarkerMount(), streamer: FixStreamer | None = None):
+                 mount: MarkerMount = MarkerMount(), streamer: FixStreamer | None = None,
+                 capture_latency_ms: float = 0.0):
         self.calibration = calibration
+        self.capture_latency_s = capture_latency_ms / 1000.0
         self.tracker = tracker
         self.marker_of = dict(marker_of)
         self.robot_of = {m: rid for rid, m in self.marker_of.items()}
@@ -78,15 +82,16 @@ class Hub:
             rid = self.robot_of.get(marker_id)
             if rid is not None:
                 poses[rid] = robot_pose(c, self.calibration, self.mount)
+        taken_s = frame.t_s - self.capture_latency_s   # the exposure, before the frame reached us
         if self.streamer is not None:
             for rid, pose in poses.items():
-                self.streamer.send(rid, pose, frame.t_s)
+                self.streamer.send(rid, pose, taken_s)
         t1 = time.monotonic()
         self.frames += 1
         for rid in poses:
             self.found[rid] += 1
         self.detect_ms.append((t1 - t0) * 1000.0)
-        self.locate_ms.append((t1 - frame.t_s) * 1000.0)
+        self.locate_ms.append((t1 - taken_s) * 1000.0)
         self._t_first = self._t_first if self._t_first is not None else t0
         self._t_last = t1
         return poses

@@ -305,3 +305,13 @@ def test_robot_markers_print_at_scale(cli, tmp_path):
     side = np.linalg.norm(found[7][1] - found[7][0])
     assert set(found) == {7} and abs(side - 160) < 0.05
     assert cli("hub-calibrate", "--markers-out", tmp_path / "m", "--ids", "586").code == 2   # a corner marker
+
+
+def test_frames_of_another_size_than_the_calibration_are_refused(cli, tmp_path):
+    renderer = demo_renderer(500, 500, seed=11)
+    calib.save(tmp_path / "hub.json", fitted(renderer))
+    (tmp_path / "small").mkdir()
+    cv2.imwrite(str(tmp_path / "small" / "0.png"), np.full((480, 640), 128, np.uint8))
+    result = cli("hub", "--camera", tmp_path / "small", "--calibration", tmp_path / "hub.json",
+                 "--robot", "1=socket://127.0.0.1:9", "--quiet")
+    assert result.code == 2 and "640 x 480 frames, the calibration is for 1280 x 720" in result.err

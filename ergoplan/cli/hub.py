@@ -107,21 +107,22 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
     addresses = fleet.robot_addresses(robot, robots_file)
     intrinsics = calib.load_intrinsics(intrinsics_file) if intrinsics_file else None
     cal = calib.load(calibration_file) if calibration_file else None
+    if cal is not None:   # every input checked before a camera is opened
+        marker_of = _marker_map(sorted(addresses), marker, cal.board, cal.board.dictionary)
     source, renderer = open_source(camera, rate_hz, sorted(addresses),
                                    {rid: rid for rid in addresses}, marker_size_mm, mount)
     if renderer is not None and cal is None:
         frame = renderer.render({})
         cal = calib.fit(Detector(renderer.board.dictionary).detect(frame), renderer.board,
                         renderer.camera.image_size, intrinsics)
+        marker_of = _marker_map(sorted(addresses), marker, cal.board, cal.board.dictionary)
     if cal is None:
         raise InputError(f"--camera {camera}: give --calibration FILE (write one with `ergoplan hub-calibrate`)")
     if intrinsics is not None:
-        cal = calib.Calibration(cal.homography, cal.board, cal.image_size, intrinsics, cal.rms_mm, cal.markers_used)
-    board = cal.board
-    marker_of = _marker_map(sorted(addresses), marker, board, board.dictionary)
+        cal = dataclasses.replace(cal, intrinsics=intrinsics)
     if renderer is not None:
         source.looks = {rid: dataclasses.replace(look, marker_id=marker_of[rid]) for rid, look in source.looks.items()}
-    tracker = Tracker(Detector(board.dictionary), marker_of.values(), full_every=full_every)
+    tracker = Tracker(Detector(cal.board.dictionary), marker_of.values(), full_every=full_every)
     streamer = FixStreamer(addresses)
     runner = Hub(cal, tracker, marker_of, mount, streamer, capture_latency_ms)
     live = show_progress(quiet)
@@ -134,14 +135,17 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
             previous[sig] = signal.signal(sig, lambda *_: runner.stop())
         except ValueError:  # not the main thread (in-process test runners)
             pass
+
+    def report(stats: Summary) -> None:
+        common.err_console.print(_stats_line(stats), markup=False, soft_wrap=True)
+
     try:
-        summary = runner.run(source, duration_s,
-                             (lambda s: common.err_console.print(_stats_line(s), markup=False, soft_wrap=True)) if live else None)
+        runner.run(source, duration_s, report if live else None)
     finally:
         streamer.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    summary = runner.summary()
+    summary = runner.summary()   # after the senders stopped: their last counts
     if json_output:
         print_json({"command": "hub", "camera": camera, "calibration_rms_mm": round(cal.rms_mm, 4),
                     "robots": {str(k): v for k, v in addresses.items()}, **summary.to_json()})

@@ -18,6 +18,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..errors import InputError
 from .calibration import Calibration
 from .pose import MarkerMount, Pose, robot_pose
 from .sources import Frame
@@ -76,6 +77,12 @@ class Hub:
 
     def process(self, frame: Frame) -> dict[int, Pose]:
         t0 = time.monotonic()
+        if self.frames == 0:
+            h, w = frame.image.shape[:2]
+            if (w, h) != tuple(self.calibration.image_size):
+                raise InputError(f"the camera gives {w} x {h} frames, the calibration is for "
+                                 f"{self.calibration.image_size[0]} x {self.calibration.image_size[1]}: "
+                                 "calibrate at this size")
         corners = self.tracker.detect(frame.image)
         poses = {}
         for marker_id, c in corners.items():

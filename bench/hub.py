@@ -6,8 +6,8 @@
 Frames are rendered first (robots moving 60 mm/s on a 500 x 500 mm sheet at 30 Hz, blur 0.8 px,
 noise 4), then timed through `Hub.process` (detection, corner refinement, homography, pose) with
 cv2.setNumThreads(1) and no links: full-frame detection on every frame, and the tracker (each marker
-followed from its predicted corners, windows and the whole frame only for the lost; the whole frame
-every 30th). Prints, per case: the detection rate, the time per frame (median, 95th percentile, max)
+followed from its predicted corners, windows and a tile of the frame only for the lost; a sweep of
+the tiles every 30 frames), also with one of the robots off the table. Prints, per case: the detection rate, the time per frame (median, 95th percentile, max)
 and the rate that allows, and the pose error against the renderer's truth. This shared machine's speed
 drifts by a factor of 3 with its load (printed): each case is timed `--repeat` times over the same
 frames and the pass with the lowest median is reported, with the thread's CPU time per frame beside
@@ -57,9 +57,21 @@ def trajectories(n_robots: int, frames: int, width_mm: float, seed: int):
     return out
 
 
-def case(n_robots: int, windows: bool, rendered, cal) -> dict:
+class FullFrame:
+    """Detection in the whole frame, every frame (the baseline)."""
+
+    def __init__(self, detector):
+        self.detector = detector
+        self.full_frames = self.followed = 0
+
+    def detect(self, gray):
+        self.full_frames += 1
+        return self.detector.detect(gray)
+
+
+def case(n_robots: int, windows: bool, rendered, cal, label: str = "") -> dict:
     ids = list(range(1, n_robots + 1))
-    tracker = Tracker(Detector(), ids, full_every=30 if windows else 1)
+    tracker = Tracker(Detector(), ids) if windows else FullFrame(Detector())
     hub = Hub(cal, tracker, {rid: rid for rid in ids})
     err_mm, err_deg, times_ms, cpu_ms = [], [], [], []
     for k, (image, truth) in enumerate(rendered):
@@ -73,7 +85,7 @@ def case(n_robots: int, windows: bool, rendered, cal) -> dict:
             err_deg.append(np.degrees(abs(wrap_rad(p.heading_rad - q.heading_rad))))
     t = np.array(times_ms)
     found = sum(hub.found.values()) / (n_robots * len(rendered))
-    return {"robots": n_robots, "tracker": "tracked" if windows else "full frame", "frames": len(rendered),
+    return {"robots": n_robots, "tracker": label or ("tracked" if windows else "full frame"), "frames": len(rendered),
             "full_frame_searches": tracker.full_frames, "followed": tracker.followed,
             "detection_rate": round(found, 4), "ms_median": round(float(np.median(t)), 2),
             "ms_p95": round(float(np.percentile(t, 95)), 2), "ms_max": round(float(t.max()), 2),
@@ -99,8 +111,14 @@ def main(argv=None) -> int:
     for n in (int(v) for v in args.robots.split(",")):
         rendered = [(renderer.render({rid: (RobotLook(rid), p) for rid, p in truth.items()}), truth)
                     for truth in trajectories(n, args.frames, 500.0, n)]
-        for windows in (False, True):
-            r = min((case(n, windows, rendered, cal) for _ in range(max(1, args.repeat))),
+        variants = [(False, rendered, ""), (True, rendered, "")]
+        if n > 1:   # one robot off the table: the tracker keeps looking for it, a band per frame
+            variants.append((True, [(image_without, truth) for image_without, truth in
+                                    ((renderer.render({rid: (RobotLook(rid), p) for rid, p in t.items() if rid != n}),
+                                      {rid: p for rid, p in t.items() if rid != n}) for _, t in rendered)],
+                             "tracked, 1 absent"))
+        for windows, frames, label in variants:
+            r = min((case(n, windows, frames, cal, label) for _ in range(max(1, args.repeat))),
                     key=lambda c: c["ms_median"])
             results.append(r)
             print(f"{n:2d} robots, {r['tracker']:10s}: found {100 * r['detection_rate']:.1f} %, "

@@ -138,7 +138,7 @@ def test_the_tracker_finds_what_the_full_frame_finds(follow):
             assert np.abs(tracked[rid] - exact).max() < 0.3 and np.abs(full[rid] - exact).max() < 0.3
             if not follow:   # the same detection; refinement rounds end when every marker in the call settles
                 assert np.abs(tracked[rid] - full[rid]).max() < 0.05
-    assert tracker.full_frames == 1   # the first frame only
+    assert tracker.full_frames == 1 and tracker.tile_searches == 0   # the first frame only
     # without a velocity yet (the second frame) a 2.7 px jump can defeat following: a window finds those
     assert tracker.followed + tracker.window_searches == 16
     assert tracker.followed >= (12 if follow else 0)
@@ -315,3 +315,33 @@ def test_frames_of_another_size_than_the_calibration_are_refused(cli, tmp_path):
     result = cli("hub", "--camera", tmp_path / "small", "--calibration", tmp_path / "hub.json",
                  "--robot", "1=socket://127.0.0.1:9", "--quiet")
     assert result.code == 2 and "640 x 480 frames, the calibration is for 1280 x 720" in result.err
+
+
+def test_robots_put_down_later_are_found_within_a_sweep_of_the_tiles():
+    """Robot 2 is expected but absent at first: searched for a tile per frame over the last 12 frames of
+    each 30; robot 3 vanishes for a moment and is searched for on every frame until found again."""
+    renderer = demo_renderer(500, 500, seed=12)
+    poses = {1: Pose(120.0, 120.0, 0.2), 2: Pose(380.0, 400.0, -1.0), 3: Pose(400.0, 120.0, 2.0)}
+    tracker = Tracker(Detector(), [1, 2, 3], full_every=30, tiles=(4, 3))
+
+    def frame(ids):
+        return renderer.render({rid: (RobotLook(rid), poses[rid]) for rid in ids})
+
+    assert set(tracker.detect(frame([1, 3]))) == {1, 3} and tracker.full_frames == 1
+    found_2 = None
+    for k in range(2, 31):
+        found = tracker.detect(frame([1, 2, 3]))
+        if 2 in found:
+            found_2 = k
+            break
+    assert found_2 is not None and 18 <= found_2 <= 30   # within the period's sweep of the 12 tiles
+    searches = tracker.tile_searches
+    for _ in range(3):
+        assert set(tracker.detect(frame([1, 2]))) == {1, 2}
+    assert tracker.tile_searches - searches == 3          # robot 3 just vanished: a tile every frame
+    for k in range(12):
+        if 3 in tracker.detect(frame([1, 2, 3])):
+            break
+    assert k < 12 and tracker.full_frames == 1
+    exact = renderer.camera.project_mm(renderer.marker_corners_mm(RobotLook(2), poses[2]))
+    assert np.abs(tracker.last[2] - exact).max() < 0.3

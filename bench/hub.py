@@ -7,7 +7,8 @@ Frames are rendered first (robots moving 60 mm/s on a 500 x 500 mm sheet at 30 H
 noise 4), then timed through `Hub.process` (detection, corner refinement, homography, pose) with
 cv2.setNumThreads(1) and no links: full-frame detection on every frame, and the tracker (each marker
 followed from its predicted corners, windows and a tile of the frame only for the lost; a sweep of
-the tiles every 30 frames), also with one of the robots off the table. Prints, per case: the detection rate, the time per frame (median, 95th percentile, max)
+the tiles every 30 frames), also with one of the robots off the table. Prints, per case: the
+detection rate, the time per frame (median, 95th percentile, max)
 and the rate that allows, and the pose error against the renderer's truth. This shared machine's speed
 drifts by a factor of 3 with its load (printed): each case is timed `--repeat` times over the same
 frames and the pass with the lowest median is reported, with the thread's CPU time per frame beside
@@ -124,7 +125,8 @@ def main(argv=None) -> int:
             print(f"{n:2d} robots, {r['tracker']:10s}: found {100 * r['detection_rate']:.1f} %, "
                   f"{r['ms_median']:.1f} ms/frame median (p95 {r['ms_p95']:.1f}, max {r['ms_max']:.1f}) = "
                   f"{r['rate_hz_median']:.0f} Hz (mean {r['rate_hz_mean']:.0f} Hz); CPU {r['cpu_ms_median']:.1f} ms "
-                  f"median, {r['cpu_ms_mean']:.1f} mean = {1000 / r['cpu_ms_mean']:.0f} Hz on a core of its own; error median "
+                  f"median, {r['cpu_ms_mean']:.1f} mean = {1000 / r['cpu_ms_mean']:.0f} Hz on a core of its own; "
+                  f"error median "
                   f"{r['error_mm_median']:.3f} mm, max {r['error_mm_max']:.3f} mm, "
                   f"{r['error_deg_median']:.3f} / {r['error_deg_max']:.3f} deg")
     print(f"load average at end: {', '.join(f'{v:.1f}' for v in os.getloadavg())}", file=sys.stderr)

@@ -20,7 +20,7 @@ from ergofw import protocol as P
 from ergoplan.hub import calibration as calib
 from ergoplan.hub.markers import Detector, corner_board
 from ergoplan.hub.pose import MarkerMount, Pose, robot_pose, wrap_rad
-from ergoplan.hub.render import RobotLook, board_image, demo_renderer
+from ergoplan.hub.render import RobotLook, demo_renderer
 from ergoplan.hub.track import Tracker
 
 cv2.setNumThreads(1)

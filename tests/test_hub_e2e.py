@@ -116,8 +116,11 @@ def test_a_robot_fed_only_by_the_hub_runs_its_plan_and_verifies(cli, procs, tmp_
     run_s = float(robot.records["t_ms"][-1]) / 1000.0
     assert summary["fixes_sent"]["1"] > 5 * run_s       # at least 5 Hz over the run, on a shared machine
     assert summary["link_failures"]["1"] == 0 and summary["age_ms"]["median"] < 250
+    assert summary["truth_error_mm"]["max"] < 0.5     # every pose the hub sent, against the drawn one
+    truth_mm = summary["truth_error_mm"]
     print(f"\nhub: {summary['rate_hz']} Hz, {summary['fixes_sent']['1']} fixes, detect median "
-          f"{summary['detect_ms']['median']} ms, fix age median {summary['age_ms']['median']} ms")
+          f"{summary['detect_ms']['median']} ms, fix age median {summary['age_ms']['median']} ms, pose error "
+          f"against the drawn truth median {truth_mm['median']} max {truth_mm['max']} mm")
 
     logdir = tmp_path / "logs"
     fetched = cli("fetch-logs", folder, "-o", logdir, "--robot", f"1={address}", *FAST)

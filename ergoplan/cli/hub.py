@@ -54,7 +54,8 @@ def _marker_map(robot_ids, options: list[str] | None, board, dictionary_name: st
     seen: dict[int, int] = {}
     for rid, mid in marker_of.items():
         if not 0 <= mid < size:
-            raise InputError(f"robot {rid}: marker {mid} is not in {dictionary_name} (ids 0..{size - 1}); map it with --marker")
+            raise InputError(f"robot {rid}: marker {mid} is not in {dictionary_name} (ids 0..{size - 1}); "
+                             "map it with --marker")
         if mid in board.markers:
             raise InputError(f"robot {rid}: marker {mid} is one of the board's corner markers "
                              f"{sorted(board.markers)}; map it with --marker ROBOT=MARKER")
@@ -155,7 +156,8 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
 
 @app.command("hub-calibrate")
 def hub_calibrate(frame: Path = typer.Option(None, "--frame", help="A camera image of the board on the workpiece."),
-                  output: Path = typer.Option(None, "--output", "-o", help="Where to write the hub calibration (JSON)."),
+                  output: Path = typer.Option(None, "--output", "-o",
+                                              help="Where to write the hub calibration (JSON)."),
                   board_out: Path = typer.Option(None, "--board-out", help="Write the printable board here (PNG)."),
                   width_mm: float = typer.Option(500.0, "--width-mm", help="Workpiece width."),
                   height_mm: float = typer.Option(500.0, "--height-mm", help="Workpiece height."),

@@ -27,7 +27,7 @@ def robot(listen: str = typer.Option("127.0.0.1:3333", "--listen",
                                            help="No fixes from the plant itself: only FIX messages on the link "
                                                 "(from `ergoplan hub`) tell the robot where it is."),
           pose_out: Path = typer.Option(None, "--pose-out", hidden=True,
-                                        help="Test: write the plant's true pose to this JSON file every step.")) -> None:
+                                        help="Test: write the plant's true pose to this JSON file.")) -> None:
     """Run a virtual robot until Ctrl-C: upload, start, stop and fetch-logs work against it as against a real one."""
     host, port = virtual.parse_listen(listen)
     hooks = virtual.TestHooks(drop_after_bytes, set(corrupt_chunk or ()), set(corrupt_stored or ()), pose_out)

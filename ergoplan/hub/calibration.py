@@ -64,7 +64,8 @@ def load_intrinsics(path: Path) -> Intrinsics:
     finally:
         fs.release()
     if k is None or k.shape != (3, 3):
-        raise InputError(f"{path}: not an OpenCV calibration file: expected a 3 x 3 camera_matrix, found {None if k is None else k.shape}")
+        raise InputError(f"{path}: not an OpenCV calibration file: expected a 3 x 3 camera_matrix, "
+                         f"found {None if k is None else k.shape}")
     if d is None or d.size not in (4, 5, 8, 12, 14):
         raise InputError(f"{path}: expected distortion_coefficients of 4, 5, 8, 12 or 14 values, "
                          f"found {None if d is None else d.size}")

@@ -47,14 +47,15 @@ def marker_bitmap(name: str, marker_id: int, cell_px: int) -> np.ndarray:
 class Detector:
     """cv2.aruco.ArucoDetector with sub-pixel corners; `detect` returns {marker id: 4x2 corners (px)}.
 
-    Corners are refined by `refine_quad` and are in OpenCV's order: the marker's top-left, top-right, bottom-right, bottom-left.
+    Corners are refined by `refine_quads` and are in OpenCV's order: the marker's top-left, top-right,
+    bottom-right, bottom-left.
     `detect_windows` looks only in rectangles (x0, y0, x1, y1) around markers seen before, which on a
     large frame with few markers is several times faster than the full frame.
     """
 
     def __init__(self, dictionary_name: str = DEFAULT_DICTIONARY):
         params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE  # refine_quad does better, see there
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE  # refine_quads does better, see there
         self.dictionary_name = dictionary_name
         self._params = params
         self._default_perimeter_rate = params.minMarkerPerimeterRate
@@ -139,12 +140,6 @@ def refine_quads(gray: np.ndarray, quads_px: np.ndarray, iterations: int = 5, sa
         if not len(active):
             break
     return quads, ok
-
-
-def refine_quad(gray: np.ndarray, quad_px: np.ndarray, **options) -> np.ndarray:
-    """One marker's corners (see refine_quads); unchanged where the edges are not found."""
-    quads, ok = refine_quads(gray, np.asarray(quad_px, float)[None], **options)
-    return quads[0] if ok[0] else np.asarray(quad_px, float)
 
 
 def _refine_once(img: np.ndarray, quads: np.ndarray, samples: int, reach_cells: float):
@@ -274,7 +269,8 @@ def corner_board(width_mm: float, height_mm: float, marker_size_mm: float = 30.0
     inset = 0.75 * marker_size_mm if inset_mm is None else inset_mm
     c = inset + marker_size_mm / 2
     if 2 * c + marker_size_mm > min(width_mm, height_mm):
-        raise InputError(f"board: {marker_size_mm:g} mm corner markers do not fit a {width_mm:g} x {height_mm:g} mm workpiece")
+        raise InputError(f"board: {marker_size_mm:g} mm corner markers do not fit a "
+                         f"{width_mm:g} x {height_mm:g} mm workpiece")
     top = dictionary_size(dictionary_name) - 1
     ids = [top - 3, top - 2, top - 1, top]
     centres = [(c, c), (width_mm - c, c), (width_mm - c, height_mm - c), (c, height_mm - c)]

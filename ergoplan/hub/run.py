@@ -41,6 +41,7 @@ class Summary:
     link_failures: dict[int, int]
     full_frames: int
     links_up: int = 0
+    truth_error_mm: tuple[float, float] | None = None    # synthetic frames: (median, max) against the drawn poses
 
     def to_json(self) -> dict:
         def r(v):
@@ -53,7 +54,9 @@ class Summary:
                 "age_ms": {"median": r(self.age_ms_median), "p95": r(self.age_ms_p95)},
                 "fixes_sent": {str(k): v for k, v in self.sent.items()},
                 "link_failures": {str(k): v for k, v in self.link_failures.items()},
-                "full_frame_detections": self.full_frames, "links_up": self.links_up}
+                "full_frame_detections": self.full_frames, "links_up": self.links_up,
+                "truth_error_mm": None if self.truth_error_mm is None else
+                {"median": round(self.truth_error_mm[0], 4), "max": round(self.truth_error_mm[1], 4)}}
 
 
 class Hub:
@@ -71,6 +74,7 @@ class Hub:
         self.found = {rid: 0 for rid in self.marker_of}
         self.detect_ms: deque = deque(maxlen=4096)
         self.locate_ms: deque = deque(maxlen=4096)
+        self.truth_error_mm: deque = deque(maxlen=4096)
         self._t_first = None
         self._t_last = None
         self._stop = threading.Event()
@@ -95,8 +99,11 @@ class Hub:
                 self.streamer.send(rid, pose, taken_s)
         t1 = time.monotonic()
         self.frames += 1
-        for rid in poses:
+        for rid, pose in poses.items():
             self.found[rid] += 1
+            true = frame.truth.get(rid)
+            if true is not None:
+                self.truth_error_mm.append(float(np.hypot(pose.x_mm - true.x_mm, pose.y_mm - true.y_mm)))
         self.detect_ms.append((t1 - t0) * 1000.0)
         self.locate_ms.append((t1 - taken_s) * 1000.0)
         self._t_first = self._t_first if self._t_first is not None else t0
@@ -135,4 +142,5 @@ class Hub:
                        pct(ages, 50) if ages else None, pct(ages, 95) if ages else None,
                        {rid: f.stats.sent for rid, f in feeds.items()},
                        {rid: f.stats.failures for rid, f in feeds.items()}, self.tracker.full_frames,
-                       sum(f.stats.connected for f in feeds.values()))
+                       sum(f.stats.connected for f in feeds.values()),
+                       (pct(self.truth_error_mm, 50), float(max(self.truth_error_mm))) if self.truth_error_mm else None)

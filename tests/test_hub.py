@@ -175,38 +175,90 @@ def test_calibration_from_a_rendered_frame(cli, tmp_path):
 
 
 class FixRecorder:
-    """A loopback robot stand-in that records the FIX messages it receives (with arrival times)."""
+    """A loopback robot stand-in that records the FIX messages it receives; it serves one connection
+    after another, and `drop_after` closes each connection after that many fixes."""
 
-    def __init__(self):
+    def __init__(self, drop_after: int | None = None):
         self.server = socket.create_server(("127.0.0.1", 0))
         self.server.settimeout(10.0)
         self.port = self.server.getsockname()[1]
+        self.drop_after = drop_after
         self.fixes = []
+        self.connections = 0
         self.thread = threading.Thread(target=self._serve, daemon=True)
         self.thread.start()
 
     def _serve(self):
-        try:
-            conn, _ = self.server.accept()
-        except OSError:
-            return
-        conn.settimeout(10.0)
-        decoder = P.FrameDecoder()
-        with conn:
-            while True:
-                try:
-                    data = conn.recv(4096)
-                except OSError:
-                    return
-                if not data:
-                    return
-                for msg_id, payload in decoder.feed(data):
-                    if msg_id == P.FIX:
-                        self.fixes.append(P.decode_fix(payload))
+        while True:
+            try:
+                conn, _ = self.server.accept()
+            except OSError:
+                return
+            self.connections += 1
+            conn.settimeout(10.0)
+            decoder = P.FrameDecoder()
+            got = 0
+            with conn:
+                while self.drop_after is None or got < self.drop_after:
+                    try:
+                        data = conn.recv(4096)
+                    except OSError:
+                        break
+                    if not data:
+                        break
+                    for msg_id, payload in decoder.feed(data):
+                        if msg_id == P.FIX:
+                            self.fixes.append(P.decode_fix(payload))
+                            got += 1
 
     def close(self):
         self.server.close()
         self.thread.join(5.0)
+
+
+def test_each_robot_gets_its_own_pose():
+    from ergoplan.hub.run import Hub
+    from ergoplan.hub.sources import Frame
+    from ergoplan.hub.stream import FixStreamer
+
+    renderer = demo_renderer(500, 500, seed=13)
+    poses = {1: Pose(120.0, 130.0, 0.5), 2: Pose(380.0, 360.0, -2.0)}
+    recorders = {1: FixRecorder(), 2: FixRecorder()}
+    streamer = FixStreamer({rid: f"socket://127.0.0.1:{r.port}" for rid, r in recorders.items()})
+    hub = Hub(fitted(renderer), Tracker(Detector(), [1, 2]), {1: 1, 2: 2}, streamer=streamer)
+    image = renderer.render({rid: (RobotLook(rid), p) for rid, p in poses.items()})
+    try:
+        for k in range(5):
+            hub.process(Frame(image, time.monotonic(), k))
+            time.sleep(0.05)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and min(len(r.fixes) for r in recorders.values()) < 3:
+            time.sleep(0.05)
+    finally:
+        streamer.close()
+        for r in recorders.values():
+            r.close()
+    for rid, r in recorders.items():
+        assert len(r.fixes) >= 3
+        for x, y, th, _ in r.fixes:
+            assert np.hypot(x - poses[rid].x_mm, y - poses[rid].y_mm) < 0.5
+
+
+def test_a_dropped_link_is_reopened():
+    from ergoplan.hub.stream import FixStreamer
+
+    recorder = FixRecorder(drop_after=3)
+    streamer = FixStreamer({1: f"socket://127.0.0.1:{recorder.port}"}, reconnect_s=0.2)
+    try:
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and len(recorder.fixes) < 9:
+            streamer.send(1, Pose(10.0, 20.0, 0.5), time.monotonic())
+            time.sleep(0.02)
+    finally:
+        streamer.close()
+        recorder.close()
+    assert len(recorder.fixes) >= 9 and recorder.connections >= 3
+    assert streamer.feeds[1].stats.failures >= 2     # the writes that found the link gone
 
 
 @pytest.mark.parametrize("kind", ["folder", "video"])

@@ -397,3 +397,31 @@ def test_robots_put_down_later_are_found_within_a_sweep_of_the_tiles():
     assert k < 12 and tracker.full_frames == 1
     exact = renderer.camera.project_mm(renderer.marker_corners_mm(RobotLook(2), poses[2]))
     assert np.abs(tracker.last[2] - exact).max() < 0.3
+
+
+def test_a_mapped_marker_drives_its_robot(cli):
+    recorder = FixRecorder()
+    try:
+        result = cli("hub", "--camera", "synthetic:width=300,height=300", "--robot",
+                     f"1=socket://127.0.0.1:{recorder.port}", "--marker", "1=7", "--duration", 1.5,
+                     "--rate-hz", 10, "--json")
+    finally:
+        time.sleep(0.2)
+        recorder.close()
+    assert result.code == 0, result.err
+    summary = result.json()
+    assert summary["detection_rate"]["1"] == 1.0 and summary["truth_error_mm"]["max"] < 0.5
+    assert len(recorder.fixes) >= 5
+
+
+def test_calibrate_through_a_distorting_lens(cli, tmp_path):
+    renderer = demo_renderer(500, 500, seed=14, distortion=[-0.22, 0.06, 0.0, 0.0, 0.0])
+    lens, frame, out = tmp_path / "camera.yaml", tmp_path / "frame.png", tmp_path / "hub.json"
+    calib.write_intrinsics(lens, renderer.camera.intrinsics)
+    cv2.imwrite(str(frame), renderer.render({}))
+    result = cli("hub-calibrate", "--frame", frame, "-o", out, "--intrinsics", lens, "--json")
+    assert result.code == 0, result.err
+    cal = calib.load(out)
+    assert cal.intrinsics is not None and np.allclose(cal.intrinsics.distortion, [-0.22, 0.06, 0, 0, 0])
+    grid = np.array([[60.0, 60.0], [250.0, 250.0], [440.0, 90.0], [90.0, 440.0]])
+    assert np.abs(cal.to_mm(renderer.camera.project_mm(grid)) - grid).max() < 0.25

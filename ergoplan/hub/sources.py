@@ -76,6 +76,9 @@ class CaptureSource:
             cv2.utils.logging.setLogLevel(previous)
         if not self._cap.isOpened():
             raise InputError(f"--camera {name}: cannot open it as a camera or video")
+        if isinstance(target, int):
+            # a camera's driver queues frames; the newest only, or each fix would be a queue older
+            self._cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
         self._pacer = _Pacer(rate_hz) if rate_hz else None
 
     def frames(self) -> Iterator[Frame]:

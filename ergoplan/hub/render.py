@@ -3,8 +3,9 @@
 The camera is a pinhole above the workpiece, tilted, whose image of the workpiece plane is the
 homography `mm_to_px` (= K [r1 r2 t]); an optional lens distorts the picture (OpenCV's model, the
 same the hub undoes). Markers are drawn by warping their bitmap at 4x supersampling and area-averaging
-down, so edges land where the geometry puts them; then Gaussian blur and noise. Every frame carries
-the truth it was drawn from, for the tests and the bench.
+down, so edges land where the geometry puts them; then Gaussian blur and noise. The tests and the
+bench compare the hub against the poses drawn. The same drawing, seen straight on at a print scale,
+gives the printable board (`board_image`) and robot markers (`marker_image`).
 """
 
 from __future__ import annotations

@@ -119,11 +119,12 @@ PoseProvider = Callable[[float], tuple[float, dict[int, Pose]]]   # now -> (when
 
 
 def circling(robot_ids, width_mm: float, height_mm: float, speed_mm_s: float = 40.0) -> PoseProvider:
-    """Demo motion: robot k circles (radius 40 mm) a spot of its own on a grid over the workpiece."""
+    """Demo motion: robot k circles a spot of its own on a grid over the workpiece (radius up to 40 mm,
+    less where 75 mm robots on neighbouring spots would touch)."""
     ids = sorted(robot_ids)
     cols = max(1, math.ceil(math.sqrt(len(ids))))
     rows = max(1, math.ceil(len(ids) / cols))
-    radius = 40.0
+    radius = max(2.0, min(40.0, (min(width_mm / cols, height_mm / rows) - 80.0) / 2))
     t0 = time.monotonic()
 
     def poses(t_s: float) -> tuple[float, dict[int, Pose]]:

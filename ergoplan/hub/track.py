@@ -5,7 +5,9 @@ detection in windows around each marker still costs a detector call per robot. M
 per frame, so each is first followed: its corners predicted at constant velocity from the last two
 frames, the edges refined from there (`refine_quads`, all markers in one pass, a wide first search), and
 the result accepted only if its cells still read as its marker and its size is unchanged. A marker that
-fails is looked for in a window around its prediction. Markers still missing, and robots put down
+fails is looked for in a window around its prediction (when many fail at once, the whole frame is
+searched instead: above `max_window_share` of the frame in windows, a window per marker costs more than
+one detection of the frame). Markers still missing, and robots put down
 later, are searched for in one tile of the frame per frame (a `tiles` grid of them, overlapping by
 more than a marker, in turn), so a search costs a fraction of a full-frame detection per frame instead
 of a spike: every frame while a marker has been missing for less than `recent_frames`, and over the
@@ -22,7 +24,8 @@ from .markers import Detector, expected_bits, markers_match, refine_quads, side_
 
 class Tracker:
     def __init__(self, detector: Detector, expected_ids, full_every: int = 30, tiles=(4, 3), recent_frames: int = 30,
-                 window_grow: float = 1.6, window_margin_px: float = 12.0, follow: bool = True):
+                 window_grow: float = 1.6, window_margin_px: float = 12.0, max_window_share: float = 0.1,
+                 follow: bool = True):
         self.detector = detector
         self.expected = sorted(set(int(i) for i in expected_ids))
         self.tiles = (max(1, int(tiles[0])), max(1, int(tiles[1])))
@@ -31,6 +34,7 @@ class Tracker:
         self._seen: dict[int, int] = {}   # marker id -> the last frame it was found in
         self.window_grow = window_grow
         self.window_margin_px = window_margin_px
+        self.max_window_share = max_window_share
         self.follow = follow
         self._bits = {i: expected_bits(detector.dictionary_name, i) for i in self.expected}
         self.last: dict[int, np.ndarray] = {}
@@ -60,10 +64,17 @@ class Tracker:
             self.followed += len(found)
         lost = [i for i in known if i not in found]
         if lost:
-            self.window_searches += len(lost)
             windows = [(window_around(predicted[i], self.window_grow, self.window_margin_px),
                         0.6 * side_px(self.last[i])) for i in lost]
-            hits = self.detector.detect_windows(gray, windows)
+            area = sum((x1 - x0) * (y1 - y0) for (x0, y0, x1, y1), _ in windows)
+            if area > self.max_window_share * gray.shape[0] * gray.shape[1]:
+                # many lost at once (a jolt, a slow frame): one full-frame search costs less than their
+                # windows, each a detector call of its own
+                self.full_frames += 1
+                hits = self.detector.detect(gray)
+            else:
+                self.window_searches += len(lost)
+                hits = self.detector.detect_windows(gray, windows)
             found.update({k: v for k, v in hits.items() if k in lost})
         return found
 

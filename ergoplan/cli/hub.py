@@ -92,6 +92,8 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
         marker_size_mm: float = typer.Option(40.0, "--marker-size-mm", help="Robot marker side (synthetic source)."),
         duration_s: float = typer.Option(None, "--duration", help="Stop after this many seconds."),
         full_every: int = typer.Option(30, "--full-every", help="Search the whole frame every N frames."),
+        threads: int = typer.Option(1, "--threads", help="OpenCV threads (1: the hub's loop on one core; "
+                                                         "the tracker needs no more)."),
         capture_latency_ms: float = typer.Option(0.0, "--capture-latency-ms",
                                                  help="Exposure to delivery of a camera frame, added to every "
                                                       "fix's age."),
@@ -104,6 +106,8 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
         raise InputError(f"--capture-latency-ms must be in 0..1000, got {capture_latency_ms:g}")
     if duration_s is not None and not duration_s > 0:
         raise InputError(f"--duration must be positive, got {duration_s:g}")
+    if not 1 <= threads <= 64:
+        raise InputError(f"--threads must be in 1..64, got {threads}")
     mount = MarkerMount(_pair(marker_offset, "--marker-offset-mm"), math.radians(marker_turn_deg))
     addresses = fleet.robot_addresses(robot, robots_file)
     intrinsics = calib.load_intrinsics(intrinsics_file) if intrinsics_file else None
@@ -123,6 +127,7 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
         cal = dataclasses.replace(cal, intrinsics=intrinsics)
     if renderer is not None:
         source.looks = {rid: dataclasses.replace(look, marker_id=marker_of[rid]) for rid, look in source.looks.items()}
+    cv2.setNumThreads(threads)
     tracker = Tracker(Detector(cal.board.dictionary), marker_of.values(), full_every=full_every)
     streamer = FixStreamer(addresses)
     runner = Hub(cal, tracker, marker_of, mount, streamer, capture_latency_ms)

@@ -58,6 +58,7 @@ COMMAND_MODULES = (
     "robot",
     "robot_config",
     "simulate",
+    "hub",
 )
 
 

@@ -34,19 +34,19 @@ def test_noiseless_run_places_the_planned_dimples(apart_plan):
     assert run.contacts == 0
     for r, planned in zip(run.robots, apart_plan.robots):
         assert r.finished and r.bumps == 0 and r.faults == 0
-        # each dimple lands on the planned tool point at the plan clock (float32 records: ~1e-4 mm)
-        assert np.abs(r.placed[:, 1:] - r.aimed).max() < 1e-3
+        # position-synchronized: every planned dimple placed, each where the tool point passed its planned
+        # point: at most half a control step of travel along the path (the tool fires on the 20 ms grid),
+        # plus the wheels' ramps at the acceleration limit where the plan's commands step (start: from rest)
+        assert len(r.placed) == len(planned.dimples)
+        d = np.hypot(*(r.placed[:, 1:] - r.aimed).T)
+        assert d.max() <= 0.5 * MAX_WHEEL * CONTROL_S + 0.1
+        assert np.median(d) < 0.25 * MAX_WHEEL * CONTROL_S   # uniform over the half step: a quarter
+        # the points aimed at are the plan's dimples (float32 records: ~1e-4 mm)
+        assert np.abs(np.sort(r.aimed, axis=0) - np.sort(planned.dimples[:, 1:], axis=0)).max() < 1e-3
         # and the firmware logs what happened (its estimate is the truth here), as float32
         assert np.abs(r.logged - r.placed[:, 1:]).max() < 1e-3
-        # against the plan's dimple file: the firmware fires on its 20 ms control grid and starts its
-        # rate clock at the first step, the planner at t = 0: one dimple more or less, each within
-        # one control period of travel; the planner stops at the last record, the firmware runs its step
-        assert abs(len(r.placed) - len(planned.dimples)) <= 1
-        inside = r.placed[:, 0] < planned.records["t_ms"][-1] / 1000.0
-        assert (~inside).sum() <= 1
-        d, _ = cKDTree(planned.dimples[:, 1:]).query(r.placed[inside, 1:])
-        assert d.max() <= MAX_WHEEL * CONTROL_S + 1e-3
-        assert np.median(d) < 0.6
+        lg = fwlog.decode_log(r.log_bytes)
+        assert len(lg.fates) == len(planned.dimples) and all(f[2] == 1 for f in lg.fates)
 
 
 def test_default_noise_tracking_stays_bounded(apart_plan):

@@ -136,7 +136,7 @@ def conditions_from_dict(data, source: str = "conditions") -> Conditions:
 
 
 # settings the simulator derives from the plan; a conditions file may not contradict the plan's body
-_DERIVED = ("robot_id", "wheel_base_mm", "max_wheel_mm_s", "tool_offset_mm", "dimple_rate_hz")
+_DERIVED = ("robot_id", "wheel_base_mm", "max_wheel_mm_s", "max_accel_mm_s2", "tool_offset_mm", "dimple_rate_hz")
 
 
 def _firmware_problems(settings: dict, source: str) -> list[str]:

@@ -73,14 +73,21 @@ class SimRun:
 
 
 def robot_config(plan: Plan, robot_id: int, conditions: Conditions, seed: int) -> fw_config.Config:
-    """The firmware settings of one simulated robot: the plan's body, the camera latency, the run seed."""
+    """The firmware settings of one simulated robot: the plan's body, the camera latency, the motor lag
+    as calibrated, the run seed."""
     model = plan.manifest["robot_model"]
     settings = {"robot_id": int(robot_id), "seed": int(seed) & 0x7FFFFFFF,
                 "wheel_base_mm": float(model["wheel_base_mm"]),
                 "max_wheel_mm_s": float(model["max_wheel_speed_mm_s"]),
+                "max_accel_mm_s2": float(model["max_accel_mm_s2"]),
                 "tool_offset_mm": [float(v) for v in model["tool_offset_mm"]],
                 "dimple_rate_hz": float(plan.manifest["dimpling"]["rate_hz"]),
                 "loc_latency_ms": int(round(conditions.camera_latency_ms)),
+                # the robot's calibrated motor lag and wheel gains (what ergofw.motor.fit recovers on this
+                # body: tests/test_sim_calibration.py); a conditions file may set others to study a
+                # mis-calibration
+                "motor_tau_ms": float(conditions.motor_lag_ms),
+                "wheel_gain": [1.0 - float(conditions.wheel_slip)] * 2,
                 "require_localization": True}
     settings.update(conditions.firmware)
     return fw_config.Config(settings)
@@ -221,8 +228,11 @@ class _Robot:
                 tx += tool_jitter_mm * self.rng.standard_normal()
                 ty += tool_jitter_mm * self.rng.standard_normal()
             self.placed.append(((now_ms - start_ms) / 1000.0, tx, ty))
-            ox, oy = self.cfg.tool_offset_mm
-            self.aimed.append(tracking.tool_point(rx, ry, rth, ox, oy))
+            aim = getattr(exe.dimpler, "aim", None)    # position trigger: the planned dimple it fired at
+            if aim is None:
+                ox, oy = self.cfg.tool_offset_mm
+                aim = tracking.tool_point(rx, ry, rth, ox, oy)
+            self.aimed.append(aim)
         if exe.state == fw_protocol.S_DONE and self.finish_ms is None:
             self.finish_ms = now_ms
 

@@ -14,12 +14,18 @@ DEFAULTS = {
     "wheel_base_mm": 60.0,
     "max_wheel_mm_s": 100.0,
     "tool_offset_mm": [0.0, 0.0],  # tool point (forward, left) of the robot centre
+    "max_accel_mm_s2": 200.0,     # wheel acceleration limit (the plan's) ...
+    "slew_limit": True,           # ... at which the wheel commands slew (bump back-off included)
+    "wheel_gain": [1.0, 1.0],     # ground speed per commanded wheel speed, left and right (1 - slip; ergofw.motor.fit)
+    "motor_tau_ms": 60.0,         # wheel speed lag, first order (calibrate with ergofw.motor.fit; 0: no lag model)
     # control
     "control_hz": 50,
     "bandwidth_rad_s": 2.0,
     "damping": 0.7,
     "v_ref_mm_s": 30.0,
     "min_gain_fraction": 0.3,
+    "slip_integral_rad_s": 0.0,   # integral action on the along/cross-track error against slip (0: off)
+    "time_scaling": True,         # slow the plan clock while the wheels saturate (path kept, time lags)
     "max_catchup": 0.5,           # plan clock at most 1.5x the wall clock while behind
     "catchup_time_ms": 2000,
     "hold_slow_mm": 6.0,          # plan clock slows from this error ...
@@ -30,7 +36,7 @@ DEFAULTS = {
     "rejoin_timeout_ms": 15000,
     # localization
     "loc_latency_ms": 60,         # camera + radio delay added to every fix's own age
-    "fix_gain": 1.0,              # 1 = take the (predicted) fix as is
+    "fix_gain": 0.3,              # share of each (predicted) fix blended in (1: take it as is)
     "loc_timeout_ms": 500,
     "require_localization": True,
     # faults
@@ -39,7 +45,11 @@ DEFAULTS = {
     "max_retries": 5,
     # dimpling
     "dimple_rate_hz": 2.0,
-    "tolerance_mm": 3.0,
+    "dimple_trigger": "position",  # "position": fire where the plan's dimples are; "clock": at the rate
+    "tolerance_mm": 3.0,          # clock trigger: the tracking error within which the tool may fire
+    "position_tolerance_mm": 1.5,  # position trigger: tool point to planned dimple point when firing
+    "tool_min_interval_ms": 150,  # the tool fires at most this often
+    "makeup_slots": 32,           # planned dimples kept to make up later in the run
     "region_margin_mm": 0.0,
     "tool_pulse_ms": 60,
     # bumps (de-correlation protocol)

@@ -67,3 +67,244 @@ class Dimpler:
         if self.log is not None:
             self.log.dimple(t_ms, tool_xy[0], tool_xy[1], flags)
         return True
+
+
+# the fate of a planned dimple (log.KIND_FATE flags)
+FATE_PLACED = const(1)       # placed on its pass
+FATE_MADE_UP = const(2)      # placed later in the run, when the tool passed within tolerance again
+MISS_TOLERANCE = const(3)    # the tool never came within tolerance of it
+MISS_REGION = const(4)       # the tool point was outside the safe region
+MISS_INHIBIT = const(5)      # recovering from a bump, rejoining, or stopped by a fault
+MISS_SKIPPED = const(6)      # its part of the plan was skipped after a bump
+MISS_INTERVAL = const(7)     # the tool's minimum interval since the last dimple
+MISS_OVERFLOW = const(8)     # the make-up list was full
+MISS_NOT_REACHED = const(9)  # the run ended (or was stopped) before the plan got there
+
+_BLOCK_FATE = ((BLOCK_INHIBIT, MISS_INHIBIT), (BLOCK_REGION, MISS_REGION), (BLOCK_TOLERANCE, MISS_TOLERANCE))
+
+
+class DimplePlan:
+    """The plan's dimples, computed as the planner does (`ergoplan.planners.base.segment_dimples`):
+    instants n / rate_hz (phase fixed at t = 0) from the first record up to the last record's time,
+    those at which the record in force has its tool on, each at the tool point on the exact arc of
+    the record's held command."""
+
+    def __init__(self, reader, rate_hz, tool_offset_mm):
+        from ergofw import tracking
+        self._tracking = tracking
+        self.reader = reader
+        self.rate_hz = rate_hz
+        self.ox = tool_offset_mm[0]
+        self.oy = tool_offset_mm[1]
+        n = len(reader)
+        self.t0_ms = reader.record(0)[0] if n else 0
+        self.t_end_ms = reader.record(n - 1)[0] if n else 0
+        self.first = _ceil(self.t0_ms * 0.001 * rate_hz - 1e-9)
+        self.stop = _ceil(self.t_end_ms * 0.001 * rate_hz - 1e-9)  # n < stop
+
+    def t_ms(self, n):
+        return n * 1000.0 / self.rate_hz
+
+    def point(self, n):
+        """(x, y) of dimple instant n, or None if the plan's tool is off then (no dimple)."""
+        if n < self.first or n >= self.stop:
+            return None
+        t = self.t_ms(n)
+        r = self.reader.record(self.reader.index_at(t))
+        if not r[6] & 1:
+            return None
+        x, y, th = self._tracking.integrate(r[1], r[2], r[3], r[4], r[5], (t - r[0]) * 0.001)
+        return self._tracking.tool_point(x, y, th, self.ox, self.oy)
+
+    def next_from(self, n):
+        """(n', x, y) of the first planned dimple with index >= n, or None."""
+        while n < self.stop:
+            p = self.point(n)
+            if p is not None:
+                return n, p[0], p[1]
+            n += 1
+        return None
+
+
+def _ceil(v):
+    i = int(v)
+    return i + 1 if v > i else i
+
+
+class PositionDimpler:
+    """Position-synchronized dimpling, as laser and galvo machines fire on position, not on a clock.
+
+    The next planned dimple becomes the target when the plan clock is within `window` (3/4 of a
+    dimple period) of its instant; the tool fires at the control step where the estimated tool
+    point passes it (the point is at most half a step's travel ahead, or behind) within
+    `tolerance_mm`, at least `min_interval_ms` after the last dimple, inside the safe region and
+    while tracking. A target not placed by the end of its window goes to a make-up list (at most
+    `slots`): it fires later in the run when the tool passes within tolerance of it again. Every
+    planned dimple's fate is logged (log.KIND_FATE): placed, made up, or missed with its reason
+    (the make-up list's leftovers when the run ends, the reason each was deferred for).
+    """
+
+    def __init__(self, plan, tolerance_mm, min_interval_ms, region, fire, slots=32, log=None):
+        from array import array
+        self.plan = plan
+        self.tolerance_mm = tolerance_mm
+        self.min_interval_ms = min_interval_ms
+        self.region = region
+        self.fire = fire
+        self.log = log
+        self.period_ms = 1000.0 / plan.rate_hz
+        self.window_ms = 0.75 * self.period_ms
+        self.slots = slots
+        self._mn = array("i", [0] * slots)
+        self._mx = array("f", [0.0] * slots)
+        self._my = array("f", [0.0] * slots)
+        self._mwhy = bytearray(slots)
+        self._mclose = array("f", [0.0] * slots)
+        self.aim = None
+        self.reset()
+
+    def reset(self):
+        self.count = 0           # dimples fired
+        self.made_up = 0
+        self.missed = 0
+        self.withheld = 0
+        self.last_block = 0
+        self.pending = 0         # make-up list length
+        self._last_fire = None
+        self._target = self.plan.next_from(self.plan.first)
+        self._block = 0          # why the current target is held (BLOCK_* bits seen)
+        self._inhibited = False  # ... and whether firing was inhibited during its window
+        self._closest = 1e9
+
+    def _log_fate(self, t_ms, n, fate, err_mm, x, y):
+        if fate >= MISS_TOLERANCE:
+            self.missed += 1
+        if self.log is not None:
+            self.log.fate(t_ms, n, fate, err_mm, x, y)
+
+    def _reason(self):
+        """Why the current target was not placed: what blocked it when the tool passed within
+        tolerance, else an inhibit during its window, else the tolerance."""
+        for bit, fate in _BLOCK_FATE:
+            if self._block & bit:
+                return fate
+        if self._block & 16:
+            return MISS_INTERVAL
+        if self._inhibited:
+            return MISS_INHIBIT
+        return MISS_TOLERANCE
+
+    def _defer(self, t_ms, reason):
+        n, x, y = self._target
+        if self.pending >= self.slots:
+            self._log_fate(t_ms, n, MISS_OVERFLOW, self._closest, x, y)
+        else:
+            k = self.pending
+            self._mn[k] = n
+            self._mx[k] = x
+            self._my[k] = y
+            self._mwhy[k] = reason
+            self._mclose[k] = self._closest
+            self.pending += 1
+        self._target = self.plan.next_from(n + 1)
+        self._block = 0
+        self._inhibited = False
+        self._closest = 1e9
+
+    def skip_to(self, t_ms, plan_ms):
+        """The plan clock jumped to plan_ms (after a bump): the dimples before it go to make-up."""
+        while self._target is not None and self.plan.t_ms(self._target[0]) < plan_ms:
+            self._defer(t_ms, MISS_SKIPPED)
+
+    def _passes(self, px, py, vx, vy, dt_ms, x, y):
+        """Distance to (x, y) if the tool point passes it in this step, else -1."""
+        dx = x - px
+        dy = y - py
+        d = (dx * dx + dy * dy) ** 0.5
+        if d > self.tolerance_mm:
+            return -1.0
+        sp = (vx * vx + vy * vy) ** 0.5
+        half = 0.5 * sp * dt_ms * 0.001
+        if half < 1e-3:
+            return d  # standing (nearly) still within tolerance
+        along = (dx * vx + dy * vy) / sp
+        return d if along <= half else -1.0
+
+    def update(self, now_ms, t_ms, plan_ms, tool_xy, tool_v, dt_ms, inhibit=False, flags=0):
+        """One control step: fire at most one dimple. t_ms: run time (logged); plan_ms: plan clock;
+        tool_v: the tool point's velocity (mm/s). True if fired."""
+        plan = self.plan
+        while self._target is not None and plan_ms > plan.t_ms(self._target[0]) + self.window_ms:
+            self._defer(t_ms, self._reason())
+        px = tool_xy[0]
+        py = tool_xy[1]
+        block = 0
+        if inhibit:
+            block |= BLOCK_INHIBIT
+        if not self.region.contains(px, py):
+            block |= BLOCK_REGION
+        if self._last_fire is not None and now_ms - self._last_fire < self.min_interval_ms:
+            block |= 16
+        tg = self._target
+        if tg is not None and plan_ms >= plan.t_ms(tg[0]) - self.window_ms:
+            d = self._passes(px, py, tool_v[0], tool_v[1], dt_ms, tg[1], tg[2])
+            dx = tg[1] - px
+            dy = tg[2] - py
+            dd = (dx * dx + dy * dy) ** 0.5
+            if dd < self._closest:
+                self._closest = dd
+            if inhibit:
+                self._inhibited = True
+            if d >= 0.0:
+                if block:
+                    self._block |= block
+                    self.withheld += 1
+                else:
+                    self._fired(now_ms, t_ms, tg[0], FATE_PLACED, d, px, py, tg[1], tg[2], flags)
+                    self._target = plan.next_from(tg[0] + 1)
+                    self._block = 0
+                    self._closest = 1e9
+                    return True
+            self.last_block = block
+            if plan_ms >= plan.t_ms(tg[0]) - self.min_interval_ms:
+                return False  # the scheduled dimple is near: it has the tool
+        if block or self.pending == 0:
+            self.last_block = block
+            return False
+        for k in range(self.pending):
+            d = self._passes(px, py, tool_v[0], tool_v[1], dt_ms, self._mx[k], self._my[k])
+            if d >= 0.0:
+                n = self._mn[k]
+                x = self._mx[k]
+                y = self._my[k]
+                last = self.pending - 1  # unordered list: move the last into the gap
+                self._mn[k] = self._mn[last]
+                self._mx[k] = self._mx[last]
+                self._my[k] = self._my[last]
+                self._mwhy[k] = self._mwhy[last]
+                self._mclose[k] = self._mclose[last]
+                self.pending = last
+                self.made_up += 1
+                self._fired(now_ms, t_ms, n, FATE_MADE_UP, d, px, py, x, y, flags)
+                return True
+        return False
+
+    def _fired(self, now_ms, t_ms, n, fate, err_mm, px, py, x, y, flags):
+        self.fire(now_ms)
+        self._last_fire = now_ms
+        self.count += 1
+        self.aim = (x, y)
+        if self.log is not None:
+            self.log.dimple(t_ms, px, py, flags, int(self.plan.t_ms(n)))
+        self._log_fate(t_ms, n, fate, err_mm, px, py)
+
+    def close(self, t_ms):
+        """The run is over: every dimple not placed is logged missed, with its reason."""
+        for k in range(self.pending):
+            self._log_fate(t_ms, self._mn[k], self._mwhy[k], self._mclose[k], self._mx[k], self._my[k])
+        self.pending = 0
+        while self._target is not None:
+            n, x, y = self._target
+            self._log_fate(t_ms, n, MISS_NOT_REACHED, self._closest, x, y)
+            self._closest = 1e9
+            self._target = self.plan.next_from(n + 1)

@@ -26,6 +26,7 @@ from ergofw import bump
 from ergofw import faults as faults_mod
 from ergofw import log as log_mod
 from ergofw import clock
+from ergofw import motor as motor_mod
 
 LOG_FILE = "run.log"
 PREV_LOG_FILE = "run.prev"
@@ -51,6 +52,13 @@ class Executive:
         angles = [a * math.pi / 180.0 for a in cfg.bump_angles_deg]
         self.bumps = bump.BumpMonitor(angles, actuators.stop_wheels)
         self.rng = bump.robot_rng(cfg.robot_id, cfg.seed)
+        self.motor = motor_mod.MotorModel(cfg.motor_tau_ms)
+        self.control_ms = 1000 // cfg.control_hz
+        self._cmd_l = 0.0         # wheel commands applied last step (the slew limit's origin)
+        self._cmd_r = 0.0
+        self._rate_cap = 2.0      # time scaling: the plan clock's rate cap while the wheels saturate
+        self._int_v = 0.0         # slip integrals (speed mm/s, turn rad/s)
+        self._int_w = 0.0
         self.recovery = bump.Recovery(self.rng, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms,
                                       cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms,
                                       wait_doublings=cfg.wait_doublings)
@@ -91,8 +99,15 @@ class Executive:
             return False
         cfg = self.cfg
         self.region = region_mod.Region(self.reader.rings, cfg.region_margin_mm)
-        self.dimpler = dimpler_mod.Dimpler(cfg.dimple_rate_hz, cfg.tolerance_mm, self.region,
-                                           self.act.fire_tool)
+        if cfg.dimple_trigger == "clock":
+            self.dimpler = dimpler_mod.Dimpler(cfg.dimple_rate_hz, cfg.tolerance_mm, self.region,
+                                               self.act.fire_tool)
+        else:
+            dplan = dimpler_mod.DimplePlan(self.reader, cfg.dimple_rate_hz, cfg.tool_offset_mm)
+            self.dimpler = dimpler_mod.PositionDimpler(dplan, cfg.position_tolerance_mm,
+                                                       cfg.tool_min_interval_ms, self.region,
+                                                       self.act.fire_tool, cfg.makeup_slots)
+        self.position_trigger = cfg.dimple_trigger != "clock"
         self.end_ms = self.reader.end_ms()
         self.state = protocol.S_ARMED
         return True
@@ -121,6 +136,8 @@ class Executive:
         self.act.stop_wheels()
         self.act.tool_off()
         if self.busy():
+            if self.state == protocol.S_RUNNING:
+                self._close_dimples()
             self._event(log_mod.EV_STOP)
         self._close_log()
         self.mode = log_mod.MODE_IDLE
@@ -153,6 +170,10 @@ class Executive:
         self.ref = None
         self.error_mm = 0.0
         self.bumps.take()
+        self.motor.reset()
+        self._cmd_l = self._cmd_r = 0.0
+        self._rate_cap = 2.0
+        self._int_v = self._int_w = 0.0
         if self.estimator.fixes == 0:
             r = self.reader.record(0)  # no localization yet: assume the planned start pose
             self.estimator.reset(r[1], r[2], r[3], now_ms)
@@ -194,7 +215,8 @@ class Executive:
 
         if self.mode == log_mod.MODE_TRACK and self.ref is not None:
             # the plan time moves only while tracking: it waits while the robot rejoins
-            self.plan_clock.update(self.run_ms, self.error_mm, dt, self.ref[3], self.ref[4])
+            self.plan_clock.update(self.run_ms, self.error_mm, dt, self.ref[3], self.ref[4],
+                                   self._rate_cap if cfg.time_scaling else None)
         else:
             self.plan_clock.rate = 0.0
         if self.plan_clock.t_ms >= self.end_ms:
@@ -243,16 +265,37 @@ class Executive:
                     self._enter_rejoin(now_ms)
                     v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
                 else:
-                    # while the plan clock catches up (rate > 1) the reference moves faster than planned:
-                    # scale the feedforward with it, or the robot falls behind and the dimples are withheld
-                    rate = self.plan_clock.rate if self.plan_clock.rate > 1.0 else 1.0
-                    v, w = tracking.track((x, y, th), (ref[0], ref[1], ref[2], ref[3] * rate, ref[4] * rate),
-                                          self.gains)
+                    # while the plan clock catches up (rate > 1) the reference moves faster than planned,
+                    # while time scaling holds it back (capped) slower: scale the feedforward with it
+                    pc = self.plan_clock
+                    rate = pc.rate if pc.rate > 1.0 or pc.capped else 1.0
+                    if cfg.motor_tau_ms > 0.0 or cfg.slew_limit:
+                        fv, fw = motor_mod.feedforward(self.reader, pc.t_ms, cfg.motor_tau_ms, rate)
+                    else:
+                        fv, fw = ref[3] * rate, ref[4] * rate
+                    rf = (ref[0], ref[1], ref[2], fv, fw)
+                    v, w = tracking.track((x, y, th), rf, self.gains)
+                    if cfg.slip_integral_rad_s > 0.0:
+                        v, w = self._slip_integral((x, y, th), rf, v, w, dt)
+                    self._time_scale(v, w, rate, dt)
+        gl, gr = cfg.wheel_gain
+        if gl != 1.0 or gr != 1.0:  # ground speeds -> wheel commands
+            vl, vr = tracking.wheel_speeds(v, w, cfg.wheel_base_mm)
+            v, w = tracking.body_speeds(vl / gl, vr / gr, cfg.wheel_base_mm)
         v, w = tracking.saturate(v, w, cfg.wheel_base_mm, cfg.max_wheel_mm_s)
-        if self.bumps.pending:
-            v = w = 0.0  # a bump arrived during this step: keep the wheels stopped
-        self.estimator.set_command(now_ms, v, w)
         vl, vr = tracking.wheel_speeds(v, w, cfg.wheel_base_mm)
+        if self.bumps.pending or self.faults.stopped():
+            vl = vr = 0.0  # a bump arrived during this step, or a fault: the wheels stop at once
+        elif cfg.slew_limit and cfg.max_accel_mm_s2 > 0.0:
+            # the wheels (as modelled) change by at most a_max dt over the step
+            a = self.motor.command_step(cfg.max_accel_mm_s2 * self.control_ms * 0.001, self.control_ms)
+            vl = motor_mod.slew(self.motor.left, vl, a)
+            vr = motor_mod.slew(self.motor.right, vr, a)
+        self._cmd_l = vl
+        self._cmd_r = vr
+        ml, mr = self.motor.advance(vl, vr, self.control_ms)  # what the wheels will do: dead-reckoned
+        v, w = tracking.body_speeds(ml * gl, mr * gr, cfg.wheel_base_mm)
+        self.estimator.set_command(now_ms, v, w)
         self.act.set_wheels(vl, vr)
 
         # dimpling, on the estimated and the planned tool points
@@ -264,16 +307,53 @@ class Executive:
         if self._rejoined_at is not None and td(now_ms, self._rejoined_at) < REJOIN_FLAG_MS:
             flags = log_mod.DIMPLE_REJOINING
         self.dimpler.log = self.log
-        self.dimpler.update(now_ms, self.run_ms, dt, bool(ref[5] & planfile.REC_TOOL_ON), terr, (tx, ty),
-                            self.plan_clock.rate, self.mode != log_mod.MODE_TRACK or self.faults.stopped(),
-                            flags)
+        inhibit = self.mode != log_mod.MODE_TRACK or self.faults.stopped() or self.bumps.pending
+        if self.position_trigger:
+            # the tool point's velocity over the coming step, from the modelled wheels
+            c = math.cos(th)
+            sn = math.sin(th)
+            tvx = v * c - w * (ox * sn + oy * c)
+            tvy = v * sn + w * (ox * c - oy * sn)
+            self.dimpler.update(now_ms, self.run_ms, self.plan_clock.t_ms, (tx, ty), (tvx, tvy),
+                                self.control_ms, inhibit)
+        else:
+            self.dimpler.update(now_ms, self.run_ms, dt, bool(ref[5] & planfile.REC_TOOL_ON), terr, (tx, ty),
+                                self.plan_clock.rate, inhibit, flags)
         if self.log is not None and self.run_ms - self._last_pose_log >= cfg.pose_log_ms:
             self._last_pose_log = self.run_ms
             self.log.pose(self.run_ms, x, y, th, self.mode)
         return vl, vr
 
+    def _slip_integral(self, pose, ref, v, w, dt):
+        """Integral action against slip: the tracking law's own corrections (k e1 on the speed,
+        b v_d e2 + k e3 on the turn) integrated at slip_integral_rad_s and added, each bounded to
+        what a 10 % slip needs, so the steady lag that a constant slip leaves goes to zero."""
+        e1, e2, e3 = tracking.errors(pose, ref)
+        k = self.gains.k13(ref[3], ref[4])
+        ki = self.cfg.slip_integral_rad_s * dt * 0.001
+        lim_v = 0.1 * self.cfg.max_wheel_mm_s
+        lim_w = 2.0 * lim_v / self.cfg.wheel_base_mm
+        iv = self._int_v + ki * k * e1
+        iw = self._int_w + ki * (self.gains.b * ref[3] * e2 + k * e3)
+        self._int_v = lim_v if iv > lim_v else (-lim_v if iv < -lim_v else iv)
+        self._int_w = lim_w if iw > lim_w else (-lim_w if iw < -lim_w else iw)
+        return v + self._int_v, w + self._int_w
+
+    def _time_scale(self, v, w, rate, dt):
+        """Time scaling: when the command saturates a wheel, cap the plan clock's rate for the next
+        step at the share of it the wheels can deliver (the path is kept, its time lags and is
+        caught up later); the cap relaxes within 250 ms once they no longer saturate."""
+        vl, vr = tracking.wheel_speeds(v, w, self.cfg.wheel_base_mm)
+        m = max(abs(vl), abs(vr))
+        lim = self.cfg.max_wheel_mm_s
+        if m > lim:
+            self._rate_cap = rate * lim / m
+        elif self._rate_cap < 2.0:
+            self._rate_cap += dt / 250.0
+
     def _enter_rejoin(self, now_ms):
         self.mode = log_mod.MODE_REJOIN
+        self._int_v = self._int_w = 0.0
         self._rejoin_since = now_ms
 
     def _reference(self, x, y):
@@ -299,6 +379,9 @@ class Executive:
             return False
         self.plan_clock.t_ms += skip
         self.skipped_ms += int(skip)
+        if self.position_trigger:
+            self.dimpler.log = self.log
+            self.dimpler.skip_to(self.run_ms, self.plan_clock.t_ms)
         if self.log is not None:
             self.log.plan_ms = int(self.plan_clock.t_ms)
         self._event(log_mod.EV_SKIP, int(skip / 100))
@@ -308,10 +391,19 @@ class Executive:
         self.act.stop_wheels()
         self.act.tool_off()
         self.estimator.set_command(now_ms, 0.0, 0.0)
+        self._cmd_l = self._cmd_r = 0.0
+        self.motor.reset()
         self.mode = log_mod.MODE_DONE
+        self._close_dimples()
         self._event(log_mod.EV_DONE)
         self._close_log()
         self.state = protocol.S_DONE
+
+    def _close_dimples(self):
+        """Log the fate of every planned dimple not placed (position trigger)."""
+        if self.position_trigger and self.dimpler is not None:
+            self.dimpler.log = self.log
+            self.dimpler.close(self.run_ms)
 
     def _log_faults(self, bits):
         stop_bits = bits & faults_mod.STOP_MASK

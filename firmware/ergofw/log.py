@@ -10,9 +10,16 @@ was following, which lags the run time after a bump or a fault), a, b float32:
                  (estimated robot centre)
     KIND_DIMPLE  flags = DIMPLE_* bits, aux = 0, a, b = estimated tool point x_mm, y_mm
     KIND_EVENT   flags = EV_* code, aux = argument (fault bits, ...), a, b = robot x_mm, y_mm
+    KIND_FATE    (version 3) what became of one planned dimple: flags = FATE_* (dimpler.FATE_PLACED,
+                 FATE_MADE_UP, or MISS_* with the reason it was missed), aux = placement error
+                 (placed: estimated tool point to the planned point) or closest approach (missed) in
+                 micrometres (clipped at 32767), the plan_ms field holds the dimple's index n (its
+                 planned instant is n / rate_hz), a, b = where it was placed (estimated), or the
+                 planned point if it was missed. A position-synchronized KIND_DIMPLE carries the
+                 planned instant of the dimple it placed as its plan_ms.
 
 Version 1 logs (ENTRY_FMT_V1 "<BBhIff", 16 bytes: no plan_ms) still decode; their entries carry
-plan_ms None. A power cut can leave a partial last entry: the decoder ignores it and reports it.
+plan_ms None; version 2 logs (no KIND_FATE) decode with no fates. A power cut can leave a partial last entry: the decoder ignores it and reports it.
 """
 import struct
 
@@ -23,7 +30,7 @@ except ImportError:  # CPython
         return x
 
 LOG_MAGIC = b"ERGL"
-LOG_VERSION = const(2)
+LOG_VERSION = const(3)
 LOG_HEADER_FMT = "<4sHHHH32s"
 LOG_HEADER_SIZE = const(44)
 ENTRY_FMT = "<BBhIIff"
@@ -35,6 +42,7 @@ HEADING_SCALE = 10000.0
 KIND_POSE = const(1)
 KIND_DIMPLE = const(2)
 KIND_EVENT = const(3)
+KIND_FATE = const(4)
 
 # KIND_POSE flags: the executive's mode
 MODE_IDLE = const(0)
@@ -76,12 +84,12 @@ class LogWriter:
         stream.write(struct.pack(LOG_HEADER_FMT, LOG_MAGIC, LOG_VERSION, LOG_HEADER_SIZE, ENTRY_SIZE,
                                  robot_id, sha))
 
-    def _put(self, kind, flags, aux, t_ms, a, b):
+    def _put(self, kind, flags, aux, t_ms, a, b, plan=None):
         if aux > 32767:
             aux = 32767
         elif aux < -32768:
             aux = -32768
-        p = t_ms if self.plan_ms is None else self.plan_ms
+        p = plan if plan is not None else (t_ms if self.plan_ms is None else self.plan_ms)
         if p < 0:
             p = 0
         struct.pack_into(ENTRY_FMT, self._buf, self._n * ENTRY_SIZE, kind, flags & 0xFF, aux,
@@ -94,8 +102,15 @@ class LogWriter:
     def pose(self, t_ms, x_mm, y_mm, heading_rad, mode):
         self._put(KIND_POSE, mode, int(heading_rad * HEADING_SCALE), t_ms, x_mm, y_mm)
 
-    def dimple(self, t_ms, x_mm, y_mm, flags=0):
-        self._put(KIND_DIMPLE, flags, 0, t_ms, x_mm, y_mm)
+    def dimple(self, t_ms, x_mm, y_mm, flags=0, plan_ms=None):
+        """plan_ms: the planned instant of the dimple placed (position-synchronized), else the plan clock."""
+        self._put(KIND_DIMPLE, flags, 0, t_ms, x_mm, y_mm, plan_ms)
+
+    def fate(self, t_ms, index, fate, err_mm, x_mm, y_mm):
+        """Planned dimple `index`: placed (fate FATE_PLACED / FATE_MADE_UP) with error err_mm at
+        (x_mm, y_mm), or missed (a MISS_* reason) with its closest approach err_mm, at its point."""
+        um = err_mm * 1000.0
+        self._put(KIND_FATE, fate, int(um) if um < 32767.0 else 32767, t_ms, x_mm, y_mm, index)
 
     def event(self, t_ms, code, arg=0, x_mm=0.0, y_mm=0.0):
         self._put(KIND_EVENT, code, arg, t_ms, x_mm, y_mm)
@@ -122,6 +137,7 @@ class AsBuiltLog:
     poses   (t_ms, x_mm, y_mm, heading_rad, mode, plan_ms)
     dimples (t_ms, x_mm, y_mm, flags, plan_ms)
     events  (t_ms, code, arg, x_mm, y_mm, plan_ms)
+    fates   (t_ms, index, fate, error_mm, x_mm, y_mm)   version 3: every planned dimple's fate
 
 t_ms is the run time, plan_ms the plan clock (None in a version 1 log, which has none).
     """
@@ -133,6 +149,7 @@ t_ms is the run time, plan_ms the plan clock (None in a version 1 log, which has
         self.poses = []
         self.dimples = []
         self.events = []
+        self.fates = []
         self.trailing_bytes = 0   # a partial last entry (power cut while writing)
         self.unknown_entries = 0  # entries of a kind this decoder does not know (skipped)
 
@@ -144,12 +161,12 @@ def decode_log(data):
     magic, version, header_len, entry_len, robot_id, sha = struct.unpack_from(LOG_HEADER_FMT, data, 0)
     if magic != LOG_MAGIC:
         raise LogFormatError("not an ergoplan log: magic %r, expected %r" % (magic, LOG_MAGIC))
-    if version == LOG_VERSION:
+    if version == LOG_VERSION or version == 2:
         min_entry = ENTRY_SIZE
     elif version == 1:
         min_entry = ENTRY_SIZE_V1
     else:
-        raise LogFormatError("log version %d, this decoder reads 1 and %d" % (version, LOG_VERSION))
+        raise LogFormatError("log version %d, this decoder reads 1 to %d" % (version, LOG_VERSION))
     if header_len < LOG_HEADER_SIZE or entry_len < min_entry:
         raise LogFormatError("log header_len %d / entry_len %d too small" % (header_len, entry_len))
     out = AsBuiltLog(robot_id, version, bytes(sha))
@@ -167,6 +184,8 @@ def decode_log(data):
             out.dimples.append((t_ms, a, b, flags, plan_ms))
         elif kind == KIND_EVENT:
             out.events.append((t_ms, flags, aux, a, b, plan_ms))
+        elif kind == KIND_FATE and version >= 3:
+            out.fates.append((t_ms, plan_ms, flags, aux / 1000.0, a, b))
         else:
             out.unknown_entries += 1
         off += entry_len

@@ -146,6 +146,7 @@ class PlanClock:
         self.wheel_base_mm = wheel_base_mm
         self.max_wheel_mm_s = max_wheel_mm_s
         self.rate = 1.0
+        self.capped = False
 
     def reset(self, t_ms=0.0):
         self.t_ms = float(t_ms)
@@ -154,7 +155,9 @@ class PlanClock:
     def lag_ms(self, schedule_ms):
         return schedule_ms - self.t_ms
 
-    def update(self, schedule_ms, error_mm, dt_ms, ff_speed=0.0, ff_turn=0.0):
+    def update(self, schedule_ms, error_mm, dt_ms, ff_speed=0.0, ff_turn=0.0, max_rate=None):
+        """max_rate: a cap on the rate (time scaling while the wheels saturate); self.capped says
+        whether it bit."""
         lag = schedule_ms - self.t_ms
         rate = 1.0
         if lag > 0.0:
@@ -165,6 +168,9 @@ class PlanClock:
                 rate = max(1.0, min(rate, self.max_wheel_mm_s / m))
         elif lag < 0.0:
             rate = 0.0  # ahead of the schedule (never happens unless the schedule jumps back)
+        self.capped = max_rate is not None and rate > max_rate
+        if self.capped:
+            rate = max_rate
         if error_mm >= self.hold_mm:
             rate = 0.0
         elif error_mm > self.slow_mm:

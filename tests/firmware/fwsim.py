@@ -110,7 +110,8 @@ class FakeStore:
 
 
 def make_config(**over):
-    base = {"require_localization": False}
+    # the Plant here has no motor lag: a robot calibrated on it has motor_tau_ms 0
+    base = {"require_localization": False, "motor_tau_ms": 0.0}
     base.update(over)
     return config.Config(base)
 

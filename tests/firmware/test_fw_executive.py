@@ -15,8 +15,9 @@ def tracking_errors(samples, reader_ref_of):
 
 def test_real_plan_converges_with_latency_and_wheel_mismatch(tmp_path):
     recs = fwsim.wander_records(300, 200, seed=3)  # 60 s
+    # an uncalibrated robot (wheel gains 7 % and 5 % off its config) takes each fix as is
     exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path), loc_latency_ms=100,
-                                        require_localization=True)
+                                        require_localization=True, fix_gain=1.0)
     r0 = recs[0]
     plant = fwsim.Plant(r0[1] + 12.0, r0[2] - 8.0, r0[3] + 0.3, cfg.wheel_base_mm, wheel_gain=(0.93, 1.05))
     exe.on_fix(900, plant.x, plant.y, plant.th, 0)

@@ -68,8 +68,8 @@ def test_layout_and_errors():
         L.decode_log(b"ERGP" + bytes(60))
     with pytest.raises(L.LogFormatError):
         L.decode_log(b"ERGL")
-    future = struct.pack(L.LOG_HEADER_FMT, L.LOG_MAGIC, 3, L.LOG_HEADER_SIZE, L.ENTRY_SIZE, 1, bytes(32))
-    with pytest.raises(L.LogFormatError, match="version 3"):
+    future = struct.pack(L.LOG_HEADER_FMT, L.LOG_MAGIC, 4, L.LOG_HEADER_SIZE, L.ENTRY_SIZE, 1, bytes(32))
+    with pytest.raises(L.LogFormatError, match="version 4"):
         L.decode_log(future)
     short = struct.pack(L.LOG_HEADER_FMT, L.LOG_MAGIC, 2, L.LOG_HEADER_SIZE, L.ENTRY_SIZE_V1, 1, bytes(32))
     with pytest.raises(L.LogFormatError, match="too small"):

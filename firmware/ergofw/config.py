@@ -61,7 +61,11 @@ DEFAULTS = {
     "turn_rad_s": 2.0,
     "wait_max_ms": 2000,          # random wait after the escape, uniform on [0, this) ...
     "wait_doublings": 0,          # ... the window doubling with each bump in a row, this many times at most
-    "max_skip_ms": 4000,          # after a bump, rejoin up to this much plan time ahead of where it left
+    "bump_rejoin": "shift",       # after a bump: "shift" the plan clock (rejoin where it left, the plan's
+                                  # schedule delayed by the time away plus a random shift) or "skip" ahead
+    "shift_max_ms": 0,            # shift: an extra random delay on rejoining, uniform on [0, this) ...
+    "shift_doublings": 2,         # ... the window doubling with each bump in a row, this many times at most
+    "max_skip_ms": 4000,          # skip: rejoin up to this much plan time ahead of where it left
     "max_bump_retries": 12,       # bumps without tracking in between before the jam fault
     # pins and drivers
     "motor_left_pins": [1, 2],    # H-bridge IN1, IN2 (e.g. DRV8833)

@@ -8,9 +8,15 @@ Modes while running: TRACK (the tracking law, dimpling allowed), REJOIN (far fro
 back to where the plan clock holds, tool off), RECOVER (bump de-correlation manoeuvre, tool off),
 FAULT (wheels stopped, tool off, until the fault clears). The plan clock stops while the robot is
 away and catches up (bounded) afterwards. After a fault the robot rejoins where it stopped. After
-a bump it rejoins where its plan is now (the plan clock skips ahead to the schedule, at most
-`max_skip_ms`), not where it left it: when two plans cross at the same moment, the spot each robot
-left is on the other's way, and going back there re-creates the collision. More than
+a bump (`bump_rejoin`):
+- "shift" (default): it rejoins where it left and its plan's schedule is delayed by the time it was
+  away plus a random shift, uniform on [0, shift_max_ms x 2^min(attempt - 1, shift_doublings)):
+  no catch-up, so two robots whose plans crossed at the same moment now reach the crossing at
+  independent times (the paper's random-wait protocol applied to the plan clock), and no part of
+  the plan is skipped;
+- "skip": it rejoins where its plan is now (the plan clock skips ahead to the schedule, at most
+  `max_skip_ms`): the spot each robot left is on the other's way, and going back there
+  re-creates the collision, but the schedule stays correlated with the other robots'. More than
 `max_bump_retries` bumps without 2 s of tracking in between latch the jam fault (F_JAMMED).
 Every log entry carries the plan clock as well as the run time.
 """
@@ -80,6 +86,9 @@ class Executive:
         self._fault_bits_logged = 0
         self.bumps_in_row = 0     # bumps since the robot last tracked its plan for REJOIN_FLAG_MS
         self.skipped_ms = 0       # plan time skipped after bumps in this run
+        self.shifted_ms = 0       # schedule delay after bumps in this run (shift)
+        self.schedule_offset_ms = 0  # the plan's schedule: run time minus this
+        self._shift_pending = 0   # shift: random delay to add when the robot is back on its plan
         self.load_plan()
 
     # --- plan
@@ -167,6 +176,9 @@ class Executive:
         self._fault_bits_logged = 0
         self.bumps_in_row = 0
         self.skipped_ms = 0
+        self.shifted_ms = 0
+        self.schedule_offset_ms = 0
+        self._shift_pending = 0
         self.ref = None
         self.error_mm = 0.0
         self.bumps.take()
@@ -215,7 +227,7 @@ class Executive:
 
         if self.mode == log_mod.MODE_TRACK and self.ref is not None:
             # the plan time moves only while tracking: it waits while the robot rejoins
-            self.plan_clock.update(self.run_ms, self.error_mm, dt, self.ref[3], self.ref[4],
+            self.plan_clock.update(self.run_ms - self.schedule_offset_ms, self.error_mm, dt, self.ref[3], self.ref[4],
                                    self._rate_cap if cfg.time_scaling else None)
         else:
             self.plan_clock.rate = 0.0
@@ -247,7 +259,11 @@ class Executive:
                     self.faults.set(faults_mod.F_BUMP, False)
                     self._event(log_mod.EV_RECOVERED)
                     self._enter_rejoin(now_ms)
-                    if self._skip_ahead():
+                    if cfg.bump_rejoin == "shift":
+                        n = self.bumps_in_row - 1
+                        n = 0 if n < 0 else (cfg.shift_doublings if n > cfg.shift_doublings else n)
+                        self._shift_pending = 1 + int(cfg.shift_max_ms * (1 << n) * self.rng.uniform())
+                    elif self._skip_ahead():
                         if self.plan_clock.t_ms >= self.end_ms:
                             self._finish(now_ms)
                             return 0.0, 0.0
@@ -256,6 +272,8 @@ class Executive:
                 if err < 0.5 * cfg.rejoin_mm:
                     self.mode = log_mod.MODE_TRACK
                     self._rejoined_at = now_ms
+                    if self._shift_pending:
+                        self._shift_schedule()
                 else:
                     v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
             if self.mode == log_mod.MODE_TRACK:
@@ -365,6 +383,15 @@ class Executive:
         err = math.sqrt(ex * ex + ey * ey)
         self.error_mm = err
         return ref, err
+
+    def _shift_schedule(self):
+        """Back on the plan after a bump (shift): the schedule is delayed so that it is the plan
+        clock plus the random delay drawn (the plan clock holds for that long, then runs on)."""
+        old = self.schedule_offset_ms
+        self.schedule_offset_ms = int(self.run_ms - self.plan_clock.t_ms) + self._shift_pending
+        self.shifted_ms += self.schedule_offset_ms - old
+        self._event(log_mod.EV_SHIFT, (self.schedule_offset_ms - old) // 100)
+        self._shift_pending = 0
 
     def _skip_ahead(self):
         """After a bump: move the plan clock to the schedule, at most max_skip_ms ahead. The part

@@ -64,6 +64,7 @@ EV_FAULT = const(5)      # aux = fault bits now set
 EV_FAULT_CLEAR = const(6)
 EV_RECOVERED = const(7)
 EV_SKIP = const(8)       # rejoining ahead of where it left the plan: aux = plan time skipped / 100 ms
+EV_SHIFT = const(9)      # the plan's schedule delayed after a bump: aux = delay / 100 ms (time away + random)
 
 
 class LogWriter:

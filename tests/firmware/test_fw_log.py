@@ -74,3 +74,20 @@ def test_layout_and_errors():
     short = struct.pack(L.LOG_HEADER_FMT, L.LOG_MAGIC, 2, L.LOG_HEADER_SIZE, L.ENTRY_SIZE_V1, 1, bytes(32))
     with pytest.raises(L.LogFormatError, match="too small"):
         L.decode_log(short)
+
+
+def test_fates_round_trip_and_version_2_logs_decode_without_them():
+    buf = io.BytesIO()
+    w = L.LogWriter(buf, 2, b"")
+    w.plan_ms = 900
+    w.dimple(1000, 1.5, 2.5, 0, 1025)
+    w.fate(1000, 4, 1, 0.4321, 1.5, 2.5)
+    w.fate(1200, 5, 3, 99.0, 7.0, 8.0)             # clipped at 32.767 mm
+    w.flush()
+    lg = L.decode_log(buf.getvalue())
+    assert lg.dimples == [(1000, 1.5, 2.5, 0, 1025)]
+    assert lg.fates == [(1000, 4, 1, 0.432, 1.5, 2.5), (1200, 5, 3, 32.767, 7.0, 8.0)]
+    v2 = bytearray(buf.getvalue())
+    struct.pack_into("<H", v2, 4, 2)                 # the same bytes as a version-2 log
+    lg2 = L.decode_log(bytes(v2))
+    assert lg2.version == 2 and lg2.fates == [] and lg2.unknown_entries == 2 and len(lg2.dimples) == 1

@@ -125,7 +125,7 @@ def test_verify_compares_the_logs_at_the_plan_clock_after_bumps(cli, tmp_path):
     plan_from_trajectories([a, b], 500, 500, folder=folder)
     from ergoplan.plan import load_plan
 
-    run = simulate(load_plan(folder), Conditions(), seed=3)
+    run = simulate(load_plan(folder), Conditions(firmware={"bump_rejoin": "skip"}), seed=3)
     assert sum(r.bumps for r in run.robots) >= 2
     write_run(run, tmp_path / "logs")
     checks = _as_built_checks(cli, folder, tmp_path / "logs")

@@ -30,7 +30,8 @@ DEFAULTS = {
     "catchup_time_ms": 2000,
     "hold_slow_mm": 6.0,          # plan clock slows from this error ...
     "hold_mm": 12.0,              # ... and holds from this one
-    "rejoin_mm": 15.0,            # error above which the robot drives back to the plan
+    "rejoin_mm": 15.0,            # error above which the robot drives back to the plan ...
+    "rejoin_done_mm": 7.5,        # ... and within which it tracks it again
     "rejoin_speed_mm_s": 40.0,
     "rejoin_turn_gain": 3.0,
     "rejoin_timeout_ms": 15000,
@@ -49,7 +50,7 @@ DEFAULTS = {
     "tolerance_mm": 3.0,          # clock trigger: the tracking error within which the tool may fire
     "position_tolerance_mm": 1.5,  # position trigger: tool point to planned dimple point when firing
     "tool_min_interval_ms": 150,  # the tool fires at most this often
-    "makeup_slots": 32,           # planned dimples kept to make up later in the run
+    "makeup_slots": 96,           # planned dimples kept to make up later in the run
     "region_margin_mm": 0.0,
     "tool_pulse_ms": 60,
     # bumps (de-correlation protocol)
@@ -60,12 +61,15 @@ DEFAULTS = {
     "escape_mm_s": 50.0,
     "turn_rad_s": 2.0,
     "wait_max_ms": 2000,          # random wait after the escape, uniform on [0, this) ...
-    "wait_doublings": 0,          # ... the window doubling with each bump in a row, this many times at most
+    "wait_doublings": 2,          # ... the window doubling with each bump in a row, this many times at most
     "bump_rejoin": "shift",       # after a bump: "shift" the plan clock (rejoin where it left, the plan's
                                   # schedule delayed by the time away plus a random shift) or "skip" ahead
     "shift_max_ms": 0,            # shift: an extra random delay on rejoining, uniform on [0, this) ...
     "shift_doublings": 2,         # ... the window doubling with each bump in a row, this many times at most
     "max_skip_ms": 4000,          # skip: rejoin up to this much plan time ahead of where it left
+    "shift_skip_after": 2,        # shift: from this bump in a row on, also skip a random stretch of plan ...
+    "shift_skip_ms": 4000,        # ... uniform on [0, this x 2^(bumps in a row - shift_skip_after)), at most
+    "shift_skip_max_ms": 30000,   # ... this (the pile-up a robot keeps rejoining into is left behind)
     "max_bump_retries": 12,       # bumps without tracking in between before the jam fault
     # pins and drivers
     "motor_left_pins": [1, 2],    # H-bridge IN1, IN2 (e.g. DRV8833)

@@ -259,17 +259,26 @@ class Executive:
                     self.faults.set(faults_mod.F_BUMP, False)
                     self._event(log_mod.EV_RECOVERED)
                     self._enter_rejoin(now_ms)
+                    skipped = False
                     if cfg.bump_rejoin == "shift":
                         n = self.bumps_in_row - 1
                         n = 0 if n < 0 else (cfg.shift_doublings if n > cfg.shift_doublings else n)
                         self._shift_pending = 1 + int(cfg.shift_max_ms * (1 << n) * self.rng.uniform())
-                    elif self._skip_ahead():
+                        k = self.bumps_in_row - cfg.shift_skip_after
+                        if cfg.shift_skip_after > 0 and k >= 0:
+                            span = cfg.shift_skip_ms * (1 << (k if k < 8 else 8))
+                            if span > cfg.shift_skip_max_ms:
+                                span = cfg.shift_skip_max_ms
+                            skipped = self._skip_by(span * self.rng.uniform())
+                    else:
+                        skipped = self._skip_ahead()
+                    if skipped:
                         if self.plan_clock.t_ms >= self.end_ms:
                             self._finish(now_ms)
                             return 0.0, 0.0
                         ref, err = self._reference(x, y)
             if self.mode == log_mod.MODE_REJOIN:
-                if err < 0.5 * cfg.rejoin_mm:
+                if err < cfg.rejoin_done_mm:
                     self.mode = log_mod.MODE_TRACK
                     self._rejoined_at = now_ms
                     if self._shift_pending:
@@ -395,11 +404,15 @@ class Executive:
 
     def _skip_ahead(self):
         """After a bump: move the plan clock to the schedule, at most max_skip_ms ahead. The part
-        skipped is not dimpled; the log records it (EV_SKIP). A skip that reaches the plan's end
-        ends the run (the schedule is over: there is nothing left to rejoin)."""
-        skip = self.run_ms - self.plan_clock.t_ms
+        skipped is not dimpled (position trigger: its dimples wait on the make-up list); the log
+        records it (EV_SKIP). A skip that reaches the plan's end ends the run (the schedule is over:
+        there is nothing left to rejoin)."""
+        skip = self.run_ms - self.schedule_offset_ms - self.plan_clock.t_ms
         if skip > self.cfg.max_skip_ms:
             skip = self.cfg.max_skip_ms
+        return self._skip_by(skip)
+
+    def _skip_by(self, skip):
         if self.plan_clock.t_ms + skip > self.end_ms:
             skip = self.end_ms - self.plan_clock.t_ms
         if skip < 1.0:

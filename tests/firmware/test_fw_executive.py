@@ -165,7 +165,7 @@ def test_after_a_bump_the_robot_rejoins_where_its_plan_is_now(tmp_path):
     which, when two plans cross at that moment, is on the other robot's way); the log records the
     plan clock of every entry and the skip."""
     recs = fwsim.line_records(220, 200, 30.0)
-    exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path))
+    exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path), bump_rejoin="skip")
     plant = fwsim.Plant(recs[0][1], recs[0][2], 0.0, cfg.wheel_base_mm)
     exe.start(1000, 0)
     fwsim.run(exe, plant, act, 40000, on_step=_bump_at({6000}))
@@ -192,9 +192,38 @@ def test_after_a_bump_the_robot_rejoins_where_its_plan_is_now(tmp_path):
     assert exe.skipped_ms == skip[2] * 100 + (exe.skipped_ms % 100)
 
 
+def test_shift_rejoins_where_it_left_and_delays_the_schedule(tmp_path):
+    """bump_rejoin "shift": back where it left the plan (nothing skipped), the schedule delayed by the
+    time away plus the random shift, no catch-up afterwards, every planned dimple placed."""
+    recs = fwsim.line_records(220, 200, 30.0)
+    exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path), shift_max_ms=1000)
+    assert cfg.bump_rejoin == "shift"
+    plant = fwsim.Plant(recs[0][1], recs[0][2], 0.0, cfg.wheel_base_mm)
+    exe.start(1000, 0)
+    fwsim.run(exe, plant, act, 60000, on_step=_bump_at({6000}))
+    lg = LOG.read_log(str(tmp_path / "run.log"))
+    ev = {e[1]: e for e in lg.events}
+    assert LOG.EV_SKIP not in ev and exe.skipped_ms == 0
+    bump_t, bump_plan = ev[LOG.EV_BUMP][0], ev[LOG.EV_BUMP][5]
+    shift = ev[LOG.EV_SHIFT]
+    back_t = shift[0]
+    assert abs(shift[5] - bump_plan) <= 40                     # rejoined where it left
+    assert abs(exe.schedule_offset_ms - exe.shifted_ms) <= 1
+    assert back_t - bump_t <= exe.shifted_ms <= back_t - bump_t + 1000 + 40   # time away + the random shift
+    # after it: the plan clock runs at the wall clock's rate, the schedule's delay kept
+    late = [p for p in lg.poses if p[0] > back_t + 3000 and p[4] == LOG.MODE_TRACK]
+    assert late and all(abs((p[0] - p[5]) - exe.shifted_ms) <= 40 for p in late)
+    assert exe.state == P.S_DONE
+    # every planned dimple on the sheet placed (the line leaves the 500 mm square: those are outside)
+    placed = [f for f in lg.fates if f[2] in (1, 2)]
+    outside = [f for f in lg.fates if f[2] == 4]
+    assert len(placed) == len(lg.dimples) == sum(1 for f in lg.fates if f[4] <= 500.0) > 25
+    assert len(placed) + len(outside) == len(lg.fates) and all(f[4] > 500.0 for f in outside)
+
+
 def test_the_skip_is_bounded_and_the_rest_is_caught_up():
     recs = fwsim.line_records(200, 200, 30.0)
-    exe, act, cfg = fwsim.new_executive(recs, max_skip_ms=500, wait_max_ms=0)
+    exe, act, cfg = fwsim.new_executive(recs, max_skip_ms=500, wait_max_ms=0, bump_rejoin="skip")
     plant = fwsim.Plant(recs[0][1], recs[0][2], 0.0, cfg.wheel_base_mm)
     exe.start(1000, 0)
     lags = []

@@ -55,3 +55,21 @@ def test_every_planned_dimple_has_a_logged_fate():
         fx = np.array([(f[4], f[5]) for f in placed])
         assert np.abs(np.sort(fx, 0) - np.sort(r.logged, 0)).max() < 1e-3
         assert np.percentile(np.hypot(*(r.placed[:, 1:] - r.aimed).T), 95) < 1.5
+
+
+def test_a_tool_that_strikes_late_is_aimed_at_its_predicted_impact():
+    """A cam tool strikes 60 ms after the command: the firmware judges the predicted impact point
+    p + v x lead (tool_lead_ms, as calibrated), and the dimples land where planned; judged at the
+    tool point now, they land a lead's travel (~1-4 mm) along the path."""
+    a = wander_trajectory((120, 250, 0.3), 30, (40, 40, 230, 460), seed=1)
+    b = wander_trajectory((380, 250, 2.5), 30, (270, 40, 460, 460), seed=2)
+    plan = plan_from_trajectories([a, b], 500, 500)
+
+    def aim_p95(firmware):
+        run = simulate(plan, Conditions(tool_latency_ms=60.0, firmware=firmware), seed=1)
+        placed = sum(len(r.placed) for r in run.robots)
+        assert placed >= 0.97 * sum(len(p.dimples) for p in plan.robots)
+        return np.percentile(np.concatenate([np.hypot(*(r.placed[:, 1:] - r.aimed).T) for r in run.robots]), 95)
+
+    assert aim_p95({}) < 1.5
+    assert aim_p95({"tool_lead_ms": 0}) > 2.0

@@ -48,6 +48,7 @@ class Conditions:
     wheel_slip: float = 0.02              # mean fraction of wheel speed lost to slip (varies per wheel)
     slip_time_ms: float = 1000.0          # correlation time of the slip's variation
     tool_jitter_mm: float = 0.05          # std of each coordinate of a dimple about the tool point
+    tool_latency_ms: float = 0.0          # command to impact of the tool (a cam tool's lead); 0: at once
     placement_error_mm: float = 0.0       # std of each robot's start position about the plan's
     contact: str = "protocol"             # protocol | reflect | elastic | ghost (see the module docstring)
     bump_arc_deg: float = 55.0            # a switch closes for contacts within this angle of its direction
@@ -79,7 +80,7 @@ def noiseless(**changes) -> Conditions:
 
 
 _NON_NEGATIVE = ("camera_latency_ms", "camera_jitter_ms", "position_noise_mm", "heading_noise_deg", "motor_lag_ms",
-                 "tool_jitter_mm", "placement_error_mm", "max_overrun")
+                 "tool_jitter_mm", "tool_latency_ms", "placement_error_mm", "max_overrun")
 _POSITIVE = ("camera_rate_hz", "slip_time_ms", "kick_decay_ms")
 
 

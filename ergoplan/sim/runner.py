@@ -88,6 +88,7 @@ def robot_config(plan: Plan, robot_id: int, conditions: Conditions, seed: int) -
                 # mis-calibration
                 "motor_tau_ms": float(conditions.motor_lag_ms),
                 "wheel_gain": [1.0 - float(conditions.wheel_slip)] * 2,
+                "tool_lead_ms": int(round(conditions.tool_latency_ms)),   # the tool's lead, as calibrated
                 "require_localization": True}
     settings.update(conditions.firmware)
     return fw_config.Config(settings)
@@ -145,6 +146,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                                                old.escape_mm_s, old.turn_rad_s, old.turn_tol_rad,
                                                old.turn_timeout_ms, old.wait_max_ms, old.wait_doublings)
             robots.append(_Robot(robot.robot_id, cfg, body, act, exe, log_dir, rng))
+            robots[-1].tool_latency_ms = int(round(conditions.tool_latency_ms))
         control_ms = 1000 // robots[0].cfg.control_hz
         cfg0 = robots[0].cfg
         world = World([r.body for r in robots], conditions.contact,
@@ -173,6 +175,8 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                     break
             for r in robots:
                 r.body.step(r.act.left, r.act.right, dt, conditions.kick_decay_ms)
+                if r.impacts:
+                    r.land(t + dt, start_ms, conditions.tool_jitter_mm)
             for index, switch in world.resolve(t + dt):
                 robots[index].exe.bumps.hit(switch)
             t += dt
@@ -202,6 +206,8 @@ class _Robot:
         self.aimed: list[tuple] = []
         self.bumps_seen = 0
         self.finish_ms = None
+        self.impacts: list[tuple] = []   # (impact ms, aim) of dimples fired whose tool has not struck yet
+        self.tool_latency_ms = 0
 
     def control(self, now_ms: int, start_ms: int, tool_jitter_mm: float) -> None:
         exe = self.exe
@@ -223,18 +229,25 @@ class _Robot:
         self.samples.append((now_ms - start_ms, b.x, b.y, b.th, ex, ey, eth, rx, ry, rth, exe.mode,
                              exe.plan_clock.t_ms))
         if len(self.act.fired) > fired:
-            tx, ty = b.tool_point()
-            if tool_jitter_mm:
-                tx += tool_jitter_mm * self.rng.standard_normal()
-                ty += tool_jitter_mm * self.rng.standard_normal()
-            self.placed.append(((now_ms - start_ms) / 1000.0, tx, ty))
             aim = getattr(exe.dimpler, "aim", None)    # position trigger: the planned dimple it fired at
             if aim is None:
                 ox, oy = self.cfg.tool_offset_mm
                 aim = tracking.tool_point(rx, ry, rth, ox, oy)
-            self.aimed.append(aim)
+            self.impacts.append((now_ms + self.tool_latency_ms, aim))
+            self.land(now_ms, start_ms, tool_jitter_mm)
         if exe.state == fw_protocol.S_DONE and self.finish_ms is None:
             self.finish_ms = now_ms
+
+    def land(self, now_ms: int, start_ms: int, tool_jitter_mm: float) -> None:
+        """Dimples whose tool strikes by now_ms land at the true tool point (plus jitter)."""
+        while self.impacts and self.impacts[0][0] <= now_ms:
+            _, aim = self.impacts.pop(0)
+            tx, ty = self.body.tool_point()
+            if tool_jitter_mm:
+                tx += tool_jitter_mm * self.rng.standard_normal()
+                ty += tool_jitter_mm * self.rng.standard_normal()
+            self.placed.append(((now_ms - start_ms) / 1000.0, tx, ty))
+            self.aimed.append(aim)
 
     def result(self, start_ms: int) -> RobotRun:
         path = Path(self.log_dir) / fw_executive.LOG_FILE

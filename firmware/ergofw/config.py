@@ -50,6 +50,8 @@ DEFAULTS = {
     "tolerance_mm": 3.0,          # clock trigger: the tracking error within which the tool may fire
     "position_tolerance_mm": 1.5,  # position trigger: tool point to planned dimple point when firing
     "tool_min_interval_ms": 150,  # the tool fires at most this often
+    "tool_lead_ms": 0,            # the tool strikes this long after the command (a cam tool): the trigger
+                                  # and the gate judge the predicted impact point p + v lead
     "makeup_slots": 96,           # planned dimples kept to make up later in the run
     "region_margin_mm": 0.0,
     "tool_pulse_ms": 60,

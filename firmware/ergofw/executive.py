@@ -341,8 +341,9 @@ class Executive:
             sn = math.sin(th)
             tvx = v * c - w * (ox * sn + oy * c)
             tvy = v * sn + w * (ox * c - oy * sn)
-            self.dimpler.update(now_ms, self.run_ms, self.plan_clock.t_ms, (tx, ty), (tvx, tvy),
-                                self.control_ms, inhibit)
+            lead = cfg.tool_lead_ms * 0.001  # a tool that strikes later: judge where it will strike
+            self.dimpler.update(now_ms, self.run_ms, self.plan_clock.t_ms, (tx + tvx * lead, ty + tvy * lead),
+                                (tvx, tvy), self.control_ms, inhibit)
         else:
             self.dimpler.update(now_ms, self.run_ms, dt, bool(ref[5] & planfile.REC_TOOL_ON), terr, (tx, ty),
                                 self.plan_clock.rate, inhibit, flags)

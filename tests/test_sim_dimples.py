@@ -73,3 +73,18 @@ def test_a_tool_that_strikes_late_is_aimed_at_its_predicted_impact():
 
     assert aim_p95({}) < 1.5
     assert aim_p95({"tool_lead_ms": 0}) > 2.0
+
+
+def test_the_cam_tool_logs_each_impact_at_its_index_edge():
+    a = wander_trajectory((120, 250, 0.3), 30, (40, 40, 230, 460), seed=1)
+    b = wander_trajectory((380, 250, 2.5), 30, (270, 40, 460, 460), seed=2)
+    plan = plan_from_trajectories([a, b], 500, 500)
+    run = simulate(plan, Conditions(tool_latency_ms=60.0), seed=1)
+    for r in run.robots:
+        lg = fwlog.decode_log(r.log_bytes)
+        assert r.faults == 0 and len(lg.dimples) == len(r.placed) > 50
+        fired = [f[0] for f in lg.fates if f[2] in (dimpler.FATE_PLACED, dimpler.FATE_MADE_UP)]
+        impacts = [d[0] for d in lg.dimples]
+        assert all(i - f == 60 for f, i in zip(fired, impacts))  # logged at the index edge, 60 ms later
+        # the logged impact is the firmware's estimate of where the tool struck
+        assert np.percentile(np.hypot(*(r.logged - r.placed[:, 1:]).T), 95) < 1.5

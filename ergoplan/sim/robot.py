@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from ergofw import bump, planfile, tracking
+from ergofw import bump, planfile, tool, tracking
 
 
 class Actuators:
@@ -46,6 +46,40 @@ class Actuators:
 
     def tool_off(self) -> None:
         pass
+
+
+class CamActuators(Actuators):
+    """A cam tool behind the actuators: the firmware's `tool.CamTool` on a fake cam motor and index
+    pin. The index edge (the impact) comes latency_ms after the motor starts, or never once the cam
+    jams (after `jam_after` dimples, if given): the driver's timeout then reports the jam."""
+
+    def __init__(self, max_wheel_mm_s: float, latency_ms: float, timeout_ms: int, jam_after: int | None = None):
+        super().__init__(max_wheel_mm_s)
+        self.latency_ms = latency_ms
+        self.jam_after = jam_after
+        self.cam = tool.CamTool(self._motor_on, self._motor_off, timeout_ms)
+        self._now = 0
+        self._on_since: int | None = None
+
+    def _motor_on(self) -> None:
+        self._on_since = self._now
+
+    def _motor_off(self) -> None:
+        self._on_since = None
+
+    def fire_tool(self, now_ms: int) -> None:
+        self._now = now_ms
+        if self.cam.fire(now_ms):
+            self.fired.append(now_ms)
+
+    def physics(self, now_ms: int) -> None:
+        """The index pin, sampled on the physics grid."""
+        if self._on_since is None:
+            return
+        if self.jam_after is not None and self.cam.impacts >= self.jam_after:
+            return
+        if now_ms >= self._on_since + self.latency_ms:
+            self.cam.index_edge(now_ms)
 
 
 class MemoryStore:

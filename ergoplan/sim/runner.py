@@ -31,7 +31,7 @@ from ..errors import InputError
 from ..files import atomic_write_bytes
 from ..plan import Plan, encode_binary
 from .conditions import Conditions
-from .robot import Actuators, Body, MemoryStore, ReflectRecovery
+from .robot import Actuators, Body, CamActuators, MemoryStore, ReflectRecovery
 from .sensors import Camera
 from .world import World
 
@@ -135,7 +135,10 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                 y0 += conditions.placement_error_mm * rng.standard_normal()
             body = Body(x0, y0, float(r0["heading_rad"]), cfg.wheel_base_mm, radius, cfg.tool_offset_mm,
                         conditions.motor_lag_ms, conditions.wheel_slip, conditions.slip_time_ms, rng)
-            act = Actuators(cfg.max_wheel_mm_s)
+            if conditions.tool_latency_ms > 0:   # a cam tool: its driver and a fake index pin
+                act = CamActuators(cfg.max_wheel_mm_s, conditions.tool_latency_ms, cfg.cam_timeout_ms)
+            else:
+                act = Actuators(cfg.max_wheel_mm_s)
             log_dir = Path(tmp) / f"robot-{robot.robot_id}"
             log_dir.mkdir()
             exe = fw_executive.Executive(cfg, MemoryStore(plan_binary(plan, index), robot.robot_id), act,
@@ -175,6 +178,8 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                     break
             for r in robots:
                 r.body.step(r.act.left, r.act.right, dt, conditions.kick_decay_ms)
+                if isinstance(r.act, CamActuators):
+                    r.act.physics(t + dt)
                 if r.impacts:
                     r.land(t + dt, start_ms, conditions.tool_jitter_mm)
             for index, switch in world.resolve(t + dt):

@@ -52,6 +52,7 @@ DEFAULTS = {
     "tool_min_interval_ms": 150,  # the tool fires at most this often
     "tool_lead_ms": 0,            # the tool strikes this long after the command (a cam tool): the trigger
                                   # and the gate judge the predicted impact point p + v lead
+    "cam_timeout_ms": 400,        # a cam tool's revolution longer than this is a jam (F_TOOL_JAMMED)
     "makeup_slots": 96,           # planned dimples kept to make up later in the run
     "region_margin_mm": 0.0,
     "tool_pulse_ms": 60,

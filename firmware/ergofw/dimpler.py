@@ -161,6 +161,8 @@ class PositionDimpler:
         self._mwhy = bytearray(slots)
         self._mclose = array("f", [0.0] * slots)
         self.aim = None
+        self.fired_plan_ms = 0   # planned instant of the last dimple fired
+        self.log_dimples = True  # False: the executive logs each dimple at its impact (cam tool)
         self.reset()
 
     def reset(self):
@@ -294,8 +296,9 @@ class PositionDimpler:
         self._last_fire = now_ms
         self.count += 1
         self.aim = (x, y)
-        if self.log is not None:
-            self.log.dimple(t_ms, px, py, flags, int(self.plan.t_ms(n)))
+        self.fired_plan_ms = int(self.plan.t_ms(n))
+        if self.log is not None and self.log_dimples:
+            self.log.dimple(t_ms, px, py, flags, self.fired_plan_ms)
         self._log_fate(t_ms, n, fate, err_mm, px, py)
 
     def close(self, t_ms):

@@ -71,6 +71,8 @@ class Executive:
         self.reader = None
         self.region = None
         self.dimpler = None
+        self.cam = None
+        self._cam_plan_ms = 0
         self.log = None
         self.state = protocol.S_IDLE
         self.mode = log_mod.MODE_IDLE
@@ -117,6 +119,10 @@ class Executive:
                                                        cfg.tool_min_interval_ms, self.region,
                                                        self.act.fire_tool, cfg.makeup_slots)
         self.position_trigger = cfg.dimple_trigger != "clock"
+        # a tool that reports its impacts (tool.CamTool behind the actuators): log each at its index edge
+        self.cam = getattr(self.act, "cam", None)
+        if self.position_trigger:
+            self.dimpler.log_dimples = self.cam is None
         self.end_ms = self.reader.end_ms()
         self.state = protocol.S_ARMED
         return True
@@ -189,6 +195,9 @@ class Executive:
         if self.estimator.fixes == 0:
             r = self.reader.record(0)  # no localization yet: assume the planned start pose
             self.estimator.reset(r[1], r[2], r[3], now_ms)
+        if self.cam is not None:
+            self.cam.reset()
+        self._cam_plan_ms = 0
         self._open_log()
         if self.log is not None:
             self.log.plan_ms = 0
@@ -342,8 +351,11 @@ class Executive:
             tvx = v * c - w * (ox * sn + oy * c)
             tvy = v * sn + w * (ox * c - oy * sn)
             lead = cfg.tool_lead_ms * 0.001  # a tool that strikes later: judge where it will strike
-            self.dimpler.update(now_ms, self.run_ms, self.plan_clock.t_ms, (tx + tvx * lead, ty + tvy * lead),
-                                (tvx, tvy), self.control_ms, inhibit)
+            if self.dimpler.update(now_ms, self.run_ms, self.plan_clock.t_ms, (tx + tvx * lead, ty + tvy * lead),
+                                   (tvx, tvy), self.control_ms, inhibit):
+                self._cam_plan_ms = self.dimpler.fired_plan_ms
+            if self.cam is not None:
+                self._cam_step(now_ms, tx, ty, tvx, tvy)
         else:
             self.dimpler.update(now_ms, self.run_ms, dt, bool(ref[5] & planfile.REC_TOOL_ON), terr, (tx, ty),
                                 self.plan_clock.rate, inhibit, flags)
@@ -378,6 +390,17 @@ class Executive:
             self._rate_cap = rate * lim / m
         elif self._rate_cap < 2.0:
             self._rate_cap += dt / 250.0
+
+    def _cam_step(self, now_ms, tx, ty, tvx, tvy):
+        """The cam tool: a jam latches F_TOOL_JAMMED; an impact is logged where the tool point was at
+        its index edge (the estimate now, moved back by the time since)."""
+        self.cam.service(now_ms)
+        if self.cam.jammed and not self.faults.bits & faults_mod.F_TOOL_JAMMED:
+            self.faults.set(faults_mod.F_TOOL_JAMMED)
+        t = self.cam.take_impact()
+        if t is not None and self.log is not None:
+            back = self.ticks_diff(now_ms, t) * 0.001
+            self.log.dimple(self.run_ms - int(back * 1000), tx - tvx * back, ty - tvy * back, 0, self._cam_plan_ms)
 
     def _enter_rejoin(self, now_ms):
         self.mode = log_mod.MODE_REJOIN

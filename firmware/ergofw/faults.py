@@ -24,11 +24,12 @@ F_NO_PLAN = const(8)
 F_PLAN_READ = const(16)
 F_LATCHED = const(32)
 F_JAMMED = const(64)
-STOP_MASK = const(1 | 2 | 8 | 16 | 32 | 64)
+F_TOOL_JAMMED = const(128)  # the cam tool did not reach its index in time (latched until START)
+STOP_MASK = const(1 | 2 | 8 | 16 | 32 | 64 | 128)
 
 NAMES = ((F_LOC_LOST, "localization lost"), (F_TRACKING, "tracking error"), (F_BUMP, "bump"),
          (F_NO_PLAN, "no plan"), (F_PLAN_READ, "plan read error"), (F_LATCHED, "latched"),
-         (F_JAMMED, "jammed"))
+         (F_JAMMED, "jammed"), (F_TOOL_JAMMED, "tool jammed"))
 
 
 def describe(bits):

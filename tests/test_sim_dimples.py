@@ -88,3 +88,17 @@ def test_the_cam_tool_logs_each_impact_at_its_index_edge():
         assert all(i - f == 60 for f, i in zip(fired, impacts))  # logged at the index edge, 60 ms later
         # the logged impact is the firmware's estimate of where the tool struck
         assert np.percentile(np.hypot(*(r.logged - r.placed[:, 1:]).T), 95) < 1.5
+
+
+def test_the_as_built_reader_carries_the_fates(tmp_path):
+    from ergoplan.sim.runner import write_run
+    from ergoplan.verify.asbuilt import read_logs
+
+    a = wander_trajectory((120, 250, 0.3), 20, (40, 40, 230, 460), seed=1)
+    plan = plan_from_trajectories([a], 500, 500)
+    run = simulate(plan, Conditions(), seed=2)
+    write_run(run, tmp_path)
+    log = read_logs(tmp_path)[1]
+    assert log.fates.shape == (len(plan.robots[0].dimples), 6)
+    placed = np.isin(log.fates[:, 2], (dimpler.FATE_PLACED, dimpler.FATE_MADE_UP))
+    assert placed.sum() == len(log.dimples)

@@ -55,6 +55,8 @@ class RobotLog:
     pose_plan_ms: np.ndarray | None = None    # (P,) plan clock of each pose (None: not logged)
     dimple_plan_ms: np.ndarray | None = None  # (D,) plan clock of each dimple (None: not logged)
     pose_mode: np.ndarray | None = None       # (P,) firmware mode of each pose (ergofw.log MODE_*)
+    fates: np.ndarray | None = None           # (F, 6) [t_ms, index, fate, error_mm, x_mm, y_mm]: every planned
+                                              # dimple's fate (ergofw.dimpler FATE_* / MISS_*), log version >= 3
 
     def pose_plan_s(self) -> np.ndarray:
         """Plan time of each pose in s (the run time when the log has no plan clock)."""
@@ -147,8 +149,9 @@ def _read_binary(path: Path) -> RobotLog:
         notes.append(f"{decoded.trailing_bytes} bytes of a partial last entry ignored")
     if decoded.unknown_entries:
         notes.append(f"{decoded.unknown_entries} entries of unknown kind skipped")
+    fates = np.array(decoded.fates, float).reshape(-1, 6) if decoded.version >= 3 else None
     return RobotLog(decoded.robot_id, poses, dimples, str(path), sha, rejoin, tuple(notes), pose_plan, dimple_plan,
-                    modes)
+                    modes, fates)
 
 
 def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds, basis, region, sd):

@@ -1,9 +1,14 @@
 """Dimple scheduling: when may the tool fire, and a record of every time it did.
 
-The tool fires at `rate_hz` (scaled by the plan clock's rate, so the dimple spacing along the
-path stays as planned while the robot catches up) only while all hold: the plan says tool on,
-the tracking error is within `tolerance_mm`, the tool point is inside the safe region, and no
-fault or recovery forbids it. Every dimple fired is logged with its time and estimated position.
+Two triggers (config `dimple_trigger`):
+- "position" (`DimplePlan`, `PositionDimpler`, the default): the plan's dimple points, computed as
+  the planner does, each fired where the tool point passes it within tolerance; the ones missed are
+  made up later or reported missed with their reason; every planned dimple's fate is logged.
+- "clock" (`Dimpler`): the tool fires at `rate_hz` (scaled by the plan clock's rate, so the dimple
+  spacing along the path stays as planned while the robot catches up) only while all hold: the plan
+  says tool on, the tracking error is within `tolerance_mm`, the tool point is inside the safe
+  region, and no fault or recovery forbids it.
+Every dimple fired is logged with its time and estimated position.
 """
 try:
     from micropython import const

@@ -33,7 +33,7 @@ from ..files import atomic_write_bytes
 from ..plan import Plan, encode_binary, robot_model
 from ..robot_config import robot_settings
 from .conditions import Conditions
-from .robot import Actuators, Body, MemoryStore, ReflectRecovery
+from .robot import Actuators, Body, CamActuators, MemoryStore, ReflectRecovery
 from .sensors import Camera
 from .world import World
 
@@ -76,10 +76,16 @@ class SimRun:
 
 def robot_config(plan: Plan, robot_id: int, conditions: Conditions, seed: int) -> fw_config.Config:
     """The firmware settings of one simulated robot: the /config.json `ergoplan robot-config` writes for it
-    (`robot_config.robot_settings`), then the twin's world (loc_latency_ms: its camera's latency), the
-    run seed and `conditions.firmware`'s overrides, in that order."""
+    (`robot_config.robot_settings`: robot id and the plan's robot model), then the twin's world
+    (loc_latency_ms: its camera's latency), the robot's calibration (motor lag, wheel gains, tool lead:
+    what `ergofw.motor.fit` recovers on this body, tests/test_sim_calibration.py), the run seed and
+    `conditions.firmware`'s overrides (a conditions file may set another calibration to study a
+    mis-calibration), in that order."""
     settings = robot_settings(plan.manifest, int(robot_id))
-    settings.update({"seed": int(seed) & 0x7FFFFFFF, "loc_latency_ms": int(round(conditions.camera_latency_ms))})
+    settings.update({"seed": int(seed) & 0x7FFFFFFF, "loc_latency_ms": int(round(conditions.camera_latency_ms)),
+                     "motor_tau_ms": float(conditions.motor_lag_ms),
+                     "wheel_gain": [1.0 - float(conditions.wheel_slip)] * 2,
+                     "tool_lead_ms": int(round(conditions.tool_latency_ms))})
     settings.update(conditions.firmware)
     try:
         return fw_config.Config(settings)
@@ -127,7 +133,10 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
             body = Body(x0, y0, float(r0["heading_rad"]), cfg.wheel_base_mm, 0.5 * cfg.body_diameter_mm,
                         cfg.tool_offset_mm,
                         conditions.motor_lag_ms, conditions.wheel_slip, conditions.slip_time_ms, rng)
-            act = Actuators(cfg.max_wheel_mm_s)
+            if conditions.tool_latency_ms > 0:   # a cam tool: its driver and a fake index pin
+                act = CamActuators(cfg.max_wheel_mm_s, conditions.tool_latency_ms, cfg.cam_timeout_ms)
+            else:
+                act = Actuators(cfg.max_wheel_mm_s)
             log_dir = Path(tmp) / f"robot-{robot.robot_id}"
             log_dir.mkdir()
             exe = fw_executive.Executive(cfg, MemoryStore(plan_binary(plan, index), robot.robot_id), act,
@@ -138,6 +147,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                                                old.escape_mm_s, old.turn_rad_s, old.turn_tol_rad,
                                                old.turn_timeout_ms, old.wait_max_ms, old.wait_doublings)
             robots.append(_Robot(robot.robot_id, cfg, body, act, exe, log_dir, rng))
+            robots[-1].tool_latency_ms = int(round(conditions.tool_latency_ms))
         control_ms = 1000 // robots[0].cfg.control_hz
         cfg0 = robots[0].cfg
         world = World([r.body for r in robots], conditions.contact,
@@ -167,6 +177,10 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                     break
             for r in robots:
                 r.body.step(r.act.left, r.act.right, dt, conditions.kick_decay_ms)
+                if isinstance(r.act, CamActuators):
+                    r.act.physics(t + dt)
+                if r.impacts:
+                    r.land(t + dt, start_ms, conditions.tool_jitter_mm)
             for index, switch in world.resolve(t + dt):
                 robots[index].exe.bumps.hit(switch)
             t += dt
@@ -210,6 +224,8 @@ class _Robot:
         self.aimed: list[tuple] = []
         self.bumps_seen = 0
         self.finish_ms = None
+        self.impacts: list[tuple] = []   # (impact ms, aim) of dimples fired whose tool has not struck yet
+        self.tool_latency_ms = 0
 
     def control(self, now_ms: int, start_ms: int, tool_jitter_mm: float) -> None:
         exe = self.exe
@@ -231,15 +247,25 @@ class _Robot:
         self.samples.append((now_ms - start_ms, b.x, b.y, b.th, ex, ey, eth, rx, ry, rth, exe.mode,
                              exe.plan_clock.t_ms))
         if len(self.act.fired) > fired:
-            tx, ty = b.tool_point()
+            aim = getattr(exe.dimpler, "aim", None)    # position trigger: the planned dimple it fired at
+            if aim is None:
+                ox, oy = self.cfg.tool_offset_mm
+                aim = tracking.tool_point(rx, ry, rth, ox, oy)
+            self.impacts.append((now_ms + self.tool_latency_ms, aim))
+            self.land(now_ms, start_ms, tool_jitter_mm)
+        if exe.state == fw_protocol.S_DONE and self.finish_ms is None:
+            self.finish_ms = now_ms
+
+    def land(self, now_ms: int, start_ms: int, tool_jitter_mm: float) -> None:
+        """Dimples whose tool strikes by now_ms land at the true tool point (plus jitter)."""
+        while self.impacts and self.impacts[0][0] <= now_ms:
+            _, aim = self.impacts.pop(0)
+            tx, ty = self.body.tool_point()
             if tool_jitter_mm:
                 tx += tool_jitter_mm * self.rng.standard_normal()
                 ty += tool_jitter_mm * self.rng.standard_normal()
             self.placed.append(((now_ms - start_ms) / 1000.0, tx, ty))
-            ox, oy = self.cfg.tool_offset_mm
-            self.aimed.append(tracking.tool_point(rx, ry, rth, ox, oy))
-        if exe.state == fw_protocol.S_DONE and self.finish_ms is None:
-            self.finish_ms = now_ms
+            self.aimed.append(aim)
 
     def result(self, start_ms: int) -> RobotRun:
         path = Path(self.log_dir) / fw_executive.LOG_FILE

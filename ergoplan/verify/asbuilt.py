@@ -26,8 +26,10 @@ Gates on what was built (job acceptance.*, command-line overrides):
 - as-built.placed-fraction: planned dimples placed / planned dimples >= min_placed_fraction. A planned
   dimple is placed when a logged dimple of the same robot lies within `on_plan_mm` of it, matched one
   to one (maximum bipartite matching over the pairs within the tolerance, found with a k-d tree), and
-  missed otherwise. A log that records each planned dimple's fate (`RobotLog.dimple_fates`) is taken
-  at its word instead;
+  missed otherwise. A log that records each planned dimple's fate (`RobotLog.fates`, firmware log
+  version >= 3) is taken at its word instead: a planned dimple is placed when the firmware logged it
+  placed or made up at a point within `on_plan_mm` of it, and missed otherwise (a planned dimple
+  without a fate entry, e.g. a run cut short, is missed);
 - as-built.metric-ratio: the logged dimples' ergodic metric / the planned dimples' <= max_as_built_ratio.
 """
 
@@ -64,8 +66,9 @@ class RobotLog:
     pose_plan_ms: np.ndarray | None = None    # (P,) plan clock of each pose (None: not logged)
     dimple_plan_ms: np.ndarray | None = None  # (D,) plan clock of each dimple (None: not logged)
     pose_mode: np.ndarray | None = None       # (P,) firmware mode of each pose (ergofw.log MODE_*)
-    dimple_fates: np.ndarray | None = None    # (planned D,) logged dimple that placed each planned one, -1
-                                              # missed: from a log that records fates (None: matched here)
+    fates: np.ndarray | None = None           # (F, 6) [t_ms, index, fate, error_mm, x_mm, y_mm]: every planned
+                                              # dimple's fate as the firmware logged it (ergofw.dimpler FATE_* /
+                                              # MISS_*), log version >= 3 (None: not logged, matched here)
 
     def pose_plan_s(self) -> np.ndarray:
         """Plan time of each pose in s (the run time when the log has no plan clock)."""
@@ -158,8 +161,9 @@ def _read_binary(path: Path) -> RobotLog:
         notes.append(f"{decoded.trailing_bytes} bytes of a partial last entry ignored")
     if decoded.unknown_entries:
         notes.append(f"{decoded.unknown_entries} entries of unknown kind skipped")
+    fates = np.array(decoded.fates, float).reshape(-1, 6) if decoded.version >= 3 else None
     return RobotLog(decoded.robot_id, poses, dimples, str(path), sha, rejoin, tuple(notes), pose_plan, dimple_plan,
-                    modes)
+                    modes, fates)
 
 
 def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds, basis, region, sd):
@@ -252,12 +256,38 @@ def match_dimples(planned_xy: np.ndarray, logged_xy: np.ndarray, tol_mm: float) 
 
 def planned_dimple_fates(planned: np.ndarray, log: RobotLog | None, tol_mm: float) -> np.ndarray:
     """Each planned dimple (D, 3) [t_ms, x, y]: the index of the logged dimple that placed it, -1 missed.
-    The log's own fates when it records them, else nearest-neighbour matching within tol_mm."""
+    The firmware's own fates when the log records them (`RobotLog.fates`: placed or made up, at a point
+    within tol_mm of the planned one), else a one-to-one matching within tol_mm (`match_dimples`)."""
     if log is None or len(log.poses) < 2:
         return np.full(len(planned), -1, dtype=np.int64)
-    if log.dimple_fates is not None:
-        return np.asarray(log.dimple_fates, dtype=np.int64)
+    if log.fates is not None:
+        return fates_to_planned(planned, log.fates, log.dimples, tol_mm)
     return match_dimples(planned[:, 1:3], log.dimples[:, 1:3], tol_mm)
+
+
+FATE_PLACED, FATE_MADE_UP = 1, 2        # ergofw.dimpler (kept here: no import for a constant)
+
+
+def fates_to_planned(planned: np.ndarray, fates: np.ndarray, dimples: np.ndarray, tol_mm: float) -> np.ndarray:
+    """Per planned dimple the logged dimple (nearest to the point the fate records) that placed it, -1
+    missed, from the firmware's fates (F, 6) [t_ms, index, fate, error_mm, x_mm, y_mm]."""
+    out = np.full(len(planned), -1, dtype=np.int64)
+    fates = np.asarray(fates, float).reshape(-1, 6)
+    if len(planned) == 0 or len(fates) == 0:
+        return out
+    index = fates[:, 1].astype(np.int64)
+    ok = np.isin(fates[:, 2], (FATE_PLACED, FATE_MADE_UP)) & (index >= 0) & (index < len(planned))
+    ok[ok] &= np.hypot(*(fates[ok, 4:6] - planned[index[ok], 1:3]).T) <= tol_mm
+    if not ok.any():
+        return out
+    logged = np.asarray(dimples, float).reshape(-1, 3)
+    if len(logged):
+        from scipy.spatial import cKDTree
+        _, nearest = cKDTree(logged[:, 1:3]).query(fates[ok, 4:6])
+        out[index[ok]] = nearest
+    else:   # fates without the dimple entries (a log cut short): placed, no logged dimple to name
+        out[index[ok]] = 0
+    return out
 
 
 def placed_fraction_check(planned: dict, fates: dict, min_fraction: float, tol_mm: float) -> Check:

@@ -23,23 +23,30 @@ DEFAULTS = {
     "max_wheel_mm_s": 75.0,
     "max_accel_mm_s2": 200.0,
     "tool_offset_mm": [0.0, 0.0],  # tool point (forward, left) of the robot centre
+    # wheels (settings, not the plan's model: calibrate per robot)
+    "slew_limit": True,           # wheel commands slew at max_accel_mm_s2 (bump back-off included)
+    "wheel_gain": [1.0, 1.0],     # ground speed per commanded wheel speed, left and right (1 - slip; ergofw.motor.fit)
+    "motor_tau_ms": 60.0,         # wheel speed lag, first order (calibrate with ergofw.motor.fit; 0: no lag model)
     # control
     "control_hz": 50,
     "bandwidth_rad_s": 2.0,
     "damping": 0.7,
     "v_ref_mm_s": 30.0,
     "min_gain_fraction": 0.3,
+    "slip_integral_rad_s": 0.0,   # integral action on the along/cross-track error against slip (0: off)
+    "time_scaling": True,         # slow the plan clock while the wheels saturate (path kept, time lags)
     "max_catchup": 0.5,           # plan clock at most 1.5x the wall clock while behind
     "catchup_time_ms": 2000,
     "hold_slow_mm": 6.0,          # plan clock slows from this error ...
     "hold_mm": 12.0,              # ... and holds from this one
-    "rejoin_mm": 15.0,            # error above which the robot drives back to the plan
+    "rejoin_mm": 15.0,            # error above which the robot drives back to the plan ...
+    "rejoin_done_mm": 7.5,        # ... and within which it tracks it again
     "rejoin_speed_mm_s": 40.0,
     "rejoin_turn_gain": 3.0,
     "rejoin_timeout_ms": 15000,
     # localization
     "loc_latency_ms": 60,         # camera + radio delay added to every fix's own age
-    "fix_gain": 1.0,              # 1 = take the (predicted) fix as is
+    "fix_gain": 0.3,              # share of each (predicted) fix blended in (1: take it as is)
     "loc_timeout_ms": 500,
     "require_localization": True,
     # faults
@@ -48,7 +55,14 @@ DEFAULTS = {
     "max_retries": 5,
     # dimpling
     "dimple_rate_hz": 3.9,
-    "tolerance_mm": 3.0,
+    "dimple_trigger": "position",  # "position": fire where the plan's dimples are; "clock": at the rate
+    "tolerance_mm": 3.0,          # clock trigger: the tracking error within which the tool may fire
+    "position_tolerance_mm": 1.5,  # position trigger: tool point to planned dimple point when firing
+    "tool_min_interval_ms": 150,  # the tool fires at most this often
+    "tool_lead_ms": 0,            # the tool strikes this long after the command (a cam tool): the trigger
+                                  # and the gate judge the predicted impact point p + v lead
+    "cam_timeout_ms": 400,        # a cam tool's revolution longer than this is a jam (F_TOOL_JAMMED)
+    "makeup_slots": 96,           # planned dimples kept to make up later in the run
     "region_margin_mm": 0.0,
     "tool_pulse_ms": 60,
     # bumps (de-correlation protocol)
@@ -59,8 +73,15 @@ DEFAULTS = {
     "escape_mm_s": 50.0,
     "turn_rad_s": 2.0,
     "wait_max_ms": 2000,          # random wait after the escape, uniform on [0, this) ...
-    "wait_doublings": 0,          # ... the window doubling with each bump in a row, this many times at most
-    "max_skip_ms": 4000,          # after a bump, rejoin up to this much plan time ahead of where it left
+    "wait_doublings": 2,          # ... the window doubling with each bump in a row, this many times at most
+    "bump_rejoin": "shift",       # after a bump: "shift" the plan clock (rejoin where it left, the plan's
+                                  # schedule delayed by the time away plus a random shift) or "skip" ahead
+    "shift_max_ms": 0,            # shift: an extra random delay on rejoining, uniform on [0, this) ...
+    "shift_doublings": 2,         # ... the window doubling with each bump in a row, this many times at most
+    "max_skip_ms": 4000,          # skip: rejoin up to this much plan time ahead of where it left
+    "shift_skip_after": 2,        # shift: from this bump in a row on, also skip a random stretch of plan ...
+    "shift_skip_ms": 4000,        # ... uniform on [0, this x 2^(bumps in a row - shift_skip_after)), at most
+    "shift_skip_max_ms": 30000,   # ... this (the pile-up a robot keeps rejoining into is left behind)
     "max_bump_retries": 12,       # bumps without tracking in between before the jam fault
     # pins and drivers
     "motor_left_pins": [1, 2],    # H-bridge IN1, IN2 (e.g. DRV8833)
@@ -105,8 +126,15 @@ RANGES = (
     ("max_skip_ms", 0, None), ("max_bump_retries", 0, None), ("pwm_freq_hz", 1, 40000000),
     ("min_duty", 0.0, 1.0), ("bump_debounce_ms", 0, 1000), ("tcp_port", 1, 65535),
     ("pose_log_ms", 1, None), ("log_ram_entries", 0, None), ("wdt_timeout_ms", 0, None),
+    ("max_accel_mm_s2", 1.0, None), ("motor_tau_ms", 0.0, 10000.0), ("slip_integral_rad_s", 0.0, None),
+    ("rejoin_done_mm", 0.0, None), ("position_tolerance_mm", 0.0, None), ("tool_min_interval_ms", 0, None),
+    ("tool_lead_ms", 0, 10000), ("cam_timeout_ms", 1, None), ("makeup_slots", 0, 4096),
+    ("shift_max_ms", 0, None), ("shift_doublings", 0, 16), ("shift_skip_after", 1, None),
+    ("shift_skip_ms", 0, None), ("shift_skip_max_ms", 0, None),
 )
 LINKS = ("usb", "tcp")
+DIMPLE_TRIGGERS = ("position", "clock")
+BUMP_REJOINS = ("shift", "skip")
 
 
 class ConfigError(ValueError):
@@ -122,6 +150,9 @@ def _range_problems(values):
                             % (key, "-inf" if lo is None else lo, "inf" if hi is None else hi, v))
     if values["link"] not in LINKS:
         problems.append("setting 'link': expected one of %s, found %r" % (", ".join(LINKS), values["link"]))
+    for key, allowed in (("dimple_trigger", DIMPLE_TRIGGERS), ("bump_rejoin", BUMP_REJOINS)):
+        if values[key] not in allowed:
+            problems.append("setting %r: expected one of %s, found %r" % (key, ", ".join(allowed), values[key]))
     return problems
 
 

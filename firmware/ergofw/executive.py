@@ -8,9 +8,15 @@ Modes while running: TRACK (the tracking law, dimpling allowed), REJOIN (far fro
 back to where the plan clock holds, tool off), RECOVER (bump de-correlation manoeuvre, tool off),
 FAULT (wheels stopped, tool off, until the fault clears). The plan clock stops while the robot is
 away and catches up (bounded) afterwards. After a fault the robot rejoins where it stopped. After
-a bump it rejoins where its plan is now (the plan clock skips ahead to the schedule, at most
-`max_skip_ms`), not where it left it: when two plans cross at the same moment, the spot each robot
-left is on the other's way, and going back there re-creates the collision. More than
+a bump (`bump_rejoin`):
+- "shift" (default): it rejoins where it left and its plan's schedule is delayed by the time it was
+  away plus a random shift, uniform on [0, shift_max_ms x 2^min(attempt - 1, shift_doublings)):
+  no catch-up, so two robots whose plans crossed at the same moment now reach the crossing at
+  independent times (the paper's random-wait protocol applied to the plan clock), and no part of
+  the plan is skipped;
+- "skip": it rejoins where its plan is now (the plan clock skips ahead to the schedule, at most
+  `max_skip_ms`): the spot each robot left is on the other's way, and going back there
+  re-creates the collision, but the schedule stays correlated with the other robots'. More than
 `max_bump_retries` bumps without 2 s of tracking in between latch the jam fault (F_JAMMED).
 Every log entry carries the plan clock as well as the run time.
 
@@ -32,6 +38,7 @@ from ergofw import bump
 from ergofw import faults as faults_mod
 from ergofw import log as log_mod
 from ergofw import clock
+from ergofw import motor as motor_mod
 
 LOG_FILE = "run.log"
 PREV_LOG_FILE = "run.prev"
@@ -57,6 +64,13 @@ class Executive:
         angles = [a * math.pi / 180.0 for a in cfg.bump_angles_deg]
         self.bumps = bump.BumpMonitor(angles, actuators.stop_wheels, cfg.bump_debounce_ms)
         self.rng = bump.robot_rng(cfg.robot_id, cfg.seed)
+        self.motor = motor_mod.MotorModel(cfg.motor_tau_ms)
+        self.control_ms = 1000 // cfg.control_hz
+        self._cmd_l = 0.0         # wheel commands applied last step (the slew limit's origin)
+        self._cmd_r = 0.0
+        self._rate_cap = 2.0      # time scaling: the plan clock's rate cap while the wheels saturate
+        self._int_v = 0.0         # slip integrals (speed mm/s, turn rad/s)
+        self._int_w = 0.0
         self.recovery = bump.Recovery(self.rng, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms,
                                       cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms,
                                       wait_doublings=cfg.wait_doublings)
@@ -66,6 +80,9 @@ class Executive:
         self.refusal = ""         # why the last START was refused
         self.region = None
         self.dimpler = None
+        self.position_trigger = cfg.dimple_trigger != "clock"
+        self.cam = None
+        self._cam_plan_ms = 0
         self.log = None
         self.state = protocol.S_IDLE
         self.mode = log_mod.MODE_IDLE
@@ -83,6 +100,9 @@ class Executive:
         self.skipped_ms = 0       # plan time skipped after bumps in this run
         self.last_error = None    # what the last contained exception said
         self._ram_log = None      # log.RamLog, kept between runs (allocated once)
+        self.shifted_ms = 0       # schedule delay after bumps in this run (shift)
+        self.schedule_offset_ms = 0  # the plan's schedule: run time minus this
+        self._shift_pending = 0   # shift: random delay to add when the robot is back on its plan
         self.load_plan()
 
     # --- plan
@@ -126,8 +146,19 @@ class Executive:
             self.state = protocol.S_IDLE
             return False
         self.region = region_mod.Region(self.reader.rings, cfg.region_margin_mm)
-        self.dimpler = dimpler_mod.Dimpler(cfg.dimple_rate_hz, cfg.tolerance_mm, self.region,
-                                           self.act.fire_tool)
+        if cfg.dimple_trigger == "clock":
+            self.dimpler = dimpler_mod.Dimpler(cfg.dimple_rate_hz, cfg.tolerance_mm, self.region,
+                                               self.act.fire_tool)
+        else:
+            dplan = dimpler_mod.DimplePlan(self.reader, cfg.dimple_rate_hz, cfg.tool_offset_mm)
+            self.dimpler = dimpler_mod.PositionDimpler(dplan, cfg.position_tolerance_mm,
+                                                       cfg.tool_min_interval_ms, self.region,
+                                                       self.act.fire_tool, cfg.makeup_slots)
+        self.position_trigger = cfg.dimple_trigger != "clock"
+        # a tool that reports its impacts (tool.CamTool behind the actuators): log each at its index edge
+        self.cam = getattr(self.act, "cam", None)
+        if self.position_trigger:
+            self.dimpler.log_dimples = self.cam is None
         self.end_ms = self.reader.end_ms()
         self.state = protocol.S_ARMED
         return True
@@ -188,6 +219,8 @@ class Executive:
         self.act.stop_wheels()
         self.act.tool_off()
         if self.busy():
+            if self.state == protocol.S_RUNNING:
+                self._close_dimples()
             self._event(log_mod.EV_STOP)
         self._close_log()
         self.mode = log_mod.MODE_IDLE
@@ -217,12 +250,22 @@ class Executive:
         self._fault_bits_logged = 0
         self.bumps_in_row = 0
         self.skipped_ms = 0
+        self.shifted_ms = 0
+        self.schedule_offset_ms = 0
+        self._shift_pending = 0
         self.ref = None
         self.error_mm = 0.0
         self.bumps.take(now_ms)
+        self.motor.reset()
+        self._cmd_l = self._cmd_r = 0.0
+        self._rate_cap = 2.0
+        self._int_v = self._int_w = 0.0
         if self.estimator.fixes == 0:
             r = self.reader.record(0)  # no localization yet: assume the planned start pose
             self.estimator.reset(r[1], r[2], r[3], now_ms)
+        if self.cam is not None:
+            self.cam.reset()
+        self._cam_plan_ms = 0
         self._new_log()
         if self.log is not None:
             self.log.plan_ms = 0
@@ -265,7 +308,8 @@ class Executive:
 
         if self.mode == log_mod.MODE_TRACK and self.ref is not None:
             # the plan time moves only while tracking: it waits while the robot rejoins
-            self.plan_clock.update(self.run_ms, self.error_mm, dt, self.ref[3], self.ref[4])
+            self.plan_clock.update(self.run_ms - self.schedule_offset_ms, self.error_mm, dt, self.ref[3], self.ref[4],
+                                   self._rate_cap if cfg.time_scaling else None)
         else:
             self.plan_clock.rate = 0.0
         if self.plan_clock.t_ms >= self.end_ms:
@@ -296,15 +340,30 @@ class Executive:
                     self.faults.set(faults_mod.F_BUMP, False)
                     self._event(log_mod.EV_RECOVERED)
                     self._enter_rejoin(now_ms)
-                    if self._skip_ahead():
+                    skipped = False
+                    if cfg.bump_rejoin == "shift":
+                        n = self.bumps_in_row - 1
+                        n = 0 if n < 0 else (cfg.shift_doublings if n > cfg.shift_doublings else n)
+                        self._shift_pending = 1 + int(cfg.shift_max_ms * (1 << n) * self.rng.uniform())
+                        k = self.bumps_in_row - cfg.shift_skip_after
+                        if cfg.shift_skip_after > 0 and k >= 0:
+                            span = cfg.shift_skip_ms * (1 << (k if k < 8 else 8))
+                            if span > cfg.shift_skip_max_ms:
+                                span = cfg.shift_skip_max_ms
+                            skipped = self._skip_by(span * self.rng.uniform())
+                    else:
+                        skipped = self._skip_ahead()
+                    if skipped:
                         if self.plan_clock.t_ms >= self.end_ms:
                             self._finish(now_ms)
                             return 0.0, 0.0
                         ref, err = self._reference(x, y)
             if self.mode == log_mod.MODE_REJOIN:
-                if err < 0.5 * cfg.rejoin_mm:
+                if err < cfg.rejoin_done_mm:
                     self.mode = log_mod.MODE_TRACK
                     self._rejoined_at = now_ms
+                    if self._shift_pending:
+                        self._shift_schedule()
                 else:
                     v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
             if self.mode == log_mod.MODE_TRACK:
@@ -314,16 +373,37 @@ class Executive:
                     self._enter_rejoin(now_ms)
                     v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
                 else:
-                    # while the plan clock catches up (rate > 1) the reference moves faster than planned:
-                    # scale the feedforward with it, or the robot falls behind and the dimples are withheld
-                    rate = self.plan_clock.rate if self.plan_clock.rate > 1.0 else 1.0
-                    v, w = tracking.track((x, y, th), (ref[0], ref[1], ref[2], ref[3] * rate, ref[4] * rate),
-                                          self.gains)
+                    # while the plan clock catches up (rate > 1) the reference moves faster than planned,
+                    # while time scaling holds it back (capped) slower: scale the feedforward with it
+                    pc = self.plan_clock
+                    rate = pc.rate if pc.rate > 1.0 or pc.capped else 1.0
+                    if cfg.motor_tau_ms > 0.0 or cfg.slew_limit:
+                        fv, fw = motor_mod.feedforward(self.reader, pc.t_ms, cfg.motor_tau_ms, rate)
+                    else:
+                        fv, fw = ref[3] * rate, ref[4] * rate
+                    rf = (ref[0], ref[1], ref[2], fv, fw)
+                    v, w = tracking.track((x, y, th), rf, self.gains)
+                    if cfg.slip_integral_rad_s > 0.0:
+                        v, w = self._slip_integral((x, y, th), rf, v, w, dt)
+                    self._time_scale(v, w, rate, dt)
+        gl, gr = cfg.wheel_gain
+        if gl != 1.0 or gr != 1.0:  # ground speeds -> wheel commands
+            vl, vr = tracking.wheel_speeds(v, w, cfg.wheel_base_mm)
+            v, w = tracking.body_speeds(vl / gl, vr / gr, cfg.wheel_base_mm)
         v, w = tracking.saturate(v, w, cfg.wheel_base_mm, cfg.max_wheel_mm_s)
-        if self.bumps.pending:
-            v = w = 0.0  # a bump arrived during this step: keep the wheels stopped
-        self.estimator.set_command(now_ms, v, w)
         vl, vr = tracking.wheel_speeds(v, w, cfg.wheel_base_mm)
+        if self.bumps.pending or self.faults.stopped():
+            vl = vr = 0.0  # a bump arrived during this step, or a fault: the wheels stop at once
+        elif cfg.slew_limit and cfg.max_accel_mm_s2 > 0.0:
+            # the wheels (as modelled) change by at most a_max dt over the step
+            a = self.motor.command_step(cfg.max_accel_mm_s2 * self.control_ms * 0.001, self.control_ms)
+            vl = motor_mod.slew(self.motor.left, vl, a)
+            vr = motor_mod.slew(self.motor.right, vr, a)
+        self._cmd_l = vl
+        self._cmd_r = vr
+        ml, mr = self.motor.advance(vl, vr, self.control_ms)  # what the wheels will do: dead-reckoned
+        v, w = tracking.body_speeds(ml * gl, mr * gr, cfg.wheel_base_mm)
+        self.estimator.set_command(now_ms, v, w)
         self.act.set_wheels(vl, vr)
 
         # dimpling, on the estimated and the planned tool points
@@ -335,16 +415,68 @@ class Executive:
         if self._rejoined_at is not None and td(now_ms, self._rejoined_at) < REJOIN_FLAG_MS:
             flags = log_mod.DIMPLE_REJOINING
         self.dimpler.log = self.log
-        self.dimpler.update(now_ms, self.run_ms, dt, bool(ref[5] & planfile.REC_TOOL_ON), terr, (tx, ty),
-                            self.plan_clock.rate, self.mode != log_mod.MODE_TRACK or self.faults.stopped(),
-                            flags)
+        inhibit = self.mode != log_mod.MODE_TRACK or self.faults.stopped() or self.bumps.pending
+        if self.position_trigger:
+            # the tool point's velocity over the coming step, from the modelled wheels
+            c = math.cos(th)
+            sn = math.sin(th)
+            tvx = v * c - w * (ox * sn + oy * c)
+            tvy = v * sn + w * (ox * c - oy * sn)
+            lead = cfg.tool_lead_ms * 0.001  # a tool that strikes later: judge where it will strike
+            if self.dimpler.update(now_ms, self.run_ms, self.plan_clock.t_ms, (tx + tvx * lead, ty + tvy * lead),
+                                   (tvx, tvy), self.control_ms, inhibit):
+                self._cam_plan_ms = self.dimpler.fired_plan_ms
+            if self.cam is not None:
+                self._cam_step(now_ms, tx, ty, tvx, tvy)
+        else:
+            self.dimpler.update(now_ms, self.run_ms, dt, bool(ref[5] & planfile.REC_TOOL_ON), terr, (tx, ty),
+                                self.plan_clock.rate, inhibit, flags)
         if self.log is not None and self.run_ms - self._last_pose_log >= cfg.pose_log_ms:
             self._last_pose_log = self.run_ms
             self.log.pose(self.run_ms, x, y, th, self.mode)
         return vl, vr
 
+    def _slip_integral(self, pose, ref, v, w, dt):
+        """Integral action against slip: the tracking law's own corrections (k e1 on the speed,
+        b v_d e2 + k e3 on the turn) integrated at slip_integral_rad_s and added, each bounded to
+        what a 10 % slip needs, so the steady lag that a constant slip leaves goes to zero."""
+        e1, e2, e3 = tracking.errors(pose, ref)
+        k = self.gains.k13(ref[3], ref[4])
+        ki = self.cfg.slip_integral_rad_s * dt * 0.001
+        lim_v = 0.1 * self.cfg.max_wheel_mm_s
+        lim_w = 2.0 * lim_v / self.cfg.wheel_base_mm
+        iv = self._int_v + ki * k * e1
+        iw = self._int_w + ki * (self.gains.b * ref[3] * e2 + k * e3)
+        self._int_v = lim_v if iv > lim_v else (-lim_v if iv < -lim_v else iv)
+        self._int_w = lim_w if iw > lim_w else (-lim_w if iw < -lim_w else iw)
+        return v + self._int_v, w + self._int_w
+
+    def _time_scale(self, v, w, rate, dt):
+        """Time scaling: when the command saturates a wheel, cap the plan clock's rate for the next
+        step at the share of it the wheels can deliver (the path is kept, its time lags and is
+        caught up later); the cap relaxes within 250 ms once they no longer saturate."""
+        vl, vr = tracking.wheel_speeds(v, w, self.cfg.wheel_base_mm)
+        m = max(abs(vl), abs(vr))
+        lim = self.cfg.max_wheel_mm_s
+        if m > lim:
+            self._rate_cap = rate * lim / m
+        elif self._rate_cap < 2.0:
+            self._rate_cap += dt / 250.0
+
+    def _cam_step(self, now_ms, tx, ty, tvx, tvy):
+        """The cam tool: a jam latches F_TOOL_JAMMED; an impact is logged where the tool point was at
+        its index edge (the estimate now, moved back by the time since)."""
+        self.cam.service(now_ms)
+        if self.cam.jammed and not self.faults.bits & faults_mod.F_TOOL_JAMMED:
+            self.faults.set(faults_mod.F_TOOL_JAMMED)
+        t = self.cam.take_impact()
+        if t is not None and self.log is not None:
+            back = self.ticks_diff(now_ms, t) * 0.001
+            self.log.dimple(self.run_ms - int(back * 1000), tx - tvx * back, ty - tvy * back, 0, self._cam_plan_ms)
+
     def _enter_rejoin(self, now_ms):
         self.mode = log_mod.MODE_REJOIN
+        self._int_v = self._int_w = 0.0
         self._rejoin_since = now_ms
 
     def _reference(self, x, y):
@@ -357,19 +489,35 @@ class Executive:
         self.error_mm = err
         return ref, err
 
+    def _shift_schedule(self):
+        """Back on the plan after a bump (shift): the schedule is delayed so that it is the plan
+        clock plus the random delay drawn (the plan clock holds for that long, then runs on)."""
+        old = self.schedule_offset_ms
+        self.schedule_offset_ms = int(self.run_ms - self.plan_clock.t_ms) + self._shift_pending
+        self.shifted_ms += self.schedule_offset_ms - old
+        self._event(log_mod.EV_SHIFT, (self.schedule_offset_ms - old) // 100)
+        self._shift_pending = 0
+
     def _skip_ahead(self):
         """After a bump: move the plan clock to the schedule, at most max_skip_ms ahead. The part
-        skipped is not dimpled; the log records it (EV_SKIP). A skip that reaches the plan's end
-        ends the run (the schedule is over: there is nothing left to rejoin)."""
-        skip = self.run_ms - self.plan_clock.t_ms
+        skipped is not dimpled (position trigger: its dimples wait on the make-up list); the log
+        records it (EV_SKIP). A skip that reaches the plan's end ends the run (the schedule is over:
+        there is nothing left to rejoin)."""
+        skip = self.run_ms - self.schedule_offset_ms - self.plan_clock.t_ms
         if skip > self.cfg.max_skip_ms:
             skip = self.cfg.max_skip_ms
+        return self._skip_by(skip)
+
+    def _skip_by(self, skip):
         if self.plan_clock.t_ms + skip > self.end_ms:
             skip = self.end_ms - self.plan_clock.t_ms
         if skip < 1.0:
             return False
         self.plan_clock.t_ms += skip
         self.skipped_ms += int(skip)
+        if self.position_trigger:
+            self.dimpler.log = self.log
+            self.dimpler.skip_to(self.run_ms, self.plan_clock.t_ms)
         if self.log is not None:
             self.log.plan_ms = int(self.plan_clock.t_ms)
         self._event(log_mod.EV_SKIP, int(skip / 100))
@@ -379,10 +527,19 @@ class Executive:
         self.act.stop_wheels()
         self.act.tool_off()
         self.estimator.set_command(now_ms, 0.0, 0.0)
+        self._cmd_l = self._cmd_r = 0.0
+        self.motor.reset()
         self.mode = log_mod.MODE_DONE
+        self._close_dimples()
         self._event(log_mod.EV_DONE)
         self._close_log()
         self.state = protocol.S_DONE
+
+    def _close_dimples(self):
+        """Log the fate of every planned dimple not placed (position trigger)."""
+        if self.position_trigger and self.dimpler is not None:
+            self.dimpler.log = self.log
+            self.dimpler.close(self.run_ms)
 
     def _log_faults(self, bits):
         stop_bits = bits & faults_mod.STOP_MASK
@@ -436,11 +593,12 @@ class Executive:
         return self.log_dir.rstrip("/") + "/" + LOG_FILE
 
     def _log_capacity(self):
-        """Entries for this plan: poses and dimples over 1.5 times its duration, plus events."""
+        """Entries for this plan: poses and dimples (and, with the position trigger, every planned
+        dimple's fate) over 1.5 times its duration, plus events."""
         cfg = self.cfg
         if cfg.log_ram_entries:
             return cfg.log_ram_entries
-        per_s = 1000.0 / cfg.pose_log_ms + cfg.dimple_rate_hz
+        per_s = 1000.0 / cfg.pose_log_ms + cfg.dimple_rate_hz * (2 if self.position_trigger else 1)
         return int(1.5 * self.end_ms * 0.001 * per_s) + 256
 
     def _prepare_log(self):

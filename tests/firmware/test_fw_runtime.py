@@ -358,7 +358,7 @@ def test_a_full_ram_log_drops_entries_and_says_so(tmp_path):
     fwsim.run(exe, plant, act, 9000)
     assert exe.state == P.S_DONE and exe.faults.bits & F.F_LOG_LOST
     lg = LOG.read_log(str(tmp_path / "run.log"))
-    assert len(lg.poses) + len(lg.dimples) + len(lg.events) == 20
+    assert len(lg.poses) + len(lg.dimples) + len(lg.events) + len(lg.fates) == 20
 
 
 # --- debounced bumps

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from ergofw import log as fwlog
-from ergoplan.link.client import RobotClient
+from ergoplan.link.client import LinkError, RobotClient
 from ergoplan.verify.synthetic import circle_commands, robot_from_commands, scene_plan
 
 START_S = 15.0
@@ -158,11 +158,19 @@ def test_a_robot_fed_only_by_the_hub_runs_its_plan_and_verifies(cli, procs, tmp_
     assert len(log.dimples) > 0
 
 
-def test_without_the_hub_a_robot_with_no_self_fix_faults_at_start(cli, procs, tmp_path):
+def test_without_the_hub_start_is_refused_by_the_host_and_by_the_robot(cli, procs, tmp_path):
+    """No fix, no start: the host names the robot (exit 4) and, asked directly, the robot answers E_NO_FIX."""
+    from ergofw import protocol as P
+
     folder = tmp_path / "plan"
     scene_plan(folder, robots=[plan_robot()])
     address = spawn_robot(procs, tmp_path, "--no-self-fix")
     started = cli("start", folder, "--robot", f"1={address}", "--delay", 0.2, *FAST)
-    assert started.code == 0, started.err
-    hello = wait_state(address, ("fault",), 5.0)
-    assert hello.faults != 0
+    assert started.code == 4 and "robot 1" in started.err and "no localization fix" in started.err
+    with RobotClient(address, timeout_s=1.0) as client:
+        hello = client.hello()
+        assert hello.state_name == "armed" and hello.fix_age_ms is None
+        with pytest.raises(LinkError) as refused:
+            client.start_at(time.monotonic() + 0.2)
+        assert refused.value.code == P.E_NO_FIX and "no localization fix" in str(refused.value)
+        assert client.hello().state_name == "armed"

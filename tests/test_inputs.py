@@ -87,24 +87,16 @@ def test_nan_in_a_conditions_file(tmp_path, suffix, text):
         load_conditions(path)
 
 
-def test_conditions_file_with_aliases_or_too_large(tmp_path):
-    path = tmp_path / "c.yaml"
-    path.write_text("a: &x 1\nnoise_mm: *x\n")
+@pytest.mark.parametrize("load, aliased", [(load_conditions, "a: &x 1\nnoise_mm: *x\n"),
+                                           (load_robots_file, "1: &p socket://127.0.0.1:3331\n2: *p\n")])
+def test_conditions_and_fleet_files_with_aliases_or_too_large(tmp_path, load, aliased):
+    path = tmp_path / "file.yaml"
+    path.write_text(aliased)
     with pytest.raises(InputError, match="aliases"):
-        load_conditions(path)
+        load(path)
     path.write_text("#" * (safeyaml.MAX_BYTES + 1))
     with pytest.raises(InputError, match="bytes"):
-        load_conditions(path)
-
-
-def test_fleet_file_with_aliases_or_too_large(tmp_path):
-    path = tmp_path / "fleet.yaml"
-    path.write_text("1: &p socket://127.0.0.1:3331\n2: *p\n")
-    with pytest.raises(InputError, match="aliases"):
-        load_robots_file(path)
-    path.write_text("#" * (safeyaml.MAX_BYTES + 1))
-    with pytest.raises(InputError, match="bytes"):
-        load_robots_file(path)
+        load(path)
 
 
 @pytest.mark.parametrize("args", [("compile", "JOB", "--duration", "nan"), ("compile", "JOB", "--duration=inf"),

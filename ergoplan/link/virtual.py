@@ -195,6 +195,9 @@ def load_config(robot_id: int, config_path: Path | None) -> config.Config:
         if overrides.get("robot_id", robot_id) != robot_id:
             raise InputError(f"{config_path}: robot_id {overrides['robot_id']} differs from --id {robot_id}")
     overrides["robot_id"] = robot_id
+    # the virtual robot's plant has no motor lag and no slip: a robot calibrated on it (ergofw.motor.fit)
+    # has motor_tau_ms 0 and unit wheel gains (a config file may set others)
+    overrides.setdefault("motor_tau_ms", 0.0)
     try:
         return config.Config(overrides)
     except config.ConfigError as exc:

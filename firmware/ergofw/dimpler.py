@@ -178,7 +178,7 @@ class PositionDimpler:
         self.last_block = 0
         self.pending = 0         # make-up list length
         self._last_fire = None
-        self._target = self.plan.next_from(self.plan.first)
+        self._set_target(self.plan.next_from(self.plan.first))
         self._block = 0          # why the current target is held (BLOCK_* bits seen)
         self._inhibited = False  # ... and whether firing was inhibited during its window
         self._closest = 1e9
@@ -213,7 +213,7 @@ class PositionDimpler:
             self._mwhy[k] = reason
             self._mclose[k] = self._closest
             self.pending += 1
-        self._target = self.plan.next_from(n + 1)
+        self._set_target(self.plan.next_from(n + 1))
         self._block = 0
         self._inhibited = False
         self._closest = 1e9
@@ -237,24 +237,29 @@ class PositionDimpler:
         along = (dx * vx + dy * vy) / sp
         return d if along <= half else -1.0
 
+    def _set_target(self, tg):
+        self._target = tg
+        if tg is not None:   # its window, computed once per target (float temporaries cost heap)
+            t = self.plan.t_ms(tg[0])
+            self._t_open = t - self.window_ms
+            self._t_close = t + self.window_ms
+            self._t_near = t - self.min_interval_ms
+
     def update(self, now_ms, t_ms, plan_ms, tool_xy, tool_v, dt_ms, inhibit=False, flags=0):
         """One control step: fire at most one dimple. t_ms: run time (logged); plan_ms: plan clock;
-        tool_v: the tool point's velocity (mm/s). True if fired."""
-        plan = self.plan
-        while self._target is not None and plan_ms > plan.t_ms(self._target[0]) + self.window_ms:
+        tool_v: the tool point's velocity (mm/s). True if fired. The safe region is tested only
+        when it decides (a dimple passed, or the make-up list is searched)."""
+        while self._target is not None and plan_ms > self._t_close:
             self._defer(t_ms, self._reason())
         px = tool_xy[0]
         py = tool_xy[1]
         block = 0
         if inhibit:
             block |= BLOCK_INHIBIT
-        if not self.region.contains(px, py):
-            block |= BLOCK_REGION
         if self._last_fire is not None and now_ms - self._last_fire < self.min_interval_ms:
             block |= 16
         tg = self._target
-        if tg is not None and plan_ms >= plan.t_ms(tg[0]) - self.window_ms:
-            d = self._passes(px, py, tool_v[0], tool_v[1], dt_ms, tg[1], tg[2])
+        if tg is not None and plan_ms >= self._t_open:
             dx = tg[1] - px
             dy = tg[2] - py
             dd = (dx * dx + dy * dy) ** 0.5
@@ -262,18 +267,20 @@ class PositionDimpler:
                 self._closest = dd
             if inhibit:
                 self._inhibited = True
-            if d >= 0.0:
+            if dd <= self.tolerance_mm and self._passes(px, py, tool_v[0], tool_v[1], dt_ms, tg[1], tg[2]) >= 0.0:
+                if not self.region.contains(px, py):
+                    block |= BLOCK_REGION
                 if block:
                     self._block |= block
                     self.withheld += 1
                 else:
-                    self._fired(now_ms, t_ms, tg[0], FATE_PLACED, d, px, py, tg[1], tg[2], flags)
-                    self._target = plan.next_from(tg[0] + 1)
+                    self._fired(now_ms, t_ms, tg[0], FATE_PLACED, dd, px, py, tg[1], tg[2], flags)
+                    self._set_target(self.plan.next_from(tg[0] + 1))
                     self._block = 0
                     self._closest = 1e9
                     return True
             self.last_block = block
-            if plan_ms >= plan.t_ms(tg[0]) - self.min_interval_ms:
+            if plan_ms >= self._t_near:
                 return False  # the scheduled dimple is near: it has the tool
         if block or self.pending == 0:
             self.last_block = block
@@ -281,6 +288,9 @@ class PositionDimpler:
         for k in range(self.pending):
             d = self._passes(px, py, tool_v[0], tool_v[1], dt_ms, self._mx[k], self._my[k])
             if d >= 0.0:
+                if not self.region.contains(px, py):
+                    self.last_block = BLOCK_REGION
+                    return False
                 n = self._mn[k]
                 x = self._mx[k]
                 y = self._my[k]

@@ -66,6 +66,9 @@ class Executive:
         self.rng = bump.robot_rng(cfg.robot_id, cfg.seed)
         self.motor = motor_mod.MotorModel(cfg.motor_tau_ms)
         self.control_ms = 1000 // cfg.control_hz
+        self._half_track_limit = 0.5 * cfg.track_limit_mm
+        # the slew limit's step: how far a command may be from the modelled wheel speed (constant)
+        self._slew_step = self.motor.command_step(cfg.max_accel_mm_s2 * self.control_ms * 0.001, self.control_ms)
         self._cmd_l = 0.0         # wheel commands applied last step (the slew limit's origin)
         self._cmd_r = 0.0
         self._rate_cap = 2.0      # time scaling: the plan clock's rate cap while the wheels saturate
@@ -294,7 +297,8 @@ class Executive:
             return 0.0, 0.0
         cfg = self.cfg
         self.run_ms = td(now_ms, self.start_at)
-        x, y, th = self.estimator.pose()
+        pose = self.estimator.pose()
+        x, y, th = pose
 
         contact = self.bumps.take(now_ms)
         if contact is not None:
@@ -321,12 +325,12 @@ class Executive:
 
         bad = (self.mode == log_mod.MODE_TRACK and err > cfg.track_limit_mm) or (
             self.mode == log_mod.MODE_REJOIN and td(now_ms, self._rejoin_since) > cfg.rejoin_timeout_ms)
-        bits = self.faults.update(now_ms, self.estimator.last_fix_ms, bad, td,
-                                  err < 0.5 * cfg.track_limit_mm)
+        bits = self.faults.update(now_ms, self.estimator.last_fix_ms, bad, td, err < self._half_track_limit)
         self._log_faults(bits)
 
         v = 0.0
         w = 0.0
+        scale_rate = None  # the plan clock's rate when the tracking law chose the command
         if self.faults.stopped():
             self.mode = log_mod.MODE_FAULT  # a recovery in progress is abandoned; rejoin after
             self.recovery.phase = bump.P_IDLE
@@ -365,13 +369,13 @@ class Executive:
                     if self._shift_pending:
                         self._shift_schedule()
                 else:
-                    v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
+                    v, w = tracking.go_to(pose, ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
             if self.mode == log_mod.MODE_TRACK:
                 if self._rejoined_at is not None and td(now_ms, self._rejoined_at) >= REJOIN_FLAG_MS:
                     self.bumps_in_row = 0  # back on the plan: the last recovery worked
                 if err > cfg.rejoin_mm:
                     self._enter_rejoin(now_ms)
-                    v, w = tracking.go_to((x, y, th), ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
+                    v, w = tracking.go_to(pose, ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
                 else:
                     # while the plan clock catches up (rate > 1) the reference moves faster than planned,
                     # while time scaling holds it back (capped) slower: scale the feedforward with it
@@ -382,35 +386,48 @@ class Executive:
                     else:
                         fv, fw = ref[3] * rate, ref[4] * rate
                     rf = (ref[0], ref[1], ref[2], fv, fw)
-                    v, w = tracking.track((x, y, th), rf, self.gains)
+                    v, w = tracking.track(pose, rf, self.gains)
                     if cfg.slip_integral_rad_s > 0.0:
-                        v, w = self._slip_integral((x, y, th), rf, v, w, dt)
-                    self._time_scale(v, w, rate, dt)
+                        v, w = self._slip_integral(pose, rf, v, w, dt)
+                    scale_rate = rate
         gl, gr = cfg.wheel_gain
-        if gl != 1.0 or gr != 1.0:  # ground speeds -> wheel commands
-            vl, vr = tracking.wheel_speeds(v, w, cfg.wheel_base_mm)
-            v, w = tracking.body_speeds(vl / gl, vr / gr, cfg.wheel_base_mm)
-        v, w = tracking.saturate(v, w, cfg.wheel_base_mm, cfg.max_wheel_mm_s)
+        unit_gains = gl == 1.0 and gr == 1.0
         vl, vr = tracking.wheel_speeds(v, w, cfg.wheel_base_mm)
+        if scale_rate is not None:
+            self._time_scale(vl, vr, scale_rate, dt)
+        if not unit_gains:  # ground speeds -> wheel commands
+            vl = vl / gl
+            vr = vr / gr
+        m = abs(vl) if abs(vl) > abs(vr) else abs(vr)
+        if m > cfg.max_wheel_mm_s:  # saturate: both scaled by one factor (curvature kept)
+            m = cfg.max_wheel_mm_s / m
+            vl *= m
+            vr *= m
         if self.bumps.pending or self.faults.stopped():
             vl = vr = 0.0  # a bump arrived during this step, or a fault: the wheels stop at once
         elif cfg.slew_limit and cfg.max_accel_mm_s2 > 0.0:
             # the wheels (as modelled) change by at most a_max dt over the step
-            a = self.motor.command_step(cfg.max_accel_mm_s2 * self.control_ms * 0.001, self.control_ms)
+            a = self._slew_step
             vl = motor_mod.slew(self.motor.left, vl, a)
             vr = motor_mod.slew(self.motor.right, vr, a)
         self._cmd_l = vl
         self._cmd_r = vr
         ml, mr = self.motor.advance(vl, vr, self.control_ms)  # what the wheels will do: dead-reckoned
-        v, w = tracking.body_speeds(ml * gl, mr * gr, cfg.wheel_base_mm)
+        if not unit_gains:
+            ml *= gl
+            mr *= gr
+        v, w = tracking.body_speeds(ml, mr, cfg.wheel_base_mm)
         self.estimator.set_command(now_ms, v, w)
         self.act.set_wheels(vl, vr)
 
         # dimpling, on the estimated and the planned tool points
         ox, oy = cfg.tool_offset_mm
-        tx, ty = tracking.tool_point(x, y, th, ox, oy)
-        rx, ry = tracking.tool_point(ref[0], ref[1], ref[2], ox, oy)
-        terr = math.sqrt((tx - rx) ** 2 + (ty - ry) ** 2)
+        c = math.cos(th)
+        sn = math.sin(th)
+        ofx = ox * c - oy * sn  # the tool's offset in the world frame (tracking.tool_point, inlined:
+        ofy = ox * sn + oy * c  # the cos and sin serve the tool point's velocity too)
+        tx = x + ofx
+        ty = y + ofy
         flags = 0
         if self._rejoined_at is not None and td(now_ms, self._rejoined_at) < REJOIN_FLAG_MS:
             flags = log_mod.DIMPLE_REJOINING
@@ -418,17 +435,21 @@ class Executive:
         inhibit = self.mode != log_mod.MODE_TRACK or self.faults.stopped() or self.bumps.pending
         if self.position_trigger:
             # the tool point's velocity over the coming step, from the modelled wheels
-            c = math.cos(th)
-            sn = math.sin(th)
-            tvx = v * c - w * (ox * sn + oy * c)
-            tvy = v * sn + w * (ox * c - oy * sn)
-            lead = cfg.tool_lead_ms * 0.001  # a tool that strikes later: judge where it will strike
-            if self.dimpler.update(now_ms, self.run_ms, self.plan_clock.t_ms, (tx + tvx * lead, ty + tvy * lead),
+            tvx = v * c - w * ofy
+            tvy = v * sn + w * ofx
+            if cfg.tool_lead_ms:  # a tool that strikes later: judge where it will strike
+                lead = cfg.tool_lead_ms * 0.001
+                aim = (tx + tvx * lead, ty + tvy * lead)
+            else:
+                aim = (tx, ty)
+            if self.dimpler.update(now_ms, self.run_ms, self.plan_clock.t_ms, aim,
                                    (tvx, tvy), self.control_ms, inhibit):
                 self._cam_plan_ms = self.dimpler.fired_plan_ms
             if self.cam is not None:
                 self._cam_step(now_ms, tx, ty, tvx, tvy)
         else:
+            rx, ry = tracking.tool_point(ref[0], ref[1], ref[2], ox, oy)
+            terr = math.sqrt((tx - rx) ** 2 + (ty - ry) ** 2)
             self.dimpler.update(now_ms, self.run_ms, dt, bool(ref[5] & planfile.REC_TOOL_ON), terr, (tx, ty),
                                 self.plan_clock.rate, inhibit, flags)
         if self.log is not None and self.run_ms - self._last_pose_log >= cfg.pose_log_ms:
@@ -451,12 +472,12 @@ class Executive:
         self._int_w = lim_w if iw > lim_w else (-lim_w if iw < -lim_w else iw)
         return v + self._int_v, w + self._int_w
 
-    def _time_scale(self, v, w, rate, dt):
-        """Time scaling: when the command saturates a wheel, cap the plan clock's rate for the next
-        step at the share of it the wheels can deliver (the path is kept, its time lags and is
-        caught up later); the cap relaxes within 250 ms once they no longer saturate."""
-        vl, vr = tracking.wheel_speeds(v, w, self.cfg.wheel_base_mm)
-        m = max(abs(vl), abs(vr))
+    def _time_scale(self, vl, vr, rate, dt):
+        """Time scaling: when the command (wheel speeds vl, vr) saturates a wheel, cap the plan
+        clock's rate for the next step at the share of it the wheels can deliver (the path is kept,
+        its time lags and is caught up later); the cap relaxes within 250 ms once they no longer
+        saturate."""
+        m = abs(vl) if abs(vl) > abs(vr) else abs(vr)
         lim = self.cfg.max_wheel_mm_s
         if m > lim:
             self._rate_cap = rate * lim / m
@@ -536,10 +557,17 @@ class Executive:
         self.state = protocol.S_DONE
 
     def _close_dimples(self):
-        """Log the fate of every planned dimple not placed (position trigger)."""
+        """Log the fate of every planned dimple not placed (position trigger). Contained: STOP always
+        works, so a plan read that fails here (the fault that stopped the run) leaves those fates
+        unlogged and sets F_LOG_LOST."""
         if self.position_trigger and self.dimpler is not None:
             self.dimpler.log = self.log
-            self.dimpler.close(self.run_ms)
+            try:
+                self.dimpler.close(self.run_ms)
+            except Exception as e:  # noqa: BLE001 (any: a flash, memory or plan error)
+                self.last_error = e
+                self.dimpler._target = None
+                self.faults.set(faults_mod.F_LOG_LOST)
 
     def _log_faults(self, bits):
         stop_bits = bits & faults_mod.STOP_MASK

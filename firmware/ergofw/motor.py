@@ -37,6 +37,18 @@ class MotorModel:
         self.tau_ms = tau_ms
         self.left = 0.0
         self.right = 0.0
+        self._dt = -1      # the period the factors below are for (the control period: computed once)
+        self._e = 0.0
+        self._m = 0.0
+        self._cs = 1.0     # command_step's factor for it
+
+    def _factors(self, dt_ms):
+        if dt_ms != self._dt:
+            e = math.exp(-dt_ms / self.tau_ms)
+            self._e = e
+            self._m = self.tau_ms / dt_ms * (1.0 - e)  # mean of the decaying part over the period
+            self._cs = 1.0 / (1.0 - e)
+            self._dt = dt_ms
 
     def reset(self):
         self.left = 0.0
@@ -47,36 +59,37 @@ class MotorModel:
         dw_max over dt_ms (dw_max itself without a lag)."""
         if self.tau_ms <= 0.0 or dt_ms <= 0:
             return dw_max
-        return dw_max / (1.0 - math.exp(-dt_ms / self.tau_ms))
+        self._factors(dt_ms)
+        return dw_max * self._cs
 
     def advance(self, ul, ur, dt_ms):
         if self.tau_ms <= 0.0 or dt_ms <= 0:
             self.left, self.right = ul, ur
             return ul, ur
-        e = math.exp(-dt_ms / self.tau_ms)
-        m = self.tau_ms / dt_ms * (1.0 - e)  # mean of the decaying part over the period
-        ml = ul + (self.left - ul) * m
-        mr = ur + (self.right - ur) * m
-        self.left = ul + (self.left - ul) * e
-        self.right = ur + (self.right - ur) * e
-        return ml, mr
+        self._factors(dt_ms)
+        dl = self.left - ul
+        dr = self.right - ur
+        self.left = ul + dl * self._e
+        self.right = ur + dr * self._e
+        return ul + dl * self._m, ur + dr * self._m
 
 
 def smoothed_command(reader, t_ms):
     """(speed, turn) of the plan's held commands averaged over one step centred at plan time t_ms
-    (zero before the first record and after the last one's step, as `tracking.reference` holds)."""
+    (zero before the first record and after the last one's step, as `tracking.reference` holds).
+    Written for few float temporaries (each is a heap object on the device)."""
     step = reader.step_ms
-    a = t_ms - 0.5 * step
+    a = t_ms - (step >> 1) if not step & 1 else t_ms - 0.5 * step
     n = len(reader)
     if a < 0.0:
         i = -1
-        t_next = reader.record(0)[_R_T_MS]
+        t_next = reader.t_ms(0)
     else:
         i = reader.index_at(a)
         if i + 1 < n:
-            t_next = reader.record(i + 1)[_R_T_MS]
+            t_next = reader.t_ms(i + 1)
         else:
-            t_next = reader.record(i)[_R_T_MS] + step
+            t_next = reader.t_ms(i) + step
             if a >= t_next:
                 return 0.0, 0.0
     wa = (t_next - a) / step  # share of the window held by record i
@@ -84,22 +97,26 @@ def smoothed_command(reader, t_ms):
         wa = 1.0
     elif wa < 0.0:
         wa = 0.0
-    v = 0.0
-    w = 0.0
-    if i >= 0:
-        r = reader.record(i)
-        v += wa * r[_R_SPEED]
-        w += wa * r[_R_TURN]
-    if i + 1 < n:
-        r = reader.record(i + 1)
-        v += (1.0 - wa) * r[_R_SPEED]
-        w += (1.0 - wa) * r[_R_TURN]
-    return v, w
+    if i < 0:
+        if n == 0:
+            return 0.0, 0.0
+        r = reader.record(0)
+        wb = 1.0 - wa
+        return wb * r[_R_SPEED], wb * r[_R_TURN]
+    r = reader.record(i)
+    if i + 1 >= n:
+        return wa * r[_R_SPEED], wa * r[_R_TURN]
+    q = reader.record(i + 1)
+    v1 = q[_R_SPEED]
+    w1 = q[_R_TURN]
+    return v1 + wa * (r[_R_SPEED] - v1), w1 + wa * (r[_R_TURN] - w1)
 
 
 def feedforward(reader, t_ms, tau_ms, rate=1.0):
     """(speed, turn) to command at plan time t_ms so that wheels lagging by tau_ms follow the
     smoothed plan: the smoothed command tau_ms of wall time ahead (plan time runs at rate)."""
+    if rate == 1.0:
+        return smoothed_command(reader, t_ms + tau_ms)
     v, w = smoothed_command(reader, t_ms + tau_ms * rate)
     return v * rate, w * rate
 

@@ -295,6 +295,9 @@ class PlanReader:
         self._buf = bytearray(h.record_len)
         self._cached = -1
         self._cached_rec = None
+        self._cache_i = [-1, -1, -1, -1]   # a few more records decoded lately (the control step reads
+        self._cache_r = [None, None, None, None]  # 2-4 neighbours per step: no re-decoding)
+        self._cache_k = 0
         self._last = 0
         self.records = None  # all records' bytes once loaded
         self._t = None       # their t_ms, as array("i")
@@ -316,6 +319,7 @@ class PlanReader:
         self.records = buf
         self._t = t
         self._cached = -1
+        self._cache_i = [-1, -1, -1, -1]
 
     def loaded(self):
         return self.records is not None
@@ -340,6 +344,13 @@ class PlanReader:
         """Record i as a tuple (t_ms, x_mm, y_mm, heading_rad, speed_mm_s, turn_rad_s, flags)."""
         if i == self._cached:
             return self._cached_rec
+        ci = self._cache_i
+        for k in range(4):
+            if ci[k] == i:
+                rec = self._cache_r[k]
+                self._cached = i
+                self._cached_rec = rec
+                return rec
         if not 0 <= i < self.header.record_count:
             raise IndexError("record %d of %d" % (i, self.header.record_count))
         if self.records is not None:
@@ -352,6 +363,10 @@ class PlanReader:
             rec = struct.unpack_from(RECORD_FMT, self._buf, 0)
         self._cached = i
         self._cached_rec = rec
+        k = self._cache_k
+        ci[k] = i
+        self._cache_r[k] = rec
+        self._cache_k = (k + 1) & 3
         return rec
 
     def t_ms(self, i):

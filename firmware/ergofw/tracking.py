@@ -28,6 +28,8 @@ from ergofw import planfile
 
 def wrap_angle(a):
     """a in (-pi, pi]."""
+    if -math.pi < a <= math.pi:
+        return a  # already there (the usual case: no float temporaries)
     a = math.fmod(a + math.pi, 2.0 * math.pi)
     if a <= 0.0:
         a += 2.0 * math.pi

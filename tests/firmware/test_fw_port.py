@@ -568,7 +568,9 @@ def test_allocation_per_step_within_budget_and_the_bench_runs(tmp_path):
     assert got["gc_count"] == 1500 // 25
     assert 0 < got["alloc_bytes_mean"] <= ALLOC_BUDGET_BYTES, got["alloc_bytes_mean"]
     assert got["step_us_mean"] > 0 and got["step_us_max"] >= got["step_us_mean"]
-    assert got["log_entries"] > 300 and got["log_bytes"] == LOG.LOG_HEADER_SIZE + (got["log_entries"] + 1) * LOG.ENTRY_SIZE  # + EV_STOP
+    # STOP adds EV_STOP and the fates of the planned dimples the run did not reach
+    written = got["log_bytes"] - LOG.LOG_HEADER_SIZE
+    assert got["log_entries"] > 300 and written % LOG.ENTRY_SIZE == 0 and written // LOG.ENTRY_SIZE > got["log_entries"]
     assert got["log_write_us"] > 0 and got["gc_full_us"] > 0
     assert not os.path.exists(tmp_path / "run.log")  # the bench cleans up after itself
 

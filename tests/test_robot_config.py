@@ -95,6 +95,22 @@ def test_a_base_of_site_settings_is_kept_and_one_contradicting_the_plan_is_refus
     assert bad.code == 2 and "wheel_bsae_mm" in bad.err
 
 
+def test_a_robots_calibration_is_a_setting_carried_through_not_the_plans_model(shipped_plans, cli, tmp_path):
+    """motor_tau_ms, wheel_gain, tool_lead_ms describe the robot but no plan depends on them: they stay
+    out of the contract (the config hash and the arm check), and robot-config carries a base's values."""
+    assert not {"motor_tau_ms", "wheel_gain", "tool_lead_ms", "cam_timeout_ms"} & {f[1] for f in contract.MODEL_FIELDS}
+    _, folder = shipped_plans["club"]
+    base = tmp_path / "site.json"
+    base.write_text(json.dumps({"motor_tau_ms": 45.0, "wheel_gain": [0.97, 0.98], "tool_lead_ms": 60}))
+    out = tmp_path / "r1.json"
+    assert cli("robot-config", folder, "--robot-id", 1, "--base", base, "-o", out).code == 0
+    written = json.loads(out.read_text())
+    assert (written["motor_tau_ms"], written["wheel_gain"], written["tool_lead_ms"]) == (45.0, [0.97, 0.98], 60)
+    base.write_text(json.dumps({"motor_tau_ms": -5.0}))
+    bad = cli("robot-config", folder, "--robot-id", 1, "--base", base, "-o", out)
+    assert bad.code == 2 and "motor_tau_ms" in bad.err
+
+
 def test_an_armed_plan_is_refused_by_a_robot_whose_config_differs_and_armed_by_the_generated_one(shipped_plans, cli,
                                                                                                   tmp_path):
     _, folder = shipped_plans["club"]

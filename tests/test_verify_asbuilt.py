@@ -287,6 +287,26 @@ def test_one_logged_dimple_places_one_planned_dimple():
     assert match_dimples(planned, np.zeros((0, 2)), 2.0).tolist() == [-1, -1]
 
 
+def test_the_placed_fraction_takes_the_firmwares_fates_when_the_log_has_them():
+    """One seam, RobotLog.fates: a planned dimple is placed when the firmware logged it placed or made up
+    within the tolerance, whatever other dimples lie near it; without fates the matching decides."""
+    from ergoplan.verify.asbuilt import RobotLog, planned_dimple_fates
+
+    planned = np.array([[0.0, 0.0, 0.0], [500.0, 10.0, 0.0], [1000.0, 20.0, 0.0], [1500.0, 30.0, 0.0]])
+    dimples = np.array([[0.0, 0.3, 0.0], [520.0, 10.2, 0.0], [1500.0, 20.5, 0.0]])
+    poses = np.array([[0.0, 0.0, 0.0, 0.0], [1000.0, 1.0, 0.0, 0.0]])
+    # [t_ms, index, fate, error_mm, x, y]: 0 placed, 1 made up, 2 logged missed (a logged dimple is near it
+    # all the same), 3 placed but 4 mm away (beyond the 2 mm tolerance); no fate: missed
+    fates = np.array([[0.0, 0, 1, 0.3, 0.3, 0.0], [1500.0, 1, 2, 0.2, 10.2, 0.0], [1000.0, 2, 3, 2.5, 20.0, 2.5],
+                      [1600.0, 3, 1, 4.0, 34.0, 0.0]])
+    log = RobotLog(1, poses, dimples, "x", fates=fates)
+    assert planned_dimple_fates(planned, log, 2.0).tolist() == [0, 1, -1, -1]
+    log = RobotLog(1, poses, dimples, "x", fates=fates[:1])       # a run cut short: no fates after the first
+    assert planned_dimple_fates(planned, log, 2.0).tolist() == [0, -1, -1, -1]
+    log = RobotLog(1, poses, dimples, "x")                         # no fates (a v2 log, CSV): matched
+    assert planned_dimple_fates(planned, log, 2.0).tolist() == [0, 1, 2, -1]
+
+
 def test_the_gates_fail_through_the_cli_and_can_be_overridden(plan, tmp_path, cli):
     robots = scene_robots()
     write_logs_missing(tmp_path / "missing", robots, {1: list(range(0, 40, 2))})

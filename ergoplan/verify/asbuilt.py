@@ -219,7 +219,9 @@ def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds
     checks.append(off_plan_check(logs, used, plan_by_id, thresholds.on_plan_mm))
     planned = {r.robot_id: r.dimples for r in opened.robots}
     fates = {rid: planned_dimple_fates(d, logs.get(rid), thresholds.on_plan_mm) for rid, d in planned.items()}
-    checks.append(placed_fraction_check(planned, fates, thresholds.min_placed_fraction, thresholds.on_plan_mm))
+    from_fw = sorted(rid for rid in planned if logs.get(rid) is not None and logs[rid].fates is not None)
+    checks.append(placed_fraction_check(planned, fates, thresholds.min_placed_fraction, thresholds.on_plan_mm,
+                                        from_fw))
     dimple_d = float((manifest.get("dimpling") or {}).get("dimple_diameter_mm", 0.17))
     # the logged path is tool-on throughout for the time-history figures (the log has no tool flag)
     cov = coverage_checks(dimples, motions, opened.target, basis, region, dimple_d, thresholds, PREFIX)
@@ -290,8 +292,10 @@ def fates_to_planned(planned: np.ndarray, fates: np.ndarray, dimples: np.ndarray
     return out
 
 
-def placed_fraction_check(planned: dict, fates: dict, min_fraction: float, tol_mm: float) -> Check:
-    """Planned dimples placed (a logged dimple matched within tol_mm) over planned dimples."""
+def placed_fraction_check(planned: dict, fates: dict, min_fraction: float, tol_mm: float,
+                          from_firmware=()) -> Check:
+    """Planned dimples placed (a logged dimple matched within tol_mm, or the firmware's fate for
+    the robots in from_firmware) over planned dimples."""
     total = sum(len(d) for d in planned.values())
     if total == 0:
         return info(PREFIX + "placed-fraction", None, "fraction", "the plan has no dimples")
@@ -300,10 +304,14 @@ def placed_fraction_check(planned: dict, fates: dict, min_fraction: float, tol_m
     for rid, d in planned.items():
         for j in np.flatnonzero(fates[rid] < 0)[:10]:
             items.append(Where((rid,), float(d[j, 0] / 1000.0), float(d[j, 1]), float(d[j, 2]),
-                               note="missed: no logged dimple within tolerance"))
+                               note="missed: not placed within tolerance"))
     per_robot = ", ".join(f"robot {rid} {int((f >= 0).sum())}/{len(f)}" for rid, f in fates.items())
+    fw = [rid for rid in planned if rid in set(from_firmware)]
+    how = ("the firmware's logged fates" if fw and len(fw) == len(planned) else
+           "matched one to one" if not fw else
+           "the firmware's logged fates for robots " + ", ".join(map(str, fw)) + ", matched one to one otherwise")
     return gate(PREFIX + "placed-fraction", placed / total, ">=", min_fraction, "fraction",
-                f"{placed} of {total} planned dimples placed within {tol_mm:g} mm (matched one to one), "
+                f"{placed} of {total} planned dimples placed within {tol_mm:g} mm ({how}), "
                 f"{total - placed} missed; {per_robot}", None, tuple(items))
 
 

@@ -59,7 +59,10 @@ def test_generated_config_is_the_jobs_robot_and_what_the_simulator_runs(shipped_
         assert planfile.decode_header(binary).model == struct.unpack("<7f", struct.pack("<7f", *want_model))
         assert contract.mismatch(planfile.decode_header(binary).model, contract.from_config(cfg)) is None
         sim_cfg = runner.robot_config(plan, robot.robot_id, Conditions(), seed=7)
-        extra = {"seed": 7, "loc_latency_ms": 50}
+        # the twin's world and the robot's calibration on it (settings, not the model)
+        c = Conditions()
+        extra = {"seed": 7, "loc_latency_ms": 50, "motor_tau_ms": c.motor_lag_ms,
+                 "wheel_gain": [1.0 - c.wheel_slip] * 2, "tool_lead_ms": int(c.tool_latency_ms)}
         for key in fw_config.DEFAULTS:
             assert getattr(sim_cfg, key) == written.get(key, extra.get(key, fw_config.DEFAULTS[key])), key
 

@@ -7,6 +7,10 @@ robot (75 mm body, 29.6 mm wheel base, 75 mm/s, 200 mm/s^2, tool at the centre, 
 required settings: a robot without a config.json still boots and answers HELLO (whose config hash
 shows the mismatch), and the arm check refuses any plan made for another robot.
 
+The wheels' calibration (`motor_tau_ms`, `wheel_gain`: `ergofw.motor.fit`) and the tool's (`tool_lead_ms`,
+`cam_timeout_ms`) describe the robot too, but no plan depends on them, so they are settings, not part of
+the contract: put them in the `--base` file `ergoplan robot-config` carries through.
+
 `load(path)` merges the JSON object in path over DEFAULTS and validates it: an unknown key or a
 value of the wrong type is an error that names the key, the expected type and the value found
 (all problems at once). Units are in the names. Pins are ESP32-S3 GPIO numbers (XIAO labels:

@@ -443,7 +443,7 @@ class Executive:
             else:
                 aim = (tx, ty)
             if self.dimpler.update(now_ms, self.run_ms, self.plan_clock.t_ms, aim,
-                                   (tvx, tvy), self.control_ms, inhibit):
+                                   (tvx, tvy), dt if dt > self.control_ms else self.control_ms, inhibit):
                 self._cam_plan_ms = self.dimpler.fired_plan_ms
             if self.cam is not None:
                 self._cam_step(now_ms, tx, ty, tvx, tvy)

@@ -24,10 +24,13 @@ from .common import atomic_write_bytes, output_folder, print_json, show_progress
 from .main import app
 
 ROBOT_HELP = "ID=ADDRESS, e.g. 1=/dev/ttyACM0 or 2=socket://robot-2.local:3333 (repeatable)."
-ROBOTS_FILE_HELP = "YAML or JSON file mapping robot id to address."
+ROBOTS_FILE_HELP = "YAML or JSON file mapping robot id to address (under `robots:`, beside an optional `key_file:`)."
+KEY_FILE_HELP = ("The fleet key file (64 hex digits): authenticates this host to robots that run with a fleet key "
+                 "(default: the robots file's key_file).")
 
 
-def _options(timeout: float, retries: int, baud: int, chunk_size: int = 1024) -> fleet.ClientOptions:
+def _options(timeout: float, retries: int, baud: int, chunk_size: int = 1024, key_file: Path | None = None,
+             robots_file: Path | None = None) -> fleet.ClientOptions:
     if not timeout > 0:
         raise InputError(f"--timeout must be positive, got {timeout:g}")
     if retries < 0:
@@ -35,7 +38,7 @@ def _options(timeout: float, retries: int, baud: int, chunk_size: int = 1024) ->
     if not 0 < chunk_size <= MAX_CHUNK:
         raise InputError(f"--chunk-size must be in 1..{MAX_CHUNK}, got {chunk_size}")
     return fleet.ClientOptions(timeout_s=timeout, retries=retries, reconnects=retries, chunk_size=chunk_size,
-                               baudrate=baud)
+                               baudrate=baud, fleet_key=fleet.fleet_key(key_file, robots_file))
 
 
 def _fleet_for_plan(plan: Path, robot: list[str] | None, robots_file: Path | None, quiet: bool):
@@ -88,6 +91,7 @@ def _finish(command: str, results: list[fleet.RobotResult], json_output: bool, q
 def upload(plan: Path = typer.Argument(..., help="The plan folder."),
            robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
            robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+           key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
            force: bool = typer.Option(False, "--force", help="Upload even to robots that have this plan armed."),
            timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
            retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
@@ -97,7 +101,7 @@ def upload(plan: Path = typer.Argument(..., help="The plan folder."),
            json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
            quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars, table only on failure.")) -> None:
     """Put each robot's plan file on it, checked and armed; skip robots that have it armed already."""
-    options = _options(timeout, retries, baud, chunk_size)
+    options = _options(timeout, retries, baud, chunk_size, key_file, robots_file)
     addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
     with _bars(addresses, "upload", quiet) as progress_for:
         results = fleet.upload_fleet(addresses, plan_id, files, options, force, progress_for)
@@ -109,6 +113,7 @@ def upload(plan: Path = typer.Argument(..., help="The plan folder."),
 def start(plan: Path = typer.Argument(..., help="The plan folder."),
           robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+          key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
           delay: float = typer.Option(3.0, "--delay", help="Seconds from now until all robots begin together."),
           max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
                                           help="Refuse to start unless every robot's last localization fix "
@@ -125,7 +130,7 @@ def start(plan: Path = typer.Argument(..., help="The plan folder."),
         raise InputError(f"--delay must be between 0.1 and 3600 s, got {delay:g}")
     if not 0 < max_fix_age <= 60000:
         raise InputError(f"--max-fix-age must be between 1 and 60000 ms, got {max_fix_age}")
-    options = _options(timeout, retries, baud)
+    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
     addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
     with _bars(addresses, "arm", quiet) as progress_for:
         results = fleet.start_fleet(addresses, plan_id, files, options, delay, progress_for, max_fix_age)
@@ -138,6 +143,7 @@ def start(plan: Path = typer.Argument(..., help="The plan folder."),
 @app.command()
 def status(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
            robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+           key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
            plan: Path = typer.Option(None, "--plan", help="Also check each robot is ready to start this plan "
                                                           "(its robot model, a fresh fix): exit 4 if one is not."),
            max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
@@ -149,7 +155,7 @@ def status(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HEL
            json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
            quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
     """What every robot reports in HELLO: state, armed plan, firmware, config hash, fix age, reset cause, battery."""
-    options = _options(timeout, retries, baud)
+    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
     files = None
     if plan is not None:
         addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
@@ -183,6 +189,7 @@ def _text(value) -> str:
 @app.command()
 def stop(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
          robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+         key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
          timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
          retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
                                      help="Resends per request, and reconnections per robot."),
@@ -190,7 +197,7 @@ def stop(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP)
          json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
          quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
     """Stop every robot now: wheels and tool off, the run ends (the plan stays armed)."""
-    options = _options(timeout, retries, baud)
+    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
     addresses = fleet.robot_addresses(robot, robots_file)
     results = fleet.stop_fleet(addresses, options)
     _finish("stop", results, json_output, quiet, title="stop")
@@ -201,6 +208,7 @@ def fetch_logs(plan: Path = typer.Argument(..., help="The plan folder the robots
                output: Path = typer.Option(..., "-o", "--output", help="Folder for the logs (created if missing)."),
                robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
                robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+               key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
                timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
                retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
                                            help="Resends per request, and reconnections per robot."),
@@ -209,7 +217,7 @@ def fetch_logs(plan: Path = typer.Argument(..., help="The plan folder the robots
                quiet: bool = typer.Option(False, "--quiet", "-q",
                                           help="No progress bars, table only on failure.")) -> None:
     """Bring each robot's as-built log home as LOGDIR/robot-<id>.log (for `ergoplan verify --as-built`)."""
-    options = _options(timeout, retries, baud)
+    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
     addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
     output = output_folder(output)
     with _bars(addresses, "fetch", quiet) as progress_for:

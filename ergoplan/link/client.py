@@ -13,6 +13,12 @@ continues where the robot says it stands. Upload (the robot side is `ergofw.stor
 
 Sequence numbers grow over the whole session (also across reconnects), so a late reply to an
 earlier try can never be taken for the reply to this one.
+
+Authentication (`ergofw.auth`): with a fleet key, HELLO carries a fresh host nonce and the robot's
+reply must prove the key; every request but HELLO, LOG_REQ and FIX then goes inside AUTH with the
+session's MAC and a new sequence number per try (a resend is a new message, never a replay). A
+robot that runs with a key is not sent a state change without one (and one without a key, unless
+open, none at all): the LinkError says so before anything is sent.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
+from ergofw import auth
 from ergofw import planfile
 from ergofw import protocol as P
 
@@ -34,7 +41,7 @@ STATE_NAMES = {P.S_IDLE: "idle", P.S_ARMED: "armed", P.S_WAITING: "waiting", P.S
 DEFAULT_TIMEOUT_S = 2.0
 DEFAULT_RETRIES = 5
 DEFAULT_RECONNECTS = 5
-MAX_CHUNK = P.MAX_PAYLOAD - 12  # CHUNK's head is seq, offset, crc32
+MAX_CHUNK = P.MAX_PAYLOAD - 12 - P.AUTH_OVERHEAD  # CHUNK's head is seq, offset, crc32; AUTH's head and MAC
 
 Progress = Callable[[int, int], None]  # (done_bytes, total_bytes)
 
@@ -63,6 +70,12 @@ class Hello:
     fix_age_ms: int | None = None
     reset_cause: int | None = None
     battery_mv: int | None = None
+    auth_mode: int | None = None   # auth.MODE_*, None from a robot before protocol 3
+    auth_refusals: int = 0         # requests the robot refused as unauthenticated since boot
+
+    @property
+    def auth_name(self) -> str | None:
+        return None if self.auth_mode is None else auth.MODE_NAMES.get(self.auth_mode, f"mode {self.auth_mode}")
 
     @property
     def state_name(self) -> str:
@@ -84,7 +97,8 @@ class Hello:
                 "plan_id": self.plan_id, "rtt_ms": round(self.rtt_s * 1000, 2),
                 "config_hash": f"{self.config_hash:08x}", "fix_age_ms": self.fix_age_ms,
                 "reset_cause": self.reset_name,
-                "battery_v": None if self.battery_mv is None else self.battery_mv / 1000}
+                "battery_v": None if self.battery_mv is None else self.battery_mv / 1000,
+                "auth": self.auth_name, "auth_refusals": self.auth_refusals}
 
 
 @dataclass(frozen=True)
@@ -111,7 +125,7 @@ class RobotClient:
 
     def __init__(self, address: str, *, timeout_s: float = DEFAULT_TIMEOUT_S, retries: int = DEFAULT_RETRIES,
                  reconnects: int = DEFAULT_RECONNECTS, chunk_size: int = P.CHUNK_SIZE,
-                 transport_factory: Callable[[str], Transport] = make_transport):
+                 transport_factory: Callable[[str], Transport] = make_transport, fleet_key: bytes | None = None):
         if not 0 < chunk_size <= MAX_CHUNK:
             raise ValueError(f"chunk_size must be in 1..{MAX_CHUNK}, got {chunk_size}")
         if timeout_s <= 0:
@@ -130,6 +144,12 @@ class RobotClient:
         self.resume_count = 0
         self.chunk_bytes = 0  # chunk data bytes written to the link, retransmissions included
         self.last_hello: Hello | None = None
+        if fleet_key is not None and len(fleet_key) != auth.KEY_SIZE:
+            raise ValueError(f"a fleet key is {auth.KEY_SIZE} bytes, got {len(fleet_key)}")
+        self.fleet_key = fleet_key
+        self._session: auth.Hmac | None = None  # this connection's session, from its last HELLO
+        self._auth_seq = 0
+        self._robot_mode: int | None = None      # the robot's auth mode, from this connection's HELLO
 
     # ------------------------------------------------------------ connection
     def connect(self) -> "RobotClient":
@@ -139,6 +159,9 @@ class RobotClient:
         self._transport = transport
         self._decoder = P.FrameDecoder()
         self._frames.clear()
+        self._session = None  # a new connection is a new session: HELLO again
+        self._robot_mode = None
+        self._auth_seq = 0
         return self
 
     def close(self) -> None:
@@ -185,6 +208,8 @@ class RobotClient:
         Replies it does not take (late answers to an earlier try) are dropped.
         """
         assert self._transport is not None
+        if msg_id not in P.UNAUTHENTICATED_OK:
+            msg_id, payload = self._authenticated(msg_id, payload)
         self._frames.clear()
         self._transport.write(P.encode_frame(msg_id, payload))
         deadline = time.monotonic() + self.timeout_s
@@ -199,6 +224,22 @@ class RobotClient:
             data = self._transport.read(4096, left)
             if data:
                 self._frames.extend(self._decoder.feed(data))
+
+    def _authenticated(self, msg_id: int, payload: bytes) -> tuple[int, bytes]:
+        """The frame a state-changing request goes in: AUTH with a new seq, or bare to an open robot."""
+        if self._robot_mode is None:
+            self.hello()
+        robot = self.last_hello.robot_id if self.last_hello else "?"
+        if self._robot_mode == auth.MODE_OPEN:
+            return msg_id, payload
+        if self._robot_mode == auth.MODE_LOCKED:
+            raise LinkError(f"robot {robot} has no fleet key and refuses every change: set fleet_key in its "
+                            "/config.json (or auth: open)", P.E_AUTH)
+        if self._session is None:
+            raise LinkError(f"robot {robot} requires fleet authentication: give --key-file with the fleet key",
+                            P.E_AUTH)
+        self._auth_seq += 1
+        return P.AUTH, P.authenticate(self._session, self._auth_seq, msg_id, payload)
 
     def _request(self, msg_id: int, payload: bytes, accept: Callable[[int, bytes], bool]):
         """_exchange, sent again on a timeout, at most 1 + retries times."""
@@ -215,26 +256,38 @@ class RobotClient:
     def hello(self) -> Hello:
         """Who the robot is, what it runs and what it has armed."""
         def op():
+            host_nonce = auth.nonce() if self.fleet_key is not None else b""
             t0 = time.monotonic()
-            _, body = self._request(P.HELLO, P.encode_hello(), lambda rid, _b: rid == P.HELLO_REPLY)
+            _, body = self._request(P.HELLO, P.encode_hello(host_nonce), lambda rid, _b: rid == P.HELLO_REPLY)
             rtt = time.monotonic() - t0
             try:
                 fw, proto, robot_id, state, faults, plan_id, extra = P.decode_hello_reply(body)
+                if extra is None or proto < 3:  # an older robot: refused below by its version
+                    return Hello(tuple(fw), proto, robot_id, state, faults, plan_id, rtt), None
+                mode, refusals, robot_nonce, proof, signed = P.decode_hello_auth(body)
             except (P.ProtocolError, UnicodeDecodeError) as exc:
                 raise LinkError(f"malformed HELLO_REPLY: {exc}") from None
-            if extra is None:  # a protocol-1 robot: refused below
-                return Hello(tuple(fw), proto, robot_id, state, faults, plan_id, rtt)
             config_hash, age, cause, mv = extra
-            return Hello(tuple(fw), proto, robot_id, state, faults, plan_id, rtt, config_hash,
-                         None if age == P.NO_FIX_AGE else age, None if cause == P.NO_RESET_CAUSE else cause,
-                         None if mv == P.NO_BATTERY else mv)
+            hello = Hello(tuple(fw), proto, robot_id, state, faults, plan_id, rtt, config_hash,
+                          None if age == P.NO_FIX_AGE else age, None if cause == P.NO_RESET_CAUSE else cause,
+                          None if mv == P.NO_BATTERY else mv, mode, refusals)
+            session = None
+            if self.fleet_key is not None and mode == auth.MODE_KEY:
+                session = auth.Hmac(auth.session_key(self.fleet_key, host_nonce, robot_nonce, robot_id))
+                if not auth.equal(auth.reply_proof(session, signed), proof):
+                    raise LinkError(f"robot {robot_id} did not prove the fleet key in its HELLO_REPLY "
+                                    "(it holds another key, or it is not our robot)", P.E_BAD_MAC)
+            return hello, session
 
-        hello = self._resilient(op)
+        hello, session = self._resilient(op)
         if hello.protocol_version != P.PROTOCOL_VERSION:
             raise LinkError(f"robot {hello.robot_id} speaks link protocol "
                             f"{hello.protocol_version}, this ergoplan speaks {P.PROTOCOL_VERSION}: "
                             "update its firmware", P.E_VERSION)
         self.last_hello = hello
+        self._session = session
+        self._robot_mode = hello.auth_mode
+        self._auth_seq = 0
         return hello
 
     def expect_robot(self, robot_id: int) -> Hello:
@@ -383,7 +436,10 @@ class RobotClient:
 
     def stop(self) -> None:
         """STOP: wheels and tool off, the run ends (always accepted)."""
-        self._resilient(lambda: self._request(P.STOP, P.encode_stop(), lambda rid, _b: rid == P.OK))
+        rid, body = self._resilient(lambda: self._request(P.STOP, P.encode_stop(), lambda rid, _b: rid in (P.OK, P.ERR)))
+        if rid == P.ERR:
+            code, message = P.decode_err(body)
+            raise LinkError(f"robot refused STOP: {_error_name(code)} ({message})", code)
 
     def fetch_log(self, progress: Progress | None = None) -> bytes:
         """The robot's as-built log (ergofw.log format) as it is now; b"" if it has none."""

@@ -19,7 +19,7 @@ from typing import Callable
 
 import yaml
 
-from ergofw import contract, planfile
+from ergofw import auth, contract, planfile
 from ergofw import log as fwlog
 
 from .. import safeyaml
@@ -72,13 +72,54 @@ class ClientOptions:
     reconnects: int = 5
     chunk_size: int = 1024
     baudrate: int = 115200
+    fleet_key: bytes | None = None
 
     def client(self, address: str) -> RobotClient:
         from .transport import make_transport
 
         return RobotClient(address, timeout_s=self.timeout_s, retries=self.retries, reconnects=self.reconnects,
                            chunk_size=self.chunk_size,
-                           transport_factory=lambda a: make_transport(a, baudrate=self.baudrate))
+                           transport_factory=lambda a: make_transport(a, baudrate=self.baudrate),
+                           fleet_key=self.fleet_key)
+
+
+MAX_KEY_FILE_BYTES = 4096
+
+
+def load_key_file(path: Path) -> bytes:
+    """The fleet key from a key file: 64 hex digits (32 bytes), whitespace around them ignored."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_KEY_FILE_BYTES + 1)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the fleet key: {exc.strerror or exc}") from None
+    if len(raw) > MAX_KEY_FILE_BYTES:
+        raise InputError(f"{path}: not a fleet key file (over {MAX_KEY_FILE_BYTES} bytes)")
+    try:
+        return auth.parse_key(raw.decode("ascii"))
+    except (UnicodeDecodeError, auth.KeyFormatError) as exc:
+        reason = exc if isinstance(exc, auth.KeyFormatError) else "not ASCII text"
+        raise InputError(f"{path}: not a fleet key ({reason}); make one with "
+                         "`python3 -c \"import secrets; print(secrets.token_hex(32))\" > fleet.key`") from None
+
+
+def robots_file_key(path: Path) -> Path | None:
+    """The key file a robots file names (`key_file:` beside `robots:`), relative to the robots file."""
+    document = _robots_document(Path(path))
+    if isinstance(document, dict) and "robots" in document and "key_file" in document:
+        value = document["key_file"]
+        if not isinstance(value, str) or not value.strip():
+            raise InputError(f"{path}: key_file must be a file name, found {value!r}")
+        return Path(path).parent / value.strip()
+    return None
+
+
+def fleet_key(key_file: Path | None, robots_file: Path | None) -> bytes | None:
+    """The fleet key from --key-file, else from the robots file's key_file; None if neither names one."""
+    if key_file is None and robots_file is not None:
+        key_file = robots_file_key(robots_file)
+    return load_key_file(key_file) if key_file is not None else None
 
 
 # ------------------------------------------------------------------ addresses
@@ -102,18 +143,11 @@ def parse_robot_option(text: str) -> tuple[int, str]:
 
 
 def load_robots_file(path: Path) -> dict[int, str]:
-    """A YAML or JSON mapping robot id -> address (optionally under a top-level `robots` key)."""
+    """A YAML or JSON mapping robot id -> address (optionally under a top-level `robots` key, then
+    beside an optional `key_file`)."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-        if (large := safeyaml.too_large(len(raw))) is not None:
-            raise InputError(f"{path}: {large}")
-        document = safeyaml.load(raw.decode("utf-8", errors="replace"))
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML or JSON: {str(exc).splitlines()[0]}") from None
-    if isinstance(document, dict) and set(document) == {"robots"}:
+    document = _robots_document(path)
+    if isinstance(document, dict) and "robots" in document and set(document) <= {"robots", "key_file"}:
         document = document["robots"]
     if not isinstance(document, dict) or not document:
         raise InputError(f"{path}: expected a mapping of robot id to address, e.g. `1: /dev/ttyACM0`")
@@ -124,6 +158,19 @@ def load_robots_file(path: Path) -> dict[int, str]:
             raise InputError(f"{path}: robot {rid}: address must be a string, found {value!r}")
         out[rid] = check_address(value)
     return out
+
+
+def _robots_document(path: Path):
+    try:
+        raw = path.read_bytes()
+        if (large := safeyaml.too_large(len(raw))) is not None:
+            raise InputError(f"{path}: {large}")
+        document = safeyaml.load(raw.decode("utf-8", errors="replace"))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise InputError(f"{path}: not valid YAML or JSON: {str(exc).splitlines()[0]}") from None
+    return document
 
 
 def robot_addresses(robot_options: list[str] | None, robots_file: Path | None) -> dict[int, str]:

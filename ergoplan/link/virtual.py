@@ -9,6 +9,11 @@ at the origin until a plan is armed, then at the plan's start pose until it runs
 (a camera hub's), as a real robot does; its plant still moves under the wheel commands.
 
     python -m ergoplan.link.virtual --listen 127.0.0.1:0 --id 1 --store DIR [--config robot-1.json] [--no-self-fix]
+                                    [--key-file fleet.key]
+
+Authentication is the firmware's: with --key-file (or `fleet_key` in the config) it takes state changes
+only from a host holding that key; with `"auth": "open"` in the config from anyone; with neither, from
+no one. Each refusal is printed on stderr.
 
 prints one line `ergoplan robot 1: listening on 127.0.0.1:PORT, store DIR` on stdout once it accepts
 connections (port 0 picks a free port), and serves until interrupted (Ctrl-C, SIGTERM). `ergoplan robot`
@@ -37,7 +42,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ergofw import clock, config, contract, link, tracking
+from ergofw import auth, clock, config, contract, link, tracking
 from ergofw import executive as executive_mod
 from ergofw import main as fw_main
 from ergofw import protocol as P
@@ -125,26 +130,27 @@ class VirtualHardware:
         os.replace(tmp, self.pose_out)
 
 
-class _FaultyHandler:
-    """The link handler, with the test hooks' chunk corruptions in front of it."""
+class _FaultyHandler(link.LinkHandler):
+    """The link handler, with the test hooks' chunk corruptions between authentication and the store
+    (as a flash or RAM fault would be: the message arrived intact)."""
 
-    def __init__(self, inner, hooks: TestHooks):
-        self.inner = inner
+    def __init__(self, *args, hooks: TestHooks, **kwargs):
+        super().__init__(*args, **kwargs)
         self.hooks = hooks
 
-    def handle(self, msg_id, payload):
+    def _dispatch(self, msg_id, payload):
         if msg_id == P.CHUNK and (self.hooks.corrupt_chunks or self.hooks.corrupt_stored):
             try:
                 seq, offset, crc, data = P.decode_chunk(payload)
             except P.ProtocolError:
-                return self.inner.handle(msg_id, payload)
+                return super()._dispatch(msg_id, payload)
             if data and seq in self.hooks.corrupt_chunks:
                 self.hooks.corrupt_chunks.discard(seq)
                 payload = payload[:12] + _flip(data)  # the chunk's own CRC no longer matches
             elif data and seq in self.hooks.corrupt_stored:
                 self.hooks.corrupt_stored.discard(seq)
                 payload = P.encode_chunk(seq, offset, _flip(data))
-        return self.inner.handle(msg_id, payload)
+        return super()._dispatch(msg_id, payload)
 
 
 def _flip(data: bytes) -> bytes:
@@ -183,7 +189,8 @@ def parse_listen(text: str) -> tuple[str, int]:
     return host.strip("[]"), int(port)
 
 
-def load_config(robot_id: int, config_path: Path | None) -> config.Config:
+def load_config(robot_id: int, config_path: Path | None, key_file: Path | None = None) -> config.Config:
+    """The robot's settings from config_path over the defaults; key_file (a fleet key file) sets fleet_key."""
     overrides = {}
     if config_path is not None:
         try:
@@ -195,6 +202,10 @@ def load_config(robot_id: int, config_path: Path | None) -> config.Config:
         if overrides.get("robot_id", robot_id) != robot_id:
             raise InputError(f"{config_path}: robot_id {overrides['robot_id']} differs from --id {robot_id}")
     overrides["robot_id"] = robot_id
+    if key_file is not None:
+        from .fleet import load_key_file
+
+        overrides["fleet_key"] = load_key_file(key_file).hex()
     try:
         return config.Config(overrides)
     except config.ConfigError as exc:
@@ -216,7 +227,8 @@ async def serve_robot(host: str, port: int, robot_id: int, store_dir: Path, log_
     hw = VirtualHardware(cfg, self_fix=self_fix, pose_out=hooks.pose_out)
     exe = executive_mod.Executive(cfg, store, hw, str(log_dir))
     hw.exe = exe
-    handler = _FaultyHandler(link.LinkHandler(robot_id, store, exe, board=hw), hooks)
+    guard = auth.from_config(cfg, log=lambda line: print(line, file=sys.stderr, flush=True))
+    handler = _FaultyHandler(robot_id, store, exe, board=hw, guard=guard, hooks=hooks)
 
     async def client(reader, writer):
         try:
@@ -230,7 +242,7 @@ async def serve_robot(host: str, port: int, robot_id: int, store_dir: Path, log_
              asyncio.create_task(fw_main.log_flush_task(exe))]
     bound = server.sockets[0].getsockname()
     announce(f"ergoplan robot {robot_id}: listening on {host}:{bound[1]}, store {store_dir}"
-             + ("" if self_fix else ", fixes from the link only"))
+             + ("" if self_fix else ", fixes from the link only") + f", auth {auth.MODE_NAMES[guard.mode]}")
     try:
         await stop_event.wait()
     finally:
@@ -242,9 +254,10 @@ async def serve_robot(host: str, port: int, robot_id: int, store_dir: Path, log_
 
 
 def run(host: str, port: int, robot_id: int, store_dir: Path, log_dir: Path | None = None,
-        config_path: Path | None = None, hooks: TestHooks | None = None, self_fix: bool = True) -> None:
+        config_path: Path | None = None, hooks: TestHooks | None = None, self_fix: bool = True,
+        key_file: Path | None = None) -> None:
     """Serve in the foreground until Ctrl-C or SIGTERM (blocking)."""
-    cfg = load_config(robot_id, config_path)
+    cfg = load_config(robot_id, config_path, key_file)
 
     def announce(line):
         sys.stdout.write(line + "\n")
@@ -273,6 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--store", required=True, type=Path)
     parser.add_argument("--log-dir", type=Path)
     parser.add_argument("--config", type=Path)
+    parser.add_argument("--key-file", type=Path, help="the fleet key file (sets fleet_key)")
     parser.add_argument("--no-self-fix", action="store_true", help="no own localization feed: FIX messages only")
     parser.add_argument("--drop-after-bytes", type=int)
     parser.add_argument("--corrupt-chunk", type=int, action="append", default=[])
@@ -283,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
         host, port = parse_listen(args.listen)
         run(host, port, args.robot_id, args.store, args.log_dir, args.config,
             TestHooks(args.drop_after_bytes, set(args.corrupt_chunk), set(args.corrupt_stored), args.pose_out),
-            not args.no_self_fix)
+            not args.no_self_fix, args.key_file)
     except InputError as exc:
         sys.stderr.write(f"ergoplan: {exc}\n")
         return 2

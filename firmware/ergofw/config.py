@@ -14,6 +14,8 @@ D0=1, D1=2, D2=3, D3=4, D4=5, D5=6, D8=7, D9=8, D10=9; the user LED is 21, activ
 """
 import json
 
+from ergofw import auth
+
 DEFAULTS = {
     "robot_id": 1,
     "seed": 0,                    # run seed mixed with robot_id for the bump generator
@@ -86,6 +88,9 @@ DEFAULTS = {
     "pose_log_ms": 100,
     "log_ram_entries": 0,         # RAM log capacity in entries; 0: sized from the plan's duration
     "wdt_timeout_ms": 2000,       # hardware watchdog, fed after each good control step; 0: off
+    # fleet authentication (ergofw.auth)
+    "auth": "key",                # "key": state changes only from a host holding fleet_key; "open": from anyone
+    "fleet_key": "",              # the fleet key, 64 hex digits (32 bytes); "" with auth "key": refuse every change
 }
 
 
@@ -107,6 +112,7 @@ RANGES = (
     ("pose_log_ms", 1, None), ("log_ram_entries", 0, None), ("wdt_timeout_ms", 0, None),
 )
 LINKS = ("usb", "tcp")
+AUTH_MODES = ("key", "open")
 
 
 class ConfigError(ValueError):
@@ -122,6 +128,13 @@ def _range_problems(values):
                             % (key, "-inf" if lo is None else lo, "inf" if hi is None else hi, v))
     if values["link"] not in LINKS:
         problems.append("setting 'link': expected one of %s, found %r" % (", ".join(LINKS), values["link"]))
+    if values["auth"] not in AUTH_MODES:
+        problems.append("setting 'auth': expected one of %s, found %r" % (", ".join(AUTH_MODES), values["auth"]))
+    if values["fleet_key"]:
+        try:
+            auth.parse_key(values["fleet_key"])
+        except auth.KeyFormatError as e:
+            problems.append("setting 'fleet_key': %s" % e)  # the key itself is never echoed
     return problems
 
 

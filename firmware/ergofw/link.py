@@ -9,9 +9,15 @@ single bytes while `select.poll` says one is there, and sleeps a millisecond or 
 
 `board` (optional) reports the hardware's part of HELLO_REPLY: `reset_cause()` (an int or None)
 and `battery_mv()` (an int, or None without a battery input).
+
+`guard` (an `auth.Guard`; default: the executive's config's, or locked without one) admits the
+state-changing requests: on a robot with a fleet key only inside AUTH with a good MAC and a fresh
+sequence number, on an open one also bare. Each connection has its own `auth.Session` (`serve`
+makes one); `handle` without one uses the handler's own.
 """
 import asyncio
 
+from ergofw import auth
 from ergofw import contract
 from ergofw import protocol
 from ergofw import store as store_mod
@@ -19,8 +25,12 @@ from ergofw import clock
 
 
 class LinkHandler:
-    def __init__(self, robot_id, store, executive=None, ticks_ms=clock.ticks_ms, board=None):
+    def __init__(self, robot_id, store, executive=None, ticks_ms=clock.ticks_ms, board=None, guard=None):
         self.robot_id = robot_id
+        if guard is None:
+            guard = auth.from_config(executive.cfg) if executive is not None else auth.Guard()
+        self.guard = guard
+        self.session = auth.Session()
         self.store = store
         self.exe = executive
         self.ticks_ms = ticks_ms
@@ -34,18 +44,23 @@ class LinkHandler:
             if cause is not None:
                 self.reset_cause = cause & 0xFF
 
-    def _hello(self):
+    def _hello(self, payload, session):
         P = protocol
+        _version, host_nonce = P.decode_hello(payload)
+        robot_nonce = self.guard.hello(session, host_nonce, self.robot_id)
         state, faults = self._state()
         age = None
         if self.exe is not None:
             age = self.exe.fix_age_ms(self.ticks_ms())
         battery = self.board.battery_mv() if self.board is not None else None
-        return P.encode_hello_reply(self.robot_id, self.store.armed_plan_id(), state, faults,
+        body = P.encode_hello_reply(self.robot_id, self.store.armed_plan_id(), state, faults,
                                     config_hash=self.config_hash,
                                     fix_age_ms=P.NO_FIX_AGE if age is None else max(0, age),
                                     reset_cause=self.reset_cause,
-                                    battery_mv=P.NO_BATTERY if battery is None else max(1, min(0xFFFF, battery)))
+                                    battery_mv=P.NO_BATTERY if battery is None else max(1, min(0xFFFF, battery)),
+                                    auth_mode=self.guard.mode, auth_refusals=self.guard.failures,
+                                    robot_nonce=robot_nonce)
+        return body + self.guard.proof(session, body)
 
     def _state(self):
         if self.exe is not None:
@@ -55,8 +70,38 @@ class LinkHandler:
     def _busy(self):
         return self.exe is not None and self.exe.busy()
 
-    def handle(self, msg_id, payload):
+    def handle(self, msg_id, payload, session=None):
         """-> (reply_id, reply_payload), or None for messages without a reply (FIX)."""
+        P = protocol
+        if session is None:
+            session = self.session
+        if msg_id == P.HELLO:
+            return P.HELLO_REPLY, self._hello(payload, session)
+        if msg_id == P.AUTH:
+            try:
+                inner, seq, body, mac = P.decode_auth(payload)
+            except P.ProtocolError as e:
+                return self._refuse(msg_id, P.E_PAYLOAD, str(e))
+            if inner in (P.HELLO, P.AUTH):
+                return self._refuse(inner, P.E_PAYLOAD, "AUTH cannot carry %s" % P.NAMES[inner])
+            refusal = self.guard.check(session, inner, seq, body, mac)
+            if refusal:
+                return self._refuse(inner, refusal[0], refusal[1])
+            msg_id, payload = inner, body
+        elif msg_id not in P.UNAUTHENTICATED_OK and self.guard.mode != auth.MODE_OPEN:
+            if self.guard.mode == auth.MODE_KEY:
+                why = "%s needs an authenticated session (this robot has a fleet key)" % P.NAMES.get(msg_id, "0x%02x" % msg_id)
+            else:
+                why = "no fleet key on this robot: set fleet_key in /config.json (or auth: open)"
+            return self._refuse(msg_id, P.E_AUTH, why)
+        return self._dispatch(msg_id, payload)
+
+    def _refuse(self, msg_id, code, message):
+        """An authentication refusal: counted, kept, and answered ERR."""
+        self.guard.refused(self.ticks_ms(), msg_id, code, message)
+        return protocol.ERR, protocol.encode_err(code, message)
+
+    def _dispatch(self, msg_id, payload):
         try:
             return self._handle(msg_id, payload)
         except protocol.ProtocolError as e:
@@ -76,8 +121,6 @@ class LinkHandler:
                 x, y, th, age = P.decode_fix(payload)
                 self.exe.on_fix(self.ticks_ms(), x, y, th, age)
             return None
-        if msg_id == P.HELLO:
-            return P.HELLO_REPLY, self._hello()
         if msg_id == P.STOP:
             if self.exe is not None:
                 self.exe.stop(self.ticks_ms())
@@ -182,6 +225,7 @@ class PolledReader:
 async def serve(reader, writer, handler, idle_timeout_s=None):
     """Answer frames from reader on writer until the stream closes."""
     decoder = protocol.FrameDecoder()
+    session = auth.Session()
     try:
         while True:
             if idle_timeout_s is None:
@@ -191,7 +235,7 @@ async def serve(reader, writer, handler, idle_timeout_s=None):
             if not data:
                 break
             for msg_id, payload in decoder.feed(data):
-                reply = handler.handle(msg_id, payload)
+                reply = handler.handle(msg_id, payload, session)
                 if reply is not None:
                     writer.write(protocol.encode_frame(reply[0], reply[1]))
                     await writer.drain()

@@ -14,7 +14,11 @@ model is not the robot's own, the message naming each field and both values).
 Run: START(delay_ms) -> OK | ERR (E_NO_FIX without a fresh fix when localization is required);
 STOP -> OK (always); LOG_REQ(offset, max_len) -> LOG_DATA.
 
-Protocol 2 (this one) added the HELLO_REPLY fields after faults and the E_MODEL / E_NO_FIX codes.
+Protocol 2 added the HELLO_REPLY fields after faults and the E_MODEL / E_NO_FIX codes.
+Protocol 3 (this one) added fleet authentication (`auth.py`): HELLO carries the host's nonce,
+HELLO_REPLY the robot's auth mode, refusal count, nonce and proof, and a state-changing request
+(every message but HELLO, LOG_REQ and FIX) travels inside AUTH(msg_id, seq, payload, mac); the
+reply is the inner message's own. Refusals: E_AUTH, E_BAD_MAC, E_REPLAY.
 """
 import struct
 
@@ -24,10 +28,11 @@ except ImportError:  # CPython
     def const(x):
         return x
 
+from ergofw import auth
 from ergofw import planfile
 
 FIRMWARE_VERSION = (0, 2, 0)
-PROTOCOL_VERSION = const(2)
+PROTOCOL_VERSION = const(3)
 PLAN_FORMAT_VERSION = planfile.FORMAT_VERSION
 
 SYNC = b"\xa5\x5a"
@@ -47,6 +52,7 @@ START = const(0x05)
 STOP = const(0x06)
 LOG_REQ = const(0x07)
 FIX = const(0x08)
+AUTH = const(0x0A)     # envelope: an authenticated state-changing request
 # replies (robot -> host)
 HELLO_REPLY = const(0x81)
 ACK = const(0x83)
@@ -57,7 +63,11 @@ ERR = const(0x91)
 
 NAMES = {HELLO: "HELLO", BEGIN: "BEGIN", CHUNK: "CHUNK", COMMIT: "COMMIT", START: "START",
          STOP: "STOP", LOG_REQ: "LOG_REQ", FIX: "FIX", HELLO_REPLY: "HELLO_REPLY", ACK: "ACK",
-         NAK: "NAK", LOG_DATA: "LOG_DATA", OK: "OK", ERR: "ERR"}
+         NAK: "NAK", LOG_DATA: "LOG_DATA", OK: "OK", ERR: "ERR", AUTH: "AUTH"}
+# requests any host may send without authentication: they change nothing the robot does
+# (FIX feeds the estimator: see the firmware README on what that leaves open); every other request,
+# including any added later, needs an authenticated session on a robot with a fleet key
+UNAUTHENTICATED_OK = (HELLO, LOG_REQ, FIX)
 
 # error / NAK reason codes (shared with store.StoreError.code)
 E_BAD_CRC = const(1)
@@ -75,6 +85,9 @@ E_STORAGE = const(12)
 E_NO_UPLOAD = const(13)
 E_MODEL = const(14)
 E_NO_FIX = const(15)
+E_AUTH = const(16)      # unauthenticated: no session, no fleet key on the robot, or a bare request
+E_BAD_MAC = const(17)
+E_REPLAY = const(18)    # a sequence number not above the session's last
 
 ERROR_NAMES = {E_BAD_CRC: "bad crc", E_BAD_OFFSET: "bad offset", E_SHA256: "sha256 mismatch",
                E_ROBOT_ID: "wrong robot id", E_VERSION: "unknown plan format version",
@@ -82,7 +95,8 @@ ERROR_NAMES = {E_BAD_CRC: "bad crc", E_BAD_OFFSET: "bad offset", E_SHA256: "sha2
                E_NO_PLAN: "no plan armed", E_UNKNOWN_MSG: "unknown message",
                E_PAYLOAD: "malformed payload", E_STORAGE: "storage error",
                E_NO_UPLOAD: "no upload in progress", E_MODEL: "robot model mismatch",
-               E_NO_FIX: "no fresh localization fix"}
+               E_NO_FIX: "no fresh localization fix", E_AUTH: "not authenticated",
+               E_BAD_MAC: "bad MAC", E_REPLAY: "replayed or stale message"}
 
 # HELLO_REPLY "none" values
 NO_FIX_AGE = const(0xFFFFFFFF)   # fix_age_ms: no fix since boot
@@ -185,34 +199,42 @@ def _unpack(fmt, payload, off=0):
 
 
 # --- HELLO
-def encode_hello():
-    return struct.pack("<H", PROTOCOL_VERSION)
+def encode_hello(host_nonce=b""):
+    """HELLO: the host's protocol version, then its nonce (16 bytes) when it holds a fleet key."""
+    return struct.pack("<H", PROTOCOL_VERSION) + bytes(host_nonce)
 
 
 def decode_hello(payload):
-    """-> host protocol version (0 if the host sent none)."""
-    return _unpack("<H", payload)[0] if len(payload) >= 2 else 0
+    """-> (host protocol version (0 if the host sent none), host nonce (b"" if none))."""
+    if len(payload) < 2:
+        return 0, b""
+    nonce = bytes(payload[2:2 + auth.NONCE_SIZE])
+    return _unpack("<H", payload)[0], nonce if len(nonce) == auth.NONCE_SIZE else b""
 
 
 HELLO_HEAD_FMT = "<BBBBHHH"   # fw version a, b, c, state, protocol version, robot id, faults
 HELLO_V2_FMT = "<IIBBH"        # config hash, fix age ms, reset cause, 0, battery mV
+HELLO_V3_FMT = "<BBI16s"       # after the plan id: auth mode, 0, auth refusals, robot nonce; then the proof
 
 
 def encode_hello_reply(robot_id, plan_id, state=S_IDLE, faults=0, fw_version=FIRMWARE_VERSION, config_hash=0,
-                       fix_age_ms=NO_FIX_AGE, reset_cause=NO_RESET_CAUSE, battery_mv=NO_BATTERY):
+                       fix_age_ms=NO_FIX_AGE, reset_cause=NO_RESET_CAUSE, battery_mv=NO_BATTERY,
+                       auth_mode=auth.MODE_OPEN, auth_refusals=0, robot_nonce=bytes(auth.NONCE_SIZE)):
+    """HELLO_REPLY up to its proof (the robot appends the 16-byte proof, `auth.reply_proof`)."""
     if fix_age_ms != NO_FIX_AGE and fix_age_ms > NO_FIX_AGE - 1:
         fix_age_ms = NO_FIX_AGE - 1  # an age too big to send is still an age, not "none"
     return (struct.pack(HELLO_HEAD_FMT, fw_version[0], fw_version[1], fw_version[2], state,
                         PROTOCOL_VERSION, robot_id, faults)
             + struct.pack(HELLO_V2_FMT, config_hash, fix_age_ms, reset_cause, 0, battery_mv)
-            + _str_field(plan_id))
+            + _str_field(plan_id)
+            + struct.pack(HELLO_V3_FMT, auth_mode, 0, min(auth_refusals, 0xFFFFFFFF), bytes(robot_nonce)))
 
 
 def decode_hello_reply(payload):
     """-> (fw_version (a, b, c), protocol_version, robot_id, state, faults, plan_id str, extra).
 
     extra: (config_hash, fix_age_ms, reset_cause, battery_mv) raw (see the NO_* values), or None
-    from a protocol 1 robot (whose reply has only the first six)."""
+    from a protocol 1 robot (whose reply has only the first six). The protocol 3 part: `decode_hello_auth`."""
     a, b, c, state, proto, robot_id, faults = _unpack(HELLO_HEAD_FMT, payload)
     if proto < 2:
         plan_id, _ = _get_str(payload, 10)
@@ -220,6 +242,40 @@ def decode_hello_reply(payload):
     config_hash, fix_age, reset_cause, _r, battery_mv = _unpack(HELLO_V2_FMT, payload, 10)
     plan_id, _ = _get_str(payload, 22)
     return (a, b, c), proto, robot_id, state, faults, plan_id, (config_hash, fix_age, reset_cause, battery_mv)
+
+
+def decode_hello_auth(payload):
+    """-> (auth mode, refusals, robot nonce, proof, the signed bytes) of a protocol 3 HELLO_REPLY."""
+    _plan_id, off = _get_str(payload, 22)
+    mode, _r, refusals, robot_nonce = _unpack(HELLO_V3_FMT, payload, off)
+    end = off + struct.calcsize(HELLO_V3_FMT)
+    proof = bytes(payload[end:end + auth.MAC_SIZE])
+    if len(proof) != auth.MAC_SIZE:
+        raise ProtocolError("HELLO_REPLY ends before its proof")
+    return mode, refusals, robot_nonce, proof, bytes(payload[:end])
+
+
+# --- AUTH: the envelope of a state-changing request
+AUTH_HEAD_FMT = "<BI"   # inner msg_id, seq
+AUTH_OVERHEAD = const(21)  # head 5 + MAC 16
+
+
+def encode_auth(msg_id, seq, payload, mac):
+    return struct.pack(AUTH_HEAD_FMT, msg_id, seq) + bytes(payload) + bytes(mac)
+
+
+def decode_auth(payload):
+    """-> (inner msg_id, seq, inner payload, mac)."""
+    if len(payload) < AUTH_OVERHEAD:
+        raise ProtocolError("AUTH of %d bytes, shorter than its %d-byte head and MAC" % (len(payload), AUTH_OVERHEAD))
+    msg_id, seq = struct.unpack_from(AUTH_HEAD_FMT, payload, 0)
+    n = len(payload) - auth.MAC_SIZE
+    return msg_id, seq, bytes(payload[5:n]), bytes(payload[n:])
+
+
+def authenticate(session_hmac, seq, msg_id, payload):
+    """The AUTH payload that carries msg_id's payload with its MAC (host side)."""
+    return encode_auth(msg_id, seq, payload, auth.message_mac(session_hmac, msg_id, seq, payload))
 
 
 # --- BEGIN

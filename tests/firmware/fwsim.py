@@ -118,7 +118,7 @@ TEST_ROBOT = {"wheel_base_mm": 60.0, "max_wheel_mm_s": 100.0, "dimple_rate_hz": 
 
 
 def make_config(**over):
-    base = dict(TEST_ROBOT, require_localization=False)
+    base = dict(TEST_ROBOT, require_localization=False, auth="open")  # the auth tests give keys
     base.update(over)
     return config.Config(base)
 

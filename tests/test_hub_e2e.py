@@ -60,7 +60,7 @@ def spawn_robot(procs, tmp_path, *options):
     # the plan's robot model; the hub's fix age covers camera to send, loopback adds nothing; fixes may
     # come at a few hertz on this shared machine, so a second without one is not yet "localization lost"
     cfg.write_text(json.dumps({"wheel_base_mm": 29.6, "max_wheel_mm_s": 75.0, "dimple_rate_hz": 3.9,
-                               "loc_latency_ms": 1, "loc_timeout_ms": 1500}))
+                               "loc_latency_ms": 1, "loc_timeout_ms": 1500, "auth": "open"}))
     proc = procs("robot", ["robot", "--listen", "127.0.0.1:0", "--id", 1, "--store", tmp_path / "store",
                            "--config", cfg, *options], pipe=True)
     deadline = time.monotonic() + START_S

@@ -27,7 +27,9 @@ from ergoplan.link.client import LinkError, RobotClient
 from ergoplan.plan import RobotPlan, build_plan_files, decode_binary, make_records, write_plan_folder
 
 ROBOT_START_S = 10.0
-FAST = ["--timeout", "1.0", "--retries", "3"]
+KEY_FILE = Path(__file__).with_name("fleet-test.key")  # the test fleet's key (robots and host)
+KEY = bytes.fromhex(KEY_FILE.read_text())
+FAST = ["--timeout", "1.0", "--retries", "3", "--key-file", str(KEY_FILE)]
 
 
 # ------------------------------------------------------------------ plans
@@ -80,12 +82,14 @@ class Robot:
 
 @pytest.fixture
 def robots(tmp_path):
-    """spawn(robot_id, *options, cli=False) -> Robot; all terminated at the end of the test."""
+    """spawn(robot_id, *options, cli=False, key_file=KEY_FILE) -> Robot; all terminated at the end of the test."""
     procs = []
 
-    def spawn(robot_id, *options, cli=False, store_name=None):
+    def spawn(robot_id, *options, cli=False, store_name=None, key_file=KEY_FILE):
         store = tmp_path / (store_name or f"robot-{robot_id}-store")
         args = ["--listen", "127.0.0.1:0", "--id", str(robot_id), "--store", str(store), *map(str, options)]
+        if key_file is not None:
+            args += ["--key-file", str(key_file)]
         if cli:
             cmd = [sys.executable, "-c", "from ergoplan.cli.main import run; run()", "robot", *args]
         else:
@@ -246,7 +250,7 @@ def test_a_garbled_frame_is_sent_again_after_its_timeout(cli, robots, plan2, to_
     proxy = FlipProxy(r1.port, flip_at=flip_at, to_robot=to_robot)
     try:
         result = cli("upload", folder, "--robot", f"1=socket://127.0.0.1:{proxy.port}", "--json",
-                     "--timeout", "0.3", "--retries", "3")
+                     "--timeout", "0.3", "--retries", "3", "--key-file", KEY_FILE)
     finally:
         proxy.close()
     assert result.code == 0, result.err
@@ -268,7 +272,7 @@ def test_a_plan_whose_hash_fails_is_refused_and_the_old_plan_stays(cli, robots, 
     assert r1.armed() == binaries[1] and r1.armed_id() == plan_id
     assert not (r1.store / "upload.tmp").exists()
     # and a host that claims the wrong hash outright is refused the same way
-    with RobotClient(r1.address, timeout_s=1.0) as client:
+    with RobotClient(r1.address, fleet_key=KEY, timeout_s=1.0) as client:
         with pytest.raises(LinkError) as info:
             client.upload(other[1], other_id, 1, sha256=hashlib.sha256(b"not the plan").digest())
         assert info.value.code == P.E_SHA256
@@ -316,7 +320,7 @@ def test_start_stop_and_fetch_logs(cli, robots, tmp_path, plan2):
     assert all(0 < got[i]["delay_ms"] <= 400 for i in (1, 2)) and all(got[i]["uploaded"] for i in (1, 2))
     assert r1.armed() == binaries[1]
     time.sleep(0.7)
-    with RobotClient(r1.address, timeout_s=1.0) as client:
+    with RobotClient(r1.address, fleet_key=KEY, timeout_s=1.0) as client:
         assert client.hello().state_name in ("running", "fault")
     again = cli("start", folder, *fleet_args, "--delay", "0.4", "--json")  # already running: refused
     assert again.code == 4 and "ergoplan stop" in again.err
@@ -346,7 +350,7 @@ def test_start_sends_no_start_unless_every_robot_is_ready(cli, robots, plan2):
     assert result.code == 4
     got = rows(result)
     assert got[1]["action"] == "not started" and got[2]["action"] == "failed"
-    with RobotClient(r1.address, timeout_s=1.0) as client:
+    with RobotClient(r1.address, fleet_key=KEY, timeout_s=1.0) as client:
         assert client.hello().state_name == "armed"  # armed by the upload, never started
 
 
@@ -412,7 +416,7 @@ def feed_fixes(port, pose, stop, period_s=0.05):
 def test_hello_reports_the_config_hash_and_a_fix_age(robots, plan2):
     folder, plan_id, binaries = plan2
     r1, r2 = robots(1), robots(2, "--no-self-fix")
-    with RobotClient(r1.address, timeout_s=1.0) as client:
+    with RobotClient(r1.address, fleet_key=KEY, timeout_s=1.0) as client:
         client.upload(binaries[1], plan_id, 1)
         hello = client.hello()
     assert hello.config_hash == contract.config_hash(fwconfig.Config()) == contract.model_hash(
@@ -421,7 +425,7 @@ def test_hello_reports_the_config_hash_and_a_fix_age(robots, plan2):
     assert hello.reset_cause is None and hello.battery_mv is None  # a host process has neither
     doc = hello.to_json()
     assert doc["config_hash"] == f"{hello.config_hash:08x}" and doc["reset_cause"] is None
-    with RobotClient(r2.address, timeout_s=1.0) as client:
+    with RobotClient(r2.address, fleet_key=KEY, timeout_s=1.0) as client:
         assert client.hello().fix_age_ms is None
 
 
@@ -435,7 +439,7 @@ def test_start_is_refused_for_the_whole_fleet_while_a_robot_has_no_fix(cli, robo
     assert got[2]["error"] == "no localization fix (is the camera hub feeding it?)"
     assert "ergoplan: robot 2 (socket://127.0.0.1:" in result.err and "no localization fix" in result.err
     for r in (r1, r2):
-        with RobotClient(r.address, timeout_s=1.0) as client:
+        with RobotClient(r.address, fleet_key=KEY, timeout_s=1.0) as client:
             assert client.hello().state_name == "armed"  # armed by the upload, never started
 
 
@@ -443,7 +447,7 @@ def test_a_robot_without_self_fix_starts_on_fixes_from_its_link_and_refuses_star
     """The firmware's own refusal (no host check in between), then FIX messages over TCP as a hub sends."""
     folder, plan_id, binaries = plan2
     r2 = robots(2, "--no-self-fix")
-    with RobotClient(r2.address, timeout_s=1.0, retries=1) as client:
+    with RobotClient(r2.address, fleet_key=KEY, timeout_s=1.0, retries=1) as client:
         client.upload(binaries[2], plan_id, 2)
         with pytest.raises(LinkError) as err:
             client.start_at(time.monotonic() + 0.3)
@@ -487,7 +491,7 @@ def test_start_is_refused_when_a_robot_rebooted_with_another_config_under_an_arm
     """The plan is armed (upload skipped), but the robot's config changed: its hash tells the host."""
     folder, plan_id, binaries = plan2
     r1 = robots(1)
-    with RobotClient(r1.address, timeout_s=1.0) as client:
+    with RobotClient(r1.address, fleet_key=KEY, timeout_s=1.0) as client:
         client.upload(binaries[1], plan_id, 1)
     r1.proc.terminate()
     r1.proc.wait(timeout=5)
@@ -500,7 +504,7 @@ def test_start_is_refused_when_a_robot_rebooted_with_another_config_under_an_arm
     have = contract.config_hash(fwconfig.Config({"dimple_rate_hz": 2.0}))
     assert error == (f"its config does not match the plan's robot model (config hash {have:08x}, the plan's "
                      f"{want:08x}): write its /config.json with `ergoplan robot-config`")
-    with RobotClient(again.address, timeout_s=1.0) as client:
+    with RobotClient(again.address, fleet_key=KEY, timeout_s=1.0) as client:
         hello = client.hello()
         assert hello.plan_id == plan_id and hello.state_name == "idle"  # on file, but not armed
         with pytest.raises(LinkError) as err:
@@ -526,3 +530,46 @@ def test_status_reports_hello_and_with_a_plan_names_the_robot_that_is_not_ready(
     assert got[2]["error"] == "no localization fix (is the camera hub feeding it?)"
     table = cli("status", *fleet_args)
     assert table.code == 0 and "config hash" in table.out and "idle" in table.out
+
+
+# ------------------------------------------------------------------ fleet authentication
+
+def test_a_keyed_robot_refuses_hosts_without_its_key_and_a_robots_file_can_name_the_key(cli, robots, plan2, tmp_path):
+    folder, plan_id, binaries = plan2
+    r1 = robots(1)
+    locked = robots(2, key_file=None)
+    plain = ["--timeout", "1.0", "--retries", "1"]
+    result = cli("upload", folder, "--robot", f"1={r1.address}", *plain)
+    assert result.code == 4
+    assert f"robot 1 ({r1.address}): robot 1 requires fleet authentication: give --key-file" in result.err
+    wrong = tmp_path / "wrong.key"
+    wrong.write_text("ab" * 32 + "\n")
+    result = cli("upload", folder, "--robot", f"1={r1.address}", "--key-file", wrong, *plain)
+    assert result.code == 4 and "robot 1 did not prove the fleet key" in result.err
+    result = cli("upload", folder, "--robot", f"2={locked.address}", *FAST)
+    assert result.code == 4 and "robot 2 has no fleet key and refuses every change" in result.err
+    assert r1.armed() is None and locked.armed() is None
+    bad = tmp_path / "bad.key"
+    bad.write_text("not a key")
+    result = cli("upload", folder, "--robot", f"1={r1.address}", "--key-file", bad, *plain)
+    assert result.code == 2 and "not a fleet key" in result.err
+    # a bare BEGIN from anyone on the network: ERR E_AUTH, counted in HELLO and logged on the robot
+    with socket.create_connection(("127.0.0.1", r1.port), timeout=2) as s:
+        s.sendall(P.encode_frame(P.BEGIN, P.encode_begin("x", 1000, bytes(32))))
+        dec, frames = P.FrameDecoder(), []
+        while not frames:
+            frames = dec.feed(s.recv(4096))
+    assert frames[0][0] == P.ERR and P.decode_err(frames[0][1])[0] == P.E_AUTH
+    # the robots file names the key (relative to itself)
+    (tmp_path / "fleet").mkdir()
+    (tmp_path / "fleet" / "fleet.key").write_text(KEY_FILE.read_text())
+    robots_file = tmp_path / "fleet" / "robots.yaml"
+    robots_file.write_text(f"key_file: fleet.key\nrobots:\n  1: {r1.address}\n")
+    result = cli("upload", folder, "--robots", robots_file, "--json", "--timeout", "1.0")
+    assert result.code == 0, result.err
+    assert r1.armed() == binaries[1]
+    status = cli("status", "--robots", robots_file, "--json")
+    robot = json.loads(status.out)["robots"][0]
+    assert robot["auth"] == "key" and robot["auth_refusals"] == 1
+    stderr = (tmp_path / "robot-1-0.stderr").read_text()
+    assert "auth refused message 0x02" in stderr and "(1 refusals)" in stderr

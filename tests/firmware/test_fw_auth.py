@@ -213,3 +213,127 @@ def test_a_robot_without_a_key_refuses_state_changes_unless_open(tmp_path):
     assert h2.handle(P.BEGIN, P.encode_begin("p", len(data), sha))[0] == P.ACK
     assert h2.handle(P.CHUNK, P.encode_chunk(1, 0, data))[0] == P.ACK
     assert h2.handle(P.COMMIT, P.encode_commit(sha))[0] == P.OK and exe2.state == P.S_ARMED
+
+
+# ------------------------------------------------------------------ under MicroPython, over TCP
+
+KEYED_SERVER = """
+import sys
+import asyncio
+from ergofw import config, contract, store, executive, link, main
+import portsim
+
+port, root, connections = int(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+cfg = config.Config({"robot_id": 1, "require_localization": False, "fleet_key": sys.argv[4],
+                     "store_dir": root + "/plans", "log_dir": root})
+st = store.PlanStore(cfg.store_dir, 1, contract.from_config(cfg))
+act = portsim.Actuators()
+exe = executive.Executive(cfg, st, act, cfg.log_dir)
+handler = link.LinkHandler(1, st, exe)  # the guard from cfg, as main.run builds it
+handler.guard.log = print
+closed = [0]
+done = asyncio.Event()
+
+
+async def client(r, w):
+    await main.tcp_client(r, w, handler, 20)
+    closed[0] += 1
+    if closed[0] >= connections:
+        done.set()
+
+
+async def go():
+    server = await asyncio.start_server(client, "127.0.0.1", port)
+    control = asyncio.create_task(main.control_task(exe, act, 20))
+    print("READY")
+    await asyncio.wait_for(done.wait(), 60)
+    control.cancel()
+    server.close()
+    print("state=%d" % exe.state)
+    print("refusals=%d" % handler.guard.failures)
+
+
+asyncio.run(go())
+"""
+
+
+class RecordingTransport:
+    """The client's transport, keeping every frame the host wrote (what an eavesdropper on the Wi-Fi sees)."""
+
+    def __init__(self, inner, sent):
+        self.inner, self.sent, self.address = inner, sent, inner.address
+
+    def open(self, timeout_s):
+        self.inner.open(timeout_s)
+
+    def write(self, data):
+        self.sent.extend(P.FrameDecoder().feed(data))
+        self.inner.write(data)
+
+    def read(self, max_bytes, timeout_s):
+        return self.inner.read(max_bytes, timeout_s)
+
+    def close(self):
+        self.inner.close()
+
+
+def _free_port():
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _raw(port, frames):
+    """Send frames on a new connection, one at a time; their replies."""
+    import socket
+    replies = []
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+        dec = P.FrameDecoder()
+        for msg_id, payload in frames:
+            s.sendall(P.encode_frame(msg_id, payload))
+            got = []
+            while not got:
+                data = s.recv(4096)
+                assert data, "the robot closed the link"
+                got = dec.feed(data)
+            replies.extend(got)
+    return replies
+
+
+def test_an_authenticated_upload_to_the_firmware_under_micropython_and_a_recorded_start_replayed(tmp_path):
+    from ergoplan.link.client import RobotClient
+    from ergoplan.link.transport import make_transport
+
+    recs = fwsim.wander_records(60, 200, seed=3)
+    cfg = {"robot_id": 1, "require_localization": False}
+    data = fwsim.plan_bytes(recs, robot_id=1, model=contract.from_config(config.Config(cfg)))
+    port = _free_port()
+    server = mpy.Server(KEYED_SERVER, port, str(tmp_path), 3, KEY.hex(), cwd=str(tmp_path))
+    sent = []
+    try:
+        server.wait_for("READY")
+        address = "socket://127.0.0.1:%d" % port
+        with RobotClient(address, timeout_s=3.0, retries=1, fleet_key=KEY,
+                         transport_factory=lambda a: RecordingTransport(make_transport(a), sent)) as c:
+            result = c.upload(data, "p1", 1)
+            assert not result.skipped and c.last_hello.auth_name == "key"
+            c.start_at(0.0)
+            c.stop()
+        starts = [p for m, p in sent if m == P.AUTH and p[0] == P.START]
+        assert len(starts) == 1 and all(m in (P.HELLO, P.AUTH) for m, _ in sent)
+        # the recorded START on a new connection: no session; after a HELLO: another session key
+        first = _raw(port, [(P.AUTH, starts[0]), (P.HELLO, P.encode_hello(os.urandom(16))), (P.AUTH, starts[0])])
+        assert [(m, P.decode_err(p)[0]) for m, p in (first[0], first[2])] == [(P.ERR, P.E_AUTH), (P.ERR, P.E_BAD_MAC)]
+        # and a bare START
+        second = _raw(port, [(P.START, P.encode_start(0)), (P.HELLO, P.encode_hello())])
+        assert second[0][0] == P.ERR and P.decode_err(second[0][1])[0] == P.E_AUTH
+        assert P.decode_hello_auth(second[1][1])[:2] == (auth.MODE_KEY, 3)
+        code, out, err_ = server.stop()
+    finally:
+        server.stop(timeout=1)
+    assert code == 0, err_
+    got = mpy.values(out)
+    assert got["state"] == str(P.S_ARMED) and got["refusals"] == "3"
+    assert out.count("ergofw: auth refused message 0x05") == 3
+    assert (tmp_path / "plans" / "plan.bin").read_bytes() == data

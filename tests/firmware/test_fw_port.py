@@ -88,7 +88,7 @@ print("plan_error=%s|%d|%d" % (e, e.code, isinstance(e, ValueError)))
 
 
 # the robot of the TCP tests: the firmware defaults (the shipped jobs' robot), no localization needed
-SERVER_CONFIG = {"robot_id": 1, "require_localization": False}
+SERVER_CONFIG = {"robot_id": 1, "require_localization": False, "auth": "open"}  # the auth tests give keys
 SERVER = _script("""
 import sys
 import asyncio
@@ -599,7 +599,7 @@ import machine
 from ergofw import config, hardware, main
 
 cfg = config.Config({"store_dir": sys.argv[1] + "/plans", "log_dir": sys.argv[1], "link": "usb",
-                     "wdt_timeout_ms": 1500})
+                     "wdt_timeout_ms": 1500, "auth": "open"})
 hw = hardware.Hardware(cfg)
 asyncio.run(main.run(cfg, hw))
 """

@@ -147,6 +147,7 @@ async def run(cfg, hw):
     asyncio.create_task(log_flush_task(exe))
     try:
         if cfg.link == "tcp":
+            handler.guard.log = print  # authentication refusals on the USB console (free in TCP mode)
             await tcp_link(handler, cfg)
         else:
             await usb_link(handler)

@@ -24,6 +24,7 @@ open, none at all): the LinkError says so before anything is sent.
 from __future__ import annotations
 
 import hashlib
+import struct
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -41,6 +42,7 @@ STATE_NAMES = {P.S_IDLE: "idle", P.S_ARMED: "armed", P.S_WAITING: "waiting", P.S
 DEFAULT_TIMEOUT_S = 2.0
 DEFAULT_RETRIES = 5
 DEFAULT_RECONNECTS = 5
+MAX_LOG_BYTES = 64 * 1024 * 1024  # the most log a robot may claim: hours of run at 20 bytes an entry are ~10 MB
 MAX_CHUNK = P.MAX_PAYLOAD - 12 - P.AUTH_OVERHEAD  # CHUNK's head is seq, offset, crc32; AUTH's head and MAC
 
 Progress = Callable[[int, int], None]  # (done_bytes, total_bytes)
@@ -200,6 +202,8 @@ class RobotClient:
             except TransportClosed as exc:
                 self.close()
                 self._reconnect(exc)
+            except (P.ProtocolError, UnicodeDecodeError, struct.error) as exc:
+                raise LinkError(f"malformed reply from the robot: {exc}", P.E_PAYLOAD) from None
 
     # ------------------------------------------------------------ frames
     def _exchange(self, msg_id: int, payload: bytes, accept: Callable[[int, bytes], bool]):
@@ -452,6 +456,13 @@ class RobotClient:
                     P.LOG_REQ, P.encode_log_req(offset, P.CHUNK_SIZE),
                     lambda rid, b: rid == P.LOG_DATA and len(b) >= 8 and P.decode_log_data(b)[0] == offset)
                 _, total, data = P.decode_log_data(body)
+                if total > MAX_LOG_BYTES:
+                    raise LinkError(f"the robot reports a log of {total:,} bytes, over the {MAX_LOG_BYTES:,}-byte "
+                                    "limit: not read")
+                want = min(P.CHUNK_SIZE, total - offset)
+                if data and len(data) != want:
+                    raise LinkError(f"the robot sent {len(data)} bytes of its log at offset {offset}, "
+                                    f"expected {want} (of {total})")
                 got.extend(data)
                 if progress:
                     progress(len(got), max(total, len(got)))

@@ -440,10 +440,13 @@ class RobotClient:
 
     def stop(self) -> None:
         """STOP: wheels and tool off, the run ends (always accepted)."""
-        rid, body = self._resilient(lambda: self._request(P.STOP, P.encode_stop(), lambda rid, _b: rid in (P.OK, P.ERR)))
-        if rid == P.ERR:
-            code, message = P.decode_err(body)
-            raise LinkError(f"robot refused STOP: {_error_name(code)} ({message})", code)
+        def op():
+            rid, body = self._request(P.STOP, P.encode_stop(), lambda rid, _b: rid in (P.OK, P.ERR))
+            if rid == P.ERR:
+                code, message = P.decode_err(body)
+                raise LinkError(f"robot refused STOP: {_error_name(code)} ({message})", code)
+
+        self._resilient(op)
 
     def fetch_log(self, progress: Progress | None = None) -> bytes:
         """The robot's as-built log (ergofw.log format) as it is now; b"" if it has none."""

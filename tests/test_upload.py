@@ -573,3 +573,18 @@ def test_a_keyed_robot_refuses_hosts_without_its_key_and_a_robots_file_can_name_
     assert robot["auth"] == "key" and robot["auth_refusals"] == 1
     stderr = (tmp_path / "robot-1-0.stderr").read_text()
     assert "auth refused message 0x02" in stderr and "(1 refusals)" in stderr
+
+
+def test_robot_config_provisions_the_fleet_key_and_never_prints_it(cli, robots, plan2, tmp_path):
+    folder, plan_id, binaries = plan2
+    result = cli("robot-config", folder, "--robot-id", 1, "-o", tmp_path / "robot-1.json", "--key-file", KEY_FILE,
+                 "--json")
+    assert result.code == 0, result.err
+    assert KEY.hex() not in result.out and json.loads(result.out)["robots"][0]["settings"]["fleet_key"] == "(set)"
+    written = json.loads((tmp_path / "robot-1.json").read_text())
+    assert written["fleet_key"] == KEY.hex() and "auth" not in written  # the firmware's default: "key"
+    r1 = robots(1, "--config", tmp_path / "robot-1.json", key_file=None)
+    refused = cli("upload", folder, "--robot", f"1={r1.address}", "--timeout", "1.0")
+    assert refused.code == 4 and "requires fleet authentication" in refused.err
+    assert cli("upload", folder, "--robot", f"1={r1.address}", *FAST).code == 0
+    assert r1.armed() == binaries[1]

@@ -18,6 +18,7 @@ from ..plan import read_manifest, robot_model
 from ..robot_config import config_json, load_base, robot_settings
 from . import common
 from .common import atomic_write_bytes, output_folder, output_path, print_json
+from ..link import fleet
 from .main import app
 
 FILE_NAME = "robot-{id}.json"
@@ -30,11 +31,16 @@ def robot_config(plan: Path = typer.Argument(..., help="The plan folder."),
                  robot_id: int = typer.Option(None, "--robot-id", help="Only this robot (then -o is a file)."),
                  base: Path = typer.Option(None, "--base",
                                            help="A config.json of site settings (pins, link, Wi-Fi) to start from."),
+                 key_file: Path = typer.Option(None, "--key-file",
+                                               help="The fleet key file: written as fleet_key, so the robot takes "
+                                                    "state changes only from hosts holding it."),
                  json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
                  quiet: bool = typer.Option(False, "--quiet", "-q", help="No messages on stderr.")) -> None:
     """Write the robot config(s) that match the plan's robot model: the robot refuses the plan otherwise."""
     manifest = read_manifest(plan)
     base_settings = load_base(base)
+    if key_file is not None:
+        base_settings["fleet_key"] = fleet.load_key_file(key_file).hex()
     ids = sorted(int(e["id"]) for e in manifest["robots"])
     if robot_id is not None:
         if output.is_dir():
@@ -50,8 +56,15 @@ def robot_config(plan: Path = typer.Argument(..., help="The plan folder."),
     if json_output:
         print_json({"command": "robot-config", "plan": str(plan), "plan_id": manifest["plan_id"],
                     "config_hash": f"{model_hash:08x}",
-                    "robots": [{"robot": rid, "file": str(path), "settings": documents[rid]}
+                    "robots": [{"robot": rid, "file": str(path), "settings": _redacted(documents[rid])}
                                for rid, path in targets.items()]})
     elif not quiet:
         for rid, path in targets.items():
             common.err_console.print(f"robot {rid}: {path} (config hash {model_hash:08x})", markup=False)
+
+
+def _redacted(settings: dict) -> dict:
+    """The settings to print: the fleet key is a secret, so only whether one is set."""
+    if settings.get("fleet_key"):
+        return {**settings, "fleet_key": "(set)"}
+    return settings

@@ -154,7 +154,8 @@ def status(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HEL
            baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
            json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
            quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
-    """What every robot reports in HELLO: state, armed plan, firmware, config hash, fix age, reset cause, battery."""
+    """What every robot reports in HELLO: state, armed plan, firmware, config hash, fix age, reset cause, battery,
+    authentication mode (key, open, locked) and the requests it refused as unauthenticated since boot."""
     options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
     files = None
     if plan is not None:
@@ -169,13 +170,14 @@ def status(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HEL
     elif not quiet or failed:
         table = Table(title="status", title_justify="left")
         for column in ("robot", "state", "plan id", "firmware", "config hash", "fix age ms", "reset", "battery V",
-                       "result", "error"):
+                       "auth", "refused", "result", "error"):
             table.add_column(column, overflow="fold")
         for r in results:
             d = r.detail
             table.add_row(str(r.robot_id), d.get("state", "-"), r.plan_id or "-", d.get("firmware", "-"),
                           d.get("config_hash", "-"), _text(d.get("fix_age_ms")), _text(d.get("reset_cause")),
-                          _text(d.get("battery_v")), r.action, r.error or "")
+                          _text(d.get("battery_v")), _text(d.get("auth")), _text(d.get("auth_refusals")), r.action,
+                          r.error or "")
         common.out_console.print(table)
     if failed:
         raise RobotError(f"{len(failed)} of {len(results)} robots not ready or not answering",

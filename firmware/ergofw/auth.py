@@ -88,6 +88,7 @@ def equal(a, b):
 
 
 def session_key(fleet_key, host_nonce, robot_nonce, robot_id):
+    """Ks (the host's computation; the robot's Guard uses its precomputed key pads)."""
     return Hmac(fleet_key).digest(_SESSION_LABEL, host_nonce, robot_nonce, struct.pack("<H", robot_id))
 
 
@@ -122,7 +123,6 @@ class Guard:
 
     def __init__(self, fleet_key=None, open_mode=False, log=None):
         self.key = Hmac(fleet_key) if fleet_key else None
-        self._fleet_key = bytes(fleet_key) if fleet_key else None
         self.open = bool(open_mode)
         self.log = log
         self.failures = 0
@@ -141,7 +141,7 @@ class Guard:
         if self.key is None or len(host_nonce) != NONCE_SIZE:
             return bytes(NONCE_SIZE)
         robot_nonce = nonce()
-        session.hmac = Hmac(session_key(self._fleet_key, host_nonce, robot_nonce, robot_id))
+        session.hmac = Hmac(self.key.digest(_SESSION_LABEL, host_nonce, robot_nonce, struct.pack("<H", robot_id)))
         return robot_nonce
 
     def proof(self, session, reply):

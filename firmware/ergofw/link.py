@@ -90,7 +90,8 @@ class LinkHandler:
             msg_id, payload = inner, body
         elif msg_id not in P.UNAUTHENTICATED_OK and self.guard.mode != auth.MODE_OPEN:
             if self.guard.mode == auth.MODE_KEY:
-                why = "%s needs an authenticated session (this robot has a fleet key)" % P.NAMES.get(msg_id, "0x%02x" % msg_id)
+                name = P.NAMES.get(msg_id, "0x%02x" % msg_id)
+                why = "%s needs an authenticated session (this robot has a fleet key)" % name
             else:
                 why = "no fleet key on this robot: set fleet_key in /config.json (or auth: open)"
             return self._refuse(msg_id, P.E_AUTH, why)

@@ -4,12 +4,16 @@ stale requests, each counted in HELLO_REPLY, with no plan armed by any of them."
 import hashlib
 import hmac
 import os
+import socket
 
 import pytest
 from hypothesis import given, settings, strategies as st
 
 from ergofw import auth, config, contract, executive, link, store
 from ergofw import protocol as P
+
+from ergoplan.link.client import RobotClient
+from ergoplan.link.transport import make_transport
 
 import fwsim
 import mpy
@@ -66,7 +70,7 @@ def test_parse_key_refuses_other_lengths_and_non_hex_without_echoing_it():
     for bad in ("", "ab" * 31, "ab" * 33, "zz" + "ab" * 31):
         with pytest.raises(auth.KeyFormatError) as e:
             auth.parse_key(bad)
-        assert bad[:8] not in str(e.value) or not bad
+        assert not bad or bad[:8] not in str(e.value)  # the text is never echoed
     with pytest.raises(config.ConfigError, match="fleet_key"):
         config.Config({"fleet_key": "12" * 10})
     with pytest.raises(config.ConfigError, match="'auth': expected one of key, open"):
@@ -278,7 +282,6 @@ class RecordingTransport:
 
 
 def _free_port():
-    import socket
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -286,7 +289,6 @@ def _free_port():
 
 def _raw(port, frames):
     """Send frames on a new connection, one at a time; their replies."""
-    import socket
     replies = []
     with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
         dec = P.FrameDecoder()
@@ -302,9 +304,6 @@ def _raw(port, frames):
 
 
 def test_an_authenticated_upload_to_the_firmware_under_micropython_and_a_recorded_start_replayed(tmp_path):
-    from ergoplan.link.client import RobotClient
-    from ergoplan.link.transport import make_transport
-
     recs = fwsim.wander_records(60, 200, seed=3)
     cfg = {"robot_id": 1, "require_localization": False}
     data = fwsim.plan_bytes(recs, robot_id=1, model=contract.from_config(config.Config(cfg)))

@@ -8,10 +8,14 @@ stays within one frame; and a good HELLO and an authenticated STOP are served af
 """
 import hashlib
 import hmac
+import io
 import os
 import random
+import runpy
 import struct
+import sys
 import zlib
+from contextlib import redirect_stdout
 
 from hypothesis import HealthCheck, given, settings, strategies as st
 
@@ -232,10 +236,6 @@ def test_a_fuzz_batch_replayed_under_micropython_equals_cpython_and_arms_nothing
     (tmp_path / "cp" / "fuzz.bin").write_bytes(stream)
     got = mpy.values(mpy.run(REPLAY, str(tmp_path / "mp"), KEY.hex(), cwd=str(tmp_path / "mp"), timeout=120))
     # the same script under CPython, with the MicroPython-side helpers on the path
-    import runpy
-    import sys
-    import io
-    from contextlib import redirect_stdout
     saved = sys.argv, list(sys.path)
     sys.argv = ["replay", str(tmp_path / "cp"), KEY.hex()]
     sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "port"))

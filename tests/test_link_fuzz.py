@@ -203,3 +203,15 @@ def test_replies_that_do_not_decode_are_a_named_link_error(cli, fake, tmp_path, 
     assert f"robot 1 ({robot.address}): " in upload.err
     if reply[2] == P.ERR:
         assert "malformed reply from the robot" in stop.err and "malformed reply from the robot" in upload.err
+
+
+def test_a_robot_that_refuses_the_authentication_is_named_with_its_reason(cli, fake, tmp_path):
+    folder = tmp_path / "p.plan"
+    make_plan(folder, [1], n=50)
+    refusal = frame(P.ERR, bytes([P.E_BAD_MAC]) + b"bad MAC (another fleet key, or a forged or damaged message)")
+    robot = fake(answers_hello(lambda msg_id, payload, send: send(refusal)))
+    result = cli("upload", folder, "--robot", f"1={robot.address}", *TIMEOUT)
+    assert result.code == 4
+    assert (f"robot 1 ({robot.address}): robot refused the upload: bad MAC (bad MAC (another fleet key, "
+            "or a forged or damaged message))") in result.err
+    assert robot.requests == [P.HELLO, P.BEGIN]

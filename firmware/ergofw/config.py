@@ -18,6 +18,8 @@ D0=1, D1=2, D2=3, D3=4, D4=5, D5=6, D8=7, D9=8, D10=9; the user LED is 21, activ
 """
 import json
 
+from ergofw import auth
+
 DEFAULTS = {
     "robot_id": 1,
     "seed": 0,                    # run seed mixed with robot_id for the bump generator
@@ -111,6 +113,9 @@ DEFAULTS = {
     "pose_log_ms": 100,
     "log_ram_entries": 0,         # RAM log capacity in entries; 0: sized from the plan's duration
     "wdt_timeout_ms": 2000,       # hardware watchdog, fed after each good control step; 0: off
+    # fleet authentication (ergofw.auth)
+    "auth": "key",                # "key": state changes only from a host holding fleet_key; "open": from anyone
+    "fleet_key": "",              # the fleet key, 64 hex digits (32 bytes); "" with auth "key": refuse every change
 }
 
 
@@ -139,6 +144,7 @@ RANGES = (
 LINKS = ("usb", "tcp")
 DIMPLE_TRIGGERS = ("position", "clock")
 BUMP_REJOINS = ("shift", "skip")
+AUTH_MODES = ("key", "open")
 
 
 class ConfigError(ValueError):
@@ -157,6 +163,13 @@ def _range_problems(values):
     for key, allowed in (("dimple_trigger", DIMPLE_TRIGGERS), ("bump_rejoin", BUMP_REJOINS)):
         if values[key] not in allowed:
             problems.append("setting %r: expected one of %s, found %r" % (key, ", ".join(allowed), values[key]))
+    if values["auth"] not in AUTH_MODES:
+        problems.append("setting 'auth': expected one of %s, found %r" % (", ".join(AUTH_MODES), values["auth"]))
+    if values["fleet_key"]:
+        try:
+            auth.parse_key(values["fleet_key"])
+        except auth.KeyFormatError as e:
+            problems.append("setting 'fleet_key': %s" % e)  # the key itself is never echoed
     return problems
 
 

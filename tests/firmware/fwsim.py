@@ -118,8 +118,8 @@ TEST_ROBOT = {"wheel_base_mm": 60.0, "max_wheel_mm_s": 100.0, "dimple_rate_hz": 
 
 
 def make_config(**over):
-    # the Plant here has no motor lag: a robot calibrated on it has motor_tau_ms 0
-    base = dict(TEST_ROBOT, require_localization=False, motor_tau_ms=0.0)
+    # the Plant here has no motor lag: a robot calibrated on it has motor_tau_ms 0; the auth tests give keys
+    base = dict(TEST_ROBOT, require_localization=False, motor_tau_ms=0.0, auth="open")
     base.update(over)
     return config.Config(base)
 

@@ -138,7 +138,8 @@ class Executive:
             self.reader = None
 
     def busy(self):
-        return self.state == protocol.S_RUNNING or self.state == protocol.S_WAITING
+        s = self.state
+        return s == protocol.S_RUNNING or s == protocol.S_WAITING or s == protocol.S_PAUSED
 
     # --- commands
     def fix_age_ms(self, now_ms):
@@ -193,6 +194,56 @@ class Executive:
         self.mode = log_mod.MODE_IDLE
         self.state = protocol.S_ARMED if self.reader is not None else protocol.S_IDLE
         self.estimator.set_command(now_ms, 0.0, 0.0)
+
+    # --- pause, resume, abort (the one block of this file that knows PAUSED and ABORTED)
+    def pause(self, now_ms):
+        """Wheels and tool off, the plan clock held, the robot stays put; 0 or protocol.E_STATE."""
+        self.refusal = ""
+        if self.state == protocol.S_PAUSED:
+            return 0
+        if self.state != protocol.S_RUNNING and self.state != protocol.S_WAITING:
+            self.refusal = "not running: nothing to pause"
+            return protocol.E_STATE
+        self.act.stop_wheels()
+        self.act.tool_off()
+        self.estimator.set_command(now_ms, 0.0, 0.0)
+        self._paused_from = self.state
+        self._paused_at = now_ms
+        self.state = protocol.S_PAUSED
+        self._event(log_mod.EV_PAUSE)
+        self._save_log()  # halted: flash may be written (a long pause is a battery swap)
+        return 0
+
+    def resume(self, now_ms):
+        """Go on from the plan time the pause held: the run's start moves by the time paused, so the
+        plan clock does not catch up over it; 0 or protocol.E_STATE."""
+        self.refusal = ""
+        if self.state == protocol.S_RUNNING or self.state == protocol.S_WAITING:
+            return 0
+        if self.state != protocol.S_PAUSED:
+            self.refusal = "not paused"
+            return protocol.E_STATE
+        held = self.ticks_diff(now_ms, self._paused_at)
+        if held < 0:
+            held = 0
+        self.start_at = clock.ticks_add(self.start_at, held)
+        self._last_step = now_ms
+        self.state = self._paused_from
+        self._event(log_mod.EV_RESUME, min(held // 100, 32767))
+        return 0
+
+    def abort(self, now_ms):
+        """End a run (running, waiting or paused) for good: state ABORTED. Always 0."""
+        self.refusal = ""
+        self.act.stop_wheels()
+        self.act.tool_off()
+        if self.busy():
+            self._event(log_mod.EV_ABORT)
+            self._close_log()
+            self.mode = log_mod.MODE_IDLE
+            self.state = protocol.S_ABORTED
+        self.estimator.set_command(now_ms, 0.0, 0.0)
+        return 0
 
     def on_fix(self, now_ms, x_mm, y_mm, heading_rad, age_ms=0):
         """A localization fix of the robot centre as it was age_ms ago."""
@@ -400,7 +451,7 @@ class Executive:
         if self.faults.bits & faults_mod.F_INTERNAL:
             return protocol.S_FAULT
         if self.state == protocol.S_RUNNING and self.faults.stopped():
-            return protocol.S_FAULT
+            return protocol.S_FAULT  # (a paused robot reports PAUSED: its faults are in the bits)
         return self.state
 
     # --- fault containment

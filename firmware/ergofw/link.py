@@ -90,6 +90,8 @@ class LinkHandler:
             if code:
                 return P.ERR, P.encode_err(code, self.exe.refusal or P.ERROR_NAMES.get(code, ""))
             return P.OK, P.encode_ok("starting in %d ms" % delay)
+        if msg_id in (P.PAUSE, P.RESUME, P.ABORT):
+            return self._run_command(msg_id)
         if msg_id == P.LOG_REQ:
             return self._log(payload)
         if msg_id in (P.BEGIN, P.CHUNK, P.COMMIT) and self._busy():
@@ -114,6 +116,22 @@ class LinkHandler:
                     self.exe.load_plan()
             return P.OK, P.encode_ok(plan_id)
         return P.ERR, P.encode_err(P.E_UNKNOWN_MSG, "message id 0x%02x" % msg_id)
+
+    def _run_command(self, msg_id):
+        """PAUSE, RESUME, ABORT -> the executive's pause / resume / abort."""
+        P = protocol
+        if self.exe is None:
+            return P.ERR, P.encode_err(P.E_STATE, "no executive")
+        now = self.ticks_ms()
+        if msg_id == P.PAUSE:
+            code, word = self.exe.pause(now), "paused"
+        elif msg_id == P.RESUME:
+            code, word = self.exe.resume(now), "resumed"
+        else:
+            code, word = self.exe.abort(now), "aborted"
+        if code:
+            return P.ERR, P.encode_err(code, self.exe.refusal or P.ERROR_NAMES.get(code, ""))
+        return P.OK, P.encode_ok(word)
 
     def _log(self, payload):
         P = protocol

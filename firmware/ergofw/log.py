@@ -60,6 +60,9 @@ EV_FAULT = const(5)      # aux = fault bits now set
 EV_FAULT_CLEAR = const(6)
 EV_RECOVERED = const(7)
 EV_SKIP = const(8)       # rejoining ahead of where it left the plan: aux = plan time skipped / 100 ms
+EV_PAUSE = const(9)      # PAUSE: wheels and tool off, the plan clock held
+EV_RESUME = const(10)    # RESUME: aux = time paused / 100 ms (at most 32767); the run time skips it
+EV_ABORT = const(11)     # ABORT: the run ends before its plan
 
 
 class LogWriter:

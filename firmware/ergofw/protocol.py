@@ -13,6 +13,10 @@ COMMIT(sha256) -> OK | ERR (the robot arms the plan only when OK; E_MODEL when t
 model is not the robot's own, the message naming each field and both values).
 Run: START(delay_ms) -> OK | ERR (E_NO_FIX without a fresh fix when localization is required);
 STOP -> OK (always); LOG_REQ(offset, max_len) -> LOG_DATA.
+PAUSE -> OK | ERR(E_STATE): wheels and tool off, the plan clock held, the robot stays put (state
+PAUSED); RESUME -> OK | ERR(E_STATE): the run goes on from the plan time it paused at; ABORT -> OK
+(always): a run in progress or paused ends for good (state ABORTED; START runs the plan again).
+PAUSE of a paused robot and RESUME of a running one are OK (a retry whose first reply was lost).
 
 Protocol 2 (this one) added the HELLO_REPLY fields after faults and the E_MODEL / E_NO_FIX codes.
 """
@@ -47,6 +51,9 @@ START = const(0x05)
 STOP = const(0x06)
 LOG_REQ = const(0x07)
 FIX = const(0x08)
+PAUSE = const(0x09)
+RESUME = const(0x0A)
+ABORT = const(0x0B)
 # replies (robot -> host)
 HELLO_REPLY = const(0x81)
 ACK = const(0x83)
@@ -56,7 +63,8 @@ OK = const(0x90)
 ERR = const(0x91)
 
 NAMES = {HELLO: "HELLO", BEGIN: "BEGIN", CHUNK: "CHUNK", COMMIT: "COMMIT", START: "START",
-         STOP: "STOP", LOG_REQ: "LOG_REQ", FIX: "FIX", HELLO_REPLY: "HELLO_REPLY", ACK: "ACK",
+         STOP: "STOP", LOG_REQ: "LOG_REQ", FIX: "FIX",
+         PAUSE: "PAUSE", RESUME: "RESUME", ABORT: "ABORT", HELLO_REPLY: "HELLO_REPLY", ACK: "ACK",
          NAK: "NAK", LOG_DATA: "LOG_DATA", OK: "OK", ERR: "ERR"}
 
 # error / NAK reason codes (shared with store.StoreError.code)
@@ -97,7 +105,9 @@ S_ARMED = const(1)     # plan armed, not running
 S_WAITING = const(2)   # START received, waiting for its delay
 S_RUNNING = const(3)
 S_DONE = const(4)
-S_FAULT = const(5)
+S_FAULT = const(5)     # faulted: a stopping fault (wheels and tool off) or a contained exception
+S_PAUSED = const(6)    # PAUSE received: wheels and tool off, plan clock held, until RESUME or ABORT
+S_ABORTED = const(7)   # ABORT received: the run ended before its plan did
 
 
 class ProtocolError(ValueError):

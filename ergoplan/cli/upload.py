@@ -1,4 +1,4 @@
-"""`ergoplan upload | start | stop | fetch-logs`: a plan onto a fleet of robots, the run, and its logs home.
+"""`ergoplan upload | start | stop | pause | resume | abort | fetch-logs`: a plan onto a fleet of robots, the run, and its logs home.
 
 Robots are addressed as `--robot ID=ADDRESS` (repeatable) or `--robots FILE` (YAML or JSON, id ->
 address); addresses are pyserial URLs: /dev/ttyACM0, COM3, socket://host:3333, rfc2217://host:port.
@@ -194,6 +194,52 @@ def stop(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP)
     addresses = fleet.robot_addresses(robot, robots_file)
     results = fleet.stop_fleet(addresses, options)
     _finish("stop", results, json_output, quiet, title="stop")
+
+
+def _run_command(command: str, robot, robots_file, timeout, retries, baud, json_output, quiet) -> None:
+    options = _options(timeout, retries, baud)
+    addresses = fleet.robot_addresses(robot, robots_file)
+    results = fleet.command_fleet(addresses, options, command)
+    _finish(command, results, json_output, quiet, title=command)
+
+
+@app.command()
+def pause(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+          robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+          timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
+          retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
+                                      help="Resends per request, and reconnections per robot."),
+          baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
+          json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+          quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+    """Pause every robot: wheels and tool off, the plan clock held, each stays where it is (`resume` goes on)."""
+    _run_command("pause", robot, robots_file, timeout, retries, baud, json_output, quiet)
+
+
+@app.command()
+def resume(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+           timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
+           retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
+                                       help="Resends per request, and reconnections per robot."),
+           baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
+           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+           quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+    """Resume every paused robot from the plan time it paused at."""
+    _run_command("resume", robot, robots_file, timeout, retries, baud, json_output, quiet)
+
+
+@app.command()
+def abort(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+          robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+          timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
+          retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
+                                      help="Resends per request, and reconnections per robot."),
+          baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
+          json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+          quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+    """Abort every robot's run (running or paused): it ends for good, state `aborted`."""
+    _run_command("abort", robot, robots_file, timeout, retries, baud, json_output, quiet)
 
 
 @app.command("fetch-logs")

@@ -30,7 +30,7 @@ from ..errors import RobotError
 from .transport import Transport, TransportClosed, TransportError, make_transport
 
 STATE_NAMES = {P.S_IDLE: "idle", P.S_ARMED: "armed", P.S_WAITING: "waiting", P.S_RUNNING: "running",
-               P.S_DONE: "done", P.S_FAULT: "fault"}
+               P.S_DONE: "done", P.S_FAULT: "fault", P.S_PAUSED: "paused", P.S_ABORTED: "aborted"}
 DEFAULT_TIMEOUT_S = 2.0
 DEFAULT_RETRIES = 5
 DEFAULT_RECONNECTS = 5
@@ -70,7 +70,7 @@ class Hello:
 
     @property
     def busy(self) -> bool:
-        return self.state in (P.S_WAITING, P.S_RUNNING, P.S_FAULT)
+        return self.state in (P.S_WAITING, P.S_RUNNING, P.S_FAULT, P.S_PAUSED)
 
     @property
     def reset_name(self) -> str | None:
@@ -384,6 +384,24 @@ class RobotClient:
     def stop(self) -> None:
         """STOP: wheels and tool off, the run ends (always accepted)."""
         self._resilient(lambda: self._request(P.STOP, P.encode_stop(), lambda rid, _b: rid == P.OK))
+
+    def _run_command(self, msg_id: int) -> None:
+        rid, body = self._resilient(lambda: self._request(msg_id, b"", lambda rid, _b: rid in (P.OK, P.ERR)))
+        if rid == P.ERR:
+            code, message = P.decode_err(body)
+            raise LinkError(f"robot refused {P.NAMES[msg_id]}: {_error_name(code)} ({message})", code)
+
+    def pause(self) -> None:
+        """PAUSE: wheels and tool off, the plan clock held (refused unless running, waiting or paused)."""
+        self._run_command(P.PAUSE)
+
+    def resume(self) -> None:
+        """RESUME: the run goes on from where it paused (refused unless paused or running)."""
+        self._run_command(P.RESUME)
+
+    def abort(self) -> None:
+        """ABORT: a run in progress or paused ends for good (always accepted)."""
+        self._run_command(P.ABORT)
 
     def fetch_log(self, progress: Progress | None = None) -> bytes:
         """The robot's as-built log (ergofw.log format) as it is now; b"" if it has none."""

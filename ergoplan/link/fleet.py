@@ -217,6 +217,25 @@ def stop_fleet(addresses: dict[int, str], options: ClientOptions) -> list[RobotR
     return run_parallel(addresses, work, "stop")
 
 
+RUN_COMMANDS = {"pause": ("pause", "paused"), "resume": ("resume", "resumed"), "abort": ("abort", "aborted")}
+
+
+def command_fleet(addresses: dict[int, str], options: ClientOptions, command: str) -> list[RobotResult]:
+    """PAUSE, RESUME or ABORT (`command` a key of RUN_COMMANDS) every robot, identity checked first."""
+    method, done = RUN_COMMANDS[command]
+
+    def work(rid, address):
+        t0 = time.monotonic()
+        with options.client(address) as client:
+            client.expect_robot(rid)
+            getattr(client, method)()
+            hello = client.hello()
+        return RobotResult(rid, address, done, hello.plan_id or None, 0, time.monotonic() - t0, None,
+                           {"state": hello.state_name})
+
+    return run_parallel(addresses, work, command)
+
+
 def readiness_problem(hello, plan_data: bytes, max_fix_age_ms: int) -> str | None:
     """Why the robot that sent hello must not be started (its config is not the plan's robot model, or it has no fresh
     localization fix), or None."""

@@ -59,6 +59,7 @@ COMMAND_MODULES = (
     "robot_config",
     "simulate",
     "hub",
+    "run",
 )
 
 

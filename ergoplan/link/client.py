@@ -403,9 +403,19 @@ class RobotClient:
         """ABORT: a run in progress or paused ends for good (always accepted)."""
         self._run_command(P.ABORT)
 
-    def fetch_log(self, progress: Progress | None = None) -> bytes:
-        """The robot's as-built log (ergofw.log format) as it is now; b"" if it has none."""
-        got = bytearray()
+    def fetch_log(self, progress: Progress | None = None, start: bytes = b"") -> bytes:
+        """The robot's as-built log (ergofw.log format) as it is now; b"" if it has none. start: its first
+        bytes, already fetched (only the rest is asked for, unless the log's first bytes are no longer those: a new
+        log, all fetched again; a log now shorter than start raises)."""
+        got = bytearray(start)
+        if start:
+            head = len(start) if len(start) < 64 else 64  # the log's header and first entry: the same log?
+            def same_log():
+                _, body = self._request(P.LOG_REQ, P.encode_log_req(0, head),
+                                        lambda rid, b: rid == P.LOG_DATA and len(b) >= 8 and P.decode_log_data(b)[0] == 0)
+                return P.decode_log_data(body)[2] == bytes(start[:head])
+            if not self._resilient(same_log):
+                got = bytearray()
 
         def op():
             while True:
@@ -414,6 +424,8 @@ class RobotClient:
                     P.LOG_REQ, P.encode_log_req(offset, P.CHUNK_SIZE),
                     lambda rid, b: rid == P.LOG_DATA and len(b) >= 8 and P.decode_log_data(b)[0] == offset)
                 _, total, data = P.decode_log_data(body)
+                if total < offset:
+                    raise LinkError(f"the robot's log shrank to {total} bytes while being read (a new run?)")
                 got.extend(data)
                 if progress:
                     progress(len(got), max(total, len(got)))

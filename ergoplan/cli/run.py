@@ -1,0 +1,260 @@
+"""`ergoplan run PLAN --robots FLEET`: check, upload, start at one instant, watch, record (ergoplan.link.supervisor).
+
+Exit 0 when every robot finished its plan; 4 when a robot failed the checks, faulted or was lost (with
+--on-fault pause the others are paused: `ergoplan run PLAN --resume` goes on), or the job was aborted;
+2 for bad input (a run in progress without --resume, no run to resume).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import typer
+from rich.live import Live
+from rich.table import Table
+
+from ergofw import protocol as P
+
+from ..errors import ErgoplanError, InputError, RobotError
+from ..link import fleet
+from ..link import supervisor as sv
+from ..link.client import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S
+from ..plan import load_plan
+from . import common
+from .common import atomic_write_bytes, print_json, show_progress
+from .main import app
+from .upload import ROBOT_HELP, ROBOTS_FILE_HELP, _fleet_for_plan, _options
+
+
+def _table(state: sv.JobState) -> Table:
+    table = Table(title=f"run {state.plan} ({state.plan_id}): {state.phase}", title_justify="left")
+    for column, justify in (("robot", "right"), ("state", "left"), ("dimples", "right"), ("plan time s", "right"),
+                            ("faults", "right"), ("error", "left")):
+        table.add_column(column, justify=justify, overflow="fold")
+    for rid in sorted(state.robots):
+        v = state.robots[rid]
+        table.add_row(str(rid), ("left out" if v.lost else v.state), f"{v.dimples} / {v.planned_dimples}",
+                      f"{v.plan_ms / 1000:.1f} / {v.plan_end_ms / 1000:.1f}",
+                      f"0x{v.faults:04x}" if v.faults else "-", v.error or "")
+    return table
+
+
+def _check_firmware(results: list[fleet.RobotResult]) -> list[fleet.RobotResult]:
+    """A robot whose firmware's major.minor is not this ergoplan's is not ready."""
+    want = ".".join(map(str, P.FIRMWARE_VERSION[:2]))
+    out = []
+    for r in results:
+        got = r.detail.get("firmware")
+        if r.ok and got and ".".join(got.split(".")[:2]) != want:
+            r = fleet.RobotResult(r.robot_id, r.address, "not ready", r.plan_id, 0, r.seconds,
+                                  f"firmware {got}, this ergoplan needs {want}.x: update it", r.detail)
+        out.append(r)
+    return out
+
+
+def _new_folder(plan: Path) -> sv.RunFolder:
+    path = sv.run_folder(plan)
+    folder = sv.RunFolder(path)
+    if folder.state_path.exists():
+        try:
+            phase = json.loads(folder.state_path.read_text()).get("phase")
+        except (OSError, ValueError, AttributeError):
+            phase = None
+        if phase not in sv.ENDED:
+            raise InputError(f"{path}: a run of this plan is {phase or 'in an unknown state'}: "
+                             "`ergoplan run PLAN --resume` picks it up (or remove the folder)")
+        n = 1
+        while path.with_name(f"{path.name}.{n}").exists():
+            n += 1
+        path.rename(path.with_name(f"{path.name}.{n}"))  # the ended run is kept beside
+    folder.create()
+    return folder
+
+
+def _fresh(plan: Path, robot, robots_file, options, on_fault, delay, max_fix_age, quiet) -> tuple[sv.RunFolder, sv.JobState]:
+    addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
+    entries = {int(e["id"]): e for e in load_plan(plan).manifest["robots"]}
+    folder_path = sv.run_folder(plan)
+    if folder_path.exists() and not folder_path.is_dir():
+        raise InputError(f"{folder_path}: exists and is not a folder")
+    checked = _check_firmware(fleet.status_fleet(addresses, options, files, max_fix_age))
+    failed = [r for r in checked if not r.ok]
+    if failed:
+        raise RobotError(f"{len(failed)} of {len(checked)} robots not ready: nothing uploaded or started",
+                         [f"robot {r.robot_id} ({r.address}): {r.error}" for r in failed])
+    folder = _new_folder(plan)
+    robots = {rid: sv.RobotView(rid, addresses[rid], int(entries[rid]["dimples"]), int(entries[rid]["duration_ms"]))
+              for rid in addresses}
+    for r in checked:
+        robots[r.robot_id].firmware = r.detail.get("firmware")
+        robots[r.robot_id].config_hash = r.detail.get("config_hash")
+    state = sv.JobState(str(plan), plan_id, on_fault, robots)
+    folder.write_state(state)
+    folder.event("checked", plan=str(plan), plan_id=plan_id, robots=sorted(addresses))
+    started = fleet.start_fleet(addresses, plan_id, files, options, delay, max_fix_age_ms=max_fix_age)
+    bad = [r for r in started if not r.ok]
+    if bad:
+        if any(r.action == "started" for r in started):
+            fleet.command_fleet({r.robot_id: r.address for r in started if r.action == "started"}, options, "abort")
+        state.phase = "aborted"
+        state.ended_at = sv.utc_now()
+        state.message = "not started: " + "; ".join(f"robot {r.robot_id}: {r.error}" for r in bad)
+        folder.write_state(state)
+        folder.event("not-started", robots=[r.robot_id for r in bad])
+        raise RobotError(f"{len(bad)} of {len(started)} robots not ready: none started",
+                         [f"robot {r.robot_id} ({r.address}): {r.error}" for r in bad])
+    state.started_at = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(time.time() + delay))
+    state.phase = "running"
+    for r in started:
+        robots[r.robot_id].state = "waiting"
+    folder.write_state(state)
+    folder.event("started", start_at=state.started_at, uploaded=[r.robot_id for r in started if r.detail.get("uploaded")])
+    return folder, state
+
+
+def _resumed(plan: Path, on_fault: str | None) -> tuple[sv.RunFolder, sv.JobState]:
+    folder = sv.RunFolder(sv.run_folder(plan))
+    state = folder.read_state()
+    plan_id = load_plan(plan).plan_id
+    if state.plan_id != plan_id:
+        raise InputError(f"{folder.state_path}: the run is of plan {state.plan_id}, {plan} is {plan_id}")
+    if on_fault is not None:
+        state.on_fault = on_fault
+    folder.event("supervisor-resumed", phase=state.phase)
+    return folder, state
+
+
+def _as_built(plan: Path, logs: Path) -> dict:
+    """The as-built figures of verify's reader and checks, by name (or the error that stopped them)."""
+    from ..verify import run_checks
+
+    try:
+        report = run_checks(plan, as_built=logs)
+    except ErgoplanError as exc:
+        return {"error": str(exc)}
+    return {c.name: {"figure": c.figure, "passed": c.passed, "unit": c.unit}
+            for c in report.checks if c.name.startswith("as-built.")}
+
+
+def _record(plan: Path, folder: sv.RunFolder, state: sv.JobState) -> dict:
+    """run.json, and logs/logs.json beside the fetched logs."""
+    robots = [v for v in state.robots.values() if v.log_sha256]
+    index = {"format": "ergoplan-as-built", "plan_id": state.plan_id, "fetched_at": sv.utc_now(),
+             "robots": [{"robot": v.robot_id, "file": fleet.LOG_NAME.format(id=v.robot_id), "bytes": v.log_bytes,
+                         "sha256": v.log_sha256, "partial": v.state not in sv.ENDED} for v in sorted(robots, key=lambda v: v.robot_id)]}
+    atomic_write_bytes(folder.logs / fleet.LOG_INDEX, (json.dumps(index, indent=2) + "\n").encode())
+    manifest = load_plan(plan).manifest
+    record = {"format": sv.RECORD_FORMAT, "format_version": sv.FORMAT_VERSION, "plan": str(plan),
+              "plan_id": state.plan_id,
+              "plan_chain": [{"plan_id": state.plan_id, "parent_plan_id": manifest.get("parent_plan_id"),
+                              "continues_logs": manifest.get("continues_logs", [])}],
+              "job": manifest.get("job", {}).get("name"), "outcome": state.phase, "on_fault": state.on_fault,
+              "started_at": state.started_at, "ended_at": state.ended_at, "pauses": state.pauses,
+              "faults": state.faults, "message": state.message,
+              "dimples": sum(v.dimples for v in state.robots.values()),
+              "planned_dimples": sum(v.planned_dimples for v in state.robots.values()),
+              "robots": [{"robot": v.robot_id, "address": v.address, "firmware": v.firmware,
+                          "config_hash": v.config_hash, "state": v.state, "left_out": v.lost, "dimples": v.dimples,
+                          "planned_dimples": v.planned_dimples, "plan_ms": v.plan_ms, "log_sha256": v.log_sha256}
+                         for v in sorted(state.robots.values(), key=lambda v: v.robot_id)],
+              "as_built": _as_built(plan, folder.logs) if robots else {}}
+    atomic_write_bytes(folder.path / "run.json", (json.dumps(record, indent=2) + "\n").encode())
+    folder.event("recorded", outcome=state.phase, dimples=record["dimples"])
+    return record
+
+
+@app.command("run")
+def run_job(plan: Path = typer.Argument(..., help="The plan folder."),
+            robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+            robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+            on_fault: str = typer.Option(None, "--on-fault",
+                                         help="When a robot faults or stops answering: pause (the others; "
+                                              "default) or abort (all)."),
+            resume: bool = typer.Option(False, "--resume", help="Pick up the job in PLAN.run/ where it is."),
+            delay: float = typer.Option(3.0, "--delay", help="Seconds from the start command until all begin."),
+            max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
+                                            help="The oldest localization fix that counts as fresh, ms."),
+            heartbeat: float = typer.Option(1.0, "--heartbeat", help="Seconds between heartbeats."),
+            lost_after: float = typer.Option(5.0, "--lost-after",
+                                             help="A robot that has not answered for this many s is lost."),
+            fault_grace: float = typer.Option(3.0, "--fault-grace",
+                                              help="A stopping fault the robot has not cleared itself after this "
+                                                   "many s (a latched one at once) is a fault of the job."),
+            max_wait: float = typer.Option(None, "--max-wait",
+                                           help="Give up watching after this many s (the robots run on)."),
+            timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
+            retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
+                                        help="Resends per request, and reconnections per robot."),
+            baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
+            json_output: bool = typer.Option(False, "--json", help="Print one JSON document at the end."),
+            quiet: bool = typer.Option(False, "--quiet", "-q", help="No live display.")) -> None:
+    """Run a job: check every robot, upload where needed, start all at one instant, watch to the end,
+    and write the run record PLAN.run/run.json."""
+    if on_fault is not None and on_fault not in sv.ON_FAULT:
+        raise InputError(f"--on-fault: expected one of {', '.join(sv.ON_FAULT)}, found {on_fault!r}")
+    for name, value, low, high in (("--delay", delay, 0.1, 3600), ("--heartbeat", heartbeat, 0.05, 60),
+                                   ("--lost-after", lost_after, 0.1, 3600), ("--fault-grace", fault_grace, 0, 3600)):
+        if not low <= value <= high:
+            raise InputError(f"{name} must be between {low:g} and {high:g}, got {value:g}")
+    if max_wait is not None and not max_wait > 0:
+        raise InputError(f"--max-wait must be positive, got {max_wait:g}")
+    options = _options(timeout, retries, baud)
+    if resume:
+        if robot or robots_file:
+            raise InputError("--resume takes the robots from the run's state.json: no --robot/--robots")
+        folder, state = _resumed(plan, on_fault)
+    else:
+        folder, state = _fresh(plan, robot, robots_file, options, on_fault or "pause", delay, max_fix_age, quiet)
+    if state.phase not in sv.ENDED:
+        _supervise(plan, folder, state, options, heartbeat, lost_after, fault_grace, max_wait, resume, quiet,
+                   json_output)
+    record = json.loads((folder.path / "run.json").read_text()) if (folder.path / "run.json").exists() else None
+    if record is None and state.phase in sv.ENDED:
+        record = _record(plan, folder, state)
+    _report(plan, folder, state, record, json_output, quiet)
+
+
+def _supervise(plan, folder, state, options, heartbeat, lost_after, fault_grace, max_wait, resume, quiet,
+                   json_output) -> None:
+    live = None
+    if show_progress(quiet) and not json_output:
+        live = Live(_table(state), console=common.err_console, refresh_per_second=4, transient=False)
+        live.start()
+    sup = sv.Supervisor(folder, state, options, heartbeat, lost_after,
+                        (lambda s: live.update(_table(s))) if live else (lambda s: None), fault_grace)
+    try:
+        if resume:
+            sup.beat()
+            for v in sup.watched():
+                if v.state in ("lost", "unknown", "idle", "armed"):
+                    v.lost = True  # gone, or restarted without its run: left out of the job
+                    folder.event("left-out", robot=v.robot_id, state=v.state, error=v.error)
+            if state.phase == "paused":
+                sup.resume_paused()
+        phase = sup.watch(max_wait)
+        if phase in sv.ENDED:
+            state.ended_at = sv.utc_now()
+            folder.write_state(state)
+    finally:
+        sup.close()
+        if live:
+            live.stop()
+
+
+def _report(plan, folder, state, record, json_output, quiet) -> None:
+    if json_output:
+        print_json({"command": "run", "plan": str(plan), "plan_id": state.plan_id, "run_folder": str(folder.path),
+                    "phase": state.phase, "ok": state.phase == "done" and not state.faults, "message": state.message,
+                    "robots": [state.robots[k].to_json() for k in sorted(state.robots)], "record": record})
+    elif not quiet:
+        common.out_console.print(_table(state))
+    if state.phase == "paused":
+        raise RobotError(f"{state.message}: the other robots are paused; when ready, "
+                         f"`ergoplan run {plan} --resume` goes on")
+    if state.phase == "aborted":
+        raise RobotError(f"the job was aborted: {state.message or 'by a robot'}")
+    if state.faults:
+        raise RobotError(f"the job finished with {len(state.faults)} fault(s)",
+                         [f"robot {f['robot']}: {f['what']}" for f in state.faults])

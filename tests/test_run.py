@@ -1,0 +1,147 @@
+"""`ergoplan run` end to end: the real CLI against virtual robots on 127.0.0.1 (the firmware's own link, store
+and executive, started by the `robots` fixture of test_upload, stopped at the end); every wait bounded."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+from ergofw import log as fwlog
+from ergoplan.verify.synthetic import scene_plan
+
+from test_upload import FAST, robots  # noqa: F401  (robots: the fixture)
+
+RUN = ["--delay", "0.3", "--heartbeat", "0.2", "--lost-after", "1.5", "--max-wait", "60", *FAST]
+
+
+def scene(tmp_path):
+    folder = tmp_path / "scene.plan"
+    scene_plan(folder)
+    return folder
+
+
+def fleet(*rs):
+    return [a for r in rs for a in ("--robot", f"{r.robot_id}={r.address}")]
+
+
+def logged_dimples(run_dir, rid):
+    return len(fwlog.decode_log((run_dir / "logs" / f"robot-{rid}.log").read_bytes()).dimples)
+
+
+def wait_for(predicate, timeout_s=30.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_run_to_the_end_writes_state_events_logs_and_the_record(cli, robots, tmp_path):
+    folder = scene(tmp_path)
+    r1, r2 = robots(1), robots(2)
+    done = cli("run", folder, *fleet(r1, r2), *RUN, "--json")
+    assert done.code == 0, done.err
+    doc = done.json()
+    assert doc["phase"] == "done" and doc["ok"]
+    run_dir = tmp_path / "scene.plan.run"
+    state = json.loads((run_dir / "state.json").read_text())
+    assert state["phase"] == "done" and {r["state"] for r in state["robots"]} == {"done"}
+    record = json.loads((run_dir / "run.json").read_text())
+    assert record["format"] == "ergoplan-run-record" and record["outcome"] == "done"
+    assert record["plan_chain"][0]["plan_id"] == doc["plan_id"] and record["started_at"] and record["ended_at"]
+    for r in record["robots"]:
+        assert r["firmware"] and r["config_hash"] and r["dimples"] == logged_dimples(run_dir, r["robot"])
+        assert r["dimples"] >= 0.7 * r["planned_dimples"]
+    assert record["as_built"]["as-built.placed-fraction"]["figure"] > 0.7
+    events = [json.loads(ln)["event"] for ln in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert events[:2] == ["checked", "started"] and events[-1] == "recorded"
+    # the fetched logs are what verify reads
+    verified = cli("verify", folder, "--as-built", run_dir / "logs", "--json")
+    assert verified.json()["as_built"]
+    again = cli("run", folder, *fleet(r1, r2), *RUN)  # an ended run is kept beside, a new one starts
+    assert again.code == 0, again.err and (tmp_path / "scene.plan.run.1" / "run.json").exists()
+
+
+def test_a_killed_supervisor_is_picked_up_by_resume_losing_no_dimple(cli, robots, tmp_path):
+    folder = scene(tmp_path)
+    r1, r2 = robots(1), robots(2)
+    run_dir = tmp_path / "scene.plan.run"
+    cmd = [sys.executable, "-c", "from ergoplan.cli.main import run; run()", "run", str(folder),
+           *fleet(r1, r2), *RUN, "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        def dimpling():
+            try:
+                state = json.loads((run_dir / "state.json").read_text())
+            except (OSError, ValueError):
+                return False
+            return state["phase"] == "running" and all(r["dimples"] >= 5 for r in state["robots"])
+        assert wait_for(dimpling), "the supervisor did not get the robots dimpling"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=5)
+    refused = cli("run", folder, *fleet(r1, r2), *RUN)  # a run in progress: --resume or nothing
+    assert refused.code == 2 and "--resume" in refused.err
+    resumed = cli("run", folder, "--resume", *RUN, "--json")
+    assert resumed.code == 0, resumed.err
+    record = resumed.json()["record"]
+    for r in record["robots"]:
+        log = fwlog.decode_log((run_dir / "logs" / f"robot-{r['robot']}.log").read_bytes())
+        assert [e[1] for e in log.events] == [fwlog.EV_START, fwlog.EV_DONE]  # one run, never restarted
+        assert r["dimples"] == len(log.dimples) >= 0.7 * r["planned_dimples"]
+    events = [json.loads(ln)["event"] for ln in (run_dir / "events.jsonl").read_text().splitlines()]
+    assert "supervisor-resumed" in events and events.count("started") == 1
+
+
+def test_on_fault_pause_pauses_the_others_and_resume_finishes_without_the_lost_robot(cli, robots, tmp_path):
+    folder = scene(tmp_path)
+    r1, r2 = robots(1), robots(2)
+    run_dir = tmp_path / "scene.plan.run"
+    killer = {"done": False}
+
+    import threading
+
+    def kill_robot_2():
+        def dimpling():
+            try:
+                return json.loads((run_dir / "state.json").read_text())["robots"][1]["dimples"] >= 5
+            except (OSError, ValueError, IndexError, KeyError):
+                return False
+        if wait_for(dimpling):
+            r2.proc.kill()
+            killer["done"] = True
+
+    thread = threading.Thread(target=kill_robot_2, daemon=True)
+    thread.start()
+    paused = cli("run", folder, *fleet(r1, r2), *RUN, "--on-fault", "pause", "--json")
+    thread.join(timeout=35)
+    assert killer["done"]
+    assert paused.code == 4 and "--resume" in paused.err
+    doc = paused.json()
+    assert doc["phase"] == "paused"
+    robots_ = {r["robot"]: r for r in doc["robots"]}
+    assert robots_[1]["state"] == "paused" and robots_[2]["state"] == "lost"
+    state = json.loads((run_dir / "state.json").read_text())
+    assert state["faults"][0]["robot"] == 2 and state["pauses"][0]["resumed_at"] is None
+    time.sleep(1.0)
+    finished = cli("run", folder, "--resume", *RUN, "--json")
+    assert finished.code == 4  # done, but with the fault on record
+    record = json.loads((run_dir / "run.json").read_text())
+    rows = {r["robot"]: r for r in record["robots"]}
+    assert rows[1]["state"] == "done" and rows[2]["left_out"] and record["outcome"] == "done"
+    assert record["pauses"][0]["resumed_at"] and record["faults"][0]["robot"] == 2
+    log = fwlog.decode_log((run_dir / "logs" / "robot-1.log").read_bytes())
+    assert [e[1] for e in log.events] == [fwlog.EV_START, fwlog.EV_PAUSE, fwlog.EV_RESUME, fwlog.EV_DONE]
+
+
+def test_bad_input_is_one_line_exit_2(cli, tmp_path):
+    folder = scene(tmp_path)
+    bad = cli("run", folder, "--robot", "1=socket://127.0.0.1:1", "--on-fault", "retry")
+    assert bad.code == 2 and "pause, abort" in bad.err and "'retry'" in bad.err and bad.err.count("\n") == 1
+    none = cli("run", folder, "--resume")
+    assert none.code == 2 and "no run to resume" in none.err and none.err.count("\n") == 1

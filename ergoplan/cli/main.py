@@ -60,6 +60,7 @@ COMMAND_MODULES = (
     "simulate",
     "hub",
     "run",
+    "replan",
 )
 
 

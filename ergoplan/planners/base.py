@@ -86,6 +86,12 @@ class PlanningProblem:
     min_separation_mm: float | None = None
     sdf_cell_mm: float | None = None
     region: object | None = field(default=None, repr=False, compare=False)
+    prior_coefficients: np.ndarray | None = field(default=None, repr=False, compare=False)
+    prior_time_s: float = 0.0
+
+    # prior_coefficients (K, K): the coefficients of what was already placed (a continuation plan's
+    # history: the placed dimples' average of F_k / h_k), weighing as prior_time_s of tool-on time
+    # (placed dimples / rate_hz) in the planner's running average. None: a plan from scratch.
 
     def __post_init__(self) -> None:
         poses = np.array(self.start_poses, dtype=float)

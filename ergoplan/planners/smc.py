@@ -353,6 +353,8 @@ def plan(problem: PlanningProblem, progress: Progress | None = None, output: Pla
     tool_on = np.zeros((N, total + 1), dtype=bool)
     hist_sum = np.zeros((N, K, K))
     hist_time = np.zeros(N)
+    prior_time = float(problem.prior_time_s) if problem.prior_coefficients is not None else 0.0
+    prior_sum = prior_time * np.asarray(problem.prior_coefficients, float) if prior_time > 0 else np.zeros((K, K))
     u_prev = np.zeros((N, 2))
     on = checker.distance(tool_point(poses[:, 0], robot.tool_offset_mm)) >= 0
     fallbacks = 0
@@ -367,10 +369,13 @@ def plan(problem: PlanningProblem, progress: Progress | None = None, output: Pla
     for k in range(total):
         x = poses[:, k]
         if problem.communication == "full":
-            t_all = hist_time.sum()
-            c = np.broadcast_to(hist_sum.sum(0) / t_all if t_all > 0 else np.zeros((K, K)), (N, K, K))
+            # a continuation plan's history (what was placed) counts as the robots' shared past
+            t_all = hist_time.sum() + prior_time
+            c = np.broadcast_to((hist_sum.sum(0) + prior_sum) / t_all if t_all > 0 else np.zeros((K, K)), (N, K, K))
         else:
-            c = np.where(hist_time[:, None, None] > 0, hist_sum / np.maximum(hist_time, 1e-12)[:, None, None], 0.0)
+            t_own = hist_time + prior_time
+            c = np.where(t_own[:, None, None] > 0,
+                         (hist_sum + prior_sum) / np.maximum(t_own, 1e-12)[:, None, None], 0.0)
         bx, by = _descent_direction(tools, cx, cy, weight * (c - phi), ax, ay)
         # every robot's candidates in one batch: robot i owns rows owner == i
         vlim = min(checker.vmax, (total - k) * checker.a_dt)

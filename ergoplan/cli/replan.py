@@ -1,0 +1,47 @@
+"""`ergoplan replan PLAN --as-built LOGDIR [--robots IDS] -o NEW`: the rest of a job (ergoplan.replan)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ..errors import InputError
+from ..replan import write_continuation
+from . import common
+from .common import print_json
+from .main import app
+
+
+def _ids(text: str | None) -> list[int] | None:
+    if text is None:
+        return None
+    try:
+        ids = sorted({int(part) for part in text.split(",") if part.strip()})
+    except ValueError:
+        raise InputError(f"--robots {text!r}: expected robot ids separated by commas, e.g. 1,3") from None
+    if not ids:
+        raise InputError(f"--robots {text!r}: no robot ids")
+    return ids
+
+
+@app.command()
+def replan(plan: Path = typer.Argument(..., help="The plan folder the robots ran (the parent)."),
+           as_built: Path = typer.Option(..., "--as-built", metavar="LOGDIR", help="Their as-built logs."),
+           output: Path = typer.Option(..., "-o", "--output", help="The continuation plan folder."),
+           robots: str = typer.Option(None, "--robots", help="Robot ids that carry on (default: every robot "
+                                                              "with a log); the others' share is re-planned."),
+           overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing plan folder."),
+           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+           quiet: bool = typer.Option(False, "--quiet", "-q", help="No table.")) -> None:
+    """Plan the remaining dimple budget from the robots' current poses, with the placed dimples as history."""
+    manifest = write_continuation(plan, as_built, output, _ids(robots), overwrite)
+    doc = {"command": "replan", "plan": str(output), "plan_id": manifest["plan_id"],
+           "parent_plan_id": manifest["parent_plan_id"], "continues_logs": manifest["continues_logs"],
+           **manifest["continuation"], "planned_dimples": sum(int(r["dimples"]) for r in manifest["robots"])}
+    if json_output:
+        print_json(doc)
+    elif not quiet:
+        common.out_console.print(f"{output}: plan {doc['plan_id']} continues {doc['parent_plan_id']}: "
+                                 f"{doc['placed_dimples']} placed, {doc['planned_dimples']} planned of "
+                                 f"{doc['remaining_dimples']} remaining, robots {doc['robots']}", markup=False)

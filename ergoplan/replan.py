@@ -1,0 +1,131 @@
+"""Continuation planning: the rest of a job from where the robots are, with what they placed as history.
+
+`continuation_problem(plan, logs, robot_ids)` builds the planning problem from the parent plan folder
+alone (its manifest: domain, safe region, Fourier K, robot model, timing; its target density) and the
+as-built logs: each kept robot starts at its last logged pose, the dimple budget is the parent's
+planned dimples less the placed ones (of every robot, the lost ones too), shared among the kept robots
+at the dimpling rate, and the placed dimples' coefficients are the plan's history (weighing placed /
+rate_hz seconds of tool-on time), so that placed plus planned aims at the target. The planner is the
+SMC one (the only one that takes a history yet); the new manifest names its parent plan id and the
+SHA-256 of every log it continues from.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .ergodic import FourierBasis, density_coefficients, point_coefficients
+from .errors import InputError
+from .plan import load_plan
+from .planners.base import PlanningProblem, RobotModel
+from .region import signed_distance_field
+from .verify.asbuilt import read_logs
+
+METHODS = ("smc",)
+
+
+def _last_pose(log) -> np.ndarray:
+    if not len(log.poses):
+        raise InputError(f"{log.source}: robot {log.robot_id} logged no pose: where it is is not known")
+    return np.asarray(log.poses[-1, 1:4], float)
+
+
+def log_hashes(folder: Path, logs: dict) -> list[dict]:
+    return [{"robot": rid, "file": Path(log.source).name,
+             "sha256": hashlib.sha256(Path(log.source).read_bytes()).hexdigest()} for rid, log in sorted(logs.items())]
+
+
+def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[int] | None = None):
+    """-> (PlanningProblem, kept robot ids, parent plan, logs, summary dict)."""
+    from .pipeline import sdf_cell_mm
+
+    plan = load_plan(plan_folder)
+    logs = read_logs(log_folder)
+    m = plan.manifest
+    planned_ids = [int(r["id"]) for r in m["robots"]]
+    for rid, log in logs.items():
+        if rid not in planned_ids:
+            raise InputError(f"{log.source}: robot {rid} is not in the plan (robots {planned_ids})")
+        sha = hashlib.sha256((Path(plan_folder) / f"robot-{rid}.bin").read_bytes()).hexdigest()
+        if log.plan_sha256 is not None and log.plan_sha256 != sha:
+            raise InputError(f"{log.source}: robot {rid}'s log is of another plan than {plan.plan_id}")
+    kept = sorted(robot_ids) if robot_ids else sorted(logs)
+    missing = [rid for rid in kept if rid not in logs]
+    if missing:
+        raise InputError(f"--robots: robot {', '.join(map(str, missing))} has no log in {log_folder}: "
+                         "its pose is not known")
+    if not kept:
+        raise InputError("no robots to continue with")
+    W, H, K = plan.width_mm, plan.height_mm, plan.fourier_terms
+    basis = FourierBasis(K, W, H)
+    phi_k = density_coefficients(plan.target, basis)
+    region = plan.region
+    rm = m["robot_model"]
+    headroom = float(rm.get("headroom_fraction", 1.0))
+    robot = RobotModel(float(rm["wheel_base_mm"]), headroom * float(rm["max_wheel_speed_mm_s"]),
+                       headroom * float(rm["max_accel_mm_s2"]), float(rm["diameter_mm"]), tuple(rm["tool_offset_mm"]))
+    rate = float(m["dimpling"]["rate_hz"])
+    planned = sum(int(r["dimples"]) for r in m["robots"])
+    placed_xy = np.concatenate([log.dimples[:, 1:3] for log in logs.values()]) if logs else np.zeros((0, 2))
+    remaining = max(0, planned - len(placed_xy))
+    step_s = float(m["timestep_ms"]) / 1000.0
+    resolved_plan = m.get("job", {}).get("resolved", {}).get("plan", {})
+    horizon_s = float(resolved_plan.get("horizon_s", 2.0))
+    execute_s = float(resolved_plan.get("execute_s", 1.0))
+    duration_s = max(step_s, math.ceil(remaining / rate / len(kept) / step_s) * step_s)
+    prior = point_coefficients(placed_xy, basis) if len(placed_xy) else None
+    clearance = float(rm.get("clearance_mm", 2.0))
+    problem = PlanningProblem(
+        width_mm=W, height_mm=H, basis=basis, phi_k=phi_k,
+        sdf=signed_distance_field(region, W, H, sdf_cell_mm(W, H)), robot=robot,
+        start_poses=np.array([_last_pose(logs[rid]) for rid in kept]), duration_s=duration_s,
+        timestep_s=step_s, horizon_s=max(horizon_s, step_s), execute_s=min(execute_s, max(horizon_s, step_s)),
+        rate_hz=rate, communication=m.get("communication", "full"), seed=int(m.get("seed", 0)),
+        min_separation_mm=float(rm["diameter_mm"]) + clearance, region=region,
+        prior_coefficients=prior, prior_time_s=len(placed_xy) / rate)
+    summary = {"parent_planned_dimples": planned, "placed_dimples": int(len(placed_xy)),
+               "remaining_dimples": int(remaining), "robots": kept, "duration_s": duration_s}
+    return problem, kept, plan, logs, summary
+
+
+def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids=None, overwrite=False) -> dict:
+    """Plan the rest and write it as a plan folder at `out`; returns the new manifest."""
+    import json
+    import shutil
+
+    from . import __version__
+    from .pipeline import move_into_place, partial_folder, plan_metrics, _rounded
+    from .plan import StreamingPlanWriter, check_plan_destination
+    from .planners.output import PlanOutput
+    from .planners.smc import plan as smc_plan
+
+    out = Path(out)
+    check_plan_destination(out, overwrite)
+    problem, kept, parent, logs, summary = continuation_problem(plan_folder, log_folder, robot_ids)
+    step_ms = int(parent.manifest["timestep_ms"])
+    partial = partial_folder(out)
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir()
+    writer = StreamingPlanWriter(partial, kept, step_ms, parent.region)
+    try:
+        result = smc_plan(problem, output=PlanOutput(problem, writer))
+        base = {k: v for k, v in parent.manifest.items()
+                if k not in ("format", "format_version", "plan_id", "robots", "target")}
+        metrics = plan_metrics(result, problem)
+        for row, rid in zip(metrics.get("per_robot", []), kept):
+            row["id"] = rid
+        base.update({"ergoplan_version": __version__, "method": result.method, "metrics": _rounded(metrics),
+                     "solver": {"solves": int(result.stats.solves), "failures": int(result.stats.failures)},
+                     "parent_plan_id": parent.plan_id, "continues_logs": log_hashes(Path(log_folder), logs),
+                     "continuation": summary})
+        manifest = writer.finish(base, parent.target)
+        move_into_place(partial, out, {"plan_id": manifest["plan_id"], "parent_plan_id": parent.plan_id}, overwrite)
+    except BaseException:
+        writer.close_files()
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    return json.loads((out / "manifest.json").read_text())

@@ -39,8 +39,10 @@ def log_hashes(folder: Path, logs: dict) -> list[dict]:
              "sha256": hashlib.sha256(Path(log.source).read_bytes()).hexdigest()} for rid, log in sorted(logs.items())]
 
 
-def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[int] | None = None):
-    """-> (PlanningProblem, kept robot ids, parent plan, logs, summary dict)."""
+def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[int] | None = None,
+                         earlier_xy: np.ndarray | None = None):
+    """-> (PlanningProblem, kept robot ids, parent plan, logs, summary dict). earlier_xy: dimples placed
+    under the parent's own ancestors (a chain of continuations), history too but not of this budget."""
     from .pipeline import sdf_cell_mm
 
     plan = load_plan(plan_folder)
@@ -77,7 +79,8 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
     horizon_s = float(resolved_plan.get("horizon_s", 2.0))
     execute_s = float(resolved_plan.get("execute_s", 1.0))
     duration_s = max(step_s, math.ceil(remaining / rate / len(kept) / step_s) * step_s)
-    prior = point_coefficients(placed_xy, basis) if len(placed_xy) else None
+    history = placed_xy if earlier_xy is None else np.concatenate([np.reshape(earlier_xy, (-1, 2)), placed_xy])
+    prior = point_coefficients(history, basis) if len(history) else None
     clearance = float(rm.get("clearance_mm", 2.0))
     problem = PlanningProblem(
         width_mm=W, height_mm=H, basis=basis, phi_k=phi_k,
@@ -86,13 +89,14 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
         timestep_s=step_s, horizon_s=max(horizon_s, step_s), execute_s=min(execute_s, max(horizon_s, step_s)),
         rate_hz=rate, communication=m.get("communication", "full"), seed=int(m.get("seed", 0)),
         min_separation_mm=float(rm["diameter_mm"]) + clearance, region=region,
-        prior_coefficients=prior, prior_time_s=len(placed_xy) / rate)
+        prior_coefficients=prior, prior_time_s=len(history) / rate)
     summary = {"parent_planned_dimples": planned, "placed_dimples": int(len(placed_xy)),
                "remaining_dimples": int(remaining), "robots": kept, "duration_s": duration_s}
     return problem, kept, plan, logs, summary
 
 
-def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids=None, overwrite=False) -> dict:
+def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids=None, overwrite=False,
+                       earlier_xy: np.ndarray | None = None) -> dict:
     """Plan the rest and write it as a plan folder at `out`; returns the new manifest."""
     import json
     import shutil
@@ -105,7 +109,7 @@ def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids
 
     out = Path(out)
     check_plan_destination(out, overwrite)
-    problem, kept, parent, logs, summary = continuation_problem(plan_folder, log_folder, robot_ids)
+    problem, kept, parent, logs, summary = continuation_problem(plan_folder, log_folder, robot_ids, earlier_xy)
     step_ms = int(parent.manifest["timestep_ms"])
     partial = partial_folder(out)
     shutil.rmtree(partial, ignore_errors=True)

@@ -145,3 +145,44 @@ def test_bad_input_is_one_line_exit_2(cli, tmp_path):
     assert bad.code == 2 and "pause, abort" in bad.err and "'retry'" in bad.err and bad.err.count("\n") == 1
     none = cli("run", folder, "--resume")
     assert none.code == 2 and "no run to resume" in none.err and none.err.count("\n") == 1
+
+
+def test_on_fault_replan_finishes_the_job_on_the_robot_left(cli, robots, tmp_path):
+    import threading
+
+    folder = scene(tmp_path)
+    r1, r2 = robots(1), robots(2)
+    run_dir = tmp_path / "scene.plan.run"
+    killed = {}
+
+    def kill_robot_2():
+        def dimpling():
+            try:
+                return json.loads((run_dir / "state.json").read_text())["robots"][1]["dimples"] >= 5
+            except (OSError, ValueError, IndexError, KeyError):
+                return False
+        if wait_for(dimpling):
+            r2.proc.kill()
+            killed["yes"] = True
+
+    thread = threading.Thread(target=kill_robot_2, daemon=True)
+    thread.start()
+    done = cli("run", folder, *fleet(r1, r2), *RUN, "--on-fault", "replan", "--json")
+    thread.join(timeout=35)
+    assert killed and done.code == 0, done.err
+    record = json.loads((run_dir / "run.json").read_text())
+    chain = record["plan_chain"]
+    assert len(chain) == 2 and chain[1]["parent_plan_id"] == chain[0]["plan_id"] and record["outcome"] == "done"
+    continued = {e["robot"]: e["sha256"] for e in chain[1]["continues_logs"]}
+    assert set(continued) == {1, 2}  # robot 2's last log counts as history
+    rows = {r["robot"]: r for r in record["robots"]}
+    assert rows[2]["left_out"] and rows[1]["state"] == "done"
+    first = fwlog.decode_log((run_dir / "logs" / "robot-1.log").read_bytes())
+    second = fwlog.decode_log((run_dir / "logs-1" / "robot-1.log").read_bytes())
+    # fetched before the abort (or robot 1 was done already, and took the rest on after it)
+    assert [e[1] for e in first.events] in ([fwlog.EV_START, fwlog.EV_PAUSE], [fwlog.EV_START, fwlog.EV_DONE])
+    assert [e[1] for e in second.events] == [fwlog.EV_START, fwlog.EV_DONE]
+    assert rows[1]["dimples"] == len(first.dimples) + len(second.dimples)
+    lost_share = len(fwlog.decode_log((run_dir / "logs" / "robot-2.log").read_bytes()).dimples)
+    assert record["dimples"] >= 0.7 * record["planned_dimples"] - lost_share  # robot 1 made up robot 2's part
+    assert "replanned" in [json.loads(ln)["event"] for ln in (run_dir / "events.jsonl").read_text().splitlines()]

@@ -106,6 +106,7 @@ def _fresh(plan: Path, robot, robots_file, options, on_fault, delay, max_fix_age
         raise RobotError(f"{len(bad)} of {len(started)} robots not ready: none started",
                          [f"robot {r.robot_id} ({r.address}): {r.error}" for r in bad])
     state.started_at = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(time.time() + delay))
+    state.segment()["started_at"] = state.started_at
     state.phase = "running"
     for r in started:
         robots[r.robot_id].state = "waiting"
@@ -138,28 +139,98 @@ def _as_built(plan: Path, logs: Path) -> dict:
             for c in report.checks if c.name.startswith("as-built.")}
 
 
+def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max_fix_age: int) -> None:
+    """--on-fault replan, after the supervisor paused the fleet: leave out the robots that faulted or were
+    lost (the paused ones and those done already carry on), plan the rest of the current segment from the others' logs (every earlier segment's dimples as
+    history too), abort their paused runs, and start the continuation on them: a new segment."""
+    import numpy as np
+
+    from ..replan import write_continuation
+    from ..verify.asbuilt import read_logs
+
+    seg = state.segment()
+    faulted = {f["robot"] for f in state.faults}
+    for v in state.robots.values():
+        if (v.robot_id in faulted or v.state not in ("paused", "done")) and not v.lost:
+            v.lost = True
+            folder.event("left-out", robot=v.robot_id, state=v.state, error=v.error)
+    kept = sorted(v.robot_id for v in state.robots.values() if not v.lost)
+    if not kept:
+        raise RobotError("no robot left to re-plan the job for")
+    earlier = [log.dimples[:, 1:3] for s in state.segments[:-1]
+               for log in read_logs(folder.path / s["logs"]).values()]
+    n = len(state.segments)
+    new_plan = folder.path / f"continuation-{n}.plan"
+    manifest = write_continuation(Path(seg["plan"]), folder.path / seg["logs"], new_plan, kept, overwrite=True,
+                                  earlier_xy=np.concatenate(earlier) if earlier else None)
+    folder.event("replanned", plan=str(new_plan), plan_id=manifest["plan_id"],
+                 parent_plan_id=manifest["parent_plan_id"], robots=kept,
+                 planned_dimples=sum(int(r["dimples"]) for r in manifest["robots"]))
+    addresses = {rid: state.robots[rid].address for rid in kept}
+    aborted = fleet.command_fleet(addresses, options, "abort")
+    bad = [r for r in aborted if not r.ok]
+    if bad:
+        raise RobotError("re-planned, but the paused runs did not abort",
+                         [f"robot {r.robot_id} ({r.address}): {r.error}" for r in bad])
+    plan_id, files = fleet.plan_files(new_plan)
+    entries = {int(e["id"]): e for e in manifest["robots"]}
+    for v in state.robots.values():
+        v.earlier_dimples += v.dimples
+        v.dimples, v.plan_ms, v.log_bytes, v.log_sha256 = 0, 0, 0, None
+        entry = entries.get(v.robot_id)
+        v.planned_dimples = int(entry["dimples"]) if entry else 0
+        v.plan_end_ms = int(entry["duration_ms"]) if entry else 0
+    started = fleet.start_fleet(addresses, plan_id, files, options, delay, max_fix_age_ms=max_fix_age)
+    bad = [r for r in started if not r.ok]
+    if bad:
+        raise RobotError("the continuation plan did not start",
+                         [f"robot {r.robot_id} ({r.address}): {r.error}" for r in bad])
+    now = sv.utc_now()
+    for pause in state.pauses:
+        if pause.get("resumed_at") is None:
+            pause["resumed_at"] = now
+    for rid in kept:
+        state.robots[rid].state = "waiting"
+    state.segments.append({"plan": str(new_plan), "plan_id": plan_id, "parent_plan_id": manifest["parent_plan_id"],
+                           "continues_logs": manifest["continues_logs"], "logs": f"logs-{n}", "robots": kept,
+                           "started_at": now})
+    state.phase = "running"
+    state.message = None
+    folder.write_state(state)
+    folder.event("started", plan_id=plan_id, start_at=now, robots=kept)
+
+
 def _record(plan: Path, folder: sv.RunFolder, state: sv.JobState) -> dict:
-    """run.json, and logs/logs.json beside the fetched logs."""
+    """run.json, and logs.json beside the current segment's fetched logs."""
     robots = [v for v in state.robots.values() if v.log_sha256]
+
     index = {"format": "ergoplan-as-built", "plan_id": state.plan_id, "fetched_at": sv.utc_now(),
              "robots": [{"robot": v.robot_id, "file": fleet.LOG_NAME.format(id=v.robot_id), "bytes": v.log_bytes,
                          "sha256": v.log_sha256, "partial": v.state not in sv.ENDED} for v in sorted(robots, key=lambda v: v.robot_id)]}
-    atomic_write_bytes(folder.logs / fleet.LOG_INDEX, (json.dumps(index, indent=2) + "\n").encode())
+    seg = state.segment()
+    index["plan_id"] = seg["plan_id"]
+    atomic_write_bytes(folder.path / seg["logs"] / fleet.LOG_INDEX, (json.dumps(index, indent=2) + "\n").encode())
     manifest = load_plan(plan).manifest
+    chain = [{"plan_id": state.plan_id, "parent_plan_id": manifest.get("parent_plan_id"),
+              "continues_logs": manifest.get("continues_logs", []), "plan": str(plan), "logs": "logs"}]
+    chain += [{"plan_id": s["plan_id"], "parent_plan_id": s["parent_plan_id"],
+               "continues_logs": s.get("continues_logs", []), "plan": s["plan"], "logs": s["logs"]}
+              for s in state.segments[1:]]
     record = {"format": sv.RECORD_FORMAT, "format_version": sv.FORMAT_VERSION, "plan": str(plan),
               "plan_id": state.plan_id,
-              "plan_chain": [{"plan_id": state.plan_id, "parent_plan_id": manifest.get("parent_plan_id"),
-                              "continues_logs": manifest.get("continues_logs", [])}],
+              "plan_chain": chain,
               "job": manifest.get("job", {}).get("name"), "outcome": state.phase, "on_fault": state.on_fault,
               "started_at": state.started_at, "ended_at": state.ended_at, "pauses": state.pauses,
               "faults": state.faults, "message": state.message,
-              "dimples": sum(v.dimples for v in state.robots.values()),
+              "dimples": sum(v.dimples + v.earlier_dimples for v in state.robots.values()),
               "planned_dimples": sum(v.planned_dimples for v in state.robots.values()),
               "robots": [{"robot": v.robot_id, "address": v.address, "firmware": v.firmware,
-                          "config_hash": v.config_hash, "state": v.state, "left_out": v.lost, "dimples": v.dimples,
+                          "config_hash": v.config_hash, "state": v.state, "left_out": v.lost,
+                          "dimples": v.dimples + v.earlier_dimples,
                           "planned_dimples": v.planned_dimples, "plan_ms": v.plan_ms, "log_sha256": v.log_sha256}
                          for v in sorted(state.robots.values(), key=lambda v: v.robot_id)],
-              "as_built": _as_built(plan, folder.logs) if robots else {}}
+              "as_built": _as_built(Path(seg["plan"]), folder.path / seg["logs"]) if robots else {},
+              "as_built_segments": [_as_built(Path(link["plan"]), folder.path / link["logs"]) for link in chain[:-1]]}
     atomic_write_bytes(folder.path / "run.json", (json.dumps(record, indent=2) + "\n").encode())
     folder.event("recorded", outcome=state.phase, dimples=record["dimples"])
     return record
@@ -171,7 +242,7 @@ def run_job(plan: Path = typer.Argument(..., help="The plan folder."),
             robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
             on_fault: str = typer.Option(None, "--on-fault",
                                          help="When a robot faults or stops answering: pause (the others; "
-                                              "default) or abort (all)."),
+                                              "default), abort (all), or replan (the rest without it)."),
             resume: bool = typer.Option(False, "--resume", help="Pick up the job in PLAN.run/ where it is."),
             delay: float = typer.Option(3.0, "--delay", help="Seconds from the start command until all begin."),
             max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
@@ -209,7 +280,7 @@ def run_job(plan: Path = typer.Argument(..., help="The plan folder."),
         folder, state = _fresh(plan, robot, robots_file, options, on_fault or "pause", delay, max_fix_age, quiet)
     if state.phase not in sv.ENDED:
         _supervise(plan, folder, state, options, heartbeat, lost_after, fault_grace, max_wait, resume, quiet,
-                   json_output)
+                   json_output, delay, max_fix_age)
     record = json.loads((folder.path / "run.json").read_text()) if (folder.path / "run.json").exists() else None
     if record is None and state.phase in sv.ENDED:
         record = _record(plan, folder, state)
@@ -217,13 +288,13 @@ def run_job(plan: Path = typer.Argument(..., help="The plan folder."),
 
 
 def _supervise(plan, folder, state, options, heartbeat, lost_after, fault_grace, max_wait, resume, quiet,
-                   json_output) -> None:
+               json_output, delay=3.0, max_fix_age=fleet.MAX_FIX_AGE_MS) -> None:
     live = None
     if show_progress(quiet) and not json_output:
         live = Live(_table(state), console=common.err_console, refresh_per_second=4, transient=False)
         live.start()
-    sup = sv.Supervisor(folder, state, options, heartbeat, lost_after,
-                        (lambda s: live.update(_table(s))) if live else (lambda s: None), fault_grace)
+    display = (lambda s: live.update(_table(s))) if live else (lambda s: None)
+    sup = sv.Supervisor(folder, state, options, heartbeat, lost_after, display, fault_grace)
     try:
         if resume:
             sup.beat()
@@ -234,6 +305,12 @@ def _supervise(plan, folder, state, options, heartbeat, lost_after, fault_grace,
             if state.phase == "paused":
                 sup.resume_paused()
         phase = sup.watch(max_wait)
+        while phase == "paused" and state.on_fault == "replan":
+            sup.beat()  # the paused robots' logs as they stand: every dimple placed before the pause
+            sup.close()
+            _replan(folder, state, options, delay, max_fix_age)
+            sup = sv.Supervisor(folder, state, options, heartbeat, lost_after, display, fault_grace)
+            phase = sup.watch(max_wait)
         if phase in sv.ENDED:
             state.ended_at = sv.utc_now()
             folder.write_state(state)
@@ -255,6 +332,9 @@ def _report(plan, folder, state, record, json_output, quiet) -> None:
                          f"`ergoplan run {plan} --resume` goes on")
     if state.phase == "aborted":
         raise RobotError(f"the job was aborted: {state.message or 'by a robot'}")
-    if state.faults:
+    if state.faults and state.on_fault == "replan":
+        common.warn(f"{len(state.faults)} fault(s): the job was re-planned without "
+                    + ", ".join(f"robot {f['robot']}" for f in state.faults), quiet)
+    elif state.faults:
         raise RobotError(f"the job finished with {len(state.faults)} fault(s)",
                          [f"robot {f['robot']}: {f['what']}" for f in state.faults])

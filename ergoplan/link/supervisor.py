@@ -17,7 +17,9 @@ A robot that faults (HELLO state `fault` with a latched fault, or any stopping f
 answered for `lost_after_s` is a fault; with
 on_fault "pause" every robot still answering is paused and the supervisor ends (exit 4) until an
 operator runs `--resume` (robots it paused are resumed; a robot still lost is left out of the job);
-with "abort" every robot is aborted and the job ends.
+with "abort" every robot is aborted and the job ends; with "replan" the others are paused too, and the
+command (cli/run.py) re-plans the rest without the robot, aborts the paused runs, and starts the
+continuation plan on the others: a new segment of the job (its plan and its logs in the run folder).
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from .transport import TransportError
 STATE_FORMAT = "ergoplan-run-state"
 RECORD_FORMAT = "ergoplan-run-record"
 FORMAT_VERSION = 1
-ON_FAULT = ("pause", "abort")
+ON_FAULT = ("pause", "abort", "replan")
 ENDED = ("done", "aborted")                  # robot states that end its part of the job
 PHASES = ("starting", "running", "paused", "done", "aborted")
 LATCHED = fwfaults.F_LATCHED | fwfaults.F_JAMMED | fwfaults.F_INTERNAL  # faults only a new START clears
@@ -79,6 +81,7 @@ class RobotView:
     paused_by_supervisor: bool = False
     log_bytes: int = 0
     log_sha256: str | None = None
+    earlier_dimples: int = 0      # placed in the job's earlier segments (plans before a re-plan)
 
     def to_json(self) -> dict:
         return {"robot": self.robot_id, "address": self.address, "state": self.state, "faults": self.faults,
@@ -86,14 +89,14 @@ class RobotView:
                 "plan_end_ms": self.plan_end_ms, "firmware": self.firmware, "config_hash": self.config_hash,
                 "last_seen": self.last_seen, "error": self.error, "lost": self.lost,
                 "paused_by_supervisor": self.paused_by_supervisor, "log_bytes": self.log_bytes,
-                "log_sha256": self.log_sha256}
+                "log_sha256": self.log_sha256, "earlier_dimples": self.earlier_dimples}
 
     @classmethod
     def from_json(cls, d: dict) -> "RobotView":
         return cls(int(d["robot"]), d["address"], int(d["planned_dimples"]), int(d["plan_end_ms"]), d["state"],
                    int(d["faults"]), int(d["dimples"]), int(d["plan_ms"]), d.get("firmware"), d.get("config_hash"),
                    d.get("last_seen"), d.get("error"), bool(d.get("lost")), bool(d.get("paused_by_supervisor")),
-                   int(d.get("log_bytes", 0)), d.get("log_sha256"))
+                   int(d.get("log_bytes", 0)), d.get("log_sha256"), int(d.get("earlier_dimples", 0)))
 
 
 @dataclass
@@ -108,19 +111,28 @@ class JobState:
     pauses: list = field(default_factory=list)   # {"at", "reason", "resumed_at"}
     faults: list = field(default_factory=list)   # {"at", "robot", "what", "faults"}
     message: str | None = None
+    segments: list = field(default_factory=list)  # {"plan", "plan_id", "parent_plan_id", "logs", "robots", "started_at"}
+
+    def segment(self) -> dict:
+        """The plan being run now (the job's own plan until a re-plan)."""
+        if not self.segments:
+            self.segments.append({"plan": self.plan, "plan_id": self.plan_id, "parent_plan_id": None,
+                                  "logs": "logs", "robots": sorted(self.robots), "started_at": self.started_at})
+        return self.segments[-1]
 
     def to_json(self) -> dict:
         return {"format": STATE_FORMAT, "format_version": FORMAT_VERSION, "plan": self.plan, "plan_id": self.plan_id,
                 "on_fault": self.on_fault, "phase": self.phase, "started_at": self.started_at,
                 "ended_at": self.ended_at, "updated_at": utc_now(), "message": self.message,
-                "pauses": self.pauses, "faults": self.faults,
+                "pauses": self.pauses, "faults": self.faults, "segments": self.segments,
                 "robots": [self.robots[k].to_json() for k in sorted(self.robots)]}
 
     @classmethod
     def from_json(cls, d: dict) -> "JobState":
         robots = {int(r["robot"]): RobotView.from_json(r) for r in d["robots"]}
         return cls(d["plan"], d["plan_id"], d["on_fault"], robots, d["phase"], d.get("started_at"),
-                   d.get("ended_at"), list(d.get("pauses", [])), list(d.get("faults", [])), d.get("message"))
+                   d.get("ended_at"), list(d.get("pauses", [])), list(d.get("faults", [])), d.get("message"),
+                   list(d.get("segments", [])))
 
 
 class RunFolder:
@@ -246,6 +258,8 @@ class Supervisor:
         self.fault_since: dict[int, float] = {}
         self.reported: set[int] = set()  # robots whose current fault was acted on
         self.display = display
+        self.log_dir = folder.path / state.segment()["logs"]
+        self.log_dir.mkdir(exist_ok=True)
         watched = {rid: v for rid, v in state.robots.items() if not v.lost}
         self.links = {rid: RobotLink(rid, v.address, options) for rid, v in watched.items()}
         self.seen = {rid: time.monotonic() for rid in watched}
@@ -290,7 +304,7 @@ class Supervisor:
             view.log_bytes = len(beat.log)
             view.log_sha256 = hashlib.sha256(beat.log).hexdigest() if beat.log else None
             if beat.log:
-                atomic_write_bytes(self.folder.logs / fleet.LOG_NAME.format(id=rid), beat.log)
+                atomic_write_bytes(self.log_dir / fleet.LOG_NAME.format(id=rid), beat.log)
             if old != view.state:
                 self.folder.event("state", robot=rid, state=view.state, was=old, dimples=view.dimples,
                                   plan_ms=view.plan_ms, faults=view.faults)
@@ -365,7 +379,7 @@ class Supervisor:
                 self.folder.event("fault", robot=rid, what=what)
             if faults:
                 reason = "; ".join(f"robot {rid} {what}" for rid, what in faults)
-                if self.state.on_fault == "pause":
+                if self.state.on_fault in ("pause", "replan"):
                     self.pause_all(reason)
                 else:
                     self.abort_all(reason)

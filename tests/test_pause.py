@@ -13,6 +13,15 @@ from test_upload import FAST, free_port, robots, rows  # noqa: F401  (robots: th
 WAIT_S = 30.0
 
 
+LIFECYCLE = (fwlog.EV_START, fwlog.EV_STOP, fwlog.EV_DONE, fwlog.EV_PAUSE, fwlog.EV_RESUME, fwlog.EV_ABORT)
+
+
+def lifecycle(log):
+    """The run's start, pause, resume, abort, stop and done events in order: a virtual robot on a loaded
+    machine may also log a tracking fault and its clearing (EV_FAULT, EV_FAULT_CLEAR) between them."""
+    return [e[1] for e in log.events if e[1] in LIFECYCLE]
+
+
 def wait_state(address, states, timeout_s=WAIT_S):
     """Poll HELLO until the robot is in one of states (bounded)."""
     deadline = time.monotonic() + timeout_s
@@ -49,9 +58,10 @@ def test_pause_holds_the_robots_resume_finishes_abort_ends(cli, robots, tmp_path
     assert wait_state(r1.address, {"done"}) == "done"
 
     log = fetch(r1.address)
-    codes = [e[1] for e in log.events]
+    codes = lifecycle(log)
     assert codes == [fwlog.EV_START, fwlog.EV_PAUSE, fwlog.EV_RESUME, fwlog.EV_DONE], codes
-    pause, resume_ev = log.events[1], log.events[2]
+    pause = next(e for e in log.events if e[1] == fwlog.EV_PAUSE)
+    resume_ev = next(e for e in log.events if e[1] == fwlog.EV_RESUME)
     assert pause[5] == resume_ev[5]            # the plan clock held over the pause
     assert resume_ev[2] >= 15                  # paused at least 1.5 s (in 100 ms)
     assert pause[0] <= resume_ev[0] <= pause[0] + 100  # the run time skips the pause: nothing logged in it
@@ -62,7 +72,7 @@ def test_pause_holds_the_robots_resume_finishes_abort_ends(cli, robots, tmp_path
     assert len(log.dimples) > 20               # and the plan was finished after it
 
     log2 = fetch(r2.address)
-    assert [e[1] for e in log2.events] == [fwlog.EV_START, fwlog.EV_PAUSE, fwlog.EV_ABORT]
+    assert lifecycle(log2) == [fwlog.EV_START, fwlog.EV_PAUSE, fwlog.EV_ABORT]
 
 
 def test_pause_of_an_idle_robot_and_an_unreachable_one_exit_4_naming_them(cli, robots, tmp_path):

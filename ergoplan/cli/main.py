@@ -59,6 +59,8 @@ COMMAND_MODULES = (
     "robot_config",
     "simulate",
     "hub",
+    "run",
+    "replan",
 )
 
 

@@ -38,7 +38,7 @@ from ..errors import RobotError
 from .transport import Transport, TransportClosed, TransportError, make_transport
 
 STATE_NAMES = {P.S_IDLE: "idle", P.S_ARMED: "armed", P.S_WAITING: "waiting", P.S_RUNNING: "running",
-               P.S_DONE: "done", P.S_FAULT: "fault"}
+               P.S_DONE: "done", P.S_FAULT: "fault", P.S_PAUSED: "paused", P.S_ABORTED: "aborted"}
 DEFAULT_TIMEOUT_S = 2.0
 DEFAULT_RETRIES = 5
 DEFAULT_RECONNECTS = 5
@@ -85,7 +85,7 @@ class Hello:
 
     @property
     def busy(self) -> bool:
-        return self.state in (P.S_WAITING, P.S_RUNNING, P.S_FAULT)
+        return self.state in (P.S_WAITING, P.S_RUNNING, P.S_FAULT, P.S_PAUSED)
 
     @property
     def reset_name(self) -> str | None:
@@ -448,9 +448,37 @@ class RobotClient:
 
         self._resilient(op)
 
-    def fetch_log(self, progress: Progress | None = None) -> bytes:
-        """The robot's as-built log (ergofw.log format) as it is now; b"" if it has none."""
-        got = bytearray()
+    def _run_command(self, msg_id: int) -> None:
+        rid, body = self._resilient(lambda: self._request(msg_id, b"", lambda rid, _b: rid in (P.OK, P.ERR)))
+        if rid == P.ERR:
+            code, message = P.decode_err(body)
+            raise LinkError(f"robot refused {P.NAMES[msg_id]}: {_error_name(code)} ({message})", code)
+
+    def pause(self) -> None:
+        """PAUSE: wheels and tool off, the plan clock held (refused unless running, waiting or paused)."""
+        self._run_command(P.PAUSE)
+
+    def resume(self) -> None:
+        """RESUME: the run goes on from where it paused (refused unless paused or running)."""
+        self._run_command(P.RESUME)
+
+    def abort(self) -> None:
+        """ABORT: a run in progress or paused ends for good (always accepted)."""
+        self._run_command(P.ABORT)
+
+    def fetch_log(self, progress: Progress | None = None, start: bytes = b"") -> bytes:
+        """The robot's as-built log (ergofw.log format) as it is now; b"" if it has none. start: its first
+        bytes, already fetched (only the rest is asked for, unless the log's first bytes are no longer those: a new
+        log, all fetched again; a log now shorter than start raises)."""
+        got = bytearray(start)
+        if start:
+            head = len(start) if len(start) < 64 else 64  # the log's header and first entry: the same log?
+            def same_log():
+                _, body = self._request(P.LOG_REQ, P.encode_log_req(0, head),
+                                        lambda rid, b: rid == P.LOG_DATA and len(b) >= 8 and P.decode_log_data(b)[0] == 0)
+                return P.decode_log_data(body)[2] == bytes(start[:head])
+            if not self._resilient(same_log):
+                got = bytearray()
 
         def op():
             while True:
@@ -459,6 +487,8 @@ class RobotClient:
                     P.LOG_REQ, P.encode_log_req(offset, P.CHUNK_SIZE),
                     lambda rid, b: rid == P.LOG_DATA and len(b) >= 8 and P.decode_log_data(b)[0] == offset)
                 _, total, data = P.decode_log_data(body)
+                if total < offset:
+                    raise LinkError(f"the robot's log shrank to {total} bytes while being read (a new run?)")
                 if total > MAX_LOG_BYTES:
                     raise LinkError(f"the robot reports a log of {total:,} bytes, over the {MAX_LOG_BYTES:,}-byte "
                                     "limit: not read")

@@ -69,6 +69,9 @@ EV_FAULT_CLEAR = const(6)
 EV_RECOVERED = const(7)
 EV_SKIP = const(8)       # rejoining ahead of where it left the plan: aux = plan time skipped / 100 ms
 EV_SHIFT = const(9)      # the plan's schedule delayed after a bump: aux = delay / 100 ms (time away + random)
+EV_PAUSE = const(10)     # PAUSE: wheels and tool off, the plan clock held
+EV_RESUME = const(11)    # RESUME: aux = time paused / 100 ms (at most 32767); the run time skips it
+EV_ABORT = const(12)     # ABORT: the run ends before its plan
 
 
 class LogWriter:

@@ -8,7 +8,7 @@ from ergofw import protocol as P
 from ergoplan.link.client import RobotClient
 from ergoplan.verify.synthetic import scene_plan
 
-from test_upload import FAST, free_port, robots, rows  # noqa: F401  (robots: the fixture)
+from test_upload import FAST, KEY_FILE, free_port, robots, rows  # noqa: F401  (robots: the fixture)
 
 WAIT_S = 30.0
 
@@ -80,7 +80,7 @@ def test_pause_of_an_idle_robot_and_an_unreachable_one_exit_4_naming_them(cli, r
     r1 = robots(1)
     gone = free_port()
     result = cli("pause", "--robot", f"1={r1.address}", "--robot", f"3=socket://127.0.0.1:{gone}",
-                 "--timeout", "0.3", "--retries", "1", "--json")
+                 "--timeout", "0.3", "--retries", "1", "--key-file", KEY_FILE, "--json")
     assert result.code == 4
     got = rows(result)
     assert got[1]["action"] == "failed" and "not allowed now" in got[1]["error"]

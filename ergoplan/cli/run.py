@@ -25,7 +25,7 @@ from ..plan import load_plan
 from . import common
 from .common import atomic_write_bytes, print_json, show_progress
 from .main import app
-from .upload import ROBOT_HELP, ROBOTS_FILE_HELP, _fleet_for_plan, _options
+from .upload import KEY_FILE_HELP, ROBOT_HELP, ROBOTS_FILE_HELP, _fleet_for_plan, _options
 
 
 def _table(state: sv.JobState) -> Table:
@@ -240,6 +240,7 @@ def _record(plan: Path, folder: sv.RunFolder, state: sv.JobState) -> dict:
 def run_job(plan: Path = typer.Argument(..., help="The plan folder."),
             robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
             robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+            key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
             on_fault: str = typer.Option(None, "--on-fault",
                                          help="When a robot faults or stops answering: pause (the others; "
                                               "default), abort (all), or replan (the rest without it)."),
@@ -271,7 +272,7 @@ def run_job(plan: Path = typer.Argument(..., help="The plan folder."),
             raise InputError(f"{name} must be between {low:g} and {high:g}, got {value:g}")
     if max_wait is not None and not max_wait > 0:
         raise InputError(f"--max-wait must be positive, got {max_wait:g}")
-    options = _options(timeout, retries, baud)
+    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
     if resume:
         if robot or robots_file:
             raise InputError("--resume takes the robots from the run's state.json: no --robot/--robots")

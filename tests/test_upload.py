@@ -19,13 +19,17 @@ import numpy as np
 import pytest
 from shapely.geometry import box
 
+from ergofw import config as fwconfig
+from ergofw import contract
 from ergofw import log as fwlog
 from ergofw import protocol as P
 from ergoplan.link.client import LinkError, RobotClient
-from ergoplan.plan import RobotPlan, build_plan_files, make_records, write_plan_folder
+from ergoplan.plan import RobotPlan, build_plan_files, decode_binary, make_records, write_plan_folder
 
 ROBOT_START_S = 10.0
-FAST = ["--timeout", "1.0", "--retries", "3"]
+KEY_FILE = Path(__file__).with_name("fleet-test.key")  # the test fleet's key (robots and host)
+KEY = bytes.fromhex(KEY_FILE.read_text())
+FAST = ["--timeout", "1.0", "--retries", "3", "--key-file", str(KEY_FILE)]
 
 
 # ------------------------------------------------------------------ plans
@@ -44,7 +48,9 @@ def make_plan(folder: Path, ids, n=1000, seed=0) -> tuple[str, dict[int, bytes]]
     """A plan folder from synthetic records (no planner): its plan id and each robot's binary."""
     region = box(10, 10, 290, 290).difference(box(140, 140, 160, 160))
     base = {"job": {"name": "t", "hash": "0" * 64, "resolved": {}}, "domain": {"width_mm": 300, "height_mm": 300},
-            "safe_region": {}, "fourier": {"K": 4}}
+            "safe_region": {}, "fourier": {"K": 4},
+            "robot_model": {"diameter_mm": 75, "wheel_base_mm": 29.6, "max_wheel_speed_mm_s": 75,
+                            "max_accel_mm_s2": 200, "tool_offset_mm": [0, 0]}, "dimpling": {"rate_hz": 3.9}}
     robots = [synthetic_robot(rid, n, seed * 100 + rid) for rid in ids]
     manifest, files = build_plan_files(base, robots, np.ones((10, 10)), 200, region)
     write_plan_folder(folder, files, {}, overwrite=False)
@@ -76,12 +82,14 @@ class Robot:
 
 @pytest.fixture
 def robots(tmp_path):
-    """spawn(robot_id, *options, cli=False) -> Robot; all terminated at the end of the test."""
+    """spawn(robot_id, *options, cli=False, key_file=KEY_FILE) -> Robot; all terminated at the end of the test."""
     procs = []
 
-    def spawn(robot_id, *options, cli=False, store_name=None):
+    def spawn(robot_id, *options, cli=False, store_name=None, key_file=KEY_FILE):
         store = tmp_path / (store_name or f"robot-{robot_id}-store")
         args = ["--listen", "127.0.0.1:0", "--id", str(robot_id), "--store", str(store), *map(str, options)]
+        if key_file is not None:
+            args += ["--key-file", str(key_file)]
         if cli:
             cmd = [sys.executable, "-c", "from ergoplan.cli.main import run; run()", "robot", *args]
         else:
@@ -189,7 +197,8 @@ def test_upload_reads_back_and_a_second_upload_is_skipped(cli, robots, plan2):
     assert first.code == 0, first.err
     got = rows(first)
     assert [got[i]["action"] for i in (1, 2)] == ["uploaded", "uploaded"]
-    assert got[1]["bytes"] == len(binaries[1]) and got[1]["retries"] == 0 and got[1]["firmware"] == "0.1.0"
+    firmware = ".".join(map(str, P.FIRMWARE_VERSION))
+    assert got[1]["bytes"] == len(binaries[1]) and got[1]["retries"] == 0 and got[1]["firmware"] == firmware
     assert r1.armed() == binaries[1] and r2.armed() == binaries[2]
     assert r1.armed_id() == plan_id
     assert (r1.store / "plan.id").read_text().split("\n")[1] == hashlib.sha256(binaries[1]).hexdigest()
@@ -241,7 +250,7 @@ def test_a_garbled_frame_is_sent_again_after_its_timeout(cli, robots, plan2, to_
     proxy = FlipProxy(r1.port, flip_at=flip_at, to_robot=to_robot)
     try:
         result = cli("upload", folder, "--robot", f"1=socket://127.0.0.1:{proxy.port}", "--json",
-                     "--timeout", "0.3", "--retries", "3")
+                     "--timeout", "0.3", "--retries", "3", "--key-file", KEY_FILE)
     finally:
         proxy.close()
     assert result.code == 0, result.err
@@ -263,7 +272,7 @@ def test_a_plan_whose_hash_fails_is_refused_and_the_old_plan_stays(cli, robots, 
     assert r1.armed() == binaries[1] and r1.armed_id() == plan_id
     assert not (r1.store / "upload.tmp").exists()
     # and a host that claims the wrong hash outright is refused the same way
-    with RobotClient(r1.address, timeout_s=1.0) as client:
+    with RobotClient(r1.address, fleet_key=KEY, timeout_s=1.0) as client:
         with pytest.raises(LinkError) as info:
             client.upload(other[1], other_id, 1, sha256=hashlib.sha256(b"not the plan").digest())
         assert info.value.code == P.E_SHA256
@@ -311,7 +320,7 @@ def test_start_stop_and_fetch_logs(cli, robots, tmp_path, plan2):
     assert all(0 < got[i]["delay_ms"] <= 400 for i in (1, 2)) and all(got[i]["uploaded"] for i in (1, 2))
     assert r1.armed() == binaries[1]
     time.sleep(0.7)
-    with RobotClient(r1.address, timeout_s=1.0) as client:
+    with RobotClient(r1.address, fleet_key=KEY, timeout_s=1.0) as client:
         assert client.hello().state_name in ("running", "fault")
     again = cli("start", folder, *fleet_args, "--delay", "0.4", "--json")  # already running: refused
     assert again.code == 4 and "ergoplan stop" in again.err
@@ -341,7 +350,7 @@ def test_start_sends_no_start_unless_every_robot_is_ready(cli, robots, plan2):
     assert result.code == 4
     got = rows(result)
     assert got[1]["action"] == "not started" and got[2]["action"] == "failed"
-    with RobotClient(r1.address, timeout_s=1.0) as client:
+    with RobotClient(r1.address, fleet_key=KEY, timeout_s=1.0) as client:
         assert client.hello().state_name == "armed"  # armed by the upload, never started
 
 
@@ -392,3 +401,190 @@ def test_robots_file_errors_exit_2(cli, tmp_path, plan2):
 def test_virtual_robot_rejects_a_bad_listen_address(cli):
     result = cli("robot", "--listen", "nowhere", "--id", "1", "--store", "x")
     assert result.code == 2 and "expected HOST:PORT" in result.err
+
+
+# ------------------------------------------------------------------ the robot contract before START
+
+def feed_fixes(port, pose, stop, period_s=0.05):
+    """A stand-in for the camera hub: FIX frames of `pose` to the robot's TCP link until stop is set."""
+    with socket.create_connection(("127.0.0.1", port), timeout=2) as s:
+        while not stop.is_set():
+            s.sendall(P.encode_frame(P.FIX, P.encode_fix(*pose, age_ms=0)))
+            stop.wait(period_s)
+
+
+def test_hello_reports_the_config_hash_and_a_fix_age(robots, plan2):
+    folder, plan_id, binaries = plan2
+    r1, r2 = robots(1), robots(2, "--no-self-fix")
+    with RobotClient(r1.address, fleet_key=KEY, timeout_s=1.0) as client:
+        client.upload(binaries[1], plan_id, 1)
+        hello = client.hello()
+    assert hello.config_hash == contract.config_hash(fwconfig.Config()) == contract.model_hash(
+        (75, 29.6, 75, 200, 0, 0, 3.9))
+    assert hello.fix_age_ms is not None and 0 <= hello.fix_age_ms <= 300  # its own feed, every 100 ms
+    assert hello.reset_cause is None and hello.battery_mv is None  # a host process has neither
+    doc = hello.to_json()
+    assert doc["config_hash"] == f"{hello.config_hash:08x}" and doc["reset_cause"] is None
+    with RobotClient(r2.address, fleet_key=KEY, timeout_s=1.0) as client:
+        assert client.hello().fix_age_ms is None
+
+
+def test_start_is_refused_for_the_whole_fleet_while_a_robot_has_no_fix(cli, robots, plan2):
+    folder, _, _ = plan2
+    r1, r2 = robots(1), robots(2, "--no-self-fix")
+    result = cli("start", folder, "--robot", f"1={r1.address}", "--robot", f"2={r2.address}", "--json", *FAST)
+    assert result.code == 4
+    got = rows(result)
+    assert got[1]["action"] == "not started" and got[2]["action"] == "failed"
+    assert got[2]["error"] == "no localization fix (is the camera hub feeding it?)"
+    assert "ergoplan: robot 2 (socket://127.0.0.1:" in result.err and "no localization fix" in result.err
+    for r in (r1, r2):
+        with RobotClient(r.address, fleet_key=KEY, timeout_s=1.0) as client:
+            assert client.hello().state_name == "armed"  # armed by the upload, never started
+
+
+def test_a_robot_without_self_fix_starts_on_fixes_from_its_link_and_refuses_start_without(robots, plan2):
+    """The firmware's own refusal (no host check in between), then FIX messages over TCP as a hub sends."""
+    folder, plan_id, binaries = plan2
+    r2 = robots(2, "--no-self-fix")
+    with RobotClient(r2.address, fleet_key=KEY, timeout_s=1.0, retries=1) as client:
+        client.upload(binaries[2], plan_id, 2)
+        with pytest.raises(LinkError) as err:
+            client.start_at(time.monotonic() + 0.3)
+        assert err.value.code == P.E_NO_FIX and "no localization fix yet" in str(err.value)
+        stop = threading.Event()
+        rec0 = decode_binary(binaries[2])[3][0]
+        hub = threading.Thread(target=feed_fixes, args=(r2.port, (float(rec0["x_mm"]), float(rec0["y_mm"]),
+                                                                   float(rec0["heading_rad"])), stop), daemon=True)
+        hub.start()
+        try:
+            deadline = time.monotonic() + 3.0
+            while client.hello().fix_age_ms is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert client.hello().fix_age_ms is not None and client.hello().fix_age_ms < 300
+            client.start_at(time.monotonic() + 0.2)
+            time.sleep(0.5)
+            assert client.hello().state_name in ("running", "fault")
+            client.stop()
+        finally:
+            stop.set()
+            hub.join(timeout=3)
+
+
+def test_start_is_refused_for_a_robot_whose_config_is_another_robot_model(cli, robots, plan2, tmp_path):
+    folder, _, binaries = plan2
+    assert cli("robot-config", folder, "-o", tmp_path / "configs").code == 0
+    wrong = json.loads((tmp_path / "configs" / "robot-2.json").read_text())
+    wrong["wheel_base_mm"] = 60.0
+    (tmp_path / "wrong-2.json").write_text(json.dumps(wrong))
+    r1 = robots(1, "--config", tmp_path / "configs" / "robot-1.json")
+    r2 = robots(2, "--config", tmp_path / "wrong-2.json")
+    result = cli("start", folder, "--robot", f"1={r1.address}", "--robot", f"2={r2.address}", "--json", *FAST)
+    assert result.code == 4
+    got = rows(result)
+    assert got[1]["action"] == "not started" and got[2]["action"] == "failed"
+    assert "robot model mismatch" in got[2]["error"] and "wheel_base_mm: plan 29.6, robot 60" in got[2]["error"]
+    assert r2.armed() is None and r1.armed() == binaries[1]  # the mismatched plan was never armed
+
+
+def test_start_is_refused_when_a_robot_rebooted_with_another_config_under_an_armed_plan(cli, robots, plan2, tmp_path):
+    """The plan is armed (upload skipped), but the robot's config changed: its hash tells the host."""
+    folder, plan_id, binaries = plan2
+    r1 = robots(1)
+    with RobotClient(r1.address, fleet_key=KEY, timeout_s=1.0) as client:
+        client.upload(binaries[1], plan_id, 1)
+    r1.proc.terminate()
+    r1.proc.wait(timeout=5)
+    (tmp_path / "wrong-1.json").write_text(json.dumps({"robot_id": 1, "dimple_rate_hz": 2.0}))
+    again = robots(1, "--config", tmp_path / "wrong-1.json")
+    result = cli("start", folder, "--robot", f"1={again.address}", "--json", *FAST)
+    assert result.code == 4
+    error = rows(result)[1]["error"]
+    want = contract.model_hash((75, 29.6, 75, 200, 0, 0, 3.9))
+    have = contract.config_hash(fwconfig.Config({"dimple_rate_hz": 2.0}))
+    assert error == (f"its config does not match the plan's robot model (config hash {have:08x}, the plan's "
+                     f"{want:08x}): write its /config.json with `ergoplan robot-config`")
+    with RobotClient(again.address, fleet_key=KEY, timeout_s=1.0) as client:
+        hello = client.hello()
+        assert hello.plan_id == plan_id and hello.state_name == "idle"  # on file, but not armed
+        with pytest.raises(LinkError) as err:
+            client.start_at(time.monotonic() + 0.3)
+        assert err.value.code == P.E_MODEL and "dimple_rate_hz: plan 3.9, robot 2" in str(err.value)
+
+
+def test_status_reports_hello_and_with_a_plan_names_the_robot_that_is_not_ready(cli, robots, plan2):
+    folder, plan_id, _ = plan2
+    r1, r2 = robots(1), robots(2, "--no-self-fix")
+    fleet_args = ["--robot", f"1={r1.address}", "--robot", f"2={r2.address}", *FAST]
+    plain = cli("status", *fleet_args, "--json")
+    assert plain.code == 0, plain.err
+    got = rows(plain)
+    assert got[1]["state"] == "idle" and got[1]["config_hash"] == f"{contract.config_hash(fwconfig.Config()):08x}"
+    assert got[1]["fix_age_ms"] is not None and got[2]["fix_age_ms"] is None  # r1 feeds itself from boot
+    assert got[1]["reset_cause"] is None and got[1]["battery_v"] is None
+    checked = cli("status", "--plan", folder, *fleet_args, "--json")
+    assert checked.code == 4
+    got = rows(checked)
+    assert got[1]["action"] == "ready" and got[1]["error"] is None
+    assert got[2]["action"] == "not ready"
+    assert got[2]["error"] == "no localization fix (is the camera hub feeding it?)"
+    table = cli("status", *fleet_args)
+    assert table.code == 0 and "config hash" in table.out and "idle" in table.out
+
+
+# ------------------------------------------------------------------ fleet authentication
+
+def test_a_keyed_robot_refuses_hosts_without_its_key_and_a_robots_file_can_name_the_key(cli, robots, plan2, tmp_path):
+    folder, plan_id, binaries = plan2
+    r1 = robots(1)
+    locked = robots(2, key_file=None)
+    plain = ["--timeout", "1.0", "--retries", "1"]
+    result = cli("upload", folder, "--robot", f"1={r1.address}", *plain)
+    assert result.code == 4
+    assert f"robot 1 ({r1.address}): robot 1 requires fleet authentication: give --key-file" in result.err
+    wrong = tmp_path / "wrong.key"
+    wrong.write_text("ab" * 32 + "\n")
+    result = cli("upload", folder, "--robot", f"1={r1.address}", "--key-file", wrong, *plain)
+    assert result.code == 4 and "robot 1 did not prove the fleet key" in result.err
+    result = cli("upload", folder, "--robot", f"2={locked.address}", *FAST)
+    assert result.code == 4 and "robot 2 has no fleet key and refuses every change" in result.err
+    assert r1.armed() is None and locked.armed() is None
+    bad = tmp_path / "bad.key"
+    bad.write_text("not a key")
+    result = cli("upload", folder, "--robot", f"1={r1.address}", "--key-file", bad, *plain)
+    assert result.code == 2 and "not a fleet key" in result.err
+    # a bare BEGIN from anyone on the network: ERR E_AUTH, counted in HELLO and logged on the robot
+    with socket.create_connection(("127.0.0.1", r1.port), timeout=2) as s:
+        s.sendall(P.encode_frame(P.BEGIN, P.encode_begin("x", 1000, bytes(32))))
+        dec, frames = P.FrameDecoder(), []
+        while not frames:
+            frames = dec.feed(s.recv(4096))
+    assert frames[0][0] == P.ERR and P.decode_err(frames[0][1])[0] == P.E_AUTH
+    # the robots file names the key (relative to itself)
+    (tmp_path / "fleet").mkdir()
+    (tmp_path / "fleet" / "fleet.key").write_text(KEY_FILE.read_text())
+    robots_file = tmp_path / "fleet" / "robots.yaml"
+    robots_file.write_text(f"key_file: fleet.key\nrobots:\n  1: {r1.address}\n")
+    result = cli("upload", folder, "--robots", robots_file, "--json", "--timeout", "1.0")
+    assert result.code == 0, result.err
+    assert r1.armed() == binaries[1]
+    status = cli("status", "--robots", robots_file, "--json")
+    robot = json.loads(status.out)["robots"][0]
+    assert robot["auth"] == "key" and robot["auth_refusals"] == 1
+    stderr = (tmp_path / "robot-1-0.stderr").read_text()
+    assert "auth refused message 0x02" in stderr and "(1 refusals)" in stderr
+
+
+def test_robot_config_provisions_the_fleet_key_and_never_prints_it(cli, robots, plan2, tmp_path):
+    folder, plan_id, binaries = plan2
+    result = cli("robot-config", folder, "--robot-id", 1, "-o", tmp_path / "robot-1.json", "--key-file", KEY_FILE,
+                 "--json")
+    assert result.code == 0, result.err
+    assert KEY.hex() not in result.out and json.loads(result.out)["robots"][0]["settings"]["fleet_key"] == "(set)"
+    written = json.loads((tmp_path / "robot-1.json").read_text())
+    assert written["fleet_key"] == KEY.hex() and "auth" not in written  # the firmware's default: "key"
+    r1 = robots(1, "--config", tmp_path / "robot-1.json", key_file=None)
+    refused = cli("upload", folder, "--robot", f"1={r1.address}", "--timeout", "1.0")
+    assert refused.code == 4 and "requires fleet authentication" in refused.err
+    assert cli("upload", folder, "--robot", f"1={r1.address}", *FAST).code == 0
+    assert r1.armed() == binaries[1]

@@ -1,4 +1,4 @@
-"""`ergoplan upload | start | stop | fetch-logs`: a plan onto a fleet of robots, the run, and its logs home.
+"""`ergoplan upload | start | stop | pause | resume | abort | fetch-logs`: a plan onto a fleet of robots, the run, and its logs home.
 
 Robots are addressed as `--robot ID=ADDRESS` (repeatable) or `--robots FILE` (YAML or JSON, id ->
 address); addresses are pyserial URLs: /dev/ttyACM0, COM3, socket://host:3333, rfc2217://host:port.
@@ -24,10 +24,13 @@ from .common import atomic_write_bytes, output_folder, print_json, show_progress
 from .main import app
 
 ROBOT_HELP = "ID=ADDRESS, e.g. 1=/dev/ttyACM0 or 2=socket://robot-2.local:3333 (repeatable)."
-ROBOTS_FILE_HELP = "YAML or JSON file mapping robot id to address."
+ROBOTS_FILE_HELP = "YAML or JSON file mapping robot id to address (under `robots:`, beside an optional `key_file:`)."
+KEY_FILE_HELP = ("The fleet key file (64 hex digits): authenticates this host to robots that run with a fleet key "
+                 "(default: the robots file's key_file).")
 
 
-def _options(timeout: float, retries: int, baud: int, chunk_size: int = 1024) -> fleet.ClientOptions:
+def _options(timeout: float, retries: int, baud: int, chunk_size: int = 1024, key_file: Path | None = None,
+             robots_file: Path | None = None) -> fleet.ClientOptions:
     if not timeout > 0:
         raise InputError(f"--timeout must be positive, got {timeout:g}")
     if retries < 0:
@@ -35,7 +38,7 @@ def _options(timeout: float, retries: int, baud: int, chunk_size: int = 1024) ->
     if not 0 < chunk_size <= MAX_CHUNK:
         raise InputError(f"--chunk-size must be in 1..{MAX_CHUNK}, got {chunk_size}")
     return fleet.ClientOptions(timeout_s=timeout, retries=retries, reconnects=retries, chunk_size=chunk_size,
-                               baudrate=baud)
+                               baudrate=baud, fleet_key=fleet.fleet_key(key_file, robots_file))
 
 
 def _fleet_for_plan(plan: Path, robot: list[str] | None, robots_file: Path | None, quiet: bool):
@@ -88,6 +91,7 @@ def _finish(command: str, results: list[fleet.RobotResult], json_output: bool, q
 def upload(plan: Path = typer.Argument(..., help="The plan folder."),
            robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
            robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+           key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
            force: bool = typer.Option(False, "--force", help="Upload even to robots that have this plan armed."),
            timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
            retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
@@ -97,7 +101,7 @@ def upload(plan: Path = typer.Argument(..., help="The plan folder."),
            json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
            quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars, table only on failure.")) -> None:
     """Put each robot's plan file on it, checked and armed; skip robots that have it armed already."""
-    options = _options(timeout, retries, baud, chunk_size)
+    options = _options(timeout, retries, baud, chunk_size, key_file, robots_file)
     addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
     with _bars(addresses, "upload", quiet) as progress_for:
         results = fleet.upload_fleet(addresses, plan_id, files, options, force, progress_for)
@@ -109,7 +113,11 @@ def upload(plan: Path = typer.Argument(..., help="The plan folder."),
 def start(plan: Path = typer.Argument(..., help="The plan folder."),
           robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+          key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
           delay: float = typer.Option(3.0, "--delay", help="Seconds from now until all robots begin together."),
+          max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
+                                          help="Refuse to start unless every robot's last localization fix "
+                                               "is at most this many ms old."),
           timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
           retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
                                       help="Resends per request, and reconnections per robot."),
@@ -117,13 +125,15 @@ def start(plan: Path = typer.Argument(..., help="The plan folder."),
           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
           quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars, table only on failure.")) -> None:
     """Arm every robot (uploading where needed), then start all at one instant --delay s from now.
-    If any robot is not ready, none is started."""
+    If any robot is not ready (another robot model in its config, no fresh localization fix), none is started."""
     if not 0.1 <= delay <= 3600:
         raise InputError(f"--delay must be between 0.1 and 3600 s, got {delay:g}")
-    options = _options(timeout, retries, baud)
+    if not 0 < max_fix_age <= 60000:
+        raise InputError(f"--max-fix-age must be between 1 and 60000 ms, got {max_fix_age}")
+    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
     addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
     with _bars(addresses, "arm", quiet) as progress_for:
-        results = fleet.start_fleet(addresses, plan_id, files, options, delay, progress_for)
+        results = fleet.start_fleet(addresses, plan_id, files, options, delay, progress_for, max_fix_age)
     if any(r.action == "started" for r in results) and not all(r.ok for r in results):
         warn("some robots did start: `ergoplan stop` stops them", quiet)
     _finish("start", results, json_output, quiet, {"plan": str(plan), "plan_id": plan_id, "delay_s": delay},
@@ -131,8 +141,57 @@ def start(plan: Path = typer.Argument(..., help="The plan folder."),
 
 
 @app.command()
+def status(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+           key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
+           plan: Path = typer.Option(None, "--plan", help="Also check each robot is ready to start this plan "
+                                                          "(its robot model, a fresh fix): exit 4 if one is not."),
+           max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
+                                           help="With --plan: the oldest localization fix that counts as fresh, ms."),
+           timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
+           retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
+                                       help="Resends per request, and reconnections per robot."),
+           baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
+           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+           quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+    """What every robot reports in HELLO: state, armed plan, firmware, config hash, fix age, reset cause, battery,
+    authentication mode (key, open, locked) and the requests it refused as unauthenticated since boot."""
+    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
+    files = None
+    if plan is not None:
+        addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
+    else:
+        addresses = fleet.robot_addresses(robot, robots_file)
+    results = fleet.status_fleet(addresses, options, files, max_fix_age)
+    failed = [r for r in results if not r.ok]
+    if json_output:
+        print_json({"command": "status", "plan": str(plan) if plan else None, "ok": not failed,
+                    "robots": [r.to_json() for r in results]})
+    elif not quiet or failed:
+        table = Table(title="status", title_justify="left")
+        for column in ("robot", "state", "plan id", "firmware", "config hash", "fix age ms", "reset", "battery V",
+                       "auth", "refused", "result", "error"):
+            table.add_column(column, overflow="fold")
+        for r in results:
+            d = r.detail
+            table.add_row(str(r.robot_id), d.get("state", "-"), r.plan_id or "-", d.get("firmware", "-"),
+                          d.get("config_hash", "-"), _text(d.get("fix_age_ms")), _text(d.get("reset_cause")),
+                          _text(d.get("battery_v")), _text(d.get("auth")), _text(d.get("auth_refusals")), r.action,
+                          r.error or "")
+        common.out_console.print(table)
+    if failed:
+        raise RobotError(f"{len(failed)} of {len(results)} robots not ready or not answering",
+                         [f"robot {r.robot_id} ({r.address}): {r.error}" for r in failed])
+
+
+def _text(value) -> str:
+    return "-" if value is None else str(value)
+
+
+@app.command()
 def stop(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
          robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+         key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
          timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
          retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
                                      help="Resends per request, and reconnections per robot."),
@@ -140,10 +199,59 @@ def stop(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP)
          json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
          quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
     """Stop every robot now: wheels and tool off, the run ends (the plan stays armed)."""
-    options = _options(timeout, retries, baud)
+    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
     addresses = fleet.robot_addresses(robot, robots_file)
     results = fleet.stop_fleet(addresses, options)
     _finish("stop", results, json_output, quiet, title="stop")
+
+
+def _run_command(command: str, robot, robots_file, key_file, timeout, retries, baud, json_output, quiet) -> None:
+    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
+    addresses = fleet.robot_addresses(robot, robots_file)
+    results = fleet.command_fleet(addresses, options, command)
+    _finish(command, results, json_output, quiet, title=command)
+
+
+@app.command()
+def pause(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+          robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+          key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
+          timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
+          retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
+                                      help="Resends per request, and reconnections per robot."),
+          baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
+          json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+          quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+    """Pause every robot: wheels and tool off, the plan clock held, each stays where it is (`resume` goes on)."""
+    _run_command("pause", robot, robots_file, key_file, timeout, retries, baud, json_output, quiet)
+
+
+@app.command()
+def resume(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+           key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
+           timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
+           retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
+                                       help="Resends per request, and reconnections per robot."),
+           baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
+           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+           quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+    """Resume every paused robot from the plan time it paused at."""
+    _run_command("resume", robot, robots_file, key_file, timeout, retries, baud, json_output, quiet)
+
+
+@app.command()
+def abort(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+          robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+          key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
+          timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
+          retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
+                                      help="Resends per request, and reconnections per robot."),
+          baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
+          json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+          quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+    """Abort every robot's run (running or paused): it ends for good, state `aborted`."""
+    _run_command("abort", robot, robots_file, key_file, timeout, retries, baud, json_output, quiet)
 
 
 @app.command("fetch-logs")
@@ -151,6 +259,7 @@ def fetch_logs(plan: Path = typer.Argument(..., help="The plan folder the robots
                output: Path = typer.Option(..., "-o", "--output", help="Folder for the logs (created if missing)."),
                robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
                robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+               key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
                timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
                retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
                                            help="Resends per request, and reconnections per robot."),
@@ -159,7 +268,7 @@ def fetch_logs(plan: Path = typer.Argument(..., help="The plan folder the robots
                quiet: bool = typer.Option(False, "--quiet", "-q",
                                           help="No progress bars, table only on failure.")) -> None:
     """Bring each robot's as-built log home as LOGDIR/robot-<id>.log (for `ergoplan verify --as-built`)."""
-    options = _options(timeout, retries, baud)
+    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
     addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
     output = output_folder(output)
     with _bars(addresses, "fetch", quiet) as progress_for:

@@ -13,16 +13,24 @@ continues where the robot says it stands. Upload (the robot side is `ergofw.stor
 
 Sequence numbers grow over the whole session (also across reconnects), so a late reply to an
 earlier try can never be taken for the reply to this one.
+
+Authentication (`ergofw.auth`): with a fleet key, HELLO carries a fresh host nonce and the robot's
+reply must prove the key; every request but HELLO, LOG_REQ and FIX then goes inside AUTH with the
+session's MAC and a new sequence number per try (a resend is a new message, never a replay). A
+robot that runs with a key is not sent a state change without one (and one without a key, unless
+open, none at all): the LinkError says so before anything is sent.
 """
 
 from __future__ import annotations
 
 import hashlib
+import struct
 import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
+from ergofw import auth
 from ergofw import planfile
 from ergofw import protocol as P
 
@@ -30,11 +38,12 @@ from ..errors import RobotError
 from .transport import Transport, TransportClosed, TransportError, make_transport
 
 STATE_NAMES = {P.S_IDLE: "idle", P.S_ARMED: "armed", P.S_WAITING: "waiting", P.S_RUNNING: "running",
-               P.S_DONE: "done", P.S_FAULT: "fault"}
+               P.S_DONE: "done", P.S_FAULT: "fault", P.S_PAUSED: "paused", P.S_ABORTED: "aborted"}
 DEFAULT_TIMEOUT_S = 2.0
 DEFAULT_RETRIES = 5
 DEFAULT_RECONNECTS = 5
-MAX_CHUNK = P.MAX_PAYLOAD - 12  # CHUNK's head is seq, offset, crc32
+MAX_LOG_BYTES = 64 * 1024 * 1024  # the most log a robot may claim: hours of run at 20 bytes an entry are ~10 MB
+MAX_CHUNK = P.MAX_PAYLOAD - 12 - P.AUTH_OVERHEAD  # CHUNK's head is seq, offset, crc32; AUTH's head and MAC
 
 Progress = Callable[[int, int], None]  # (done_bytes, total_bytes)
 
@@ -49,7 +58,8 @@ class LinkError(RobotError):
 
 @dataclass(frozen=True)
 class Hello:
-    """The robot's HELLO_REPLY, and the round trip it took."""
+    """The robot's HELLO_REPLY, and the round trip it took. fix_age_ms, reset_cause and battery_mv are
+    None where the robot has none (no fix since boot, no machine.reset_cause(), no battery input)."""
 
     fw_version: tuple[int, int, int]
     protocol_version: int
@@ -58,6 +68,16 @@ class Hello:
     faults: int
     plan_id: str
     rtt_s: float
+    config_hash: int = 0
+    fix_age_ms: int | None = None
+    reset_cause: int | None = None
+    battery_mv: int | None = None
+    auth_mode: int | None = None   # auth.MODE_*, None from a robot before protocol 3
+    auth_refusals: int = 0         # requests the robot refused as unauthenticated since boot
+
+    @property
+    def auth_name(self) -> str | None:
+        return None if self.auth_mode is None else auth.MODE_NAMES.get(self.auth_mode, f"mode {self.auth_mode}")
 
     @property
     def state_name(self) -> str:
@@ -65,12 +85,22 @@ class Hello:
 
     @property
     def busy(self) -> bool:
-        return self.state in (P.S_WAITING, P.S_RUNNING, P.S_FAULT)
+        return self.state in (P.S_WAITING, P.S_RUNNING, P.S_FAULT, P.S_PAUSED)
+
+    @property
+    def reset_name(self) -> str | None:
+        if self.reset_cause is None:
+            return None
+        return P.RESET_NAMES.get(self.reset_cause, f"cause {self.reset_cause}")
 
     def to_json(self) -> dict:
         return {"firmware": ".".join(map(str, self.fw_version)), "protocol": self.protocol_version,
                 "robot_id": self.robot_id, "state": self.state_name, "faults": self.faults,
-                "plan_id": self.plan_id, "rtt_ms": round(self.rtt_s * 1000, 2)}
+                "plan_id": self.plan_id, "rtt_ms": round(self.rtt_s * 1000, 2),
+                "config_hash": f"{self.config_hash:08x}", "fix_age_ms": self.fix_age_ms,
+                "reset_cause": self.reset_name,
+                "battery_v": None if self.battery_mv is None else self.battery_mv / 1000,
+                "auth": self.auth_name, "auth_refusals": self.auth_refusals}
 
 
 @dataclass(frozen=True)
@@ -97,7 +127,7 @@ class RobotClient:
 
     def __init__(self, address: str, *, timeout_s: float = DEFAULT_TIMEOUT_S, retries: int = DEFAULT_RETRIES,
                  reconnects: int = DEFAULT_RECONNECTS, chunk_size: int = P.CHUNK_SIZE,
-                 transport_factory: Callable[[str], Transport] = make_transport):
+                 transport_factory: Callable[[str], Transport] = make_transport, fleet_key: bytes | None = None):
         if not 0 < chunk_size <= MAX_CHUNK:
             raise ValueError(f"chunk_size must be in 1..{MAX_CHUNK}, got {chunk_size}")
         if timeout_s <= 0:
@@ -116,6 +146,12 @@ class RobotClient:
         self.resume_count = 0
         self.chunk_bytes = 0  # chunk data bytes written to the link, retransmissions included
         self.last_hello: Hello | None = None
+        if fleet_key is not None and len(fleet_key) != auth.KEY_SIZE:
+            raise ValueError(f"a fleet key is {auth.KEY_SIZE} bytes, got {len(fleet_key)}")
+        self.fleet_key = fleet_key
+        self._session: auth.Hmac | None = None  # this connection's session, from its last HELLO
+        self._auth_seq = 0
+        self._robot_mode: int | None = None      # the robot's auth mode, from this connection's HELLO
 
     # ------------------------------------------------------------ connection
     def connect(self) -> "RobotClient":
@@ -125,6 +161,9 @@ class RobotClient:
         self._transport = transport
         self._decoder = P.FrameDecoder()
         self._frames.clear()
+        self._session = None  # a new connection is a new session: HELLO again
+        self._robot_mode = None
+        self._auth_seq = 0
         return self
 
     def close(self) -> None:
@@ -163,6 +202,8 @@ class RobotClient:
             except TransportClosed as exc:
                 self.close()
                 self._reconnect(exc)
+            except (P.ProtocolError, UnicodeDecodeError, struct.error) as exc:
+                raise LinkError(f"malformed reply from the robot: {exc}", P.E_PAYLOAD) from None
 
     # ------------------------------------------------------------ frames
     def _exchange(self, msg_id: int, payload: bytes, accept: Callable[[int, bytes], bool]):
@@ -171,6 +212,8 @@ class RobotClient:
         Replies it does not take (late answers to an earlier try) are dropped.
         """
         assert self._transport is not None
+        if msg_id not in P.UNAUTHENTICATED_OK:
+            msg_id, payload = self._authenticated(msg_id, payload)
         self._frames.clear()
         self._transport.write(P.encode_frame(msg_id, payload))
         deadline = time.monotonic() + self.timeout_s
@@ -185,6 +228,22 @@ class RobotClient:
             data = self._transport.read(4096, left)
             if data:
                 self._frames.extend(self._decoder.feed(data))
+
+    def _authenticated(self, msg_id: int, payload: bytes) -> tuple[int, bytes]:
+        """The frame a state-changing request goes in: AUTH with a new seq, or bare to an open robot."""
+        if self._robot_mode is None:
+            self.hello()
+        robot = self.last_hello.robot_id if self.last_hello else "?"
+        if self._robot_mode == auth.MODE_OPEN:
+            return msg_id, payload
+        if self._robot_mode == auth.MODE_LOCKED:
+            raise LinkError(f"robot {robot} has no fleet key and refuses every change: set fleet_key in its "
+                            "/config.json (or auth: open)", P.E_AUTH)
+        if self._session is None:
+            raise LinkError(f"robot {robot} requires fleet authentication: give --key-file with the fleet key",
+                            P.E_AUTH)
+        self._auth_seq += 1
+        return P.AUTH, P.authenticate(self._session, self._auth_seq, msg_id, payload)
 
     def _request(self, msg_id: int, payload: bytes, accept: Callable[[int, bytes], bool]):
         """_exchange, sent again on a timeout, at most 1 + retries times."""
@@ -201,21 +260,38 @@ class RobotClient:
     def hello(self) -> Hello:
         """Who the robot is, what it runs and what it has armed."""
         def op():
+            host_nonce = auth.nonce() if self.fleet_key is not None else b""
             t0 = time.monotonic()
-            _, body = self._request(P.HELLO, P.encode_hello(), lambda rid, _b: rid == P.HELLO_REPLY)
+            _, body = self._request(P.HELLO, P.encode_hello(host_nonce), lambda rid, _b: rid == P.HELLO_REPLY)
             rtt = time.monotonic() - t0
             try:
-                fw, proto, robot_id, state, faults, plan_id = P.decode_hello_reply(body)
+                fw, proto, robot_id, state, faults, plan_id, extra = P.decode_hello_reply(body)
+                if extra is None or proto < 3:  # an older robot: refused below by its version
+                    return Hello(tuple(fw), proto, robot_id, state, faults, plan_id, rtt), None
+                mode, refusals, robot_nonce, proof, signed = P.decode_hello_auth(body)
             except (P.ProtocolError, UnicodeDecodeError) as exc:
                 raise LinkError(f"malformed HELLO_REPLY: {exc}") from None
-            return Hello(tuple(fw), proto, robot_id, state, faults, plan_id, rtt)
+            config_hash, age, cause, mv = extra
+            hello = Hello(tuple(fw), proto, robot_id, state, faults, plan_id, rtt, config_hash,
+                          None if age == P.NO_FIX_AGE else age, None if cause == P.NO_RESET_CAUSE else cause,
+                          None if mv == P.NO_BATTERY else mv, mode, refusals)
+            session = None
+            if self.fleet_key is not None and mode == auth.MODE_KEY:
+                session = auth.Hmac(auth.session_key(self.fleet_key, host_nonce, robot_nonce, robot_id))
+                if not auth.equal(auth.reply_proof(session, signed), proof):
+                    raise LinkError(f"robot {robot_id} did not prove the fleet key in its HELLO_REPLY "
+                                    "(it holds another key, or it is not our robot)", P.E_BAD_MAC)
+            return hello, session
 
-        hello = self._resilient(op)
+        hello, session = self._resilient(op)
         if hello.protocol_version != P.PROTOCOL_VERSION:
             raise LinkError(f"robot {hello.robot_id} speaks link protocol "
                             f"{hello.protocol_version}, this ergoplan speaks {P.PROTOCOL_VERSION}: "
                             "update its firmware", P.E_VERSION)
         self.last_hello = hello
+        self._session = session
+        self._robot_mode = hello.auth_mode
+        self._auth_seq = 0
         return hello
 
     def expect_robot(self, robot_id: int) -> Hello:
@@ -364,11 +440,45 @@ class RobotClient:
 
     def stop(self) -> None:
         """STOP: wheels and tool off, the run ends (always accepted)."""
-        self._resilient(lambda: self._request(P.STOP, P.encode_stop(), lambda rid, _b: rid == P.OK))
+        def op():
+            rid, body = self._request(P.STOP, P.encode_stop(), lambda rid, _b: rid in (P.OK, P.ERR))
+            if rid == P.ERR:
+                code, message = P.decode_err(body)
+                raise LinkError(f"robot refused STOP: {_error_name(code)} ({message})", code)
 
-    def fetch_log(self, progress: Progress | None = None) -> bytes:
-        """The robot's as-built log (ergofw.log format) as it is now; b"" if it has none."""
-        got = bytearray()
+        self._resilient(op)
+
+    def _run_command(self, msg_id: int) -> None:
+        rid, body = self._resilient(lambda: self._request(msg_id, b"", lambda rid, _b: rid in (P.OK, P.ERR)))
+        if rid == P.ERR:
+            code, message = P.decode_err(body)
+            raise LinkError(f"robot refused {P.NAMES[msg_id]}: {_error_name(code)} ({message})", code)
+
+    def pause(self) -> None:
+        """PAUSE: wheels and tool off, the plan clock held (refused unless running, waiting or paused)."""
+        self._run_command(P.PAUSE)
+
+    def resume(self) -> None:
+        """RESUME: the run goes on from where it paused (refused unless paused or running)."""
+        self._run_command(P.RESUME)
+
+    def abort(self) -> None:
+        """ABORT: a run in progress or paused ends for good (always accepted)."""
+        self._run_command(P.ABORT)
+
+    def fetch_log(self, progress: Progress | None = None, start: bytes = b"") -> bytes:
+        """The robot's as-built log (ergofw.log format) as it is now; b"" if it has none. start: its first
+        bytes, already fetched (only the rest is asked for, unless the log's first bytes are no longer those: a new
+        log, all fetched again; a log now shorter than start raises)."""
+        got = bytearray(start)
+        if start:
+            head = len(start) if len(start) < 64 else 64  # the log's header and first entry: the same log?
+            def same_log():
+                _, body = self._request(P.LOG_REQ, P.encode_log_req(0, head),
+                                        lambda rid, b: rid == P.LOG_DATA and len(b) >= 8 and P.decode_log_data(b)[0] == 0)
+                return P.decode_log_data(body)[2] == bytes(start[:head])
+            if not self._resilient(same_log):
+                got = bytearray()
 
         def op():
             while True:
@@ -377,6 +487,15 @@ class RobotClient:
                     P.LOG_REQ, P.encode_log_req(offset, P.CHUNK_SIZE),
                     lambda rid, b: rid == P.LOG_DATA and len(b) >= 8 and P.decode_log_data(b)[0] == offset)
                 _, total, data = P.decode_log_data(body)
+                if total < offset:
+                    raise LinkError(f"the robot's log shrank to {total} bytes while being read (a new run?)")
+                if total > MAX_LOG_BYTES:
+                    raise LinkError(f"the robot reports a log of {total:,} bytes, over the {MAX_LOG_BYTES:,}-byte "
+                                    "limit: not read")
+                want = min(P.CHUNK_SIZE, total - offset)
+                if data and len(data) != want:
+                    raise LinkError(f"the robot sent {len(data)} bytes of its log at offset {offset}, "
+                                    f"expected {want} (of {total})")
                 got.extend(data)
                 if progress:
                     progress(len(got), max(total, len(got)))

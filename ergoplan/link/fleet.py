@@ -2,8 +2,9 @@
 
 A robot that fails never stops the others: each returns a `RobotResult`, failed or not, and the caller
 decides the exit status. `start_fleet` is the exception that needs every robot: it prepares all of them
-(plan armed, identity checked) and sends START to none unless all are ready, then sends START to all
-with delays that aim at one common instant.
+(plan armed, identity checked, the robot's config hash equal to the hash of the plan's robot model, a
+localization fix at most max_fix_age_ms old) and sends START to none unless all are ready, then sends
+START to all with delays that aim at one common instant.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Callable
 
 import yaml
 
+from ergofw import auth, contract, planfile
 from ergofw import log as fwlog
 
 from .. import safeyaml
@@ -30,6 +32,7 @@ ProgressFor = Callable[[int], Callable[[int, int], None] | None]  # robot id -> 
 
 LOG_NAME = "robot-{id}.log"
 LOG_INDEX = "logs.json"
+MAX_FIX_AGE_MS = 500  # the firmware's default loc_timeout_ms: an older fix would stop it on its first step
 
 
 @dataclass(frozen=True)
@@ -69,13 +72,54 @@ class ClientOptions:
     reconnects: int = 5
     chunk_size: int = 1024
     baudrate: int = 115200
+    fleet_key: bytes | None = None
 
     def client(self, address: str) -> RobotClient:
         from .transport import make_transport
 
         return RobotClient(address, timeout_s=self.timeout_s, retries=self.retries, reconnects=self.reconnects,
                            chunk_size=self.chunk_size,
-                           transport_factory=lambda a: make_transport(a, baudrate=self.baudrate))
+                           transport_factory=lambda a: make_transport(a, baudrate=self.baudrate),
+                           fleet_key=self.fleet_key)
+
+
+MAX_KEY_FILE_BYTES = 4096
+
+
+def load_key_file(path: Path) -> bytes:
+    """The fleet key from a key file: 64 hex digits (32 bytes), whitespace around them ignored."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_KEY_FILE_BYTES + 1)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the fleet key: {exc.strerror or exc}") from None
+    if len(raw) > MAX_KEY_FILE_BYTES:
+        raise InputError(f"{path}: not a fleet key file (over {MAX_KEY_FILE_BYTES} bytes)")
+    try:
+        return auth.parse_key(raw.decode("ascii"))
+    except (UnicodeDecodeError, auth.KeyFormatError) as exc:
+        reason = exc if isinstance(exc, auth.KeyFormatError) else "not ASCII text"
+        raise InputError(f"{path}: not a fleet key ({reason}); make one with "
+                         "`python3 -c \"import secrets; print(secrets.token_hex(32))\" > fleet.key`") from None
+
+
+def robots_file_key(path: Path) -> Path | None:
+    """The key file a robots file names (`key_file:` beside `robots:`), relative to the robots file."""
+    document = _robots_document(Path(path))
+    if isinstance(document, dict) and "robots" in document and "key_file" in document:
+        value = document["key_file"]
+        if not isinstance(value, str) or not value.strip():
+            raise InputError(f"{path}: key_file must be a file name, found {value!r}")
+        return Path(path).parent / value.strip()
+    return None
+
+
+def fleet_key(key_file: Path | None, robots_file: Path | None) -> bytes | None:
+    """The fleet key from --key-file, else from the robots file's key_file; None if neither names one."""
+    if key_file is None and robots_file is not None:
+        key_file = robots_file_key(robots_file)
+    return load_key_file(key_file) if key_file is not None else None
 
 
 # ------------------------------------------------------------------ addresses
@@ -99,18 +143,11 @@ def parse_robot_option(text: str) -> tuple[int, str]:
 
 
 def load_robots_file(path: Path) -> dict[int, str]:
-    """A YAML or JSON mapping robot id -> address (optionally under a top-level `robots` key)."""
+    """A YAML or JSON mapping robot id -> address (optionally under a top-level `robots` key, then
+    beside an optional `key_file`)."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-        if (large := safeyaml.too_large(len(raw))) is not None:
-            raise InputError(f"{path}: {large}")
-        document = safeyaml.load(raw.decode("utf-8", errors="replace"))
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML or JSON: {str(exc).splitlines()[0]}") from None
-    if isinstance(document, dict) and set(document) == {"robots"}:
+    document = _robots_document(path)
+    if isinstance(document, dict) and "robots" in document and set(document) <= {"robots", "key_file"}:
         document = document["robots"]
     if not isinstance(document, dict) or not document:
         raise InputError(f"{path}: expected a mapping of robot id to address, e.g. `1: /dev/ttyACM0`")
@@ -121,6 +158,19 @@ def load_robots_file(path: Path) -> dict[int, str]:
             raise InputError(f"{path}: robot {rid}: address must be a string, found {value!r}")
         out[rid] = check_address(value)
     return out
+
+
+def _robots_document(path: Path):
+    try:
+        raw = path.read_bytes()
+        if (large := safeyaml.too_large(len(raw))) is not None:
+            raise InputError(f"{path}: {large}")
+        document = safeyaml.load(raw.decode("utf-8", errors="replace"))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise InputError(f"{path}: not valid YAML or JSON: {str(exc).splitlines()[0]}") from None
+    return document
 
 
 def robot_addresses(robot_options: list[str] | None, robots_file: Path | None) -> dict[int, str]:
@@ -214,9 +264,62 @@ def stop_fleet(addresses: dict[int, str], options: ClientOptions) -> list[RobotR
     return run_parallel(addresses, work, "stop")
 
 
+RUN_COMMANDS = {"pause": ("pause", "paused"), "resume": ("resume", "resumed"), "abort": ("abort", "aborted")}
+
+
+def command_fleet(addresses: dict[int, str], options: ClientOptions, command: str) -> list[RobotResult]:
+    """PAUSE, RESUME or ABORT (`command` a key of RUN_COMMANDS) every robot, identity checked first."""
+    method, done = RUN_COMMANDS[command]
+
+    def work(rid, address):
+        t0 = time.monotonic()
+        with options.client(address) as client:
+            client.expect_robot(rid)
+            getattr(client, method)()
+            hello = client.hello()
+        return RobotResult(rid, address, done, hello.plan_id or None, 0, time.monotonic() - t0, None,
+                           {"state": hello.state_name})
+
+    return run_parallel(addresses, work, command)
+
+
+def readiness_problem(hello, plan_data: bytes, max_fix_age_ms: int) -> str | None:
+    """Why the robot that sent hello must not be started (its config is not the plan's robot model, or it has no fresh
+    localization fix), or None."""
+    want = contract.model_hash(planfile.decode_header(plan_data[:planfile.HEADER_SIZE]).model)
+    if hello.config_hash != want:
+        return (f"its config does not match the plan's robot model (config hash "
+                f"{hello.config_hash:08x}, the plan's {want:08x}): write its /config.json with "
+                "`ergoplan robot-config`")
+    if hello.fix_age_ms is None:
+        return "no localization fix (is the camera hub feeding it?)"
+    if hello.fix_age_ms > max_fix_age_ms:
+        return f"last localization fix {hello.fix_age_ms} ms old, over {max_fix_age_ms} ms"
+    return None
+
+
+def status_fleet(addresses: dict[int, str], options: ClientOptions, files: dict[int, PlanFile] | None = None,
+                 max_fix_age_ms: int = MAX_FIX_AGE_MS) -> list[RobotResult]:
+    """HELLO every robot; with the plan's files, a robot that start would refuse is a failed result."""
+    def work(rid, address):
+        t0 = time.monotonic()
+        with options.client(address) as client:
+            hello = client.expect_robot(rid)
+        detail = hello.to_json()
+        problem = None
+        if files is not None and rid in files:
+            problem = readiness_problem(hello, files[rid].data, max_fix_age_ms)
+        action = "answered" if files is None else ("ready" if problem is None else "not ready")
+        return RobotResult(rid, address, action, hello.plan_id or None, 0, time.monotonic() - t0, problem, detail)
+
+    return run_parallel(addresses, work, "status")
+
+
 def start_fleet(addresses: dict[int, str], plan_id: str, files: dict[int, PlanFile], options: ClientOptions,
-                delay_s: float, progress_for: ProgressFor = lambda rid: None) -> list[RobotResult]:
-    """Arm (upload where needed) every robot, then START all so that they begin at one instant.
+                delay_s: float, progress_for: ProgressFor = lambda rid: None,
+                max_fix_age_ms: int = MAX_FIX_AGE_MS) -> list[RobotResult]:
+    """Arm (upload where needed) every robot, check each is the plan's robot model with a fresh fix,
+    then START all so that they begin at one instant.
 
     If any robot is not ready, none is started.
     """
@@ -232,8 +335,14 @@ def start_fleet(addresses: dict[int, str], plan_id: str, files: dict[int, PlanFi
             raise RobotError(f"robot {rid} has {hello.plan_id or 'no plan'} armed after the upload, not {plan_id}")
         if hello.busy:
             raise RobotError(f"robot {rid} is {hello.state_name}: run `ergoplan stop` first")
+        problem = readiness_problem(hello, files[rid].data, max_fix_age_ms)
+        if problem is not None:
+            raise RobotError(problem)
         return RobotResult(rid, address, "ready", plan_id, r.bytes_sent, time.monotonic() - t0, None,
-                           {"uploaded": not r.skipped, "rtt_ms": round(hello.rtt_s * 1000, 2)})
+                           {"uploaded": not r.skipped, "rtt_ms": round(hello.rtt_s * 1000, 2),
+                            "fix_age_ms": hello.fix_age_ms, "config_hash": f"{hello.config_hash:08x}",
+                            "reset_cause": hello.reset_name,
+                            "battery_v": None if hello.battery_mv is None else hello.battery_mv / 1000})
 
     try:
         ready = run_parallel(addresses, prepare, "prepare", plan_id)

@@ -4,8 +4,9 @@ Defaults are the paper's set-up: an overhead camera tracking the robots at 30 Hz
 from exposure to the robot and half a millimetre of noise, small DC gear motors (60 ms lag), a few
 per cent wheel slip on a steel sheet and a tool tip that lands within a few hundredths of a
 millimetre of where it was aimed. A `--conditions` file (YAML or JSON) is a mapping of any of these
-fields; `firmware` is a mapping of `ergofw.config` settings applied to every robot (on top of those
-the simulator derives from the plan: robot id, body, dimple rate, localization latency, seed).
+fields; `firmware` is a mapping of `ergofw.config` settings applied to every robot, on top of the
+robot's /config.json as `ergoplan robot-config` writes it from the plan (robot id and robot model: those
+it may not set) and of the twin's localization latency and seed.
 
 Contact modes (what happens when two bodies touch):
 - `protocol`: the bump switches fire and the firmware's own de-correlation protocol reacts
@@ -49,6 +50,7 @@ class Conditions:
     wheel_slip: float = 0.02              # mean fraction of wheel speed lost to slip (varies per wheel)
     slip_time_ms: float = 1000.0          # correlation time of the slip's variation
     tool_jitter_mm: float = 0.05          # std of each coordinate of a dimple about the tool point
+    tool_latency_ms: float = 0.0          # command to impact of the tool (a cam tool's lead); 0: at once
     placement_error_mm: float = 0.0       # std of each robot's start position about the plan's
     contact: str = "protocol"             # protocol | reflect | elastic | ghost (see the module docstring)
     bump_arc_deg: float = 55.0            # a switch closes for contacts within this angle of its direction
@@ -80,7 +82,7 @@ def noiseless(**changes) -> Conditions:
 
 
 _NON_NEGATIVE = ("camera_latency_ms", "camera_jitter_ms", "position_noise_mm", "heading_noise_deg", "motor_lag_ms",
-                 "tool_jitter_mm", "placement_error_mm", "max_overrun")
+                 "tool_jitter_mm", "tool_latency_ms", "placement_error_mm", "max_overrun")
 _POSITIVE = ("camera_rate_hz", "slip_time_ms", "kick_decay_ms")
 
 
@@ -137,7 +139,8 @@ def conditions_from_dict(data, source: str = "conditions") -> Conditions:
 
 
 # settings the simulator derives from the plan; a conditions file may not contradict the plan's body
-_DERIVED = ("robot_id", "wheel_base_mm", "max_wheel_mm_s", "tool_offset_mm", "dimple_rate_hz")
+_DERIVED = ("robot_id", "body_diameter_mm", "wheel_base_mm", "max_wheel_mm_s", "max_accel_mm_s2", "tool_offset_mm",
+            "dimple_rate_hz")
 
 
 def _firmware_problems(settings: dict, source: str) -> list[str]:

@@ -5,8 +5,9 @@ Per physics tick (`physics_ms`): camera frames due are taken; fixes that have ar
 the firmware (`on_fix`, at their arrival time); on control ticks (every 1000 / control_hz ms) each
 executive steps; then every body moves under its commanded wheel speeds and contacts are resolved
 (a switch that closes is an interrupt: `BumpMonitor.hit`). Every robot gets START with the same
-delay, so they begin together. The run ends when every robot is done, or at the time limit
-((1 + max_overrun) x the plan's duration + 10 s), where the rest get STOP.
+delay, so they begin together: each gets it once it has a localization fix (the firmware refuses
+START without one), all aimed at the same instant. The run ends when every robot is done, or at the
+time limit ((1 + max_overrun) x the plan's duration + 10 s), where the rest get STOP.
 
 Each robot writes its as-built log with the firmware's own code (run.log in a per-robot folder); the
 result carries the bytes, written out as `robot-<id>.log` by `write_run`.
@@ -29,9 +30,10 @@ from ergofw import tracking
 
 from ..errors import InputError
 from ..files import atomic_write_bytes
-from ..plan import Plan, encode_binary
+from ..plan import Plan, encode_binary, robot_model
+from ..robot_config import robot_settings
 from .conditions import Conditions
-from .robot import Actuators, Body, MemoryStore, ReflectRecovery
+from .robot import Actuators, Body, CamActuators, MemoryStore, ReflectRecovery
 from .sensors import Camera
 from .world import World
 
@@ -73,17 +75,22 @@ class SimRun:
 
 
 def robot_config(plan: Plan, robot_id: int, conditions: Conditions, seed: int) -> fw_config.Config:
-    """The firmware settings of one simulated robot: the plan's body, the camera latency, the run seed."""
-    model = plan.manifest["robot_model"]
-    settings = {"robot_id": int(robot_id), "seed": int(seed) & 0x7FFFFFFF,
-                "wheel_base_mm": float(model["wheel_base_mm"]),
-                "max_wheel_mm_s": float(model["max_wheel_speed_mm_s"]),
-                "tool_offset_mm": [float(v) for v in model["tool_offset_mm"]],
-                "dimple_rate_hz": float(plan.manifest["dimpling"]["rate_hz"]),
-                "loc_latency_ms": int(round(conditions.camera_latency_ms)),
-                "require_localization": True}
+    """The firmware settings of one simulated robot: the /config.json `ergoplan robot-config` writes for it
+    (`robot_config.robot_settings`: robot id and the plan's robot model), then the twin's world
+    (loc_latency_ms: its camera's latency), the robot's calibration (motor lag, wheel gains, tool lead:
+    what `ergofw.motor.fit` recovers on this body, tests/test_sim_calibration.py), the run seed and
+    `conditions.firmware`'s overrides (a conditions file may set another calibration to study a
+    mis-calibration), in that order."""
+    settings = robot_settings(plan.manifest, int(robot_id))
+    settings.update({"seed": int(seed) & 0x7FFFFFFF, "loc_latency_ms": int(round(conditions.camera_latency_ms)),
+                     "motor_tau_ms": float(conditions.motor_lag_ms),
+                     "wheel_gain": [1.0 - float(conditions.wheel_slip)] * 2,
+                     "tool_lead_ms": int(round(conditions.tool_latency_ms))})
     settings.update(conditions.firmware)
-    return fw_config.Config(settings)
+    try:
+        return fw_config.Config(settings)
+    except fw_config.ConfigError as exc:
+        raise InputError(f"conditions: firmware: {exc}") from None
 
 
 def plan_binary(plan: Plan, index: int) -> bytes:
@@ -94,7 +101,7 @@ def plan_binary(plan: Plan, index: int) -> bytes:
         path = Path(plan.folder) / entry["files"]["binary"]["name"]
         if path.is_file():
             return path.read_bytes()
-    return encode_binary(robot, int(plan.manifest["timestep_ms"]), plan.region)
+    return encode_binary(robot, int(plan.manifest["timestep_ms"]), plan.region, robot_model(plan.manifest))
 
 
 def plan_duration_ms(plan: Plan) -> int:
@@ -109,8 +116,6 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
     conditions = conditions or Conditions()
     root = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5EED])
     cam_seq, *robot_seqs = root.spawn(1 + len(plan.robots))
-    model = plan.manifest["robot_model"]
-    radius = 0.5 * float(model["diameter_mm"])
     with tempfile.TemporaryDirectory(prefix="ergoplan-sim-") as tmp:
         robots = []
         for index, robot in enumerate(plan.robots):
@@ -125,9 +130,13 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
             if conditions.placement_error_mm:
                 x0 += conditions.placement_error_mm * rng.standard_normal()
                 y0 += conditions.placement_error_mm * rng.standard_normal()
-            body = Body(x0, y0, float(r0["heading_rad"]), cfg.wheel_base_mm, radius, cfg.tool_offset_mm,
+            body = Body(x0, y0, float(r0["heading_rad"]), cfg.wheel_base_mm, 0.5 * cfg.body_diameter_mm,
+                        cfg.tool_offset_mm,
                         conditions.motor_lag_ms, conditions.wheel_slip, conditions.slip_time_ms, rng)
-            act = Actuators(cfg.max_wheel_mm_s)
+            if conditions.tool_latency_ms > 0:   # a cam tool: its driver and a fake index pin
+                act = CamActuators(cfg.max_wheel_mm_s, conditions.tool_latency_ms, cfg.cam_timeout_ms)
+            else:
+                act = Actuators(cfg.max_wheel_mm_s)
             log_dir = Path(tmp) / f"robot-{robot.robot_id}"
             log_dir.mkdir()
             exe = fw_executive.Executive(cfg, MemoryStore(plan_binary(plan, index), robot.robot_id), act,
@@ -138,6 +147,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                                                old.escape_mm_s, old.turn_rad_s, old.turn_tol_rad,
                                                old.turn_timeout_ms, old.wait_max_ms, old.wait_doublings)
             robots.append(_Robot(robot.robot_id, cfg, body, act, exe, log_dir, rng))
+            robots[-1].tool_latency_ms = int(round(conditions.tool_latency_ms))
         control_ms = 1000 // robots[0].cfg.control_hz
         cfg0 = robots[0].cfg
         world = World([r.body for r in robots], conditions.contact,
@@ -148,8 +158,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
         start_ms = int(conditions.start_delay_ms)
         total_ms = plan_duration_ms(plan)
         limit_ms = start_ms + int(total_ms * (1.0 + conditions.max_overrun)) + 10000
-        for r in robots:
-            r.exe.start(0, start_ms)
+        waiting = list(robots)
         dt = conditions.physics_ms
         t = 0
         next_report = 1000
@@ -157,6 +166,8 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
             camera.capture(t, world.bodies)
             for deliver, index, x, y, th in camera.due(t):
                 robots[index].exe.on_fix(deliver, x, y, th, 0)
+            if waiting:
+                waiting = _send_start(waiting, t, start_ms)
             if t % control_ms == 0:
                 running = False
                 for r in robots:
@@ -166,6 +177,10 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                     break
             for r in robots:
                 r.body.step(r.act.left, r.act.right, dt, conditions.kick_decay_ms)
+                if isinstance(r.act, CamActuators):
+                    r.act.physics(t + dt)
+                if r.impacts:
+                    r.land(t + dt, start_ms, conditions.tool_jitter_mm)
             for index, switch in world.resolve(t + dt):
                 robots[index].exe.bumps.hit(switch)
             t += dt
@@ -177,6 +192,20 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                 r.exe.stop(t)
         runs = tuple(r.result(start_ms) for r in robots)
     return SimRun(int(seed), conditions, plan.plan_id, runs, world.contacts, (t - start_ms) / 1000.0, camera.frames)
+
+
+def _send_start(waiting: list, t: int, start_ms: int) -> list:
+    """START (aimed at start_ms) to each robot that accepts it now; the ones still waiting for a fix.
+    A robot that still refuses at start_ms is an error, as `ergoplan start` would refuse the fleet."""
+    still = []
+    for r in waiting:
+        code = r.exe.start(t, start_ms - t)
+        if code == fw_protocol.E_NO_FIX and t < start_ms:
+            still.append(r)
+        elif code:
+            raise InputError(f"robot {r.robot_id}: START refused at {t} ms: {r.exe.refusal} "
+                             f"(start_delay_ms {start_ms} too short for the camera?)")
+    return still
 
 
 class _Robot:
@@ -195,6 +224,8 @@ class _Robot:
         self.aimed: list[tuple] = []
         self.bumps_seen = 0
         self.finish_ms = None
+        self.impacts: list[tuple] = []   # (impact ms, aim) of dimples fired whose tool has not struck yet
+        self.tool_latency_ms = 0
 
     def control(self, now_ms: int, start_ms: int, tool_jitter_mm: float) -> None:
         exe = self.exe
@@ -216,15 +247,25 @@ class _Robot:
         self.samples.append((now_ms - start_ms, b.x, b.y, b.th, ex, ey, eth, rx, ry, rth, exe.mode,
                              exe.plan_clock.t_ms))
         if len(self.act.fired) > fired:
-            tx, ty = b.tool_point()
+            aim = getattr(exe.dimpler, "aim", None)    # position trigger: the planned dimple it fired at
+            if aim is None:
+                ox, oy = self.cfg.tool_offset_mm
+                aim = tracking.tool_point(rx, ry, rth, ox, oy)
+            self.impacts.append((now_ms + self.tool_latency_ms, aim))
+            self.land(now_ms, start_ms, tool_jitter_mm)
+        if exe.state == fw_protocol.S_DONE and self.finish_ms is None:
+            self.finish_ms = now_ms
+
+    def land(self, now_ms: int, start_ms: int, tool_jitter_mm: float) -> None:
+        """Dimples whose tool strikes by now_ms land at the true tool point (plus jitter)."""
+        while self.impacts and self.impacts[0][0] <= now_ms:
+            _, aim = self.impacts.pop(0)
+            tx, ty = self.body.tool_point()
             if tool_jitter_mm:
                 tx += tool_jitter_mm * self.rng.standard_normal()
                 ty += tool_jitter_mm * self.rng.standard_normal()
             self.placed.append(((now_ms - start_ms) / 1000.0, tx, ty))
-            ox, oy = self.cfg.tool_offset_mm
-            self.aimed.append(tracking.tool_point(rx, ry, rth, ox, oy))
-        if exe.state == fw_protocol.S_DONE and self.finish_ms is None:
-            self.finish_ms = now_ms
+            self.aimed.append(aim)
 
     def result(self, start_ms: int) -> RobotRun:
         path = Path(self.log_dir) / fw_executive.LOG_FILE

@@ -2,15 +2,20 @@
 
 Everything little-endian. Layout (offsets in bytes):
 
-    header   HEADER_FMT, HEADER_SIZE (40) bytes; header_len says how many, so later versions
-             may append fields that older readers skip
+    header   HEADER_FMT, HEADER_SIZE (68) bytes; header_len says how many
     region   region_len bytes at header_len: the effective safe tool region
     records  record_count * record_len bytes at header_len + region_len
 
-Header fields, in order (HEADER_FMT = "<4sHHHHIIIIIII"):
+Header fields, in order (HEADER_FMT = "<4sHHHHIIIIII7fI"):
     magic b"ERGP", version (FORMAT_VERSION), header_len, record_len (RECORD_SIZE), robot_id,
-    flags (0), record_count, step_ms, region_len, region_crc32, records_crc32,
-    header_crc32 = crc32 of the header bytes before this field.
+    flags (0), record_count, step_ms (the plan's control step: each record's command is held this
+    long), region_len, region_crc32, records_crc32, the robot model the plan was made for (7 float32,
+    MODEL_FMT, in `ergofw.contract.MODEL_FIELDS` order: body_diameter_mm, wheel_base_mm,
+    max_wheel_mm_s, max_accel_mm_s2, tool_offset_x_mm, tool_offset_y_mm, dimple_rate_hz),
+    header_crc32 = crc32 of the header bytes before this field (the model included).
+
+Version 1 (a 40-byte header without the model) is refused: a plan that does not say which robot
+it was made for cannot be checked against the robot (recompile it).
 
 Region section: REGION_HEAD_FMT "<HH" ring_count, reserved 0; then per ring RING_HEAD_FMT "<BBH"
 kind (RING_EXTERIOR 0 | RING_HOLE 1), reserved 0, point_count; then point_count float32 (x_mm, y_mm)
@@ -24,6 +29,7 @@ to the next), flags u8 (bit 0 REC_TOOL_ON), 3 pad bytes.
 Pure: struct and a crc32 only, so it runs under CPython and MicroPython alike.
 """
 import struct
+from array import array
 
 try:
     from micropython import const
@@ -37,10 +43,13 @@ except ImportError:  # a port built without binascii.crc32
     _crc32 = None
 
 MAGIC = b"ERGP"
-FORMAT_VERSION = const(1)
-HEADER_FMT = "<4sHHHHIIIIIII"
-HEADER_SIZE = const(40)
-HEADER_CRC_OFFSET = const(36)  # header_crc32 covers bytes [0, 36)
+FORMAT_VERSION = const(2)
+HEADER_FMT = "<4sHHHHIIIIII7fI"
+HEADER_SIZE = const(68)
+HEADER_CRC_OFFSET = const(64)  # header_crc32 covers bytes [0, 64)
+MODEL_OFFSET = const(36)
+MODEL_FMT = "<7f"
+MODEL_COUNT = const(7)
 RECORD_FMT = "<I5fB3x"
 RECORD_SIZE = const(28)
 REGION_HEAD_FMT = "<HH"
@@ -75,7 +84,7 @@ class PlanFormatError(ValueError):
     """A plan file that is not one this reader accepts; `code` is one of the E_* constants."""
 
     def __init__(self, code, message):
-        ValueError.__init__(self, message)
+        super().__init__(message)
         self.code = code
 
 
@@ -109,7 +118,7 @@ class Header:
     """The decoded header; attribute names are the field names of the module docstring."""
 
     def __init__(self, version, header_len, record_len, robot_id, flags, record_count, step_ms,
-                 region_len, region_crc32, records_crc32, header_crc32):
+                 region_len, region_crc32, records_crc32, model, header_crc32):
         self.version = version
         self.header_len = header_len
         self.record_len = record_len
@@ -120,6 +129,7 @@ class Header:
         self.region_len = region_len
         self.region_crc32 = region_crc32
         self.records_crc32 = records_crc32
+        self.model = model
         self.header_crc32 = header_crc32
 
     @property
@@ -184,18 +194,29 @@ def encode_record(rec):
     return struct.pack(RECORD_FMT, int(rec[0]), rec[1], rec[2], rec[3], rec[4], rec[5], int(rec[6]) & 0xFF)
 
 
-def encode_header(robot_id, step_ms, record_count, region_len, region_crc, records_crc, flags=0):
-    """The 40 header bytes, header_crc32 included."""
-    head = struct.pack(HEADER_FMT, MAGIC, FORMAT_VERSION, HEADER_SIZE, RECORD_SIZE, robot_id, flags,
-                       record_count, step_ms, region_len, region_crc, records_crc, 0)
+def _check_model(model):
+    if len(model) != MODEL_COUNT:
+        raise PlanFormatError(E_VALUE, "a robot model has %d values, got %d" % (MODEL_COUNT, len(model)))
+    for v in model:
+        if v != v or abs(v) == float("inf"):
+            raise PlanFormatError(E_VALUE, "robot model values must be finite, got %r" % (v,))
+
+
+def encode_header(robot_id, step_ms, record_count, region_len, region_crc, records_crc, model, flags=0):
+    """The HEADER_SIZE header bytes, header_crc32 included; model: MODEL_COUNT floats."""
+    _check_model(model)
+    fields = (MAGIC, FORMAT_VERSION, HEADER_SIZE, RECORD_SIZE, robot_id, flags, record_count, step_ms,
+              region_len, region_crc, records_crc) + tuple(float(v) for v in model) + (0,)
+    head = struct.pack(HEADER_FMT, *fields)
     hcrc = crc32(head[:HEADER_CRC_OFFSET])
     return head[:HEADER_CRC_OFFSET] + struct.pack("<I", hcrc)
 
 
-def encode(robot_id, step_ms, region_rings, records, flags=0):
+def encode(robot_id, step_ms, region_rings, records, model, flags=0):
     """The whole plan file as bytes.
 
     robot_id: 0..65535; step_ms: the nominal record step; region_rings: [(kind, points), ...];
+    model: the robot model (MODEL_COUNT floats, `ergofw.contract.MODEL_FIELDS` order);
     records: tuples (t_ms, x_mm, y_mm, heading_rad, speed_mm_s, turn_rad_s, flags) with t_ms
     non-decreasing (flags may be a bool meaning tool on).
     """
@@ -213,22 +234,28 @@ def encode(robot_id, step_ms, region_rings, records, flags=0):
         last_t = t
         parts.append(encode_record(rec))
     body = b"".join(parts)
-    head = encode_header(robot_id, int(step_ms), len(parts), len(region), crc32(region), crc32(body), flags)
+    head = encode_header(robot_id, int(step_ms), len(parts), len(region), crc32(region), crc32(body), model,
+                         flags)
     return head + region + body
 
 
 def decode_header(data):
     """Header from the first HEADER_SIZE bytes; checks magic, version, header CRC and record size."""
+    if len(data) < 6:
+        raise PlanFormatError(E_TRUNCATED, "plan header needs %d bytes, got %d" % (HEADER_SIZE, len(data)))
+    magic, version = struct.unpack_from("<4sH", data, 0)
+    if magic != MAGIC:
+        raise PlanFormatError(E_MAGIC, "not a plan file: magic %r, expected %r" % (magic, MAGIC))
+    if version != FORMAT_VERSION:
+        extra = " (format 1 has no robot model: recompile the plan)" if version == 1 else ""
+        raise PlanFormatError(E_VERSION, "plan format version %d, this firmware reads %d%s"
+                              % (version, FORMAT_VERSION, extra))
     if len(data) < HEADER_SIZE:
         raise PlanFormatError(E_TRUNCATED, "plan header needs %d bytes, got %d" % (HEADER_SIZE, len(data)))
     f = struct.unpack_from(HEADER_FMT, data, 0)
-    if f[0] != MAGIC:
-        raise PlanFormatError(E_MAGIC, "not a plan file: magic %r, expected %r" % (f[0], MAGIC))
-    if f[1] != FORMAT_VERSION:
-        raise PlanFormatError(E_VERSION, "plan format version %d, this firmware reads %d" % (f[1], FORMAT_VERSION))
-    if crc32(data[:HEADER_CRC_OFFSET]) != f[11]:
+    if crc32(data[:HEADER_CRC_OFFSET]) != f[18]:
         raise PlanFormatError(E_HEADER_CRC, "plan header CRC mismatch")
-    h = Header(*f[1:])
+    h = Header(f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], f[9], f[10], tuple(f[11:18]), f[18])
     if h.header_len < HEADER_SIZE or h.record_len < RECORD_SIZE:
         raise PlanFormatError(E_LAYOUT, "header_len %d / record_len %d below %d / %d"
                               % (h.header_len, h.record_len, HEADER_SIZE, RECORD_SIZE))
@@ -243,11 +270,12 @@ def _read_exact(stream, n):
 
 
 class PlanReader:
-    """Reads a plan from a seekable binary stream with constant memory.
+    """Reads a plan from a seekable binary stream.
 
-    Validates the header (and its CRC) and the region (and its CRC) on opening; records are read
-    from the stream on demand: `record(i)` seeks, iteration yields them in order, `segment(t_ms)`
-    finds the record in force at a plan time. Call `verify_stream` first to check the records' CRC.
+    Validates the header (and its CRC) and the region (and its CRC) on opening. Records are read
+    from the stream on demand (`record(i)` seeks) until `load()` reads them all into RAM (and
+    checks their CRC): from then on the stream is not touched, so a run reads no flash. The last
+    record decoded is cached (the control step asks for the same one ~10 times in a row).
     """
 
     def __init__(self, stream, robot_id=None):
@@ -266,7 +294,35 @@ class PlanReader:
         self._offset = h.records_offset
         self._buf = bytearray(h.record_len)
         self._cached = -1
+        self._cached_rec = None
+        self._cache_i = [-1, -1, -1, -1]   # a few more records decoded lately (the control step reads
+        self._cache_r = [None, None, None, None]  # 2-4 neighbours per step: no re-decoding)
+        self._cache_k = 0
         self._last = 0
+        self.records = None  # all records' bytes once loaded
+        self._t = None       # their t_ms, as array("i")
+
+    def load(self):
+        """Read every record into RAM and check the records CRC (PlanFormatError if it fails)."""
+        h = self.header
+        size = h.record_count * h.record_len
+        buf = bytearray(size)
+        self.stream.seek(self._offset)
+        got = self.stream.readinto(buf) if size else 0
+        if got != size:
+            raise PlanFormatError(E_TRUNCATED, "file ends inside the records: %d of %d bytes" % (got or 0, size))
+        if crc32(buf) != h.records_crc32:
+            raise PlanFormatError(E_RECORDS_CRC, "plan records CRC mismatch")
+        t = array("i", range(h.record_count))
+        for i in range(h.record_count):
+            t[i] = struct.unpack_from("<I", buf, i * h.record_len)[0]
+        self.records = buf
+        self._t = t
+        self._cached = -1
+        self._cache_i = [-1, -1, -1, -1]
+
+    def loaded(self):
+        return self.records is not None
 
     def __len__(self):
         return self.header.record_count
@@ -279,15 +335,45 @@ class PlanReader:
     def step_ms(self):
         return self.header.step_ms
 
+    @property
+    def model(self):
+        """The robot model the plan was made for (float32 values, contract.MODEL_FIELDS order)."""
+        return self.header.model
+
     def record(self, i):
         """Record i as a tuple (t_ms, x_mm, y_mm, heading_rad, speed_mm_s, turn_rad_s, flags)."""
+        if i == self._cached:
+            return self._cached_rec
+        ci = self._cache_i
+        for k in range(4):
+            if ci[k] == i:
+                rec = self._cache_r[k]
+                self._cached = i
+                self._cached_rec = rec
+                return rec
         if not 0 <= i < self.header.record_count:
             raise IndexError("record %d of %d" % (i, self.header.record_count))
-        self.stream.seek(self._offset + i * self.header.record_len)
-        n = self.stream.readinto(self._buf)
-        if n != len(self._buf):
-            raise PlanFormatError(E_TRUNCATED, "file ends inside record %d" % i)
-        return struct.unpack_from(RECORD_FMT, self._buf, 0)
+        if self.records is not None:
+            rec = struct.unpack_from(RECORD_FMT, self.records, i * self.header.record_len)
+        else:
+            self.stream.seek(self._offset + i * self.header.record_len)
+            n = self.stream.readinto(self._buf)
+            if n != len(self._buf):
+                raise PlanFormatError(E_TRUNCATED, "file ends inside record %d" % i)
+            rec = struct.unpack_from(RECORD_FMT, self._buf, 0)
+        self._cached = i
+        self._cached_rec = rec
+        k = self._cache_k
+        ci[k] = i
+        self._cache_r[k] = rec
+        self._cache_k = (k + 1) & 3
+        return rec
+
+    def t_ms(self, i):
+        """t_ms of record i (no allocation once loaded)."""
+        if self._t is not None:
+            return self._t[i]
+        return self.record(i)[R_T_MS]
 
     def __iter__(self):
         for i in range(self.header.record_count):
@@ -310,9 +396,9 @@ class PlanReader:
         if n == 0:
             raise IndexError("plan has no records")
         i = self._last
-        if self.record(i)[R_T_MS] <= t_ms:
+        if self.t_ms(i) <= t_ms:
             steps = 0
-            while i + 1 < n and self.record(i + 1)[R_T_MS] <= t_ms:
+            while i + 1 < n and self.t_ms(i + 1) <= t_ms:
                 i += 1
                 steps += 1
                 if steps > 8:
@@ -327,7 +413,7 @@ class PlanReader:
         # last index in [lo, hi) with t <= t_ms, or lo
         while hi - lo > 1:
             mid = (lo + hi) // 2
-            if self.record(mid)[R_T_MS] <= t_ms:
+            if self.t_ms(mid) <= t_ms:
                 lo = mid
             else:
                 hi = mid

@@ -28,6 +28,8 @@ from ergofw import planfile
 
 def wrap_angle(a):
     """a in (-pi, pi]."""
+    if -math.pi < a <= math.pi:
+        return a  # already there (the usual case: no float temporaries)
     a = math.fmod(a + math.pi, 2.0 * math.pi)
     if a <= 0.0:
         a += 2.0 * math.pi
@@ -35,12 +37,28 @@ def wrap_angle(a):
 
 
 def integrate(x, y, th, v, w, dt_s):
-    """Exact unicycle step: the pose after driving speed v, turn rate w for dt_s."""
-    if abs(w) < 1e-6:
-        return x + v * math.cos(th) * dt_s, y + v * math.sin(th) * dt_s, wrap_angle(th + w * dt_s)
-    th2 = th + w * dt_s
-    r = v / w
-    return x + r * (math.sin(th2) - math.sin(th)), y - r * (math.cos(th2) - math.cos(th)), wrap_angle(th2)
+    """Exact unicycle step: the pose after driving speed v, turn rate w for dt_s.
+
+    The chord has length v dt sinc(w dt / 2) along th + w dt / 2. For |w dt| < 1e-3 that form
+    is used: the arc form (v/w)(sin th2 - sin th) cancels catastrophically in float32, the
+    device's float (5.6 mm off at w = 2e-6 rad/s over 0.2 s at 75 mm/s). There sinc = 1 - h^2/6
+    + ... differs from 1 by under 4.2e-8 (below float32's resolution), so the chord is v dt.
+    The heading is wrapped only when it leaves (-pi, pi] (fewer float temporaries per call).
+    """
+    a = w * dt_s
+    th2 = th + a
+    if -1e-3 < a < 1e-3:
+        d = v * dt_s
+        m = th + 0.5 * a
+        x += d * math.cos(m)
+        y += d * math.sin(m)
+    else:
+        r = v / w
+        x += r * (math.sin(th2) - math.sin(th))
+        y -= r * (math.cos(th2) - math.cos(th))
+    if th2 > math.pi or th2 <= -math.pi:
+        th2 = wrap_angle(th2)
+    return x, y, th2
 
 
 def tool_point(x, y, th, offset_x_mm, offset_y_mm):
@@ -146,6 +164,7 @@ class PlanClock:
         self.wheel_base_mm = wheel_base_mm
         self.max_wheel_mm_s = max_wheel_mm_s
         self.rate = 1.0
+        self.capped = False
 
     def reset(self, t_ms=0.0):
         self.t_ms = float(t_ms)
@@ -154,7 +173,9 @@ class PlanClock:
     def lag_ms(self, schedule_ms):
         return schedule_ms - self.t_ms
 
-    def update(self, schedule_ms, error_mm, dt_ms, ff_speed=0.0, ff_turn=0.0):
+    def update(self, schedule_ms, error_mm, dt_ms, ff_speed=0.0, ff_turn=0.0, max_rate=None):
+        """max_rate: a cap on the rate (time scaling while the wheels saturate); self.capped says
+        whether it bit."""
         lag = schedule_ms - self.t_ms
         rate = 1.0
         if lag > 0.0:
@@ -165,6 +186,9 @@ class PlanClock:
                 rate = max(1.0, min(rate, self.max_wheel_mm_s / m))
         elif lag < 0.0:
             rate = 0.0  # ahead of the schedule (never happens unless the schedule jumps back)
+        self.capped = max_rate is not None and rate > max_rate
+        if self.capped:
+            rate = max_rate
         if error_mm >= self.hold_mm:
             rate = 0.0
         elif error_mm > self.slow_mm:

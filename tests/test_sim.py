@@ -115,7 +115,6 @@ def test_verify_compares_the_logs_at_the_plan_clock_after_bumps(cli, tmp_path):
     """After a bump the plan clock holds, then skips ahead: the firmware logs it, and verify's tracking
     and off-plan figures compare each pose and dimple with the plan at the logged plan time. (Taken at
     the run time instead, as before, the same logs gave a p95 of 180-280 mm.)"""
-    pytest.importorskip("ergoplan.verify.asbuilt", reason="verify's as-built reader is not installed")
     from ergoplan.sim.runner import write_run
 
     a = line((100, 250), 0.0, 30.0, 10)
@@ -177,7 +176,6 @@ def _as_built_checks(cli, plan_folder, logs):
 
 
 def test_verify_reads_the_simulated_logs(cli, tmp_path):
-    pytest.importorskip("ergoplan.verify.asbuilt", reason="verify's as-built reader is not installed")
     folder = tmp_path / "apart.plan"
     plan_from_trajectories([wander_trajectory((120, 250, 0.3), 15, (40, 40, 230, 460), seed=1),
                             wander_trajectory((380, 250, 2.5), 15, (270, 40, 460, 460), seed=2)],
@@ -197,8 +195,6 @@ def test_verify_as_built_on_a_compiled_shipped_job(cli, tmp_path):
 
     Only the as-built log and safety checks are asserted: the plan's own coverage and separation
     checks are the planner's business (a short plan cannot meet the job's coverage acceptance)."""
-    pytest.importorskip("ergoplan.planners.ergodic", reason="the ergodic planner is not installed")
-    pytest.importorskip("ergoplan.verify.asbuilt", reason="verify's as-built reader is not installed")
     jobs = Path(__file__).resolve().parent.parent / "jobs"
     folder = tmp_path / "club.plan"
     result = cli("compile", jobs / "club.yaml", "--duration", "8", "-o", folder, "--no-verify", "--quiet")

@@ -125,7 +125,8 @@ def test_resumed_compile_writes_the_same_files(tmp_path, cli, monkeypatch):
     assert "kept" in cut.err and "--resume` continues it" in cut.err
     assert (partial / "checkpoint").is_file() and saves[0] < saves[-1]
     ran_on = (partial / "robot-1.bin").stat().st_size
-    assert cli("compile", job, "-o", tmp_path / "a.plan", "--quiet", "--no-verify", "--resume").code == 0
+    resumed = cli("compile", job, "-o", tmp_path / "a.plan", "--quiet", "--no-verify", "--resume")
+    assert resumed.code == 0, resumed.err
     assert not partial.exists()
     whole_records = (tmp_path / "whole.plan" / "robot-1.bin").stat().st_size
     assert ran_on < whole_records

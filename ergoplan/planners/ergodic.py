@@ -47,12 +47,14 @@ retry and fallback are one robot's step (planners/_step.py), run by whichever so
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import pickle
 import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import shapely
 
 from ..ergodic import ergodic_metric, sums_per_robot
 from ..files import atomic_write_bytes
@@ -117,9 +119,30 @@ class _State:
 
 
 def run_fingerprint(problem: PlanningProblem, settings: ErgodicSettings) -> str:
-    """Hash of what the plan depends on (not where it is solved or how often it is saved)."""
+    """Hash of what the plan depends on (not where it is solved or how often it is saved), from the
+    values themselves: pickle's bytes also depend on which equal objects happen to be shared and on
+    state a geometry carries (a prepared region), so the same job could fingerprint differently."""
     relevant = replace(settings, workers=1, cluster=None, checkpoint=None, resume=False, checkpoint_every_s=0.0)
-    return hashlib.sha256(pickle.dumps((problem, relevant), protocol=4)).hexdigest()
+    return hashlib.sha256(repr(_canonical((problem, relevant))).encode()).hexdigest()
+
+
+def _canonical(value):
+    """A plain, deterministic description of a value: dataclasses field by field, arrays by their bytes."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return (type(value).__name__,) + tuple((f.name, _canonical(getattr(value, f.name)))
+                                               for f in dataclasses.fields(value))
+    if isinstance(value, np.ndarray):
+        data = np.ascontiguousarray(value)
+        return ("array", str(data.dtype), data.shape, hashlib.sha256(data.tobytes()).hexdigest())
+    if isinstance(value, shapely.Geometry):
+        return ("geometry", shapely.to_wkb(value, hex=True))
+    if isinstance(value, (list, tuple)):
+        return tuple(_canonical(v) for v in value)
+    if isinstance(value, dict):
+        return tuple(sorted((str(k), _canonical(v)) for k, v in value.items()))
+    if isinstance(value, (bool, int, float, str, type(None))):
+        return value
+    raise TypeError(f"run_fingerprint: no canonical form for {type(value).__name__}")
 
 
 def save_checkpoint(path: str, fingerprint: str, state: _State) -> None:

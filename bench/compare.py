@@ -169,6 +169,12 @@ def plan_points(setting: Setting, method: str, rng_seed: int = 0):
 
 # ------------------------------------------------------------------------------------------ output
 
+def relative_path(path) -> str:
+    """A path as a results file names it: relative to the repository when inside it."""
+    path = Path(path).resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
 def source_hash() -> str:
     """Short hash of the planner sources (they change while other work goes on: say which ran)."""
     import hashlib

@@ -53,6 +53,8 @@ from ergoplan.sim.runner import simulate  # noqa: E402
 from ergoplan.sim.trials import ordered_map  # noqa: E402
 from ergoplan.verify.asbuilt import match_dimples  # noqa: E402
 
+from bench.compare import relative_path  # noqa: E402
+
 # condition field, label, unit, swept values, factor from the field to the shown unit
 SWEEPS = (("motor_lag_ms", "motor lag", "ms", (0.0, 30.0, 60.0, 90.0, 120.0), 1.0),
           ("wheel_slip", "wheel slip", "%", (0.0, 0.01, 0.02, 0.03, 0.05), 100.0),
@@ -183,7 +185,7 @@ def main(argv=None) -> int:
                + (f", compile {compile_s:.0f} s" if compile_s is not None else "") + ".")
     (args.out / "fidelity.md").write_text(f"# Fidelity: as built vs as planned\n\n{summary}\n\n{md}\n")
     (args.out / "fidelity.json").write_text(json.dumps(
-        {"job": str(args.job), "duration_s": args.duration, "seeds": seeds, "robot_model": model,
+        {"job": relative_path(args.job), "duration_s": args.duration, "seeds": seeds, "robot_model": model,
          "plan_id": plan.plan_id, "clearance_rule_mm": rule_mm, "default_tracking_p95_mm": default_p95,
          "runs": results}, indent=1) + "\n")
     plot(results, args.out / "fidelity.png", title)

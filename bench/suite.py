@@ -228,7 +228,9 @@ def main(argv=None) -> int:
 
 
 def _save(out: Path, jobs, rows, args) -> None:
-    (out / "suite.json").write_text(json.dumps({"args": vars(args), "jobs": [asdict(j) for j in jobs],
+    args_json = {**vars(args), "out": compare.relative_path(args.out)}
+    jobs_json = [{**asdict(j), "path": compare.relative_path(j.path)} for j in jobs]
+    (out / "suite.json").write_text(json.dumps({"args": args_json, "jobs": jobs_json,
                                                 "rows": rows}, indent=1, default=float))
 
 

@@ -205,53 +205,31 @@ def stop(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP)
     _finish("stop", results, json_output, quiet, title="stop")
 
 
-def _run_command(command: str, robot, robots_file, key_file, timeout, retries, baud, json_output, quiet) -> None:
-    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
-    addresses = fleet.robot_addresses(robot, robots_file)
-    results = fleet.command_fleet(addresses, options, command)
-    _finish(command, results, json_output, quiet, title=command)
+def _fleet_command(command: str, summary: str) -> None:
+    """Register `ergoplan COMMAND --robot ...`: the one request sent to every robot in parallel."""
+
+    def run(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+            robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
+            key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
+            timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
+            retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
+                                        help="Resends per request, and reconnections per robot."),
+            baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
+            json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+            quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+        options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
+        addresses = fleet.robot_addresses(robot, robots_file)
+        results = fleet.command_fleet(addresses, options, command)
+        _finish(command, results, json_output, quiet, title=command)
+
+    run.__doc__ = summary
+    app.command(command)(run)
 
 
-@app.command()
-def pause(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
-          robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
-          key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
-          timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
-          retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
-                                      help="Resends per request, and reconnections per robot."),
-          baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
-          json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-          quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
-    """Pause every robot: wheels and tool off, the plan clock held, each stays where it is (`resume` goes on)."""
-    _run_command("pause", robot, robots_file, key_file, timeout, retries, baud, json_output, quiet)
-
-
-@app.command()
-def resume(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
-           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
-           key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
-           timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
-           retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
-                                       help="Resends per request, and reconnections per robot."),
-           baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
-           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-           quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
-    """Resume every paused robot from the plan time it paused at."""
-    _run_command("resume", robot, robots_file, key_file, timeout, retries, baud, json_output, quiet)
-
-
-@app.command()
-def abort(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
-          robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
-          key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
-          timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
-          retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
-                                      help="Resends per request, and reconnections per robot."),
-          baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
-          json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-          quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
-    """Abort every robot's run (running or paused): it ends for good, state `aborted`."""
-    _run_command("abort", robot, robots_file, key_file, timeout, retries, baud, json_output, quiet)
+_fleet_command("pause", "Pause every robot: wheels and tool off, the plan clock held, each stays where it is "
+                        "(`resume` goes on).")
+_fleet_command("resume", "Resume every paused robot from the plan time it paused at.")
+_fleet_command("abort", "Abort every robot's run (running or paused): it ends for good, state `aborted`.")
 
 
 @app.command("fetch-logs")

@@ -3,7 +3,8 @@
 A robot that fails never stops the others: each returns a `RobotResult`, failed or not, and the caller
 decides the exit status. `start_fleet` is the exception that needs every robot: it prepares all of them
 (plan armed, identity checked, the robot's config hash equal to the hash of the plan's robot model, a
-localization fix at most max_fix_age_ms old) and sends START to none unless all are ready, then sends
+localization fix at most max_fix_age_ms old, a battery, where the board reports one, of at least
+min_battery_mv) and sends START to none unless all are ready, then sends
 START to all with delays that aim at one common instant.
 """
 
@@ -33,6 +34,7 @@ ProgressFor = Callable[[int], Callable[[int, int], None] | None]  # robot id -> 
 LOG_NAME = "robot-{id}.log"
 LOG_INDEX = "logs.json"
 MAX_FIX_AGE_MS = 500  # the firmware's default loc_timeout_ms: an older fix would stop it on its first step
+MIN_BATTERY_MV = 3700  # a 1S LiPo at rest near half charge: about an hour of driving and dimpling left
 
 
 @dataclass(frozen=True)
@@ -283,9 +285,11 @@ def command_fleet(addresses: dict[int, str], options: ClientOptions, command: st
     return run_parallel(addresses, work, command)
 
 
-def readiness_problem(hello, plan_data: bytes, max_fix_age_ms: int) -> str | None:
-    """Why the robot that sent hello must not be started (its config is not the plan's robot model, or it has no fresh
-    localization fix), or None."""
+def readiness_problem(hello, plan_data: bytes, max_fix_age_ms: int,
+                      min_battery_mv: int = MIN_BATTERY_MV) -> str | None:
+    """Why the robot that sent hello must not be started (its config is not the plan's robot model, it has no fresh
+    localization fix, or the battery it reports is under min_battery_mv), or None. A robot whose board has no
+    battery input is not judged on it."""
     want = contract.model_hash(planfile.decode_header(plan_data[:planfile.HEADER_SIZE]).model)
     if hello.config_hash != want:
         return (f"its config does not match the plan's robot model (config hash "
@@ -295,11 +299,14 @@ def readiness_problem(hello, plan_data: bytes, max_fix_age_ms: int) -> str | Non
         return "no localization fix (is the camera hub feeding it?)"
     if hello.fix_age_ms > max_fix_age_ms:
         return f"last localization fix {hello.fix_age_ms} ms old, over {max_fix_age_ms} ms"
+    if hello.battery_mv is not None and hello.battery_mv < min_battery_mv:
+        return (f"battery at {hello.battery_mv / 1000:.2f} V, under {min_battery_mv / 1000:.2f} V: charge or swap it "
+                "(or lower --min-battery-v)")
     return None
 
 
 def status_fleet(addresses: dict[int, str], options: ClientOptions, files: dict[int, PlanFile] | None = None,
-                 max_fix_age_ms: int = MAX_FIX_AGE_MS) -> list[RobotResult]:
+                 max_fix_age_ms: int = MAX_FIX_AGE_MS, min_battery_mv: int = MIN_BATTERY_MV) -> list[RobotResult]:
     """HELLO every robot; with the plan's files, a robot that start would refuse is a failed result."""
     def work(rid, address):
         t0 = time.monotonic()
@@ -308,7 +315,7 @@ def status_fleet(addresses: dict[int, str], options: ClientOptions, files: dict[
         detail = hello.to_json()
         problem = None
         if files is not None and rid in files:
-            problem = readiness_problem(hello, files[rid].data, max_fix_age_ms)
+            problem = readiness_problem(hello, files[rid].data, max_fix_age_ms, min_battery_mv)
         action = "answered" if files is None else ("ready" if problem is None else "not ready")
         return RobotResult(rid, address, action, hello.plan_id or None, 0, time.monotonic() - t0, problem, detail)
 
@@ -317,9 +324,9 @@ def status_fleet(addresses: dict[int, str], options: ClientOptions, files: dict[
 
 def start_fleet(addresses: dict[int, str], plan_id: str, files: dict[int, PlanFile], options: ClientOptions,
                 delay_s: float, progress_for: ProgressFor = lambda rid: None,
-                max_fix_age_ms: int = MAX_FIX_AGE_MS) -> list[RobotResult]:
-    """Arm (upload where needed) every robot, check each is the plan's robot model with a fresh fix,
-    then START all so that they begin at one instant.
+                max_fix_age_ms: int = MAX_FIX_AGE_MS, min_battery_mv: int = MIN_BATTERY_MV) -> list[RobotResult]:
+    """Arm (upload where needed) every robot, check each is the plan's robot model with a fresh fix and
+    charge enough, then START all so that they begin at one instant.
 
     If any robot is not ready, none is started.
     """
@@ -335,7 +342,7 @@ def start_fleet(addresses: dict[int, str], plan_id: str, files: dict[int, PlanFi
             raise RobotError(f"robot {rid} has {hello.plan_id or 'no plan'} armed after the upload, not {plan_id}")
         if hello.busy:
             raise RobotError(f"robot {rid} is {hello.state_name}: run `ergoplan stop` first")
-        problem = readiness_problem(hello, files[rid].data, max_fix_age_ms)
+        problem = readiness_problem(hello, files[rid].data, max_fix_age_ms, min_battery_mv)
         if problem is not None:
             raise RobotError(problem)
         return RobotResult(rid, address, "ready", plan_id, r.bytes_sent, time.monotonic() - t0, None,

@@ -59,6 +59,7 @@ class TestHooks:
     corrupt_chunks: set[int] = field(default_factory=set)
     corrupt_stored: set[int] = field(default_factory=set)
     pose_out: Path | None = None
+    battery_mv: int | None = None
     received: int = 0
     dropped: bool = False
 
@@ -66,8 +67,10 @@ class TestHooks:
 class VirtualHardware:
     """The executive's actuators, a perfect plant under them, and a fix feed from that plant."""
 
-    def __init__(self, cfg, fix_period_ms: int = 100, self_fix: bool = True, pose_out: Path | None = None):
+    def __init__(self, cfg, fix_period_ms: int = 100, self_fix: bool = True, pose_out: Path | None = None,
+                 battery: int | None = None):
         self.cfg = cfg
+        self.battery = battery
         self.fix_period_ms = fix_period_ms
         self.self_fix = self_fix
         self.pose_out = Path(pose_out) if pose_out else None
@@ -100,7 +103,7 @@ class VirtualHardware:
         return None  # a process on the host has no reset cause
 
     def battery_mv(self):
-        return None
+        return self.battery  # None: no battery input, as a board without the divider
 
     def service(self, now_ms):
         """After each control step: move the plant, and (self_fix) feed the estimator a fix now and then."""
@@ -227,7 +230,7 @@ async def serve_robot(host: str, port: int, robot_id: int, store_dir: Path, log_
     store_dir.mkdir(parents=True, exist_ok=True)
     log_dir.mkdir(parents=True, exist_ok=True)
     store = store_mod.PlanStore(str(store_dir), robot_id, contract.from_config(cfg))
-    hw = VirtualHardware(cfg, self_fix=self_fix, pose_out=hooks.pose_out)
+    hw = VirtualHardware(cfg, self_fix=self_fix, pose_out=hooks.pose_out, battery=hooks.battery_mv)
     exe = executive_mod.Executive(cfg, store, hw, str(log_dir))
     hw.exe = exe
     guard = auth.from_config(cfg, log=lambda line: print(line, file=sys.stderr, flush=True))
@@ -295,11 +298,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--corrupt-chunk", type=int, action="append", default=[])
     parser.add_argument("--corrupt-stored", type=int, action="append", default=[])
     parser.add_argument("--pose-out", type=Path)
+    parser.add_argument("--battery-mv", type=int, help="report this battery voltage in HELLO (default: no battery input)")
     args = parser.parse_args(argv)
     try:
         host, port = parse_listen(args.listen)
         run(host, port, args.robot_id, args.store, args.log_dir, args.config,
-            TestHooks(args.drop_after_bytes, set(args.corrupt_chunk), set(args.corrupt_stored), args.pose_out),
+            TestHooks(args.drop_after_bytes, set(args.corrupt_chunk), set(args.corrupt_stored), args.pose_out,
+                      args.battery_mv),
             not args.no_self_fix, args.key_file)
     except InputError as exc:
         sys.stderr.write(f"ergoplan: {exc}\n")

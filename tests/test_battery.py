@@ -1,0 +1,31 @@
+"""The battery check before START: a robot whose HELLO reports a low battery is not started, and neither is any
+other (start needs every robot); a charged robot, or a board without a battery input, is started. Virtual robots
+on 127.0.0.1 report the voltage they are given (--battery-mv)."""
+
+from ergoplan.link import fleet
+
+from test_upload import FAST, plan2, robots, rows  # noqa: F401  (fixtures)
+
+LOW_MV = fleet.MIN_BATTERY_MV - 200
+CHARGED_MV = fleet.MIN_BATTERY_MV + 400
+
+
+def test_a_low_battery_is_named_and_no_robot_is_started(cli, robots, plan2):
+    folder, _, _ = plan2
+    low, charged = robots(1, "--battery-mv", LOW_MV), robots(2, "--battery-mv", CHARGED_MV)
+    result = cli("start", folder, "--robot", f"1={low.address}", "--robot", f"2={charged.address}", "--json", *FAST)
+    assert result.code == 4
+    got = rows(result)
+    assert got[1]["action"] == "failed" and got[2]["action"] == "not started"
+    assert f"{LOW_MV / 1000:.2f} V" in got[1]["error"] and "robot 1" in result.err
+
+
+def test_charged_and_batteryless_robots_start(cli, robots, plan2):
+    folder, _, _ = plan2
+    charged, unmeasured = robots(1, "--battery-mv", CHARGED_MV), robots(2)
+    result = cli("start", folder, "--robot", f"1={charged.address}", "--robot", f"2={unmeasured.address}",
+                 "--delay", "0.2", "--json", *FAST)
+    assert result.code == 0, result.err
+    got = rows(result)
+    assert got[1]["battery_v"] == CHARGED_MV / 1000 and got[2]["battery_v"] is None
+

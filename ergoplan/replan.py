@@ -5,7 +5,9 @@ alone (its manifest: domain, safe region, Fourier K, robot model, timing; its ta
 as-built logs: each kept robot starts at its last logged pose, the dimple budget is the parent's
 planned dimples less the placed ones (of every robot, the lost ones too), shared among the kept robots
 at the dimpling rate, and the placed dimples' coefficients are the plan's history (weighing placed /
-rate_hz seconds of tool-on time), so that placed plus planned aims at the target. The planner is the
+rate_hz seconds of tool-on time), so that placed plus planned aims at the target. A robot left out
+stands where its log ends (it died there, or waits for a battery): its disc, grown by a body and the
+clearance, leaves the region the others plan in, so they neither plan through it nor jam on it. The planner is the
 SMC one (the only one that takes a history yet); the new manifest names its parent plan id and the
 SHA-256 of every log it continues from.
 """
@@ -23,6 +25,7 @@ from .errors import InputError
 from .plan import load_plan
 from .planners.base import PlanningProblem, RobotModel
 from .region import signed_distance_field
+from shapely.geometry import Point
 from .verify.asbuilt import read_logs
 
 METHODS = ("smc",)
@@ -32,6 +35,26 @@ def _last_pose(log) -> np.ndarray:
     if not len(log.poses):
         raise InputError(f"{log.source}: robot {log.robot_id} logged no pose: where it is is not known")
     return np.asarray(log.poses[-1, 1:4], float)
+
+
+def standing_obstacles(region, lost_poses: list[np.ndarray], kept_starts: np.ndarray, diameter_mm: float,
+                       clearance_mm: float, tool_offset_mm) -> tuple[object, list[dict]]:
+    """The region less a disc around each robot left standing: a kept robot's centre must stay a body
+    diameter plus the clearance from it, and its tool |offset| further (radius shrunk where a kept robot
+    already stands closer, so that every kept start stays outside). -> (region, [{x_mm, y_mm, radius_mm}])."""
+    reach = float(np.hypot(*tool_offset_mm))
+    cut, obstacles = region, []
+    for pose in lost_poses:
+        centre = np.asarray(pose[:2], float)
+        want = diameter_mm + clearance_mm + reach
+        nearest = float(np.min(np.hypot(*(kept_starts[:, :2] - centre).T))) if len(kept_starts) else math.inf
+        radius = min(want, nearest - reach - 1.0)
+        if radius <= 0:
+            continue
+        cut = cut.difference(Point(*centre).buffer(radius, 64))
+        obstacles.append({"x_mm": round(float(centre[0]), 3), "y_mm": round(float(centre[1]), 3),
+                          "radius_mm": round(radius, 3)})
+    return cut, obstacles
 
 
 def log_hashes(folder: Path, logs: dict) -> list[dict]:
@@ -67,6 +90,11 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
     phi_k = density_coefficients(plan.target, basis)
     region = plan.region
     rm = m["robot_model"]
+    clearance = float(rm.get("clearance_mm", 2.0))
+    starts = np.array([_last_pose(logs[rid]) for rid in kept])
+    lost = [_last_pose(log) for rid, log in sorted(logs.items()) if rid not in kept]
+    region, obstacles = standing_obstacles(region, lost, starts, float(rm["diameter_mm"]), clearance,
+                                           tuple(rm["tool_offset_mm"]))
     headroom = float(rm.get("headroom_fraction", 1.0))
     robot = RobotModel(float(rm["wheel_base_mm"]), headroom * float(rm["max_wheel_speed_mm_s"]),
                        headroom * float(rm["max_accel_mm_s2"]), float(rm["diameter_mm"]), tuple(rm["tool_offset_mm"]))
@@ -81,17 +109,17 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
     duration_s = max(step_s, math.ceil(remaining / rate / len(kept) / step_s) * step_s)
     history = placed_xy if earlier_xy is None else np.concatenate([np.reshape(earlier_xy, (-1, 2)), placed_xy])
     prior = point_coefficients(history, basis) if len(history) else None
-    clearance = float(rm.get("clearance_mm", 2.0))
     problem = PlanningProblem(
         width_mm=W, height_mm=H, basis=basis, phi_k=phi_k,
         sdf=signed_distance_field(region, W, H, sdf_cell_mm(W, H)), robot=robot,
-        start_poses=np.array([_last_pose(logs[rid]) for rid in kept]), duration_s=duration_s,
+        start_poses=starts, duration_s=duration_s,
         timestep_s=step_s, horizon_s=max(horizon_s, step_s), execute_s=min(execute_s, max(horizon_s, step_s)),
         rate_hz=rate, communication=m.get("communication", "full"), seed=int(m.get("seed", 0)),
         min_separation_mm=float(rm["diameter_mm"]) + clearance, region=region,
         prior_coefficients=prior, prior_time_s=len(history) / rate)
     summary = {"parent_planned_dimples": planned, "placed_dimples": int(len(placed_xy)),
-               "remaining_dimples": int(remaining), "robots": kept, "duration_s": duration_s}
+               "remaining_dimples": int(remaining), "robots": kept, "duration_s": duration_s,
+               "standing_robots": obstacles}
     return problem, kept, plan, logs, summary
 
 

@@ -1,6 +1,7 @@
 """`ergoplan replan`: the rest of a job from the robots' poses, the placed dimples as history."""
 
 import dataclasses
+import math
 import hashlib
 import io
 
@@ -102,3 +103,20 @@ def test_replan_bad_input_is_one_line_exit_2(cli, tmp_path):
     (logs / "robot-2.log").unlink()
     gone = cli("replan", parent, "--as-built", logs, "--robots", "1,2", "-o", tmp_path / "x.plan")
     assert gone.code == 2 and "robot 2 has no log" in gone.err and not (tmp_path / "x.plan").exists()
+
+
+def test_a_robot_left_standing_is_cut_out_of_the_region_the_others_plan_in():
+    from shapely.geometry import Point, box
+
+    from ergoplan.replan import standing_obstacles
+
+    region = box(0, 0, 500, 500)
+    lost = [np.array([250.0, 250.0, 0.0])]
+    far = np.array([[100.0, 100.0, 0.0]])
+    cut, obstacles = standing_obstacles(region, lost, far, 75.0, 5.0, (0.0, 0.0))
+    assert obstacles == [{"x_mm": 250.0, "y_mm": 250.0, "radius_mm": 80.0}]
+    assert abs(region.area - cut.area - math.pi * 80.0 ** 2) < 0.01 * math.pi * 80.0 ** 2
+    assert not cut.contains(Point(250 + 79, 250)) and cut.contains(Point(250 + 81, 250))
+    near = np.array([[250.0 + 60.0, 250.0, 0.0]])  # a kept robot already 60 mm away: it must stay outside
+    cut, obstacles = standing_obstacles(region, lost, near, 75.0, 5.0, (0.0, 0.0))
+    assert obstacles[0]["radius_mm"] == 59.0 and cut.contains(Point(*near[0, :2]))

@@ -262,3 +262,21 @@ def test_the_bounce_coverage_study_runs_the_firmwares_protocol():
     assert run_study(study, "elastic", 3, 30.0).bumps == 0     # nothing wired to the switches
     with pytest.raises(ValueError):
         run_study(study, "bounce", 3, 1.0)
+
+
+def test_a_halted_robot_stops_there_and_the_other_goes_on(apart_plan):
+    halt_s = 12.0
+    whole = simulate(apart_plan, noiseless(), seed=0)
+    run = simulate(apart_plan, noiseless(), seed=0, halt_at_s={1: halt_s})
+    halted, other = run.robots
+    assert not halted.finished and other.finished and whole.robots[0].finished
+    assert len(halted.placed) and halted.placed[:, 0].max() <= halt_s
+    planned_by_then = np.sum(apart_plan.robots[0].dimples[:, 0] / 1000.0 <= halt_s)
+    assert abs(len(halted.placed) - planned_by_then) <= 1
+    # standing still after the halt, at the pose it had then
+    after = halted.t_s >= halt_s
+    assert not after.any() or np.ptp(halted.pose[after, :2], axis=0).max() < 1e-9
+    log = fwlog.decode_log(halted.log_bytes)
+    assert [e[1] for e in log.events][-1] == fwlog.EV_STOP and len(log.dimples) == len(halted.placed)
+    # the other goes on to its plan's end (it may bump into the one left standing: bodies still collide)
+    assert other.placed[:, 0].max() > whole.robots[1].placed[:, 0].max() - 1.0

@@ -109,10 +109,15 @@ def plan_duration_ms(plan: Plan) -> int:
     return max(int(r.records["t_ms"][-1]) + step for r in plan.robots if len(r.records))
 
 
-def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, progress=None) -> SimRun:
-    """Run the plan's robots once. Deterministic for (plan, conditions, seed).
+def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, progress=None,
+             halt_at_s: dict[int, float] | None = None) -> SimRun:
+    """Run the plan's robots once. Deterministic for (plan, conditions, seed, halt_at_s).
 
-    progress(done_s, total_s), if given, is called about once per simulated second."""
+    halt_at_s: robot id -> run time (s after START's instant) at which that robot halts for good (it dies,
+    or the fleet is stopped there for a continuation plan): STOP, its log written as of then, its body
+    left standing where it is. progress(done_s, total_s), if given, is called about once per simulated
+    second."""
+    halt_ms = {int(rid): int(round(1000 * t_s)) for rid, t_s in (halt_at_s or {}).items()}
     conditions = conditions or Conditions()
     root = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5EED])
     cam_seq, *robot_seqs = root.spawn(1 + len(plan.robots))
@@ -171,8 +176,11 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
             if t % control_ms == 0:
                 running = False
                 for r in robots:
-                    r.control(t, start_ms, conditions.tool_jitter_mm)
-                    running = running or r.exe.state != fw_protocol.S_DONE
+                    if r.robot_id in halt_ms and not r.halted and t - start_ms >= halt_ms[r.robot_id]:
+                        r.halt(t)
+                    if not r.halted:
+                        r.control(t, start_ms, conditions.tool_jitter_mm)
+                    running = running or (r.exe.state != fw_protocol.S_DONE and not r.halted)
                 if not running or t >= limit_ms:
                     break
             for r in robots:
@@ -188,7 +196,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                 next_report += 1000
                 progress(min(t, total_ms) / 1000.0, total_ms / 1000.0)
         for r in robots:
-            if r.exe.state != fw_protocol.S_DONE:
+            if r.exe.state != fw_protocol.S_DONE and not r.halted:
                 r.exe.stop(t)
         runs = tuple(r.result(start_ms) for r in robots)
     return SimRun(int(seed), conditions, plan.plan_id, runs, world.contacts, (t - start_ms) / 1000.0, camera.frames)
@@ -226,6 +234,13 @@ class _Robot:
         self.finish_ms = None
         self.impacts: list[tuple] = []   # (impact ms, aim) of dimples fired whose tool has not struck yet
         self.tool_latency_ms = 0
+        self.halted = False
+
+    def halt(self, now_ms: int) -> None:
+        """STOP for good: wheels and tool off (the body stays where it is), the log written."""
+        if self.exe.state != fw_protocol.S_DONE:
+            self.exe.stop(now_ms)
+        self.halted = True
 
     def control(self, now_ms: int, start_ms: int, tool_jitter_mm: float) -> None:
         exe = self.exe

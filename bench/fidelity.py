@@ -19,9 +19,11 @@ run once and shared). Per run, in the twin's ground truth:
 - tracking p95: 95th percentile of the true centre's distance to the plan's at the plan clock, while
   tracking.
 
-Also printed: the clearance the error-budget rule gives (2 x tracking p95 at the defaults, rounded up
-to a whole mm: robots.clearance_mm's default). Writes fidelity.md, fidelity.json and fidelity.png to
-`--out` (bench/results).
+Also printed: the clearance the error-budget rule gives (robots.clearance_mm's default): two robots may
+each be off by their worst tracking error towards the other at once, so 2 x the largest tracking error
+over the default-condition runs, rounded up to a whole mm (`--defaults-only --seeds 1,2,3,4,5` runs just
+those). Writes fidelity.md, fidelity.json and fidelity.png to `--out` (bench/results); with
+--defaults-only fidelity-defaults.md and .json.
 """
 
 from __future__ import annotations
@@ -82,11 +84,13 @@ def run_point(args) -> dict:
             "contacts": m.contacts, "bumps": m.bumps, "wall_s": round(time.perf_counter() - started, 1)}
 
 
-def points(seeds) -> list[tuple[str | None, float, int]]:
+def points(seeds, sweeps: bool = True) -> list[tuple[str | None, float, int]]:
     """(field, value, seed) of every run; the default point (field None) once per seed, not again in
     each sweep."""
     defaults = Conditions()
     out = [(None, 0.0, s) for s in seeds]
+    if not sweeps:
+        return out
     for field, _, _, values, _ in SWEEPS:
         out += [(field, v, s) for v in values for s in seeds if not math.isclose(v, getattr(defaults, field))]
     return out
@@ -100,10 +104,13 @@ def table(rows: list[dict], seeds) -> str:
         by.setdefault((r["field"], r["value"]), []).append(r)
     lines = ["| condition | value | logged | placed within tol. | as-built / planned metric | tracking p95 (mm) | "
              "tracking max (mm) | contacts |", "|---|---|---|---|---|---|---|---|"]
-    for field, label, unit, values, factor in SWEEPS:
+    sweeps = SWEEPS if set(by) != {("default", 0.0)} else SWEEPS[:1]  # --defaults-only: the default row once
+    for field, label, unit, values, factor in sweeps:
         for v in values:
             is_default = math.isclose(v, getattr(defaults, field))
-            group = by[("default", 0.0)] if is_default else by[(field, v)]
+            group = by[("default", 0.0)] if is_default else by.get((field, v))
+            if group is None:  # --defaults-only
+                continue
             med = lambda k: float(np.median([g[k] for g in group]))  # noqa: E731
             lines.append(f"| {label} | {v * factor:g} {unit}{' (default)' if is_default else ''} | "
                          f"{med('logged_fraction'):.1%} | {med('placed_fraction'):.1%} | {med('metric_ratio'):.2f} | "
@@ -154,6 +161,8 @@ def main(argv=None) -> int:
     parser.add_argument("--plan", type=Path, default=None, help="an existing plan folder (no compile)")
     parser.add_argument("--tolerance-mm", type=float, default=2.0)
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--defaults-only", action="store_true",
+                        help="only the default conditions, once per seed (for the clearance rule)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
     args = parser.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
@@ -170,28 +179,33 @@ def main(argv=None) -> int:
             plan_folder = args.plan
         plan = load_plan(plan_folder)
         model = plan.manifest["robot_model"]
-        jobs = [(str(plan_folder), f, v, s, args.tolerance_mm) for f, v, s in points(seeds)]
+        jobs = [(str(plan_folder), f, v, s, args.tolerance_mm) for f, v, s in points(seeds, not args.defaults_only)]
         started = time.perf_counter()
         results = ordered_map(run_point, jobs, args.workers,
                               progress=lambda done, total: print(f"  {done}/{total} twin runs", file=sys.stderr))
         sim_s = time.perf_counter() - started
-    default_p95 = float(np.median([r["tracking_p95_mm"] for r in results if r["field"] == "default"]))
-    rule_mm = math.ceil(2 * default_p95)
+    defaults = [r for r in results if r["field"] == "default"]
+    default_p95 = float(np.median([r["tracking_p95_mm"] for r in defaults]))
+    worst_mm = float(max(r["tracking_max_mm"] for r in defaults))
+    rule_mm = math.ceil(2 * worst_mm)
     title = (f"{plan.manifest['job']['name']}, {args.duration:g} s, seeds {args.seeds}: headroom "
              f"{model.get('headroom_fraction', 1.0):g}, clearance {model.get('clearance_mm', 0.0):g} mm")
     md = table(results, seeds)
-    summary = (f"{title}. Default conditions: tracking p95 {default_p95:.2f} mm, so the clearance rule "
-               f"(2 x p95, rounded up) gives {rule_mm} mm. {len(results)} twin runs in {sim_s:.0f} s"
+    summary = (f"{title}. Default conditions: tracking p95 {default_p95:.2f} mm (median over seeds), worst "
+               f"{worst_mm:.2f} mm, so the clearance rule (2 x the worst, rounded up) gives {rule_mm} mm. "
+               f"{len(results)} twin runs in {sim_s:.0f} s"
                + (f", compile {compile_s:.0f} s" if compile_s is not None else "") + ".")
-    (args.out / "fidelity.md").write_text(f"# Fidelity: as built vs as planned\n\n{summary}\n\n{md}\n")
-    (args.out / "fidelity.json").write_text(json.dumps(
+    stem = "fidelity-defaults" if args.defaults_only else "fidelity"
+    (args.out / f"{stem}.md").write_text(f"# Fidelity: as built vs as planned\n\n{summary}\n\n{md}\n")
+    (args.out / f"{stem}.json").write_text(json.dumps(
         {"job": relative_path(args.job), "duration_s": args.duration, "seeds": seeds, "robot_model": model,
          "plan_id": plan.plan_id, "clearance_rule_mm": rule_mm, "default_tracking_p95_mm": default_p95,
-         "runs": results}, indent=1) + "\n")
-    plot(results, args.out / "fidelity.png", title)
+         "default_tracking_max_mm": worst_mm, "runs": results}, indent=1) + "\n")
+    if not args.defaults_only:
+        plot(results, args.out / "fidelity.png", title)
     print(summary)
     print(md)
-    print(f"wrote {args.out / 'fidelity.md'}, fidelity.json, fidelity.png")
+    print(f"wrote {args.out / (stem + '.md')}, {stem}.json" + ("" if args.defaults_only else ", fidelity.png"))
     return 0
 
 

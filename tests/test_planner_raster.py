@@ -13,6 +13,7 @@ from shapely.geometry import Polygon
 
 from ergoplan.ergodic import ergodic_metric, point_coefficients
 from ergoplan.planners import raster
+from ergoplan.planners.raster.profile import drive, stop_speed
 from ergoplan.region import effective_tool_region, rasterize
 from ergoplan.planners.base import (RobotModel, problem_from_polygons, step_pose, tool_point,
                                     wheel_speeds)
@@ -188,10 +189,10 @@ def test_distance_field_only_and_tool_offset():
 
 def test_stop_speed_lands_exactly():
     for remaining in (0.01, 7.9, 8.0, 8.1, 24.1, 100.0, 1000.0):
-        v = raster._stop_speed(remaining, 40.0, 0.2)
+        v = stop_speed(remaining, 40.0, 0.2)
         covered = 0.2 * sum(max(v - j * 40.0, 0.0) for j in range(200))
         assert covered == pytest.approx(remaining, rel=1e-12)
-    speeds = raster._drive(123.4, 75.0, 40.0, 0.2, 0.0, 40.0)
+    speeds = drive(123.4, 75.0, 40.0, 0.2, 0.0, 40.0)
     assert sum(speeds) * 0.2 == pytest.approx(123.4, rel=1e-12)
     assert speeds[0] <= 40.0 and speeds[-1] <= 40.0 and max(speeds) <= 75.0
     assert np.abs(np.diff(speeds)).max() <= 40.0 + 1e-9

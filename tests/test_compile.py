@@ -238,3 +238,43 @@ def test_the_planning_problem_carries_the_headroom_and_the_clearance(tmp_path):
     assert problem.robot.max_wheel_speed_mm_s == pytest.approx(0.7 * 80)
     assert problem.robot.max_accel_mm_s2 == pytest.approx(0.7 * 200)
     assert problem.separation_mm == pytest.approx(75 + 9.0)
+
+
+def test_compile_reports_the_rows_the_raster_cannot_reach(tmp_path, cli):
+    """An island of the safe region no robot starts in: compile warns with the rows and mm of row not
+    covered, and the JSON summary counts them (the planner's own record of the same job); a job the
+    raster covers whole has no such warning and zeros."""
+    from ergoplan.density import compile_density
+    from ergoplan.job import load_job
+    from ergoplan.pipeline import build_problem
+    from ergoplan.planners import raster
+
+    data = json.loads(json.dumps(SHORT))
+    data["safe_region"] = {"polygon": [[40, 40], [260, 40], [260, 130], [151.5, 130], [151.5, 170], [260, 170],
+                                       [260, 260], [40, 260], [40, 170], [148.5, 170], [148.5, 130], [40, 130]],
+                           "holes": [], "margin_mm": 2}          # two lobes; the margin cuts the 3 mm neck
+    data["robots"].update(count=1, start=[[60, 60, 0]])
+    data["plan"]["method"] = "raster"
+    data["dimpling"]["duration_s"] = 40
+    path = tmp_path / "island.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    result = cli("compile", path, "-o", tmp_path / "a.plan", "--json", "--no-verify")
+    assert result.code == 0, result.err
+    job = load_job(path)
+    planned = raster.plan(build_problem(job, compile_density(job)))
+    assert planned.unreached_rows >= 2 and all(u.start_mm[1] > 170 for u in planned.unreached)
+    summary = result.json()
+    assert summary["unreached_rows"] == planned.unreached_rows
+    assert summary["unreached_mm"] == pytest.approx(planned.unreached_mm, abs=1e-3)
+    warnings = [line for line in result.err.splitlines() if "not covered" in line]
+    assert warnings == [f"warning: raster: {planned.unreached_rows} rows, {planned.unreached_mm:.1f} mm of row not "
+                        "covered (no robot starts in its part of the region: "
+                        f"{planned.unreached_rows} rows, {planned.unreached_mm:.1f} mm of row)"]
+    assert "unreached" not in json.loads((tmp_path / "a.plan" / "manifest.json").read_text())
+
+    data["safe_region"] = {"polygon": [[20, 20], [280, 20], [280, 280], [20, 280]], "holes": [], "margin_mm": 2}
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    result = cli("compile", path, "-o", tmp_path / "b.plan", "--json", "--no-verify")
+    assert result.code == 0, result.err
+    assert "not covered" not in result.err
+    assert result.json()["unreached_rows"] == 0 and result.json()["unreached_mm"] == 0

@@ -196,3 +196,58 @@ def test_stop_speed_lands_exactly():
     assert sum(speeds) * 0.2 == pytest.approx(123.4, rel=1e-12)
     assert speeds[0] <= 40.0 and speeds[-1] <= 40.0 and max(speeds) <= 75.0
     assert np.abs(np.diff(speeds)).max() <= 40.0 + 1e-9
+
+
+def dumbbell(neck_mm):
+    """Two 220 x 90 mm lobes, one above the other, joined by a vertical neck neck_mm wide at x = 150."""
+    h = neck_mm / 2
+    return [(40, 40), (260, 40), (260, 130), (150 + h, 130), (150 + h, 170), (260, 170), (260, 260),
+            (40, 260), (40, 170), (150 - h, 170), (150 - h, 130), (40, 130)]
+
+
+@pytest.mark.parametrize("neck_mm,reason", [(3.0, "no robot starts in its part of the region"),
+                                            (6.0, "no clear path reaches it from the robot's other rows")],
+                         ids=["island", "narrow-neck"])
+def test_reports_the_rows_it_cannot_reach(neck_mm, reason):
+    """One robot in the lower lobe; the upper lobe is cut off by the margin (3 mm neck: an island) or
+    joined by a 2 mm neck no transit fits through (6 mm). Every stretch of row outside the lower lobe
+    is reported, and their length is the rows' own length there by shapely (each trimmed by the
+    0.1 mm clearance at both ends), and about the upper lobe's area over the spacing."""
+    problem = problem_from_polygons(300, 300, dumbbell(neck_mm), K=8, duration_s=120, start_poses=[[60, 60, 0.0]])
+    assert problem.region.geom_type == ("MultiPolygon" if neck_mm < 4 else "Polygon")
+    result = raster.plan(problem)
+    s, clearance = result.spacing_mm, raster.RasterSettings().clearance_mm
+    assert result.row_axis == 0
+    _, y0, _, y1 = problem.region.bounds
+    expected, lower = {}, set()                    # row -> length outside the lower lobe; rows in it
+    for j in range(int(round((y1 - y0) / s))):
+        r = y0 + (j + 0.5) * s
+        hit = problem.region.intersection(shapely.LineString([(0, r), (300, r)]))
+        for piece in getattr(hit, "geoms", [hit]):
+            if r < 128 and piece.length > 0:
+                lower.add(j)
+            elif piece.length > 2 * clearance:
+                expected[j] = expected.get(j, 0.0) + piece.length - 2 * clearance
+    assert len(expected) >= 9
+    got = {}
+    for u in result.unreached:
+        got[u.row] = got.get(u.row, 0.0) + u.length_mm
+        assert u.length_mm == pytest.approx(np.hypot(*np.subtract(u.end_mm, u.start_mm)))
+        assert u.reason == (reason if u.start_mm[1] > 170 else "shorter than half the row spacing")
+    assert got.keys() == expected.keys()
+    assert [got[j] for j in sorted(got)] == pytest.approx([expected[j] for j in sorted(expected)], abs=1e-6)
+    upper = shapely.box(0, 170, 300, 300).intersection(problem.region)
+    width = upper.bounds[2] - upper.bounds[0]
+    assert abs(result.unreached_mm - upper.area / s) < width        # the rows' count is that of strips +- 1
+    assert result.unreached_rows == len(expected)
+    assert result.stats.notes and f"{result.unreached_mm:.1f} mm of row not covered" in result.stats.notes[0]
+    # and what is reachable is covered: the lower lobe's rows all carry dimples, nothing lies above it
+    dimples = result.trajectories[0].dimples
+    assert dimples[:, 2].max() < 130
+    rows_hit = np.unique(np.floor((dimples[:, 2] - y0) / s)).astype(int)
+    assert set(rows_hit) == lower and len(lower) >= 9
+
+
+def test_covers_every_row_reports_nothing(square_plan, hole_plan):
+    for _, result in (square_plan, hole_plan):
+        assert result.unreached == () and result.unreached_mm == 0 and not result.stats.notes

@@ -19,8 +19,8 @@ from ..output import PlanOutput, trajectory_result
 from .bands import bands, components, split
 from .check import check_inside
 from .order import Router
-from .result import NO_PATH, NO_ROBOT, RasterResult, Unreached, unreached_note
-from .rows import Segment, choose_frame, region_target, row_mask
+from .result import RasterResult, unreached_note
+from .rows import NO_PATH, NO_ROBOT, Segment, Unreached, choose_frame, region_target, row_mask
 from .run import Move, Run, execute
 from .settings import RasterSettings
 from .space import Space
@@ -67,7 +67,8 @@ class Planner:
         p = self.problem
         check_start(p, 0.0)
         router = Router(self.space, self.frame, p.robot.tool_offset_mm)
-        rows, s, lam0 = choose_spacing(p, self.space, self.frame, self.settings, self.coeffs, self.times)
+        rows, s, lam0, too_short = choose_spacing(p, self.space, self.frame, self.settings, self.coeffs,
+                                                  self.times)
         starts_tool = tool_point(p.start_poses, p.robot.tool_offset_mm)
         parts, orphans = components(rows, starts_tool, self.space, self.frame)
         groups, plans = self.divide(parts, lam0, s, starts_tool, router)
@@ -82,7 +83,7 @@ class Planner:
             if progress is not None:
                 progress(p.duration_s * (i + 1) / p.n_robots, p.duration_s, float("nan"))
         check_inside(trajectories, p, self.space, self.settings.check_spacing_mm)
-        unreached = [Unreached.of(g, self.frame, NO_ROBOT) for g in orphans]
+        unreached = too_short + [Unreached.of(g, self.frame, NO_ROBOT) for g in orphans]
         unreached += [Unreached.of(g, self.frame, NO_PATH) for plan_k in plans for g in plan_k.unreached]
         unreached = tuple(sorted(unreached, key=lambda u: (u.row, u.start_mm)))
         stats = SolverStats(solves=evaluations, failures=0, wall_s=time.perf_counter() - started,

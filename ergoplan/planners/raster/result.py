@@ -1,5 +1,5 @@
-"""What the raster planner returns: the plan result, the row spacing and frame it chose, and every row
-segment it could not cover, with the reason."""
+"""What the raster planner returns: the plan result, the row spacing and frame it chose, and every
+stretch of row it could not cover, with the reason."""
 
 from __future__ import annotations
 
@@ -7,27 +7,7 @@ import math
 from dataclasses import dataclass, fields
 
 from ..base import PlanResult
-from .rows import Frame, Segment
-
-NO_ROBOT = "no robot starts in its part of the region"
-NO_PATH = "no clear path reaches it from the robot's other rows"
-
-
-@dataclass(frozen=True)
-class Unreached:
-    """A row segment (tool positions start_mm -> end_mm along row `row`) that no robot covers."""
-
-    row: int
-    start_mm: tuple[float, float]
-    end_mm: tuple[float, float]
-    length_mm: float
-    reason: str
-
-    @classmethod
-    def of(cls, segment: Segment, frame: Frame, reason: str) -> "Unreached":
-        start, end = frame.xy(segment.u_a, segment.r), frame.xy(segment.u_b, segment.r)
-        return cls(segment.row, (float(start[0]), float(start[1])), (float(end[0]), float(end[1])),
-                   float(segment.length), reason)
+from .rows import Unreached
 
 
 @dataclass(frozen=True)
@@ -53,15 +33,16 @@ class RasterResult(PlanResult):
 
 
 def unreached_note(unreached: tuple[Unreached, ...]) -> tuple[str, ...]:
-    """The planner's note on what it could not cover, by reason (none when it covers every row)."""
+    """The planner's note on the rows it could not cover, by reason (none when it covers every row)."""
     if not unreached:
         return ()
-    by_reason = {}
+    by_reason: dict[str, list[Unreached]] = {}
     for u in unreached:
         by_reason.setdefault(u.reason, []).append(u)
-    parts = [f"{len({u.row for u in us})} rows, {sum(u.length_mm for u in us):.1f} mm: {reason}"
-             for reason, us in by_reason.items()]
+    why = "; ".join(f"{reason}: {_amount(us)}" for reason, us in by_reason.items())
+    return (f"raster: {_amount(unreached)} not covered ({why})",)
+
+
+def _amount(unreached) -> str:
     rows = len({u.row for u in unreached})
-    total = sum(u.length_mm for u in unreached)
-    return (f"raster: {len(unreached)} row segments on {rows} rows ({total:.1f} mm of row) are not covered "
-            f"({'; '.join(parts)})",)
+    return f"{rows} row{'s' if rows != 1 else ''}, {sum(u.length_mm for u in unreached):.1f} mm of row"

@@ -20,6 +20,9 @@ from .settings import RasterSettings
 from .space import Space
 
 TARGET_CELLS = 240   # the region_target grid along the region's longer side
+NO_ROBOT = "no robot starts in its part of the region"
+NO_PATH = "no clear path reaches it from the robot's other rows"
+TOO_SHORT = "shorter than half the row spacing"
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,27 @@ class Segment:
     @property
     def length(self) -> float:
         return self.u_b - self.u_a
+
+
+@dataclass(frozen=True)
+class Unreached:
+    """A stretch of row `row` (tool positions start_mm -> end_mm) that no robot covers, and why."""
+
+    row: int
+    start_mm: tuple[float, float]
+    end_mm: tuple[float, float]
+    length_mm: float
+    reason: str
+
+    @classmethod
+    def along(cls, frame: Frame, row: int, r: float, u_a: float, u_b: float, reason: str) -> "Unreached":
+        start, end = frame.xy(u_a, r), frame.xy(u_b, r)
+        return cls(row, (float(start[0]), float(start[1])), (float(end[0]), float(end[1])), float(u_b - u_a),
+                   reason)
+
+    @classmethod
+    def of(cls, segment: Segment, frame: Frame, reason: str) -> "Unreached":
+        return cls.along(frame, segment.row, segment.r, segment.u_a, segment.u_b, reason)
 
 
 def region_bounds(problem: PlanningProblem, space: Space) -> tuple[float, float, float, float]:
@@ -177,23 +201,24 @@ def row_intervals(space: Space, problem: PlanningProblem, frame: Frame, r: float
 
 
 def build_rows(problem: PlanningProblem, space: Space, frame: Frame, spacing: float, settings: RasterSettings,
-               coeffs: np.ndarray) -> tuple[list[list[Segment]], float]:
-    """Rows at the strip centres of the frame's cross extent; returns the segments per row and the
-    spacing used (the asked one, rounded to a whole number of rows)."""
+               coeffs: np.ndarray) -> tuple[list[list[Segment]], float, list[Unreached]]:
+    """Rows at the strip centres of the frame's cross extent; returns the segments per row, the
+    spacing used (the asked one, rounded to a whole number of rows) and the stretches too short to row."""
     n_rows = max(1, int(round((frame.r_hi - frame.r_lo) / spacing)))
     s = (frame.r_hi - frame.r_lo) / n_rows
     h = float(np.clip(s / 2, 0.05, settings.profile_cell_mm))
-    rows, index = [], 0
+    rows, short, index = [], [], 0
     min_len = max(0.5 * s, 2 * settings.clearance_mm)
     for j in range(n_rows):
         r = frame.row_r(j, s)
         segs = []
         for a, b in row_intervals(space, problem, frame, r, 2 * space.reach, settings.clearance_mm):
             if b - a < min_len:
+                short.append(Unreached.along(frame, j, r, a, b, TOO_SHORT))
                 continue
             n = max(2, int(math.ceil((b - a) / h)) + 1)
             u = np.linspace(a, b, n)
             segs.append(Segment(index, j, r, a, b, u, row_target(problem, frame, u, r, coeffs)))
             index += 1
         rows.append(segs)
-    return rows, s
+    return rows, s, short

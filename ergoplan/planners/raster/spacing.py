@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from ..base import PlanningError, PlanningProblem
-from .rows import Frame, Segment, build_rows
+from .rows import Frame, Segment, Unreached, build_rows
 from .run import Run
 from .settings import RasterSettings
 from .space import Space
@@ -57,9 +57,10 @@ class TimeModel:
 
 
 def choose_spacing(problem: PlanningProblem, space: Space, frame: Frame, settings: RasterSettings,
-                   coeffs: np.ndarray, times: TimeModel) -> tuple[list[list[Segment]], float, float]:
+                   coeffs: np.ndarray, times: TimeModel
+                   ) -> tuple[list[list[Segment]], float, float, list[Unreached]]:
     """Rows at the isotropic pitch, widened while gating would waste more than allowed: the rows'
-    segments, their spacing and the estimated lam."""
+    segments, their spacing, the estimated lam and the stretches of row too short to run."""
     p = problem
     area = space.region.area if space.region is not None else float((p.sdf.values > 0).sum()) * p.sdf.cell_mm ** 2
     if area <= 0:
@@ -71,7 +72,7 @@ def choose_spacing(problem: PlanningProblem, space: Space, frame: Frame, setting
     best = None
     s = pitch
     while True:
-        rows, s_used = build_rows(p, space, frame, s, settings, coeffs)
+        rows, s_used, short = build_rows(p, space, frame, s, settings, coeffs)
         segs = [g for row in rows for g in row]
         if not segs:
             raise PlanningError("raster: no row of the lawnmower fits in the effective tool region")
@@ -80,7 +81,7 @@ def choose_spacing(problem: PlanningProblem, space: Space, frame: Frame, setting
         overhead = len(segs) * times.turn_s(s_used) + p.n_robots * 5.0
         lam, eff = times.scale_for(q, h, s_used, budget_s - overhead)
         if lam is not None and (best is None or eff > best[3] + 1e-3):
-            best = (rows, s_used, lam, eff)
+            best = (rows, s_used, lam, eff, short)
         if lam is not None and (eff >= settings.min_efficiency or s >= widest):
             break
         if lam is None and len(rows) <= 1:
@@ -89,4 +90,4 @@ def choose_spacing(problem: PlanningProblem, space: Space, frame: Frame, setting
         s = min(widest, s * 1.25) if lam is not None or s < widest else s * 1.25
     if best is None:
         raise PlanningError(f"raster: the rows cannot be covered in {p.duration_s:g} s even at full speed")
-    return best[0], best[1], best[2]
+    return best[0], best[1], best[2], best[4]

@@ -63,6 +63,8 @@ class Planner:
             else problem.phi_k
 
     def solve(self, progress=None, output: PlanOutput | None = None) -> RasterResult:
+        """The plan: every robot's run padded to the duration, checked inside the region, through
+        `output`; with the spacing, the density scale and what no robot covers."""
         started = time.perf_counter()
         p = self.problem
         check_start(p, 0.0)
@@ -89,7 +91,7 @@ class Planner:
         stats = SolverStats(solves=evaluations, failures=0, wall_s=time.perf_counter() - started,
                             notes=unreached_note(unreached))
         return RasterResult.extend(trajectory_result(p, trajectories, METHOD, stats, output), spacing_mm=s,
-                                   row_axis=self.frame.axis, unreached=unreached)
+                                   row_axis=self.frame.axis, density_scale=lam, unreached=unreached)
 
     def divide(self, parts, lam: float, s: float, starts_tool: np.ndarray, router: Router
                ) -> tuple[list[Group], list[BandPlan]]:

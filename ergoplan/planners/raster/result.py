@@ -13,10 +13,12 @@ from .rows import Unreached
 @dataclass(frozen=True)
 class RasterResult(PlanResult):
     """A PlanResult with the raster's own figures: rows `spacing_mm` apart along x (row_axis 0) or y (1),
-    and the segments of them no robot covers (empty when every row is swept)."""
+    `density_scale` dimples per unit of the relative target (lam), and the stretches of row no robot
+    covers (empty when every row is swept)."""
 
     spacing_mm: float = math.nan
     row_axis: int = 0
+    density_scale: float = math.nan
     unreached: tuple[Unreached, ...] = ()
 
     @classmethod

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
 
-import typer
 from rich.table import Table
 
-from ..job import Job, load_job
+from . import options as opt
 from .common import out_console, print_json, warn
 from .main import app
+
+if TYPE_CHECKING:
+    from ..job import Job
 
 
 def job_summary(job: Job) -> dict:
@@ -39,10 +42,11 @@ def job_summary(job: Job) -> dict:
 
 
 @app.command()
-def check(job_file: Path = typer.Argument(..., help="The job YAML file."),
-          json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-          quiet: bool = typer.Option(False, "--quiet", "-q", help="No warnings on stderr.")) -> None:
+def check(job_file: opt.JobFile, json_output: opt.Json = False,
+          quiet: Annotated[bool, opt.quiet("No warnings on stderr.")] = False) -> None:
     """Validate a job and print its summary (exit 2 with every problem if it is invalid)."""
+    from ..job import load_job   # here, not at the top: `ergoplan --help` need not load shapely and scipy
+
     job = load_job(job_file)
     summary = job_summary(job)
     if json_output:

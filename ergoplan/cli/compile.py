@@ -3,44 +3,46 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.table import Table
 
 from ..errors import InputError, SolverError
-from ..job import load_job
-from ..planners.base import PlanningError
-from ..planners.pool import ClusterError
-from ..pipeline import checkpoint_path, compile_job
-from ..plan import check_plan_destination
-from ..verify import verify_compiled, write_report
 from . import common
+from . import options as opt
 from .common import out_console, print_json, progress_bar, warn
 from .main import app
 
 
 @app.command("compile")
 def compile_command(
-        job_file: Path = typer.Argument(..., help="The job YAML file."),
-        output: Path = typer.Option(None, "-o", "--output", help="Plan folder (default: <job name>.plan)."),
+        job_file: opt.JobFile,
+        output: Annotated[Path, opt.output("Plan folder (default: <job name>.plan).")] = None,
         comm: str = typer.Option(None, "--comm", help="Communication: full or none (overrides the job)."),
-        seed: int = typer.Option(None, "--seed", help="Random seed (overrides the job)."),
+        seed: Annotated[int, opt.seed("Random seed (overrides the job).")] = None,
         robots: int = typer.Option(None, "--robots", help="Number of robots (overrides the job; default starts)."),
         duration: float = typer.Option(None, "--duration", help="Robot time in s (overrides the job)."),
         method: str = typer.Option(None, "--method", help="Planner: ergodic, smc, raster or stipple (overrides the job)."),
         fourier_terms: int = typer.Option(None, "--fourier-terms", "-K", help="K per axis (overrides the job)."),
-        cluster: str = typer.Option(None, "--cluster", envvar="ERGOPLAN_CLUSTER",
-                                    help="Dask scheduler address (tcp://HOST:8786) to solve on."),
-        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing plan folder."),
+        cluster: Annotated[str, opt.cluster("Dask scheduler address (tcp://HOST:8786) to solve on.")] = None,
+        overwrite: opt.Overwrite = False,
         resume: bool = typer.Option(False, "--resume", help="Continue an interrupted compile from its checkpoint "
                                     "(in <plan folder>.partial): the same files as a whole run."),
         checkpoint_every: float = typer.Option(60.0, "--checkpoint-every", min=0.0,
                                                help="Seconds of wall time between checkpoints."),
         no_verify: bool = typer.Option(False, "--no-verify", help="Skip the verification checks at the end."),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or messages on stderr."),
-        json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+        quiet: Annotated[bool, opt.quiet("No progress bar or messages on stderr.")] = False,
+        json_output: opt.Json = False,
 ) -> None:
     """Plan decentralized ergodic trajectories and write one timed waypoint file per robot plus a manifest."""
+    from ..job import load_job
+    from ..pipeline import checkpoint_path, compile_job
+    from ..plan import check_plan_destination
+    from ..planners.base import PlanningError
+    from ..planners.pool import ClusterError
+    from ..verify import verify_compiled, write_report
+
     overrides = {"plan.communication": comm, "plan.seed": seed, "plan.method": method,
                  "plan.fourier_terms": fourier_terms, "dimpling.duration_s": duration}
     if robots is not None:

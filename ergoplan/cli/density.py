@@ -1,24 +1,33 @@
-"""`ergoplan density JOB -o density.png`: a picture of the target density with the region outlined."""
+"""`ergoplan density JOB -o density.png`: a picture of the target density with the region outlined.
+
+OpenCV, numpy and the job and density code are imported when the command runs: `ergoplan --help`
+does not load them.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
 
-import cv2
-import numpy as np
-import typer
-
-from ..density import Density, compile_density
-from ..job import load_job
-from ..region import region_rings
+from . import options as opt
 from .common import atomic_write_bytes, out_console, output_path, print_json, warn
 from .main import app
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from ..density import Density
 
 PREVIEW_PX = 800
 
 
 def render_density(density: Density, holes) -> np.ndarray:
     """BGR image: the density in a perceptual colour map, the tool region in white, holes in red."""
+    import cv2
+    import numpy as np
+
+    from ..region import region_rings
+
     values = density.values
     scale = values.max() if values.max() > 0 else 1.0
     gray = (255 * (1 - values / scale)).astype(np.uint8)
@@ -39,11 +48,15 @@ def render_density(density: Density, holes) -> np.ndarray:
 
 
 @app.command()
-def density(job_file: Path = typer.Argument(..., help="The job YAML file."),
-            output: Path = typer.Option(Path("density.png"), "-o", "--output", help="PNG file to write."),
-            json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-            quiet: bool = typer.Option(False, "--quiet", "-q", help="No messages on stderr.")) -> None:
+def density(job_file: opt.JobFile,
+            output: Annotated[Path, opt.output("PNG file to write.")] = Path("density.png"),
+            json_output: opt.Json = False, quiet: opt.Quiet = False) -> None:
     """Write a preview of the target density (green: effective tool region, red: holes)."""
+    import cv2
+
+    from ..density import compile_density
+    from ..job import load_job
+
     job = load_job(job_file)
     dens = compile_density(job)
     for message in job.warnings + dens.warnings:

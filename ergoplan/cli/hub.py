@@ -5,6 +5,8 @@ a frame of it; `hub` detects each robot's marker in every frame and streams FIX 
 frame's age) to each robot's link at the camera rate. Live statistics on stderr (a terminal only, not
 with --quiet); --json prints a summary on stdout when the hub stops (--duration, end of the source,
 Ctrl-C or SIGTERM).
+
+OpenCV and the hub's modules are imported when a command runs: `ergoplan --help` does not load them.
 """
 
 from __future__ import annotations
@@ -13,24 +15,20 @@ import dataclasses
 import math
 import signal
 from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
 
-import cv2
 import typer
 
 from ..errors import InputError
-from ..hub import calibration as calib
-from ..hub.markers import DEFAULT_DICTIONARY, Detector, corner_board, dictionary_size
-from ..hub.pose import MarkerMount
-from ..hub.render import board_image, marker_image
-from ..hub.run import Hub, Summary
-from ..hub.sources import open_source
-from ..hub.stream import FixStreamer
-from ..hub.track import Tracker
-from ..link import fleet
 from . import common
+from . import options as opt
 from .common import atomic_write_bytes, output_folder, output_path, print_json, show_progress
 from .main import app
-from .upload import ROBOT_HELP, ROBOTS_FILE_HELP
+
+if TYPE_CHECKING:
+    from ..hub.run import Summary
+
+DEFAULT_DICTIONARY = "apriltag_36h11"   # ergoplan.hub.markers.DEFAULT_DICTIONARY (a test holds them equal)
 
 
 def _pair(text: str, option: str) -> tuple[float, float]:
@@ -42,6 +40,8 @@ def _pair(text: str, option: str) -> tuple[float, float]:
 
 
 def _marker_map(robot_ids, options: list[str] | None, board, dictionary_name: str) -> dict[int, int]:
+    from ..hub.markers import dictionary_size
+
     marker_of = {rid: rid for rid in robot_ids}
     for text in options or []:
         rid, sep, mid = text.partition("=")
@@ -75,14 +75,14 @@ def _stats_line(s: Summary) -> str:
 @app.command()
 def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
                                    help="A camera index, a video file, a folder of frames, or synthetic[:k=v,...]."),
-        robots_file: Path = typer.Option(None, "--robots", metavar="FLEET", help=ROBOTS_FILE_HELP),
-        robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
+        robots_file: opt.RobotsFile = None,
+        robot: opt.Robot = None,
         calibration_file: Path = typer.Option(None, "--calibration",
                                               help="The hub calibration from `ergoplan hub-calibrate` "
                                                    "(optional for synthetic sources: fitted to their board)."),
-        intrinsics_file: Path = typer.Option(None, "--intrinsics",
-                                             help="OpenCV camera calibration YAML (camera_matrix, "
-                                                  "distortion_coefficients); overrides the calibration's."),
+        intrinsics_file: Annotated[Path, opt.intrinsics("OpenCV camera calibration YAML (camera_matrix, "
+                                                        "distortion_coefficients); overrides the calibration's.")]
+        = None,
         rate_hz: float = typer.Option(30.0, "--rate-hz", help="Frames per second from files and the renderer."),
         marker: list[str] = typer.Option(None, "--marker", help="ROBOT=MARKER when a marker id is not the robot id."),
         marker_offset: str = typer.Option("0,0", "--marker-offset-mm",
@@ -97,9 +97,20 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
         capture_latency_ms: float = typer.Option(0.0, "--capture-latency-ms",
                                                  help="Exposure to delivery of a camera frame, added to every "
                                                       "fix's age."),
-        json_output: bool = typer.Option(False, "--json", help="Print a JSON summary when the hub stops."),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="No live statistics.")) -> None:
+        json_output: Annotated[bool, opt.json_output("Print a JSON summary when the hub stops.")] = False,
+        quiet: Annotated[bool, opt.quiet("No live statistics.")] = False) -> None:
     """Locate every robot's marker in each camera frame and stream its pose to it as FIX messages."""
+    import cv2
+
+    from ..hub import calibration as calib
+    from ..hub.markers import Detector
+    from ..hub.pose import MarkerMount
+    from ..hub.run import Hub
+    from ..hub.sources import open_source
+    from ..hub.stream import FixStreamer
+    from ..hub.track import Tracker
+    from ..link import fleet
+
     if not 0 < rate_hz <= 240:
         raise InputError(f"--rate-hz must be in (0, 240], got {rate_hz:g}")
     if not 0 <= capture_latency_ms <= 1000:
@@ -161,8 +172,7 @@ def hub(camera: str = typer.Option(..., "--camera", metavar="SRC",
 
 @app.command("hub-calibrate")
 def hub_calibrate(frame: Path = typer.Option(None, "--frame", help="A camera image of the board on the workpiece."),
-                  output: Path = typer.Option(None, "--output", "-o",
-                                              help="Where to write the hub calibration (JSON)."),
+                  output: Annotated[Path, opt.output("Where to write the hub calibration (JSON).")] = None,
                   board_out: Path = typer.Option(None, "--board-out", help="Write the printable board here (PNG)."),
                   width_mm: float = typer.Option(500.0, "--width-mm", help="Workpiece width."),
                   height_mm: float = typer.Option(500.0, "--height-mm", help="Workpiece height."),
@@ -170,17 +180,23 @@ def hub_calibrate(frame: Path = typer.Option(None, "--frame", help="A camera ima
                   px_per_mm: float = typer.Option(4.0, "--px-per-mm", help="Scale of the printable board."),
                   dictionary_name: str = typer.Option(DEFAULT_DICTIONARY, "--dictionary",
                                                       help="apriltag_36h11 or aruco_4x4_250, 5x5, 6x6."),
-                  intrinsics_file: Path = typer.Option(None, "--intrinsics",
-                                                       help="OpenCV camera calibration YAML (lens distortion)."),
+                  intrinsics_file: Annotated[Path, opt.intrinsics("OpenCV camera calibration YAML "
+                                                                  "(lens distortion).")] = None,
                   markers_out: Path = typer.Option(None, "--markers-out",
                                                    help="Write each robot's marker to print here (marker-<id>.png)."),
                   ids: str = typer.Option("1,2,3,4", "--ids", help="Robot marker ids for --markers-out, e.g. 1,2,5."),
                   robot_marker_mm: float = typer.Option(40.0, "--robot-marker-mm",
                                                         help="Robot marker side for --markers-out."),
-                  json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-                  quiet: bool = typer.Option(False, "--quiet", "-q", help="Print nothing but errors.")) -> None:
+                  json_output: opt.Json = False,
+                  quiet: Annotated[bool, opt.quiet("Print nothing but errors.")] = False) -> None:
     """Write the corner-marker board to print (--board-out) and/or fit the image -> workpiece homography
     to a frame of it (--frame, -o)."""
+    import cv2
+
+    from ..hub import calibration as calib
+    from ..hub.markers import Detector, corner_board
+    from ..hub.render import board_image
+
     if board_out is None and frame is None and markers_out is None:
         raise InputError("nothing to do: give --board-out PNG, --markers-out DIR, or --frame IMAGE -o FILE")
     if frame is not None and output is None:
@@ -221,6 +237,11 @@ def hub_calibrate(frame: Path = typer.Option(None, "--frame", help="A camera ima
 
 
 def _write_markers(folder: Path, ids_text: str, board, side_mm: float, px_per_mm: float) -> list[str]:
+    import cv2
+
+    from ..hub.markers import dictionary_size
+    from ..hub.render import marker_image
+
     try:
         ids = sorted({int(v) for v in ids_text.split(",") if v.strip()})
     except ValueError:

@@ -1,15 +1,23 @@
-"""The `ergoplan` command: one module per subcommand; typed errors are caught once, here."""
+"""The `ergoplan` command: one module per subcommand; typed errors are caught once, here.
+
+Starting the CLI imports every command module, so they import only typer, rich and light modules at
+their top; a command imports the heavy ones (OpenCV, Shapely, SciPy, CasADi, the planners, verify,
+sim, hub, link) in its body, so `ergoplan --help` and `ergoplan COMMAND --help` load none of them
+(bench/cli_startup.py measures it, tests/test_cli_startup.py holds it).
+"""
 
 from __future__ import annotations
 
 import importlib
 import math
 import sys
+from typing import Annotated
 
 import typer
 
 from ..errors import EXIT_INTERRUPTED, EXIT_INVALID_INPUT, ErgoplanError
 from . import common
+from . import options as opt
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Plan, check and deliver multi-robot ergodic surface micro-patterning jobs.")
@@ -31,21 +39,37 @@ def _nonfinite_flag(argv: list[str]) -> str | None:
     return None
 
 
+def version_line() -> str:
+    """ergoplan's version, CasADi's (from its package metadata: CasADi itself is not imported), the firmware's,
+    the link protocol's and the plan format's (the ones this ergoplan speaks and writes)."""
+    from importlib.metadata import PackageNotFoundError, version as package_version
+
+    from ergofw import protocol
+
+    from .. import __version__
+
+    try:
+        casadi = f"CasADi {package_version('casadi')}"
+    except PackageNotFoundError:
+        casadi = "CasADi not installed"
+    firmware = ".".join(map(str, protocol.FIRMWARE_VERSION))
+    return (f"ergoplan {__version__} ({casadi}, firmware {firmware}, protocol {protocol.PROTOCOL_VERSION}, "
+            f"plan format {protocol.PLAN_FORMAT_VERSION})")
+
+
 def _print_version(value: bool) -> None:
     if value:
-        from .. import __version__
-        from ergofw import protocol
-        from importlib.metadata import version as package_version
-        firmware = ".".join(map(str, protocol.FIRMWARE_VERSION))
-        common.out_console.print(f"ergoplan {__version__} (CasADi {package_version('casadi')}, firmware {firmware}, "
-                                 f"protocol {protocol.PROTOCOL_VERSION})", markup=False)
+        common.out_console.print(version_line(), markup=False)
         raise typer.Exit(0)
 
 
+Version = Annotated[bool, typer.Option("--version", callback=_print_version, is_eager=True,
+                                       help="Print the versions of ergoplan, CasADi, the firmware, the link "
+                                            "protocol and the plan format.")]
+
+
 @app.callback()
-def _options(debug: bool = typer.Option(False, "--debug", help="Show tracebacks of errors."),
-             version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
-                                          help="Print the versions of ergoplan, CasADi, the firmware and the protocol.")) -> None:
+def _options(debug: opt.Debug = False, version: Version = False) -> None:
     common.STATE["debug"] = debug
 
 

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from ..errors import InputError
-from ..replan import write_continuation
 from . import common
+from . import options as opt
 from .common import print_json
 from .main import app
 
@@ -26,15 +27,17 @@ def _ids(text: str | None) -> list[int] | None:
 
 
 @app.command()
-def replan(plan: Path = typer.Argument(..., help="The plan folder the robots ran (the parent)."),
-           as_built: Path = typer.Option(..., "--as-built", metavar="LOGDIR", help="Their as-built logs."),
-           output: Path = typer.Option(..., "-o", "--output", help="The continuation plan folder."),
-           robots: str = typer.Option(None, "--robots", help="Robot ids that carry on (default: every robot "
-                                                              "with a log); the others' share is re-planned."),
-           overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing plan folder."),
-           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-           quiet: bool = typer.Option(False, "--quiet", "-q", help="No table.")) -> None:
+def replan(plan: Annotated[Path, opt.plan_folder("The plan folder the robots ran (the parent).")],
+           as_built: Annotated[Path, opt.as_built("Their as-built logs.")],
+           output: Annotated[Path, opt.output("The continuation plan folder.")],
+           robots: Annotated[str, typer.Option("--robots", help="Robot ids that carry on (default: every robot "
+                                                                "with a log); the others' share is re-planned.")]
+           = None,
+           overwrite: opt.Overwrite = False, json_output: opt.Json = False,
+           quiet: Annotated[bool, opt.quiet("No table.")] = False) -> None:
     """Plan the remaining dimple budget from the robots' current poses, with the placed dimples as history."""
+    from ..replan import write_continuation   # here, not at the top: `ergoplan --help` need not load the planners
+
     manifest = write_continuation(plan, as_built, output, _ids(robots), overwrite)
     doc = {"command": "replan", "plan": str(output), "plan_id": manifest["plan_id"],
            "parent_plan_id": manifest["parent_plan_id"], "continues_logs": manifest["continues_logs"],

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
-from ..link import virtual
+from . import options as opt
 from .main import app
 
 
@@ -18,9 +19,9 @@ def robot(listen: str = typer.Option("127.0.0.1:3333", "--listen",
           log_dir: Path = typer.Option(None, "--log-dir", help="Folder of its as-built log (default STORE/logs)."),
           config_file: Path = typer.Option(None, "--config", help="A robot config.json (firmware settings), "
                                                                   "e.g. from `ergoplan robot-config`."),
-          key_file: Path = typer.Option(None, "--key-file", help="The fleet key file (64 hex digits): the robot "
-                                        "takes state changes only from hosts holding it. Without it (and without "
-                                        "`fleet_key` or `\"auth\": \"open\"` in --config) it refuses them all."),
+          key_file: Annotated[Path, opt.key_file("The fleet key file (64 hex digits): the robot takes state changes "
+                                                 "only from hosts holding it. Without it (and without `fleet_key` "
+                                                 "or `\"auth\": \"open\"` in --config) it refuses them all.")] = None,
           self_fix: bool = typer.Option(True, "--self-fix/--no-self-fix",
                                         help="Feed its own localization fixes (--no-self-fix: only FIX messages "
                                              "on the link, e.g. from a camera hub, locate it)."),
@@ -33,6 +34,8 @@ def robot(listen: str = typer.Option("127.0.0.1:3333", "--listen",
           pose_out: Path = typer.Option(None, "--pose-out", hidden=True,
                                         help="Test: write the plant's true pose to this JSON file.")) -> None:
     """Run a virtual robot until Ctrl-C: upload, start, stop and fetch-logs work against it as against a real one."""
+    from ..link import virtual
+
     host, port = virtual.parse_listen(listen)
     hooks = virtual.TestHooks(drop_after_bytes, set(corrupt_chunk or ()), set(corrupt_stored or ()), pose_out)
     virtual.run(host, port, robot_id, store, log_dir, config_file, hooks, self_fix=self_fix, key_file=key_file)

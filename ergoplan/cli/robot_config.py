@@ -8,35 +8,35 @@ Files are written atomically.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from ergofw import contract
 
 from ..errors import InputError
-from ..plan import read_manifest, robot_model
-from ..robot_config import config_json, load_base, robot_settings
 from . import common
+from . import options as opt
 from .common import atomic_write_bytes, output_folder, output_path, print_json
-from ..link import fleet
 from .main import app
 
 FILE_NAME = "robot-{id}.json"
 
 
 @app.command("robot-config")
-def robot_config(plan: Path = typer.Argument(..., help="The plan folder."),
-                 output: Path = typer.Option(..., "-o", "--output",
-                                             help="The JSON file (with --robot-id), else a folder for all robots."),
+def robot_config(plan: opt.PlanFolder,
+                 output: Annotated[Path, opt.output("The JSON file (with --robot-id), else a folder for all robots.")],
                  robot_id: int = typer.Option(None, "--robot-id", help="Only this robot (then -o is a file)."),
                  base: Path = typer.Option(None, "--base",
                                            help="A config.json of site settings (pins, link, Wi-Fi) to start from."),
-                 key_file: Path = typer.Option(None, "--key-file",
-                                               help="The fleet key file: written as fleet_key, so the robot takes "
-                                                    "state changes only from hosts holding it."),
-                 json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-                 quiet: bool = typer.Option(False, "--quiet", "-q", help="No messages on stderr.")) -> None:
+                 key_file: Annotated[Path, opt.key_file("The fleet key file: written as fleet_key, so the robot "
+                                                        "takes state changes only from hosts holding it.")] = None,
+                 json_output: opt.Json = False, quiet: opt.Quiet = False) -> None:
     """Write the robot config(s) that match the plan's robot model: the robot refuses the plan otherwise."""
+    from ..link import fleet
+    from ..plan import read_manifest, robot_model
+    from ..robot_config import config_json, load_base, robot_settings
+
     manifest = read_manifest(plan)
     base_settings = load_base(base)
     if key_file is not None:

@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Annotated
 
 import typer
 from rich.table import Table
 
 from ..errors import InputError
+from . import options as opt
 from .common import atomic_write_bytes, err_console, out_console, output_folder, print_json, progress_bar
 from .main import app
 
@@ -35,18 +37,17 @@ def _fmt(v, spec=".4g"):
 
 @app.command("simulate")
 def simulate_command(
-        plan_folder: Path = typer.Argument(..., help="The plan folder (from `ergoplan compile`)."),
-        output: Path = typer.Option(..., "-o", "--output", help="Folder for the as-built logs (robot-<id>.log)."),
+        plan_folder: Annotated[Path, opt.plan_folder("The plan folder (from `ergoplan compile`).")],
+        output: Annotated[Path, opt.output("Folder for the as-built logs (robot-<id>.log).")],
         conditions_file: Path = typer.Option(None, "--conditions", help="YAML/JSON conditions (default: the paper's set-up)."),
-        seed: int = typer.Option(0, "--seed", help="Seed of the run (trial i uses seed + i)."),
-        trials: int = typer.Option(1, "--trials", min=1, help="Seeded trials, run in parallel; writes a summary."),
-        workers: int = typer.Option(None, "--workers", min=1, help="Worker processes for --trials (default: all cores)."),
-        cluster: str = typer.Option(None, "--cluster", envvar="ERGOPLAN_CLUSTER",
-                                    help="Dask scheduler address (tcp://HOST:8786) to run --trials on; its "
-                                         "workers must see the plan and output folders."),
+        seed: Annotated[int, opt.seed("Seed of the run (trial i uses seed + i).")] = 0,
+        trials: Annotated[int, opt.trials("Seeded trials, run in parallel; writes a summary.")] = 1,
+        workers: Annotated[int, opt.workers("Worker processes for --trials (default: all cores).")] = None,
+        cluster: Annotated[str, opt.cluster("Dask scheduler address (tcp://HOST:8786) to run --trials on; its "
+                                            "workers must see the plan and output folders.")] = None,
         contact: str = typer.Option(None, "--contact", help="Contact mode: protocol, reflect, elastic or ghost (overrides the file)."),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),
-        json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+        quiet: Annotated[bool, opt.quiet("No progress bar or table.")] = False,
+        json_output: opt.Json = False,
 ) -> None:
     """Run every robot's firmware in closed loop against simulated bodies, camera and contacts; write the logs
     the robots would write, so `ergoplan verify PLAN --as-built LOGDIR` reads them unchanged."""
@@ -124,16 +125,15 @@ def _print_trials(doc: dict) -> None:
 
 @experiment_app.command("paper")
 def experiment_paper(
-        output: Path = typer.Option(Path("experiment-paper"), "-o", "--output", help="Folder for plans, logs, results."),
-        trials: int = typer.Option(25, "--trials", min=1, help="Trials per case (objective x communication)."),
+        output: Annotated[Path, opt.output("Folder for plans, logs, results.")] = Path("experiment-paper"),
+        trials: Annotated[int, opt.trials("Trials per case (objective x communication).")] = 25,
         duration: float = typer.Option(None, "--duration", help="Robot time per trial in s (default 20: about 4 min for 25 trials on 2 cores; the paper ran 900)."),
-        workers: int = typer.Option(None, "--workers", min=1, help="Worker processes (default: all cores)."),
-        cluster: str = typer.Option(None, "--cluster", envvar="ERGOPLAN_CLUSTER",
-                                    help="Dask scheduler address (tcp://HOST:8786) to run the cases on; its "
-                                         "workers must see the output folder."),
+        workers: Annotated[int, opt.workers("Worker processes (default: all cores).")] = None,
+        cluster: Annotated[str, opt.cluster("Dask scheduler address (tcp://HOST:8786) to run the cases on; its "
+                                            "workers must see the output folder.")] = None,
         no_logs: bool = typer.Option(False, "--no-logs", help="Do not keep the as-built logs of every trial."),
-        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),
-        json_output: bool = typer.Option(False, "--json", help="Print the per-case summary as JSON."),
+        quiet: Annotated[bool, opt.quiet("No progress bar or table.")] = False,
+        json_output: Annotated[bool, opt.json_output("Print the per-case summary as JSON.")] = False,
 ) -> None:
     """The paper's simulation study: club and dog x no/full communication x N trials, 4 robots; median and
     IQR of trajectory heterogeneity and of performance, a table and box plots (figure.png)."""

@@ -4,6 +4,9 @@ Robots are addressed as `--robot ID=ADDRESS` (repeatable) or `--robots FILE` (YA
 address); addresses are pyserial URLs: /dev/ttyACM0, COM3, socket://host:3333, rfc2217://host:port.
 All robots are served in parallel; one that fails does not stop the others, and the exit status is 4
 if any failed. Every wait on a robot is bounded by --timeout and --retries.
+
+The link code (ergoplan.link.fleet, and through it the plan reader and numpy) is imported when a
+command runs, not when the CLI starts: `ergoplan --help` stays fast.
 """
 
 from __future__ import annotations
@@ -12,37 +15,50 @@ import json
 from contextlib import contextmanager
 from pathlib import Path
 
+from typing import TYPE_CHECKING, Annotated
+
 import typer
 from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from ..errors import InputError, RobotError
-from ..link import fleet
-from ..link.client import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S, MAX_CHUNK
+from ..link.client import MAX_CHUNK
 from . import common
+from . import options as opt
 from .common import atomic_write_bytes, output_folder, print_json, show_progress, warn
 from .main import app
 
-ROBOT_HELP = "ID=ADDRESS, e.g. 1=/dev/ttyACM0 or 2=socket://robot-2.local:3333 (repeatable)."
-ROBOTS_FILE_HELP = "YAML or JSON file mapping robot id to address (under `robots:`, beside an optional `key_file:`)."
-KEY_FILE_HELP = ("The fleet key file (64 hex digits): authenticates this host to robots that run with a fleet key "
-                 "(default: the robots file's key_file).")
+if TYPE_CHECKING:
+    from ..link import fleet
 
 
-def _options(timeout: float, retries: int, baud: int, chunk_size: int = 1024, key_file: Path | None = None,
-             robots_file: Path | None = None) -> fleet.ClientOptions:
-    if not timeout > 0:
-        raise InputError(f"--timeout must be positive, got {timeout:g}")
-    if retries < 0:
-        raise InputError(f"--retries must be 0 or more, got {retries}")
+def client_options(link: opt.Link, chunk_size: int = 1024) -> fleet.ClientOptions:
+    """The link settings checked (one line, exit 2, for a bad one), with the fleet key they name."""
+    from ..link import fleet
+
+    if not link.timeout > 0:
+        raise InputError(f"--timeout must be positive, got {link.timeout:g}")
+    if link.retries < 0:
+        raise InputError(f"--retries must be 0 or more, got {link.retries}")
     if not 0 < chunk_size <= MAX_CHUNK:
         raise InputError(f"--chunk-size must be in 1..{MAX_CHUNK}, got {chunk_size}")
-    return fleet.ClientOptions(timeout_s=timeout, retries=retries, reconnects=retries, chunk_size=chunk_size,
-                               baudrate=baud, fleet_key=fleet.fleet_key(key_file, robots_file))
+    return fleet.ClientOptions(timeout_s=link.timeout, retries=link.retries, reconnects=link.retries,
+                               chunk_size=chunk_size, baudrate=link.baud,
+                               fleet_key=fleet.fleet_key(link.key_file, link.robots_file))
 
 
-def _fleet_for_plan(plan: Path, robot: list[str] | None, robots_file: Path | None, quiet: bool):
-    addresses = fleet.robot_addresses(robot, robots_file)  # bad addresses: exit 2 before the plan is read
+def addresses_of(link: opt.Link) -> dict[int, str]:
+    """Robot id -> address from --robot and --robots."""
+    from ..link import fleet
+
+    return fleet.robot_addresses(link.robot, link.robots_file)
+
+
+def fleet_for_plan(plan: Path, link: opt.Link, quiet: bool):
+    """The addresses, plan id and per-robot files; a plan robot without an address is left out, with a warning."""
+    from ..link import fleet
+
+    addresses = addresses_of(link)  # bad addresses: exit 2 before the plan is read
     plan_id, files = fleet.plan_files(plan)
     missing = fleet.match_plan(addresses, files)
     if missing:
@@ -88,21 +104,19 @@ def _finish(command: str, results: list[fleet.RobotResult], json_output: bool, q
 
 
 @app.command()
-def upload(plan: Path = typer.Argument(..., help="The plan folder."),
-           robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
-           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
-           key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
-           force: bool = typer.Option(False, "--force", help="Upload even to robots that have this plan armed."),
-           timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
-           retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
-                                       help="Resends per request, and reconnections per robot."),
-           chunk_size: int = typer.Option(1024, "--chunk-size", help="Data bytes per chunk."),
-           baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
-           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-           quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars, table only on failure.")) -> None:
+@opt.link_options
+def upload(plan: opt.PlanFolder,
+           link: opt.Link,
+           force: Annotated[bool, typer.Option("--force", help="Upload even to robots that have this plan armed.")]
+           = False,
+           chunk_size: Annotated[int, typer.Option("--chunk-size", help="Data bytes per chunk.")] = 1024,
+           json_output: opt.Json = False,
+           quiet: Annotated[bool, opt.quiet("No progress bars, table only on failure.")] = False) -> None:
     """Put each robot's plan file on it, checked and armed; skip robots that have it armed already."""
-    options = _options(timeout, retries, baud, chunk_size, key_file, robots_file)
-    addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
+    from ..link import fleet
+
+    options = client_options(link, chunk_size)
+    addresses, plan_id, files = fleet_for_plan(plan, link, quiet)
     with _bars(addresses, "upload", quiet) as progress_for:
         results = fleet.upload_fleet(addresses, plan_id, files, options, force, progress_for)
     _finish("upload", results, json_output, quiet, {"plan": str(plan), "plan_id": plan_id},
@@ -110,28 +124,24 @@ def upload(plan: Path = typer.Argument(..., help="The plan folder."),
 
 
 @app.command()
-def start(plan: Path = typer.Argument(..., help="The plan folder."),
-          robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
-          robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
-          key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
-          delay: float = typer.Option(3.0, "--delay", help="Seconds from now until all robots begin together."),
-          max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
-                                          help="Refuse to start unless every robot's last localization fix "
-                                               "is at most this many ms old."),
-          timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
-          retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
-                                      help="Resends per request, and reconnections per robot."),
-          baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
-          json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-          quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bars, table only on failure.")) -> None:
+@opt.link_options
+def start(plan: opt.PlanFolder,
+          link: opt.Link,
+          delay: Annotated[float, opt.delay("Seconds from now until all robots begin together.")] = 3.0,
+          max_fix_age: Annotated[int, opt.max_fix_age("Refuse to start unless every robot's last localization fix "
+                                                      "is at most this many ms old.")] = opt.MAX_FIX_AGE_MS,
+          json_output: opt.Json = False,
+          quiet: Annotated[bool, opt.quiet("No progress bars, table only on failure.")] = False) -> None:
     """Arm every robot (uploading where needed), then start all at one instant --delay s from now.
     If any robot is not ready (another robot model in its config, no fresh localization fix), none is started."""
+    from ..link import fleet
+
     if not 0.1 <= delay <= 3600:
         raise InputError(f"--delay must be between 0.1 and 3600 s, got {delay:g}")
     if not 0 < max_fix_age <= 60000:
         raise InputError(f"--max-fix-age must be between 1 and 60000 ms, got {max_fix_age}")
-    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
-    addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
+    options = client_options(link)
+    addresses, plan_id, files = fleet_for_plan(plan, link, quiet)
     with _bars(addresses, "arm", quiet) as progress_for:
         results = fleet.start_fleet(addresses, plan_id, files, options, delay, progress_for, max_fix_age)
     if any(r.action == "started" for r in results) and not all(r.ok for r in results):
@@ -141,27 +151,25 @@ def start(plan: Path = typer.Argument(..., help="The plan folder."),
 
 
 @app.command()
-def status(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
-           robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
-           key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
-           plan: Path = typer.Option(None, "--plan", help="Also check each robot is ready to start this plan "
-                                                          "(its robot model, a fresh fix): exit 4 if one is not."),
-           max_fix_age: int = typer.Option(fleet.MAX_FIX_AGE_MS, "--max-fix-age",
-                                           help="With --plan: the oldest localization fix that counts as fresh, ms."),
-           timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
-           retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
-                                       help="Resends per request, and reconnections per robot."),
-           baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
-           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-           quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+@opt.link_options
+def status(link: opt.Link,
+           plan: Annotated[Path, typer.Option("--plan", help="Also check each robot is ready to start this plan "
+                                                             "(its robot model, a fresh fix): exit 4 if one is not.")]
+           = None,
+           max_fix_age: Annotated[int, opt.max_fix_age("With --plan: the oldest localization fix that counts as "
+                                                       "fresh, ms.")] = opt.MAX_FIX_AGE_MS,
+           json_output: opt.Json = False,
+           quiet: Annotated[bool, opt.quiet("Table only on failure.")] = False) -> None:
     """What every robot reports in HELLO: state, armed plan, firmware, config hash, fix age, reset cause, battery,
     authentication mode (key, open, locked) and the requests it refused as unauthenticated since boot."""
-    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
+    from ..link import fleet
+
+    options = client_options(link)
     files = None
     if plan is not None:
-        addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
+        addresses, plan_id, files = fleet_for_plan(plan, link, quiet)
     else:
-        addresses = fleet.robot_addresses(robot, robots_file)
+        addresses = addresses_of(link)
     results = fleet.status_fleet(addresses, options, files, max_fix_age)
     failed = [r for r in results if not r.ok]
     if json_output:
@@ -189,41 +197,30 @@ def _text(value) -> str:
 
 
 @app.command()
-def stop(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
-         robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
-         key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
-         timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
-         retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
-                                     help="Resends per request, and reconnections per robot."),
-         baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
-         json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-         quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
+@opt.link_options
+def stop(link: opt.Link, json_output: opt.Json = False,
+         quiet: Annotated[bool, opt.quiet("Table only on failure.")] = False) -> None:
     """Stop every robot now: wheels and tool off, the run ends (the plan stays armed)."""
-    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
-    addresses = fleet.robot_addresses(robot, robots_file)
-    results = fleet.stop_fleet(addresses, options)
+    from ..link import fleet
+
+    options = client_options(link)
+    results = fleet.stop_fleet(addresses_of(link), options)
     _finish("stop", results, json_output, quiet, title="stop")
 
 
 def _fleet_command(command: str, summary: str) -> None:
     """Register `ergoplan COMMAND --robot ...`: the one request sent to every robot in parallel."""
 
-    def run(robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
-            robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
-            key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
-            timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
-            retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
-                                        help="Resends per request, and reconnections per robot."),
-            baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
-            json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-            quiet: bool = typer.Option(False, "--quiet", "-q", help="Table only on failure.")) -> None:
-        options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
-        addresses = fleet.robot_addresses(robot, robots_file)
-        results = fleet.command_fleet(addresses, options, command)
+    def run(link: opt.Link, json_output: opt.Json = False,
+            quiet: Annotated[bool, opt.quiet("Table only on failure.")] = False) -> None:
+        from ..link import fleet
+
+        options = client_options(link)
+        results = fleet.command_fleet(addresses_of(link), options, command)
         _finish(command, results, json_output, quiet, title=command)
 
     run.__doc__ = summary
-    app.command(command)(run)
+    app.command(command)(opt.link_options(run))
 
 
 _fleet_command("pause", "Pause every robot: wheels and tool off, the plan clock held, each stays where it is "
@@ -233,21 +230,17 @@ _fleet_command("abort", "Abort every robot's run (running or paused): it ends fo
 
 
 @app.command("fetch-logs")
-def fetch_logs(plan: Path = typer.Argument(..., help="The plan folder the robots ran."),
-               output: Path = typer.Option(..., "-o", "--output", help="Folder for the logs (created if missing)."),
-               robot: list[str] = typer.Option(None, "--robot", "-r", help=ROBOT_HELP),
-               robots_file: Path = typer.Option(None, "--robots", help=ROBOTS_FILE_HELP),
-               key_file: Path = typer.Option(None, "--key-file", help=KEY_FILE_HELP),
-               timeout: float = typer.Option(DEFAULT_TIMEOUT_S, "--timeout", help="Seconds to wait for each reply."),
-               retries: int = typer.Option(DEFAULT_RETRIES, "--retries",
-                                           help="Resends per request, and reconnections per robot."),
-               baud: int = typer.Option(115200, "--baud", help="Baud rate for serial ports."),
-               json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
-               quiet: bool = typer.Option(False, "--quiet", "-q",
-                                          help="No progress bars, table only on failure.")) -> None:
+@opt.link_options
+def fetch_logs(plan: Annotated[Path, opt.plan_folder("The plan folder the robots ran.")],
+               output: Annotated[Path, opt.output("Folder for the logs (created if missing).")],
+               link: opt.Link,
+               json_output: opt.Json = False,
+               quiet: Annotated[bool, opt.quiet("No progress bars, table only on failure.")] = False) -> None:
     """Bring each robot's as-built log home as LOGDIR/robot-<id>.log (for `ergoplan verify --as-built`)."""
-    options = _options(timeout, retries, baud, key_file=key_file, robots_file=robots_file)
-    addresses, plan_id, files = _fleet_for_plan(plan, robot, robots_file, quiet)
+    from ..link import fleet
+
+    options = client_options(link)
+    addresses, plan_id, files = fleet_for_plan(plan, link, quiet)
     output = output_folder(output)
     with _bars(addresses, "fetch", quiet) as progress_for:
         results = fleet.fetch_fleet(addresses, files, options, output, plan_id, atomic_write_bytes, progress_for)

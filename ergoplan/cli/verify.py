@@ -7,27 +7,26 @@ job) is unusable.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from ..errors import CheckFailed
-from ..job import load_job
-from ..verify import render_table, run_checks, write_report
 from . import common
+from . import options as opt
 from .common import print_json
 from .main import app
 
 
 @app.command()
-def verify(plan: Path = typer.Argument(..., help="The plan folder (manifest.json and per-robot files)."),
+def verify(plan: Annotated[Path, opt.plan_folder("The plan folder (manifest.json and per-robot files).")],
            job_file: Path = typer.Option(None, "--job", help="The job YAML: its hash must match the plan's, "
                                                              "and its acceptance thresholds apply."),
-           as_built: Path = typer.Option(None, "--as-built", metavar="LOGDIR",
-                                         help="Also check robot logs (firmware ERGL logs or "
-                                              "robot-<id>-poses.csv / robot-<id>-dimples.csv)."),
+           as_built: Annotated[Path, opt.as_built("Also check robot logs (firmware ERGL logs or "
+                                                  "robot-<id>-poses.csv / robot-<id>-dimples.csv).")] = None,
            report_dir: Path = typer.Option(None, "--report", metavar="DIR",
                                            help="Write PNG pictures and report.html into DIR."),
-           json_output: bool = typer.Option(False, "--json", help="Print one JSON document."),
+           json_output: opt.Json = False,
            max_ergodic_metric: float = typer.Option(None, "--max-ergodic-metric",
                                                     help="Override acceptance.max_ergodic_metric."),
            min_safe_margin_mm: float = typer.Option(None, "--min-safe-margin-mm",
@@ -51,8 +50,11 @@ def verify(plan: Path = typer.Argument(..., help="The plan folder (manifest.json
            min_dimple_spacing_mm: float = typer.Option(None, "--min-dimple-spacing-mm",
                                                        help="Gate the least dimple spacing at this (mm; "
                                                             "overrides acceptance.min_dimple_spacing_mm)."),
-           quiet: bool = typer.Option(False, "--quiet", "-q", help="No messages on stderr.")) -> None:
+           quiet: opt.Quiet = False) -> None:
     """Check a plan folder (and optionally what was built) against the job's acceptance thresholds."""
+    from ..job import load_job   # here, not at the top: `ergoplan --help` need not load them
+    from ..verify import render_table, run_checks, write_report
+
     job = load_job(job_file) if job_file is not None else None
     overrides = {"max_ergodic_metric": max_ergodic_metric, "min_safe_margin_mm": min_safe_margin_mm,
                  "allow_contacts": allow_contacts, "max_tv_distance": max_tv_distance,

@@ -45,7 +45,7 @@ def job_summary(job: Job) -> dict:
 def check(job_file: opt.JobFile, json_output: opt.Json = False,
           quiet: Annotated[bool, opt.quiet("No warnings on stderr.")] = False) -> None:
     """Validate a job and print its summary (exit 2 with every problem if it is invalid)."""
-    from ..job import load_job   # here, not at the top: `ergoplan --help` need not load shapely and scipy
+    from ..job import load_job
 
     job = load_job(job_file)
     summary = job_summary(job)

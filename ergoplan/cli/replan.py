@@ -36,7 +36,7 @@ def replan(plan: Annotated[Path, opt.plan_folder("The plan folder the robots ran
            overwrite: opt.Overwrite = False, json_output: opt.Json = False,
            quiet: Annotated[bool, opt.quiet("No table.")] = False) -> None:
     """Plan the remaining dimple budget from the robots' current poses, with the placed dimples as history."""
-    from ..replan import write_continuation   # here, not at the top: `ergoplan --help` need not load the planners
+    from ..replan import write_continuation
 
     manifest = write_continuation(plan, as_built, output, _ids(robots), overwrite)
     doc = {"command": "replan", "plan": str(output), "plan_id": manifest["plan_id"],

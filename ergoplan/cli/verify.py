@@ -52,7 +52,7 @@ def verify(plan: Annotated[Path, opt.plan_folder("The plan folder (manifest.json
                                                             "overrides acceptance.min_dimple_spacing_mm)."),
            quiet: opt.Quiet = False) -> None:
     """Check a plan folder (and optionally what was built) against the job's acceptance thresholds."""
-    from ..job import load_job   # here, not at the top: `ergoplan --help` need not load them
+    from ..job import load_job
     from ..verify import render_table, run_checks, write_report
 
     job = load_job(job_file) if job_file is not None else None

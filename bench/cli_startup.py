@@ -5,7 +5,8 @@
 
 Each command runs as `python -m ergoplan.cli.main ARGS` in a fresh interpreter in the checkout, with it
 (and its firmware/) first on PYTHONPATH; the commands are interleaved run by run so that a change in this
-shared machine's load falls on all of them alike. Prints per command the median and least wall time,
+shared machine's load falls on all of them alike. Prints per command the median and least wall time
+and the median CPU time (user + system of the child: what it costs, whatever the machine's load),
 beside two floors measured the same way: the bare interpreter (`python -c pass`) and typer's own
 imports for a rich help page (`typer.main`, `typer.rich_utils`), which every typer CLI pays. Then,
 from one more run of each command in-process, the heavy modules it left in sys.modules (the aim: none).
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -61,14 +63,18 @@ def main() -> None:
              "typer help imports": [sys.executable, "-c", "import typer.main, typer.rich_utils"]}
     cases.update({"ergoplan " + " ".join(a): [sys.executable, "-m", "ergoplan.cli.main", *a] for a in COMMANDS})
     times: dict[str, list[float]] = {name: [] for name in cases}
+    cpu: dict[str, list[float]] = {name: [] for name in cases}
     for _ in range(args.runs):
         for name, command in cases.items():
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
             start = time.perf_counter()
             subprocess.run(command, cwd=repo, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False)
             times[name].append(time.perf_counter() - start)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu[name].append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"{repo}: {args.runs} runs each, load average {load:.2f} on {os.cpu_count()} cores")
-    print(f"{'command':34} {'median s':>9} {'least s':>8}  heavy modules loaded")
+    print(f"{'command':28} {'median s':>9} {'least s':>8} {'CPU s':>6}  heavy modules loaded")
     for name, values in times.items():
         heavy = ""
         if name.startswith("ergoplan "):
@@ -76,7 +82,8 @@ def main() -> None:
             roots = sorted({m.split(".")[0] if not m.startswith("ergoplan.") else ".".join(m.split(".")[:2])
                             for m in found})
             heavy = ", ".join(roots) if roots else "none"
-        print(f"{name:34} {statistics.median(values):9.3f} {min(values):8.3f}  {heavy}")
+        print(f"{name:28} {statistics.median(values):9.3f} {min(values):8.3f} {statistics.median(cpu[name]):6.3f}  "
+              f"{heavy}")
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ from shapely.geometry import box
 
 from ergoplan.ergodic import FourierBasis, density_coefficients
 from ergoplan.verify import run_checks
-from ergoplan.verify.checks import coverage_checks
+from ergoplan.verify.coverage_checks import coverage_checks
 from ergoplan.verify.coverage import (feature_sigma_mm, metric_over_time, smooth, smoothed_densities,
                                       tercile_coverage, tv_distance, visited_fraction)
 from ergoplan.verify.model import Thresholds

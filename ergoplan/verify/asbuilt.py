@@ -40,10 +40,19 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import maximum_bipartite_matching
+from scipy.spatial import cKDTree
 
+from ergofw import log as fwlog
+
+from ..ergodic import coefficient_sums, density_coefficients, ergodic_metric
 from ..errors import InputError
+from .coverage_checks import coverage_checks
 from .model import Check, Where, failed, gate, info
 from .motion import Motion
+from .pictures import pictures as build_pictures
+from .safety import box_distance, dimple_safety, path_safety, separation, worst_safety
 
 POSES_HEADER = "t_ms,x_mm,y_mm,heading_rad"
 DIMPLES_HEADER = "t_ms,x_mm,y_mm"
@@ -139,8 +148,6 @@ def read_logs(folder: Path) -> dict[int, RobotLog]:
 
 
 def _read_binary(path: Path) -> RobotLog:
-    from ergofw import log as fwlog
-
     try:
         decoded = fwlog.decode_log(path.read_bytes())
     except fwlog.LogFormatError as exc:
@@ -168,8 +175,6 @@ def _read_binary(path: Path) -> RobotLog:
 
 def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds, basis, region, sd):
     """The as-built checks and the pictures of what was built."""
-    from .checks import (_pictures, _worst_safety, box_distance, coverage_checks, dimple_safety, path_safety,
-                         separation)
 
     logs = read_logs(folder)
     manifest = opened.manifest
@@ -228,10 +233,10 @@ def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds
     checks.extend(cov.checks)
     as_built_metric = next(c.figure for c in cov.checks if c.name == PREFIX + "coverage.dimple-metric")
     checks.append(metric_ratio_check(planned, as_built_metric, opened.target, basis, thresholds.max_as_built_ratio))
-    worst = _worst_safety(checks, (PREFIX + "safety.tool-path", PREFIX + "safety.dimples"))
+    worst = worst_safety(checks, (PREFIX + "safety.tool-path", PREFIX + "safety.dimples"))
     logged_xy = {m.robot_id: m.sample(0.05)[1] for m in motions}
     plan_used = [plan_by_id[rid] for rid in used if rid in plan_by_id]
-    pictures = _pictures(W, H, region, opened.target, cov, plan_used, dimples, worst, "as-built", logged_xy,
+    pictures = build_pictures(W, H, region, opened.target, cov, plan_used, dimples, worst, "as-built", logged_xy,
                          diameter_mm=2 * radius)
     all_planned = np.concatenate([d[:, 1:3] for d in planned.values()] + [np.zeros((0, 2))])
     missed = np.concatenate([planned[rid][fates[rid] < 0, 1:3] for rid in planned] + [np.zeros((0, 2))])
@@ -243,10 +248,6 @@ def match_dimples(planned_xy: np.ndarray, logged_xy: np.ndarray, tol_mm: float) 
     """For each planned dimple (P, 2) the index of the logged dimple (L, 2) matched to it, -1 if none:
     a maximum one-to-one matching (Hopcroft-Karp) among the pairs closer than tol_mm, so each logged
     dimple accounts for at most one planned one and as few planned dimples as possible are missed."""
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import maximum_bipartite_matching
-    from scipy.spatial import cKDTree
-
     planned_xy = np.asarray(planned_xy, float).reshape(-1, 2)
     logged_xy = np.asarray(logged_xy, float).reshape(-1, 2)
     if len(planned_xy) == 0 or len(logged_xy) == 0:
@@ -284,7 +285,6 @@ def fates_to_planned(planned: np.ndarray, fates: np.ndarray, dimples: np.ndarray
         return out
     logged = np.asarray(dimples, float).reshape(-1, 3)
     if len(logged):
-        from scipy.spatial import cKDTree
         _, nearest = cKDTree(logged[:, 1:3]).query(fates[ok, 4:6])
         out[index[ok]] = nearest
     else:   # fates without the dimple entries (a log cut short): placed, no logged dimple to name
@@ -317,8 +317,6 @@ def placed_fraction_check(planned: dict, fates: dict, min_fraction: float, tol_m
 
 def metric_ratio_check(planned: dict, as_built_metric, target: np.ndarray, basis, max_ratio: float) -> Check:
     """Ergodic metric of the logged dimples over that of the planned dimples (same basis and target)."""
-    from ..ergodic import coefficient_sums, density_coefficients, ergodic_metric
-
     xy = np.concatenate([d[:, 1:3] for d in planned.values()] + [np.zeros((0, 2))])
     if len(xy) == 0 or as_built_metric is None:
         return gate(PREFIX + "metric-ratio", None, "<=", max_ratio, "x", "no planned or no logged dimples")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import jsonschema
 import numpy as np
+from shapely.geometry import shape
 
 from ergofw import planfile
 
@@ -306,8 +307,6 @@ def _count_check(name: str, problems: list[str], ok_detail: str, items) -> Check
 
 
 def _region(manifest: dict):
-    from shapely.geometry import shape
-
     return shape(manifest["safe_region"])
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 GATE = ("<=", ">=")
+MAX_LISTED = 20                 # places a check lists at the most (then "and N more")
 
 
 @dataclass(frozen=True)

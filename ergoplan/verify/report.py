@@ -18,6 +18,7 @@ import html
 from pathlib import Path
 
 import numpy as np
+from shapely.geometry import box
 
 from .model import VerifyReport
 from .table import format_figure, threshold_text
@@ -106,7 +107,6 @@ def paths_png(p, path: Path, margin_mm: float) -> None:
     aspect = p.height_mm / p.width_mm
     fig, ax = plt.subplots(figsize=(10.5, max(3.5, min(9.0, 6.8 * aspect)) + 0.6), constrained_layout=True)
     from matplotlib.patches import Patch
-    from shapely.geometry import box
 
     ax.imshow(p.target, origin="lower", extent=_extent(p), cmap="Greys", alpha=0.55, interpolation="nearest")
     _fill(ax, box(0, 0, p.width_mm, p.height_mm).difference(p.region), fc="#f6d0d0", ec="none", alpha=0.6,
@@ -175,7 +175,6 @@ def safety_png(p, path: Path, margin_mm: float) -> None:
         return
     half = max(10.0, 4 * abs(w.value or 0.0), 3 * margin_mm)
     x0, x1, y0, y1 = w.x_mm - half, w.x_mm + half, w.y_mm - half, w.y_mm + half
-    from shapely.geometry import box
 
     window = box(x0, y0, x1, y1)
     inside = p.region.intersection(window)

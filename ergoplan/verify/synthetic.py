@@ -12,10 +12,12 @@ import json
 from pathlib import Path
 
 import numpy as np
+import shapely
 from shapely.geometry.base import BaseGeometry
 
 from .. import __version__
 from ..plan import CONVENTION, RobotPlan, build_plan_files, make_records, region_geojson, write_plan_folder
+from ..region import effective_tool_region
 from .motion import Motion
 
 DEFAULT_MODEL = {"diameter_mm": 75.0, "wheel_base_mm": 29.6, "max_wheel_speed_mm_s": 75.0,
@@ -102,8 +104,6 @@ SCENE_CELLS = 60
 def scene_region(margin_mm: float = 2.0) -> BaseGeometry:
     """300 x 300 mm sheet, a 30 mm square keep-out in the middle, 75 mm robots, 2 mm margin:
     the effective tool region is [39.5, 260.5]^2 minus [138, 172]^2."""
-    from ..region import effective_tool_region
-
     w = SCENE_SIZE_MM
     return effective_tool_region([[0, 0], [w, 0], [w, w], [0, w]], [list(SCENE_HOLE)], margin_mm, w, w,
                                  DEFAULT_MODEL["diameter_mm"], (0.0, 0.0))
@@ -111,8 +111,6 @@ def scene_region(margin_mm: float = 2.0) -> BaseGeometry:
 
 def scene_target(region: BaseGeometry, cells: int = SCENE_CELLS) -> np.ndarray:
     """A smooth bump centred on the sheet, zero outside the region (cell-centred grid, row 0 at y = 0)."""
-    import shapely
-
     c = (np.arange(cells) + 0.5) * SCENE_SIZE_MM / cells
     gx, gy = np.meshgrid(c, c)
     bump = 0.2 + np.exp(-((gx - 150.0) ** 2 + (gy - 150.0) ** 2) / (2 * 70.0 ** 2))

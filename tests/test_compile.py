@@ -8,6 +8,7 @@ import pytest
 import yaml
 from shapely.geometry import Point
 
+from ergoplan.ergodic import FourierBasis, coefficient_sums, density_coefficients, ergodic_metric
 from ergoplan.plan import decode_binary, decode_csv, load_plan
 
 JOBS = Path(__file__).resolve().parent.parent / "jobs"
@@ -163,18 +164,40 @@ def test_overrides_from_the_command_line(tmp_path, cli):
     assert all(r["records"] == 16 for r in summary["robots"])
 
 
-def test_compile_runs_the_verify_gate_and_exits_1_when_a_check_fails(tmp_path, cli):
-    """The gate is imported normally: with an unreachable metric threshold the same plan fails it."""
+def _job_with_acceptance(tmp_path, name, **acceptance):
     data = json.loads(json.dumps(SHORT))
-    data["acceptance"] = {"max_ergodic_metric": 1e-12}
-    job = tmp_path / "strict.yaml"
+    data["acceptance"] = acceptance
+    job = tmp_path / f"{name}.yaml"
     job.write_text(yaml.safe_dump(data, sort_keys=False))
-    result = cli("compile", job, "-o", tmp_path / "s.plan", "--quiet", "--json")
-    assert result.code == 1, result.err
-    verdict = result.json()["verify"]
-    failed = [c["name"] for c in verdict["checks"] if c["status"] == "FAIL"]
+    return job
+
+
+def test_compile_runs_the_verify_gate_and_exits_1_when_a_check_fails(tmp_path, cli):
+    """Without --no-verify compile runs the gate: an unreachable metric threshold fails the plan (exit 1),
+    and the same job with a threshold just above the plan's own metric, recomputed here from its files,
+    passes (exit 0)."""
+    strict = cli("compile", _job_with_acceptance(tmp_path, "strict", max_ergodic_metric=1e-12),
+                 "-o", tmp_path / "s.plan", "--quiet", "--json")
+    assert strict.code == 1, strict.err
+    checks = {c["name"]: c for c in strict.json()["verify"]["checks"]}
+    failed = [name for name, c in checks.items() if c["status"] == "FAIL"]
     assert failed == ["coverage.dimple-metric"], failed
     assert (tmp_path / "s.plan" / "report" / "report.html").is_file()
+
+    plan = load_plan(tmp_path / "s.plan")
+    basis = FourierBasis(plan.fourier_terms, plan.width_mm, plan.height_mm)
+    xy = np.concatenate([r.dimples[:, 1:3] for r in plan.robots])
+    metric = ergodic_metric(coefficient_sums(xy, basis) / len(xy), density_coefficients(plan.target, basis), basis)
+    assert checks["coverage.dimple-metric"]["figure"] == pytest.approx(metric, rel=1e-6)
+    assert checks["coverage.dimple-metric"]["threshold"] == 1e-12
+
+    reachable = cli("compile", _job_with_acceptance(tmp_path, "reachable", max_ergodic_metric=1.05 * metric),
+                    "-o", tmp_path / "r.plan", "--quiet", "--json")
+    assert reachable.code == 0, reachable.err
+    verdict = reachable.json()["verify"]
+    assert verdict["passed"] and all(c["status"] != "FAIL" for c in verdict["checks"])
+    again = {c["name"]: c for c in verdict["checks"]}["coverage.dimple-metric"]
+    assert again["figure"] == pytest.approx(metric, rel=1e-6) and again["threshold"] == pytest.approx(1.05 * metric)
 
 
 def test_an_unknown_planner_is_an_input_error():

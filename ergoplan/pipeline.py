@@ -19,7 +19,8 @@ from .density import Density, compile_density
 from .ergodic import FourierBasis, density_coefficients, ergodic_metric
 from .errors import InputError
 from .job import Job
-from .plan import CONVENTION, StreamingPlanWriter, check_plan_destination, move_into_place, region_geojson
+from .manifest import Dimpling, Domain, Fourier, JobRef, Manifest, RobotModelEntry
+from .plan import StreamingPlanWriter, check_plan_destination, move_into_place, region_geojson
 from .planners.base import PlanningError, PlanningProblem, PlanResult, RobotModel
 from .planners.base import plan_metrics as base_plan_metrics
 from .planners.output import PlanOutput
@@ -33,7 +34,7 @@ class CompiledPlan:
     """What compile produced: the manifest as written, the planner's result (its trajectories went to
     the files) and the folder."""
 
-    manifest: dict
+    manifest: Manifest
     result: PlanResult
     density: Density
     basis: FourierBasis
@@ -166,7 +167,7 @@ def compile_job(job: Job, folder: Path, method: str | None = None, progress=None
         manifest = writer.finish(_manifest_base(job, problem, density, result, step_ms), density.values)
         build_info = {"created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                       "wall_s": round(wall_s, 3), "solver_wall_s": round(float(result.stats.wall_s), 3),
-                      "host": platform.node(), "python": platform.python_version(), "plan_id": manifest["plan_id"]}
+                      "host": platform.node(), "python": platform.python_version(), "plan_id": manifest.plan_id}
         if checkpoint is not None:
             checkpoint.unlink(missing_ok=True)
         move_into_place(partial, folder, build_info, overwrite)
@@ -178,37 +179,34 @@ def compile_job(job: Job, folder: Path, method: str | None = None, progress=None
     return CompiledPlan(manifest, result, density, problem.basis, build_info, folder)
 
 
-def _manifest_base(job: Job, problem: PlanningProblem, density: Density, result: PlanResult, step_ms: int) -> dict:
-    """The manifest's fields before the per-file entries."""
-    import casadi
+def _manifest_base(job: Job, problem: PlanningProblem, density: Density, result: PlanResult, step_ms: int
+                   ) -> Manifest:
+    """The manifest's fields before the per-file entries; the region is the density's (built once)."""
+    import casadi   # heavy: loaded when a plan is written, not when the CLI starts
 
     metrics = plan_metrics(result, problem)
-    budget = job.budget()
     metrics["area_coverage"] = (metrics["dimples"] * math.pi * job.dimpling.dimple_diameter_mm ** 2 / 4
-                                / budget.safe_area_mm2)
-    return {
-        "ergoplan_version": __version__,
-        "casadi_version": casadi.__version__,
-        "job": {"name": job.name, "hash": job.job_hash, "resolved": json.loads(job.resolved)},
-        "domain": {"width_mm": job.workpiece.width_mm, "height_mm": job.workpiece.height_mm,
-                   "origin": "lower-left corner, x right, y up",
-                   "units": {"length": "mm", "time_in_files": "ms", "angle": "rad"}},
-        "safe_region": region_geojson(density.region),
-        "fourier": {"K": job.plan.fourier_terms, "convention": CONVENTION},
-        "timestep_ms": step_ms,
-        "method": result.method,
-        "communication": problem.communication,
-        "seed": job.plan.seed,
-        "dimpling": {"rate_hz": job.dimpling.rate_hz, "dimple_diameter_mm": job.dimpling.dimple_diameter_mm},
-        "robot_model": {"diameter_mm": job.robots.diameter_mm, "wheel_base_mm": job.robots.wheel_base_mm,
-                        "max_wheel_speed_mm_s": job.robots.max_wheel_speed_mm_s,
-                        "max_accel_mm_s2": job.robots.max_accel_mm_s2,
-                        "tool_offset_mm": list(job.robots.tool_offset_mm),
-                        "headroom_fraction": job.robots.headroom_fraction, "clearance_mm": job.robots.clearance_mm},
-        "acceptance": json.loads(job.resolved)["acceptance"],
-        "metrics": _rounded(metrics),
-        "solver": {"solves": int(result.stats.solves), "failures": int(result.stats.failures)},
-    }
+                                / density.region.area)
+    resolved = json.loads(job.resolved)
+    r = job.robots
+    return Manifest(
+        ergoplan_version=__version__,
+        casadi_version=casadi.__version__,
+        job=JobRef(job.name, job.job_hash, resolved),
+        domain=Domain(job.workpiece.width_mm, job.workpiece.height_mm),
+        safe_region=region_geojson(density.region),
+        fourier=Fourier(job.plan.fourier_terms),
+        timestep_ms=step_ms,
+        method=result.method,
+        communication=problem.communication,
+        seed=job.plan.seed,
+        dimpling=Dimpling(job.dimpling.rate_hz, job.dimpling.dimple_diameter_mm),
+        robot_model=RobotModelEntry(r.diameter_mm, r.wheel_base_mm, r.max_wheel_speed_mm_s, r.max_accel_mm_s2,
+                                    tuple(r.tool_offset_mm), r.headroom_fraction, r.clearance_mm),
+        acceptance=resolved["acceptance"],
+        metrics=_rounded(metrics),
+        solver={"solves": int(result.stats.solves), "failures": int(result.stats.failures)},
+    )
 
 
 def _rounded(value):

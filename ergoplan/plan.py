@@ -21,22 +21,22 @@ import os
 import shutil
 import tempfile
 from dataclasses import dataclass
+from itertools import chain
 from pathlib import Path
+from typing import Callable, Iterable
 
 import numpy as np
-from shapely.geometry import mapping, shape
+from shapely.geometry import mapping
 from shapely.geometry.base import BaseGeometry
 
 from ergofw import contract, planfile
 
 from .errors import InputError
+from .manifest import FILE_KINDS, FORMAT_VERSION, PLAN_ID_EXCLUDED, FileEntry, Manifest, RobotEntry, TargetEntry, read_manifest
+from .region import region_rings
 
-FORMAT_NAME = "ergoplan-plan"
-FORMAT_VERSION = planfile.FORMAT_VERSION  # 2: the binaries carry the robot model; the folder follows them
 CSV_HEADER = "t_ms,x_mm,y_mm,heading_rad,speed_mm_s,turn_rad_s,tool"
 DIMPLE_HEADER = "t_ms,x_mm,y_mm"
-CONVENTION = ("F_k = cos(k1 pi x/W) cos(k2 pi y/H)/h_k, h_k = (1/sqrt2)^nnz(k), unit mean square; "
-              "phi integrates to 1 (phi_0 = 1); Lambda_k = (1+|k|^2)^-1.5; E = sum Lambda_k (c_k - phi_k)^2")
 
 RECORD_DTYPE = np.dtype([("t_ms", "<u4"), ("x_mm", "<f4"), ("y_mm", "<f4"), ("heading_rad", "<f4"),
                          ("speed_mm_s", "<f4"), ("turn_rad_s", "<f4"), ("flags", "u1"), ("pad", "V3")])
@@ -66,47 +66,41 @@ class RobotPlan:
 
 @dataclass(frozen=True)
 class Plan:
-    """A plan folder in memory: the manifest (a dict, as stored), the robots and the target grid."""
+    """A plan folder in memory: the manifest, the robots and the target grid."""
 
-    manifest: dict
+    manifest: Manifest
     robots: tuple[RobotPlan, ...]
     target: np.ndarray
     folder: Path | None = None
 
     @property
     def plan_id(self) -> str:
-        return self.manifest["plan_id"]
+        return self.manifest.plan_id
 
     @property
     def region(self) -> BaseGeometry:
-        return shape(self.manifest["safe_region"])
+        return self.manifest.region
 
     @property
     def width_mm(self) -> float:
-        return float(self.manifest["domain"]["width_mm"])
+        return self.manifest.width_mm
 
     @property
     def height_mm(self) -> float:
-        return float(self.manifest["domain"]["height_mm"])
+        return self.manifest.height_mm
 
     @property
     def fourier_terms(self) -> int:
-        return int(self.manifest["fourier"]["K"])
+        return self.manifest.fourier_terms
 
     def robot_setting(self, name: str):
-        return self.manifest["job"]["resolved"]["robots"][name]
+        return self.manifest.job.resolved["robots"][name]
 
 
-def robot_model(manifest: dict) -> tuple[float, ...]:
+def robot_model(manifest: Manifest) -> tuple[float, ...]:
     """The robot model the plan was made for, in `ergofw.contract.MODEL_FIELDS` order, from the manifest's
     robot_model and dimpling (what every robot binary's header carries)."""
-    try:
-        model, rate = manifest["robot_model"], manifest["dimpling"]["rate_hz"]
-        values = (model["diameter_mm"], model["wheel_base_mm"], model["max_wheel_speed_mm_s"],
-                  model["max_accel_mm_s2"], model["tool_offset_mm"][0], model["tool_offset_mm"][1], rate)
-        return tuple(float(v) for v in values)
-    except (KeyError, IndexError, TypeError, ValueError) as exc:
-        raise InputError(f"manifest: robot_model / dimpling.rate_hz incomplete or not numbers ({exc!r})") from None
+    return manifest.model_values()
 
 
 def make_records(t_s, pose, speed_mm_s, turn_rad_s, tool_on) -> np.ndarray:
@@ -121,8 +115,6 @@ def make_records(t_s, pose, speed_mm_s, turn_rad_s, tool_on) -> np.ndarray:
 
 
 def _ring_list(region: BaseGeometry):
-    from .region import region_rings
-
     return [(kind, [(float(x), float(y)) for x, y in points]) for kind, points in region_rings(region)]
 
 
@@ -183,13 +175,10 @@ def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-PLAN_ID_EXCLUDED = ("format", "format_version", "plan_id", "robots", "target")
-
-
 def content_plan_id(manifest: dict, parts) -> str:
     """plan_id: a digest of the manifest's own content (less the per-file entries) and of every file the
     robots and verify read, in `parts` order (binary and planned dimples of each robot by id, then the
-    target), so editing any of them changes it. parts: an iterable of byte chunks."""
+    target), so editing any of them changes it. manifest: its JSON form; parts: byte chunks."""
     base = {k: v for k, v in manifest.items() if k not in PLAN_ID_EXCLUDED}
     digest = hashlib.sha256(json.dumps(base, sort_keys=True).encode())
     for chunk in parts:
@@ -203,44 +192,89 @@ def _target_bytes(target: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def _robot_entry(robot_id: int, files: dict[str, dict], records: int, duration_ms: int, dimples: int) -> dict:
-    return {"id": robot_id, "files": files, "records": records, "duration_ms": duration_ms, "dimples": dimples}
-
-
-def _final_manifest(manifest_base: dict, plan_id: str, entries: list, target_bytes: bytes, shape) -> dict:
-    return {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "plan_id": plan_id,
-            **manifest_base, "robots": entries,
-            "target": {"name": "target-density.npy", "sha256": sha256(target_bytes), "shape": list(shape)}}
-
-
-def build_plan_files(manifest_base: dict, robots: list[RobotPlan], target: np.ndarray, step_ms: int,
-                     region: BaseGeometry) -> tuple[dict, dict[str, bytes]]:
-    """Every file of the folder as bytes, and the final manifest with sizes, hashes and plan_id."""
-    files: dict[str, bytes] = {"target-density.npy": _target_bytes(target)}
-    robots = sorted(robots, key=lambda r: r.robot_id)
-    model = robot_model(manifest_base)
-    binaries = {r.robot_id: encode_binary(r, step_ms, region, model) for r in robots}
-    dimple_files = {r.robot_id: encode_dimples(r) for r in robots}
-    parts = [b for r in robots for b in (binaries[r.robot_id], dimple_files[r.robot_id])]
-    plan_id = content_plan_id(manifest_base, parts + [files["target-density.npy"]])
-    entries = []
-    for robot in robots:
-        names = robot_files(robot.robot_id)
-        files[names["binary"]] = binaries[robot.robot_id]
-        files[names["csv"]] = encode_csv(robot, plan_id, step_ms)
-        files[names["dimples"]] = dimple_files[robot.robot_id]
-        t = robot.records["t_ms"]
-        entries.append(_robot_entry(
-            robot.robot_id, {kind: {"name": name, "bytes": len(files[name]), "sha256": sha256(files[name])}
-                             for kind, name in names.items()},
-            int(len(robot.records)), int(t[-1] - t[0]) if len(t) else 0, int(len(robot.dimples))))
-    manifest = _final_manifest(manifest_base, plan_id, entries, files["target-density.npy"], target.shape)
-    files["manifest.json"] = (json.dumps(manifest, indent=2) + "\n").encode()
-    return manifest, files
-
-
 CHUNK_BYTES = 1 << 20
 CSV_CHUNK_RECORDS = 20000
+
+
+@dataclass(frozen=True)
+class _Robot:
+    """A robot whose binary (header included) and dimple file are complete, as finishing needs it:
+    its counts and, each time they are called, its files' bytes and its records, chunk by chunk."""
+
+    robot_id: int
+    records: int
+    duration_ms: int
+    dimples: int
+    binary: Callable[[], Iterable[bytes]]
+    dimple_file: Callable[[], Iterable[bytes]]
+    record_chunks: Callable[[], Iterable[np.ndarray]]
+
+
+def _hashed(name: str, pieces: Iterable[bytes], entries: dict, key) -> Iterable[bytes]:
+    """The pieces passed through; when they are done, entries[key] is the file's entry (size, SHA-256)."""
+    digest, size = hashlib.sha256(), 0
+    for piece in pieces:
+        digest.update(piece)
+        size += len(piece)
+        yield piece
+    entries[key] = FileEntry(name, size, digest.hexdigest())
+
+
+def _finish_plan(content: Manifest, robots: list[_Robot], target: np.ndarray, step_ms: int,
+                 put: Callable[[str, bytes], None]) -> Manifest:
+    """The one way a plan is finished, in memory or streamed: plan_id from the content, every binary
+    and dimple file (by robot id) and the target; then each CSV (its head names the plan id), the
+    target and manifest.json through put(name, piece), pieces of a file in order. -> the manifest."""
+    robots = sorted(robots, key=lambda r: r.robot_id)
+    target_bytes = _target_bytes(target)
+    hashed: dict[tuple[int, str], FileEntry] = {}
+
+    def parts():
+        """Every binary and dimple file in plan_id order, each hashed on the way through."""
+        for r in robots:
+            names = robot_files(r.robot_id)
+            yield from _hashed(names["binary"], r.binary(), hashed, (r.robot_id, "binary"))
+            yield from _hashed(names["dimples"], r.dimple_file(), hashed, (r.robot_id, "dimples"))
+        yield target_bytes
+
+    plan_id = content_plan_id(content.content_json_dict(), parts())
+    entries = []
+    for r in robots:
+        name = robot_files(r.robot_id)["csv"]
+        csv = chain([csv_head(r.robot_id, plan_id, step_ms)], (csv_rows(rec) for rec in r.record_chunks()))
+        for piece in _hashed(name, csv, hashed, (r.robot_id, "csv")):
+            put(name, piece)
+        files = {kind: hashed[r.robot_id, kind] for kind in FILE_KINDS}
+        entries.append(RobotEntry(r.robot_id, files, r.records, r.duration_ms, r.dimples))
+    put("target-density.npy", target_bytes)
+    target_entry = TargetEntry("target-density.npy", sha256(target_bytes), tuple(target.shape))
+    manifest = content.with_files(plan_id, entries, target_entry)
+    put("manifest.json", manifest.to_json_text().encode())
+    return manifest
+
+
+def build_plan_files(content: Manifest, robots: list[RobotPlan], target: np.ndarray, step_ms: int,
+                     region: BaseGeometry) -> tuple[Manifest, dict[str, bytes]]:
+    """Every file of the folder as bytes, and the final manifest with sizes, hashes and plan_id: the
+    robots encoded whole, then finished as the streaming writer finishes (`_finish_plan`)."""
+    model = robot_model(content)
+    files: dict[str, bytes] = {}
+
+    def put(name, piece):
+        files[name] = files.get(name, b"") + piece
+
+    finished = []
+    for r in robots:
+        names = robot_files(r.robot_id)
+        files[names["binary"]] = encode_binary(r, step_ms, region, model)
+        files[names["dimples"]] = encode_dimples(r)
+        t = r.records["t_ms"]
+        finished.append(_Robot(r.robot_id, int(len(r.records)),
+                               int(t[-1] - t[0]) if len(t) else 0, int(len(r.dimples)),
+                               lambda n=names["binary"]: [files[n]], lambda n=names["dimples"]: [files[n]],
+                               lambda rec=r.records: [rec]))
+    manifest = _finish_plan(content, finished, np.asarray(target), step_ms, put)
+    return manifest, files
 
 
 def _file_chunks(path: Path):
@@ -249,13 +283,12 @@ def _file_chunks(path: Path):
             yield chunk
 
 
-def _csv_pieces(binary: Path, body_start: int, head: bytes):
-    """The CSV of a binary plan file, piece by piece: its head, then its records in chunks."""
-    yield head
+def _record_chunks(binary: Path, body_start: int):
+    """The records of a binary plan file, in chunks."""
     with open(binary, "rb") as fh:
         fh.seek(body_start)
         while chunk := fh.read(CSV_CHUNK_RECORDS * RECORD_DTYPE.itemsize):
-            yield csv_rows(np.frombuffer(chunk, RECORD_DTYPE))
+            yield np.frombuffer(chunk, RECORD_DTYPE)
 
 
 class StreamingPlanWriter:
@@ -265,7 +298,7 @@ class StreamingPlanWriter:
     count and the CRC-32 of the records, is written last); its planned dimples are appended as lines.
     `snapshot` flushes and says where every file ends, `restore` truncates the files back to such a
     point (resuming a checkpoint), and `finish` adds the CSVs (from the binaries), the target and the
-    manifest: the same bytes as `build_plan_files` for the same records. Memory holds one segment."""
+    manifest through the same code as `build_plan_files` (`_finish_plan`). Memory holds one segment."""
 
     def __init__(self, folder: Path, robot_ids, step_ms: int, region: BaseGeometry, fresh: bool = True):
         """fresh: start the files (else they are opened by `restore`)."""
@@ -331,51 +364,34 @@ class StreamingPlanWriter:
         for fh in self.binaries + self.dimple_files:
             fh.close()
 
-    def finish(self, manifest_base: dict, target: np.ndarray) -> dict:
+    def finish(self, content: Manifest, target: np.ndarray) -> Manifest:
         """Headers, CSVs, target and manifest; returns the manifest."""
         self.close_files()
         region_crc = planfile.crc32(self.region_bytes)
-        model = robot_model(manifest_base)
+        model = robot_model(content)
+        body_start = planfile.HEADER_SIZE + len(self.region_bytes)
+        robots = []
         for i, rid in enumerate(self.ids):
             head = planfile.encode_header(rid, self.step_ms, self.records[i], len(self.region_bytes),
                                           region_crc, self.crc[i], model)
             with open(self._path(i, "binary"), "r+b") as fh:
                 fh.write(head)
-        target_bytes = _target_bytes(target)
-        order = sorted(range(len(self.ids)), key=lambda i: self.ids[i])
-        entries = {i: {} for i in order}
-
-        def parts():
-            """Every binary and dimple file in plan_id order, hashing each on the way through."""
-            for i in order:
-                for kind in ("binary", "dimples"):
-                    path, digest = self._path(i, kind), hashlib.sha256()
-                    for chunk in _file_chunks(path):
-                        digest.update(chunk)
-                        yield chunk
-                    entries[i][kind] = {"name": path.name, "bytes": path.stat().st_size, "sha256": digest.hexdigest()}
-            yield target_bytes
-
-        plan_id = content_plan_id(manifest_base, parts())
-        body_start = planfile.HEADER_SIZE + len(self.region_bytes)
-        robots = []
-        for i in order:
-            rid, csv_path = self.ids[i], self._path(i, "csv")
-            digest = hashlib.sha256()
-            with open(csv_path, "wb") as dst:
-                for piece in _csv_pieces(self._path(i, "binary"), body_start, csv_head(rid, plan_id, self.step_ms)):
-                    dst.write(piece)
-                    digest.update(piece)
-                size = dst.tell()
-            files = {"binary": entries[i]["binary"],
-                     "csv": {"name": csv_path.name, "bytes": size, "sha256": digest.hexdigest()},
-                     "dimples": entries[i]["dimples"]}
             duration = self.t_last[i] - self.t_first[i] if self.records[i] else 0
-            robots.append(_robot_entry(rid, files, self.records[i], duration, self.dimples[i]))
-        (self.folder / "target-density.npy").write_bytes(target_bytes)
-        manifest = _final_manifest(manifest_base, plan_id, robots, target_bytes, target.shape)
-        (self.folder / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
-        return manifest
+            robots.append(_Robot(rid, self.records[i], duration, self.dimples[i], lambda i=i: _file_chunks(self._path(i, "binary")),
+                                 lambda i=i: _file_chunks(self._path(i, "dimples")),
+                                 lambda i=i: _record_chunks(self._path(i, "binary"), body_start)))
+        opened: dict[str, object] = {}
+
+        def put(name, piece):
+            if name not in opened:
+                opened[name] = open(self.folder / name, "wb")
+            opened[name].write(piece)
+
+        try:
+            return _finish_plan(content, robots, np.asarray(target), self.step_ms, put)
+        finally:
+            for fh in opened.values():
+                fh.close()
 
 
 def write_plan_folder(folder: Path, files: dict[str, bytes], build_info: dict, overwrite: bool) -> None:
@@ -427,26 +443,6 @@ def move_into_place(done: Path, folder: Path, build_info: dict, overwrite: bool)
 
 # ---------------------------------------------------------------- reading
 
-def read_manifest(folder: Path) -> dict:
-    """The manifest, or an InputError (exit 2) if the folder is not a plan at all."""
-    folder = Path(folder)
-    path = folder / "manifest.json"
-    if not folder.is_dir():
-        raise InputError(f"{folder}: not a plan folder (no such directory)")
-    if not path.is_file():
-        raise InputError(f"{folder}: not a plan folder (no manifest.json)")
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: not valid JSON: {exc}") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
-        raise InputError(f"{path}: not an ergoplan plan manifest")
-    if manifest.get("format_version") != FORMAT_VERSION:
-        raise InputError(f"{path}: format_version {manifest.get('format_version')!r} is not known "
-                         f"(this ergoplan reads {FORMAT_VERSION})")
-    return manifest
-
-
 def decode_binary(data: bytes) -> tuple[int, int, list, np.ndarray]:
     """robot id, step_ms, region rings and records of a binary plan file; planfile errors propagate."""
     header = planfile.decode_header(data[:planfile.HEADER_SIZE])
@@ -494,22 +490,24 @@ def load_plan(folder: Path) -> Plan:
     manifest = read_manifest(folder)
     model = robot_model(manifest)
     robots = []
-    for entry in manifest["robots"]:
-        files = entry["files"]
+    for entry in manifest.robots:
+        binary_name = entry.files["binary"].name
         try:
-            binary = (folder / files["binary"]["name"]).read_bytes()
-            dimples = decode_dimples((folder / files["dimples"]["name"]).read_bytes())
+            binary = (folder / binary_name).read_bytes()
+            dimples = decode_dimples((folder / entry.files["dimples"].name).read_bytes())
             robot_id, _, _, records = decode_binary(binary)
         except (OSError, ValueError) as exc:
-            raise InputError(f"{folder}: robot {entry['id']}: {exc}") from None
-        if sha256(binary) != files["binary"]["sha256"]:
-            raise InputError(f"{folder / files['binary']['name']}: SHA-256 does not match the manifest")
+            raise InputError(f"{folder}: robot {entry.id}: {exc}") from None
+        if sha256(binary) != entry.files["binary"].sha256:
+            raise InputError(f"{folder / binary_name}: SHA-256 does not match the manifest")
         problem = contract.mismatch(planfile.decode_header(binary).model, model, ("binary", "manifest"))
         if problem is not None:
-            raise InputError(f"{folder / files['binary']['name']}: its robot model is not the manifest's ({problem})")
+            raise InputError(f"{folder / binary_name}: its robot model is not the manifest's ({problem})")
         robots.append(RobotPlan(robot_id, records, dimples))
+    if manifest.target is None:
+        raise InputError(f"{folder / 'manifest.json'}: no target entry")
     try:
-        target = np.load(folder / manifest["target"]["name"], allow_pickle=False).astype(np.float64)
+        target = np.load(folder / manifest.target.name, allow_pickle=False).astype(np.float64)
     except (OSError, ValueError) as exc:
         raise InputError(f"{folder}: target density: {exc}") from None
     return Plan(manifest, tuple(robots), target, folder)

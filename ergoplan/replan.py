@@ -14,14 +14,19 @@ from __future__ import annotations
 
 import hashlib
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
 
+from . import __version__
 from .ergodic import FourierBasis, density_coefficients, point_coefficients
 from .errors import InputError
-from .plan import load_plan
+from .manifest import Manifest
+from .pipeline import _rounded, move_into_place, partial_folder, plan_metrics, planner_for, sdf_cell_mm
+from .plan import StreamingPlanWriter, check_plan_destination, load_plan
 from .planners.base import PlanningProblem, RobotModel
+from .planners.output import PlanOutput
 from .region import signed_distance_field
 from .verify.asbuilt import read_logs
 
@@ -43,12 +48,10 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
                          earlier_xy: np.ndarray | None = None):
     """-> (PlanningProblem, kept robot ids, parent plan, logs, summary dict). earlier_xy: dimples placed
     under the parent's own ancestors (a chain of continuations), history too but not of this budget."""
-    from .pipeline import sdf_cell_mm
-
     plan = load_plan(plan_folder)
     logs = read_logs(log_folder)
     m = plan.manifest
-    planned_ids = [int(r["id"]) for r in m["robots"]]
+    planned_ids = m.robot_ids
     for rid, log in logs.items():
         if rid not in planned_ids:
             raise InputError(f"{log.source}: robot {rid} is not in the plan (robots {planned_ids})")
@@ -66,28 +69,27 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
     basis = FourierBasis(K, W, H)
     phi_k = density_coefficients(plan.target, basis)
     region = plan.region
-    rm = m["robot_model"]
-    headroom = float(rm.get("headroom_fraction", 1.0))
-    robot = RobotModel(float(rm["wheel_base_mm"]), headroom * float(rm["max_wheel_speed_mm_s"]),
-                       headroom * float(rm["max_accel_mm_s2"]), float(rm["diameter_mm"]), tuple(rm["tool_offset_mm"]))
-    rate = float(m["dimpling"]["rate_hz"])
-    planned = sum(int(r["dimples"]) for r in m["robots"])
+    rm = m.robot_model
+    robot = RobotModel(float(rm.wheel_base_mm), rm.headroom * float(rm.max_wheel_speed_mm_s),
+                       rm.headroom * float(rm.max_accel_mm_s2), float(rm.diameter_mm), rm.offset_mm)
+    rate = m.rate_hz
+    planned = m.planned_dimples
     placed_xy = np.concatenate([log.dimples[:, 1:3] for log in logs.values()]) if logs else np.zeros((0, 2))
     remaining = max(0, planned - len(placed_xy))
-    step_s = float(m["timestep_ms"]) / 1000.0
-    resolved_plan = m.get("job", {}).get("resolved", {}).get("plan", {})
+    step_s = m.step_ms / 1000.0
+    resolved_plan = m.job.resolved.get("plan", {})
     horizon_s = float(resolved_plan.get("horizon_s", 2.0))
     execute_s = float(resolved_plan.get("execute_s", 1.0))
     duration_s = max(step_s, math.ceil(remaining / rate / len(kept) / step_s) * step_s)
     history = placed_xy if earlier_xy is None else np.concatenate([np.reshape(earlier_xy, (-1, 2)), placed_xy])
     prior = point_coefficients(history, basis) if len(history) else None
-    clearance = float(rm.get("clearance_mm", 2.0))
+    clearance = 2.0 if rm.clearance_mm is None else float(rm.clearance_mm)
     problem = PlanningProblem(
         width_mm=W, height_mm=H, basis=basis, phi_k=phi_k,
         sdf=signed_distance_field(region, W, H, sdf_cell_mm(W, H)), robot=robot,
         start_poses=np.array([_last_pose(logs[rid]) for rid in kept]), duration_s=duration_s,
         timestep_s=step_s, horizon_s=max(horizon_s, step_s), execute_s=min(execute_s, max(horizon_s, step_s)),
-        rate_hz=rate, communication=m.get("communication", "full"), seed=int(m.get("seed", 0)),
+        rate_hz=rate, communication=m.communication or "full", seed=int(m.seed or 0),
         min_separation_mm=float(rm["diameter_mm"]) + clearance, region=region,
         prior_coefficients=prior, prior_time_s=len(history) / rate)
     summary = {"parent_planned_dimples": planned, "placed_dimples": int(len(placed_xy)),
@@ -96,40 +98,29 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
 
 
 def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids=None, overwrite=False,
-                       earlier_xy: np.ndarray | None = None) -> dict:
+                       earlier_xy: np.ndarray | None = None) -> Manifest:
     """Plan the rest and write it as a plan folder at `out`; returns the new manifest."""
-    import json
-    import shutil
-
-    from . import __version__
-    from .pipeline import move_into_place, partial_folder, plan_metrics, _rounded
-    from .plan import StreamingPlanWriter, check_plan_destination
-    from .planners.output import PlanOutput
-    from .planners.smc import plan as smc_plan
-
     out = Path(out)
     check_plan_destination(out, overwrite)
     problem, kept, parent, logs, summary = continuation_problem(plan_folder, log_folder, robot_ids, earlier_xy)
-    step_ms = int(parent.manifest["timestep_ms"])
+    step_ms = parent.manifest.step_ms
     partial = partial_folder(out)
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir()
     writer = StreamingPlanWriter(partial, kept, step_ms, parent.region)
     try:
-        result = smc_plan(problem, output=PlanOutput(problem, writer))
-        base = {k: v for k, v in parent.manifest.items()
-                if k not in ("format", "format_version", "plan_id", "robots", "target")}
+        result = planner_for(METHODS[0])(problem, output=PlanOutput(problem, writer))
         metrics = plan_metrics(result, problem)
         for row, rid in zip(metrics.get("per_robot", []), kept):
             row["id"] = rid
-        base.update({"ergoplan_version": __version__, "method": result.method, "metrics": _rounded(metrics),
-                     "solver": {"solves": int(result.stats.solves), "failures": int(result.stats.failures)},
-                     "parent_plan_id": parent.plan_id, "continues_logs": log_hashes(Path(log_folder), logs),
-                     "continuation": summary})
-        manifest = writer.finish(base, parent.target)
-        move_into_place(partial, out, {"plan_id": manifest["plan_id"], "parent_plan_id": parent.plan_id}, overwrite)
+        content = parent.manifest.with_fields(
+            ergoplan_version=__version__, method=result.method, metrics=_rounded(metrics),
+            solver={"solves": int(result.stats.solves), "failures": int(result.stats.failures)},
+            parent_plan_id=parent.plan_id, continues_logs=log_hashes(Path(log_folder), logs), continuation=summary)
+        manifest = writer.finish(content, parent.target)
+        move_into_place(partial, out, {"plan_id": manifest.plan_id, "parent_plan_id": parent.plan_id}, overwrite)
     except BaseException:
         writer.close_files()
         shutil.rmtree(partial, ignore_errors=True)
         raise
-    return json.loads((out / "manifest.json").read_text())
+    return manifest

@@ -17,12 +17,13 @@ from ergofw import config as fw_config
 from ergofw import contract
 
 from .errors import InputError
+from .manifest import Manifest
 from .plan import robot_model
 
 
-def robot_settings(manifest: dict, robot_id: int, base: dict | None = None) -> dict:
+def robot_settings(manifest: Manifest, robot_id: int, base: dict | None = None) -> dict:
     """The /config.json object of robot robot_id: base's settings, then the id and the plan's model."""
-    ids = [int(e["id"]) for e in manifest.get("robots", [])]
+    ids = manifest.robot_ids
     if robot_id not in ids:
         raise InputError(f"--robot-id {robot_id}: not in the plan (it has robots {', '.join(map(str, ids))})")
     model = robot_model(manifest)

@@ -11,6 +11,7 @@ from ergofw import planfile
 from ergoplan.errors import InputError
 from ergoplan.plan import (RobotPlan, build_plan_files, decode_binary, decode_csv, load_plan, make_records,
                            write_plan_folder)
+from ergoplan.verify.synthetic import manifest_base
 
 
 def synthetic_robot(robot_id, n=60, seed=0):
@@ -25,10 +26,7 @@ def synthetic_robot(robot_id, n=60, seed=0):
 
 def files_for(robots):
     region = box(10, 10, 290, 290).difference(box(140, 140, 160, 160))
-    base = {"job": {"name": "t", "hash": "0" * 64, "resolved": {}}, "domain": {"width_mm": 300, "height_mm": 300},
-            "safe_region": {}, "fourier": {"K": 4},
-            "robot_model": {"diameter_mm": 75, "wheel_base_mm": 29.6, "max_wheel_speed_mm_s": 75,
-                            "max_accel_mm_s2": 200, "tool_offset_mm": [0, 0]}, "dimpling": {"rate_hz": 3.9}}
+    base = manifest_base(300, 300, region, K=4, step_ms=200)
     return build_plan_files(base, robots, np.ones((10, 10)), 200, region)
 
 

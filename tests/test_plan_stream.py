@@ -12,12 +12,10 @@ from ergoplan.plan import RobotPlan, StreamingPlanWriter, build_plan_files, dimp
 from ergoplan.planners import ergodic, raster
 from ergoplan.planners.base import problem_from_polygons
 from ergoplan.planners.output import PlanOutput
+from ergoplan.verify.synthetic import manifest_base
 
 REGION = box(10, 10, 290, 290).difference(box(140, 140, 160, 160))
-BASE = {"job": {"name": "t", "hash": "0" * 64, "resolved": {}}, "domain": {"width_mm": 300, "height_mm": 300},
-        "safe_region": {}, "fourier": {"K": 4},
-        "robot_model": {"diameter_mm": 75, "wheel_base_mm": 29.6, "max_wheel_speed_mm_s": 75,
-                        "max_accel_mm_s2": 200, "tool_offset_mm": [0, 0]}, "dimpling": {"rate_hz": 3.9}}
+BASE = manifest_base(300, 300, REGION, K=4, step_ms=200)
 
 
 def rows(n, seed):

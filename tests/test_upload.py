@@ -25,6 +25,7 @@ from ergofw import log as fwlog
 from ergofw import protocol as P
 from ergoplan.link.client import LinkError, RobotClient
 from ergoplan.plan import RobotPlan, build_plan_files, decode_binary, make_records, write_plan_folder
+from ergoplan.verify.synthetic import manifest_base
 
 ROBOT_START_S = 10.0
 KEY_FILE = Path(__file__).with_name("fleet-test.key")  # the test fleet's key (robots and host)
@@ -47,10 +48,7 @@ def synthetic_robot(robot_id, n, seed):
 def make_plan(folder: Path, ids, n=1000, seed=0) -> tuple[str, dict[int, bytes]]:
     """A plan folder from synthetic records (no planner): its plan id and each robot's binary."""
     region = box(10, 10, 290, 290).difference(box(140, 140, 160, 160))
-    base = {"job": {"name": "t", "hash": "0" * 64, "resolved": {}}, "domain": {"width_mm": 300, "height_mm": 300},
-            "safe_region": {}, "fourier": {"K": 4},
-            "robot_model": {"diameter_mm": 75, "wheel_base_mm": 29.6, "max_wheel_speed_mm_s": 75,
-                            "max_accel_mm_s2": 200, "tool_offset_mm": [0, 0]}, "dimpling": {"rate_hz": 3.9}}
+    base = manifest_base(300, 300, region, K=4, step_ms=200)
     robots = [synthetic_robot(rid, n, seed * 100 + rid) for rid in ids]
     manifest, files = build_plan_files(base, robots, np.ones((10, 10)), 200, region)
     write_plan_folder(folder, files, {}, overwrite=False)

@@ -93,16 +93,16 @@ def compile_command(
 
 def _summary(compiled, folder: Path) -> dict:
     m = compiled.manifest
-    metrics = m["metrics"]
-    return {"plan": str(folder), "plan_id": m["plan_id"], "job": m["job"]["name"], "method": m["method"],
-            "communication": m["communication"],
-            "robots": [{"id": r["id"], "records": r["records"], "dimples": r["dimples"],
-                        "duration_ms": r["duration_ms"]} for r in m["robots"]],
+    metrics = m.metrics
+    return {"plan": str(folder), "plan_id": m.plan_id, "job": m.job.name, "method": m.method,
+            "communication": m.communication,
+            "robots": [{"id": r.id, "records": r.records, "dimples": r.dimples, "duration_ms": r.duration_ms}
+                       for r in m.robots],
             "dimples": metrics["dimples"], "area_coverage": metrics["area_coverage"],
             "ergodic_metric_dimples": metrics["ergodic_metric_dimples"],
             "ergodic_metric_trajectory": metrics["ergodic_metric_trajectory"],
-            "heterogeneity": metrics["heterogeneity"], "solves": m["solver"]["solves"],
-            "solver_failures": m["solver"]["failures"], "wall_s": compiled.build_info["wall_s"]}
+            "heterogeneity": metrics["heterogeneity"], "solves": m.solver["solves"],
+            "solver_failures": m.solver["failures"], "wall_s": compiled.build_info["wall_s"]}
 
 
 def _print_table(s: dict) -> None:

@@ -195,10 +195,10 @@ def plan_files(folder: Path) -> tuple[str, dict[int, PlanFile]]:
     """The plan id and each robot's binary, checked against the manifest (load_plan's checks)."""
     plan = load_plan(folder)
     files = {}
-    for entry in plan.manifest["robots"]:
-        binary = entry["files"]["binary"]
-        data = (Path(folder) / binary["name"]).read_bytes()
-        files[int(entry["id"])] = PlanFile(int(entry["id"]), binary["name"], data, binary["sha256"])
+    for entry in plan.manifest.robots:
+        binary = entry.files["binary"]
+        data = (Path(folder) / binary.name).read_bytes()
+        files[int(entry.id)] = PlanFile(int(entry.id), binary.name, data, binary.sha256)
     return plan.plan_id, files
 
 

@@ -81,7 +81,7 @@ def performance(placed: np.ndarray, end_s: float, basis: FourierBasis, phi_k: np
 
 def run_metrics(plan: Plan, run: SimRun, every_s: float = 1.0) -> RunMetrics:
     basis, phi_k = plan_basis(plan)
-    offset = tuple(float(v) for v in plan.manifest["robot_model"]["tool_offset_mm"])
+    offset = plan.manifest.robot_model.offset_mm
     placed = [r.placed for r in run.robots if len(r.placed)]
     placed = np.concatenate(placed) if placed else np.zeros((0, 3))
     planned = np.concatenate([r.dimples[:, 1:] for r in plan.robots if len(r.dimples)] or [np.zeros((0, 2))])

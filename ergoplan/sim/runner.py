@@ -97,15 +97,14 @@ def plan_binary(plan: Plan, index: int) -> bytes:
     """The bytes the robot would hold: the plan folder's file when there is one (same SHA-256)."""
     robot = plan.robots[index]
     if plan.folder is not None:
-        entry = next(e for e in plan.manifest["robots"] if e["id"] == robot.robot_id)
-        path = Path(plan.folder) / entry["files"]["binary"]["name"]
+        path = Path(plan.folder) / plan.manifest.robot(robot.robot_id).files["binary"].name
         if path.is_file():
             return path.read_bytes()
-    return encode_binary(robot, int(plan.manifest["timestep_ms"]), plan.region, robot_model(plan.manifest))
+    return encode_binary(robot, plan.manifest.step_ms, plan.region, robot_model(plan.manifest))
 
 
 def plan_duration_ms(plan: Plan) -> int:
-    step = int(plan.manifest["timestep_ms"])
+    step = plan.manifest.step_ms
     return max(int(r.records["t_ms"][-1]) + step for r in plan.robots if len(r.records))
 
 

@@ -16,8 +16,8 @@ import numpy as np
 from shapely.geometry import box
 
 from .. import __version__
-from ..plan import (CONVENTION, Plan, RobotPlan, build_plan_files, dimples_ms, make_records, region_geojson,
-                    write_plan_folder)
+from ..manifest import Dimpling, Domain, Fourier, JobRef, Manifest, RobotModelEntry
+from ..plan import Plan, RobotPlan, build_plan_files, dimples_ms, make_records, region_geojson, write_plan_folder
 from ..planners.base import RobotModel, dimples_on_path, tool_point
 
 PAPER_ROBOT = RobotModel(wheel_base_mm=29.6, max_wheel_speed_mm_s=75.0, max_accel_mm_s2=200.0, diameter_mm=75.0)
@@ -91,26 +91,24 @@ def plan_from_trajectories(trajectories, width_mm: float, height_mm: float, *, r
                            "wheel_base_mm": robot.wheel_base_mm, "max_wheel_speed_mm_s": robot.max_wheel_speed_mm_s,
                            "max_accel_mm_s2": robot.max_accel_mm_s2, "tool_offset_mm": list(robot.tool_offset_mm)},
                 "dimpling": {"rate_hz": rate_hz}, "acceptance": {"max_ergodic_metric": 1.0, "min_safe_margin_mm": 0.0}}
-    manifest_base = {
-        "ergoplan_version": __version__,
-        "job": {"name": name, "hash": hashlib.sha256(f"synthetic:{name}".encode()).hexdigest(), "resolved": resolved},
-        "domain": {"width_mm": width_mm, "height_mm": height_mm, "origin": "lower-left corner, x right, y up",
-                   "units": {"length": "mm", "time_in_files": "ms", "angle": "rad"}},
-        "safe_region": region_geojson(region),
-        "fourier": {"K": fourier_terms, "convention": CONVENTION},
-        "timestep_ms": step_ms,
-        "method": "synthetic",
-        "communication": "none",
-        "seed": 0,
-        "dimpling": {"rate_hz": rate_hz, "dimple_diameter_mm": 0.17},
-        "robot_model": {"diameter_mm": robot.diameter_mm, "wheel_base_mm": robot.wheel_base_mm,
-                        "max_wheel_speed_mm_s": robot.max_wheel_speed_mm_s, "max_accel_mm_s2": robot.max_accel_mm_s2,
-                        "tool_offset_mm": list(robot.tool_offset_mm)},
-        "acceptance": resolved["acceptance"],
-        "metrics": {},
-        "solver": {"solves": 0, "failures": 0},
-    }
-    manifest, files = build_plan_files(manifest_base, robots, target, step_ms, region)
+    content = Manifest(
+        ergoplan_version=__version__,
+        job=JobRef(name, hashlib.sha256(f"synthetic:{name}".encode()).hexdigest(), resolved),
+        domain=Domain(width_mm, height_mm),
+        safe_region=region_geojson(region),
+        fourier=Fourier(fourier_terms),
+        timestep_ms=step_ms,
+        method="synthetic",
+        communication="none",
+        seed=0,
+        dimpling=Dimpling(rate_hz, 0.17),
+        robot_model=RobotModelEntry(robot.diameter_mm, robot.wheel_base_mm, robot.max_wheel_speed_mm_s,
+                                    robot.max_accel_mm_s2, tuple(robot.tool_offset_mm)),
+        acceptance=resolved["acceptance"],
+        metrics={},
+        solver={"solves": 0, "failures": 0},
+    )
+    manifest, files = build_plan_files(content, robots, target, step_ms, region)
     if folder is not None:
         write_plan_folder(Path(folder), files, {"synthetic": True}, overwrite)
     return Plan(manifest, tuple(robots), target, Path(folder) if folder is not None else None)

@@ -178,11 +178,10 @@ def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds
 
     logs = read_logs(folder)
     manifest = opened.manifest
-    model = manifest["robot_model"]
-    W, H = float(manifest["domain"]["width_mm"]), float(manifest["domain"]["height_mm"])
-    radius = float(model["diameter_mm"]) / 2.0
-    offset = tuple(model["tool_offset_mm"])
-    entries = {e["id"]: e for e in manifest["robots"]}
+    W, H = manifest.width_mm, manifest.height_mm
+    radius = float(manifest.robot_model.diameter_mm) / 2.0
+    offset = manifest.robot_model.offset_mm
+    entries = {e.id: e for e in manifest.robots}
     checks: list[Check] = []
 
     problems, notes = [], []
@@ -193,7 +192,7 @@ def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds
         if rid not in entries:
             problems.append(Where((rid,), file=log.source, note="a log for a robot the plan does not have"))
             continue
-        if log.plan_sha256 and log.plan_sha256 != entries[rid]["files"]["binary"]["sha256"]:
+        if log.plan_sha256 and log.plan_sha256 != entries[rid].files["binary"].sha256:
             problems.append(Where((rid,), file=log.source, note="the robot ran a different plan file"))
         if len(log.poses) < 2:
             problems.append(Where((rid,), file=log.source, note=f"{len(log.poses)} poses logged"))
@@ -227,9 +226,9 @@ def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds
     from_fw = sorted(rid for rid in planned if logs.get(rid) is not None and logs[rid].fates is not None)
     checks.append(placed_fraction_check(planned, fates, thresholds.min_placed_fraction, thresholds.on_plan_mm,
                                         from_fw))
-    dimple_d = float((manifest.get("dimpling") or {}).get("dimple_diameter_mm", 0.17))
     # the logged path is tool-on throughout for the time-history figures (the log has no tool flag)
-    cov = coverage_checks(dimples, motions, opened.target, basis, region, dimple_d, thresholds, PREFIX)
+    cov = coverage_checks(dimples, motions, opened.target, basis, region, manifest.dimple_diameter_mm, thresholds,
+                          PREFIX)
     checks.extend(cov.checks)
     as_built_metric = next(c.figure for c in cov.checks if c.name == PREFIX + "coverage.dimple-metric")
     checks.append(metric_ratio_check(planned, as_built_metric, opened.target, basis, thresholds.max_as_built_ratio))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..manifest import RobotModelEntry
 from .model import MAX_LISTED, Check, Where, gate, skip
 from .motion import Motion
 
@@ -19,13 +20,13 @@ LIMIT_RTOL = 1e-3
 ON_PATH_TOL_MM = 0.25
 
 
-def wheel_checks(robots, model: dict) -> tuple[Check, Check]:
+def wheel_checks(robots, model: RobotModelEntry) -> tuple[Check, Check]:
     """Wheel speeds at every record and wheel accelerations between consecutive records, and from rest
     to the first record's command, against the limits scaled by the plan's headroom fraction (1 when
     the manifest has none)."""
-    b = float(model["wheel_base_mm"])
-    fraction = float(model.get("headroom_fraction", 1.0))
-    vmax, amax = fraction * float(model["max_wheel_speed_mm_s"]), fraction * float(model["max_accel_mm_s2"])
+    b = float(model.wheel_base_mm)
+    fraction = model.headroom
+    vmax, amax = fraction * float(model.max_wheel_speed_mm_s), fraction * float(model.max_accel_mm_s2)
     worst_v, where_v, worst_a, where_a = 0.0, None, 0.0, None
     over_v, over_a = [], []
     for r in robots:

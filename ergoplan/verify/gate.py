@@ -14,9 +14,8 @@ is built in pictures.py.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-
-from shapely.geometry import shape
 
 from ..ergodic import FourierBasis
 from .asbuilt import as_built_checks
@@ -39,20 +38,19 @@ def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_bu
     checks = list(opened.checks)
     if not opened.usable:
         checks.append(skip("safety", "not run: the plan folder cannot be read (see the integrity checks)"))
-        plan_id = manifest.get("plan_id") if isinstance(manifest, dict) else None
-        thresholds = resolve_thresholds(manifest, job, overrides) if isinstance(manifest, dict) else None
+        document = opened.manifest or opened.document       # typed when it validated, else as parsed
+        plan_id = document.get("plan_id") if isinstance(document, Mapping) else None
+        thresholds = resolve_thresholds(document, job, overrides) if isinstance(document, Mapping) else None
         return VerifyReport(str(folder), plan_id, tuple(checks), thresholds, None, str(as_built) if as_built else None)
 
     thresholds = resolve_thresholds(manifest, job, overrides)
-    model = manifest["robot_model"]
-    W, H = float(manifest["domain"]["width_mm"]), float(manifest["domain"]["height_mm"])
-    region = shape(manifest["safe_region"])
+    model = manifest.robot_model
+    W, H, region = manifest.width_mm, manifest.height_mm, manifest.region
     sd = RegionDistance(region)
-    offset = tuple(model["tool_offset_mm"])
-    radius = float(model["diameter_mm"]) / 2.0
-    motions = [Motion.from_records(r.robot_id, r.records, opened.step_ms, offset) for r in opened.robots]
+    radius = float(model.diameter_mm) / 2.0
+    motions = [Motion.from_records(r.robot_id, r.records, opened.step_ms, model.offset_mm) for r in opened.robots]
     dimples = {r.robot_id: r.dimples for r in opened.robots}
-    basis = FourierBasis(int(manifest["fourier"]["K"]), W, H)
+    basis = FourierBasis(manifest.fourier_terms, W, H)
 
     checks.append(dimple_safety(dimples, sd, thresholds.min_safe_margin_mm))
     path_check = path_safety(motions, sd, thresholds.min_safe_margin_mm, "safety.tool-path",
@@ -62,21 +60,20 @@ def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_bu
                               "of room between a body and the workpiece edge", point="centre"))
     checks.extend(wheel_checks(opened.robots, model))
     checks.append(separation(motions, 2 * radius, thresholds.allow_contacts,
-                             clearance_mm=float(model.get("clearance_mm", 0.0))))
+                             clearance_mm=float(model.clearance_mm or 0.0)))
     checks.append(dimples_on_path(opened.robots, motions))
-    dimple_d = float((manifest.get("dimpling") or {}).get("dimple_diameter_mm", 0.17))
-    cov = coverage_checks(dimples, motions, opened.target, basis, region, dimple_d, thresholds)
+    cov = coverage_checks(dimples, motions, opened.target, basis, region, manifest.dimple_diameter_mm, thresholds)
     checks.extend(cov.checks)
     worst = worst_safety(checks, ("safety.tool-path", "safety.dimples"))
     pictures = plan_pictures(W, H, region, opened.target, cov, motions, dimples, worst, "plan",
-                         diameter_mm=2 * radius)
+                             diameter_mm=2 * radius)
 
     if as_built is not None:
         ab_checks, ab_pictures = as_built_checks(Path(as_built), opened, motions, thresholds, basis, region, sd)
         checks.extend(ab_checks)
         if ab_pictures is not None:
             pictures = ab_pictures
-    return VerifyReport(str(folder), manifest["plan_id"], tuple(checks), thresholds, pictures,
+    return VerifyReport(str(folder), manifest.plan_id, tuple(checks), thresholds, pictures,
                         str(as_built) if as_built else None)
 
 

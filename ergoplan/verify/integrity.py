@@ -18,17 +18,17 @@ from pathlib import Path
 
 import jsonschema
 import numpy as np
-from shapely.geometry import shape
 
 from ergofw import planfile
 
 from .. import plan as plan_mod
 from ..errors import InputError
 from ..files import schema_text
+from ..manifest import FORMAT_NAME, FORMAT_VERSION, Manifest
 from ..plan import RobotPlan, content_plan_id, decode_binary, decode_csv, decode_dimples, sha256
 from .model import Check, Where, failed, gate, skip
 
-KNOWN_FORMAT_VERSIONS = (plan_mod.FORMAT_VERSION,)
+KNOWN_FORMAT_VERSIONS = (FORMAT_VERSION,)
 
 
 @lru_cache(maxsize=None)
@@ -42,7 +42,8 @@ class OpenedPlan:
     """What could be read from the folder, and the integrity checks that reading produced."""
 
     folder: Path
-    manifest: dict | None
+    document: dict | None                 # manifest.json as parsed (None: not JSON)
+    manifest: Manifest | None             # typed, once the document validates against the schema
     robots: tuple[RobotPlan, ...]        # those whose binary decoded, in manifest order
     target: np.ndarray | None
     step_ms: int
@@ -68,8 +69,8 @@ def looks_like_plan(folder: Path) -> dict | None:
         if not any(folder.glob("robot-*.bin")):
             raise InputError(f"{path}: not valid JSON, and no robot files beside it: not a plan folder") from None
         return None
-    if not isinstance(manifest, dict) or manifest.get("format") != plan_mod.FORMAT_NAME:
-        raise InputError(f"{path}: not an ergoplan plan manifest (format is not {plan_mod.FORMAT_NAME!r})")
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT_NAME:
+        raise InputError(f"{path}: not an ergoplan plan manifest (format is not {FORMAT_NAME!r})")
     return manifest
 
 
@@ -81,14 +82,14 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
     if manifest is None:
         checks.append(failed("integrity.manifest", "manifest.json is not valid JSON (damaged?)",
                              (Where(file="manifest.json"),)))
-        return OpenedPlan(folder, None, (), None, 0, tuple(checks), False)
+        return OpenedPlan(folder, None, None, (), None, 0, tuple(checks), False)
 
     version = manifest.get("format_version")
     if version not in KNOWN_FORMAT_VERSIONS:
         checks.append(failed("integrity.format-version",
                              f"format_version {version!r} is not one this ergoplan reads "
                              f"({', '.join(map(str, KNOWN_FORMAT_VERSIONS))})", (Where(file="manifest.json"),)))
-        return OpenedPlan(folder, manifest, (), None, 0, tuple(checks), False)
+        return OpenedPlan(folder, manifest, None, (), None, 0, tuple(checks), False)
 
     validator = jsonschema.Draft7Validator(manifest_schema())
     errors = sorted(validator.iter_errors(manifest), key=lambda e: [str(p) for p in e.absolute_path])
@@ -96,27 +97,27 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
     checks.append(_count_check("integrity.manifest", problems, "manifest validates against "
                                "plan-manifest.schema.json", [Where(file="manifest.json", note=p) for p in problems]))
     if problems:
-        return OpenedPlan(folder, manifest, (), None, 0, tuple(checks), False)
+        return OpenedPlan(folder, manifest, None, (), None, 0, tuple(checks), False)
 
-    step_ms = int(manifest["timestep_ms"])
-    entries = manifest["robots"]
+    document, manifest = manifest, Manifest.from_json_dict(manifest)
+    step_ms = manifest.step_ms
+    entries = manifest.robots
     file_problems: list[Where] = []
     blobs: dict[str, bytes] = {}
-    listed = [f for e in entries for f in e["files"].values()] + [
-        {"name": manifest["target"]["name"], "sha256": manifest["target"]["sha256"], "bytes": None}]
-    for spec in listed:
-        name = spec["name"]
+    listed = [(f.name, f.bytes, f.sha256) for e in entries for f in e.files.values()] + [
+        (manifest.target.name, None, manifest.target.sha256)]
+    for name, size, digest in listed:
         path = folder / name
         if not path.is_file():
             file_problems.append(Where(file=name, note="missing"))
             continue
         data = path.read_bytes()
         blobs[name] = data
-        if spec.get("bytes") is not None and len(data) != spec["bytes"]:
-            file_problems.append(Where(file=name, note=f"{len(data)} bytes, the manifest says {spec['bytes']}"))
-        elif sha256(data) != spec["sha256"]:
+        if size is not None and len(data) != size:
+            file_problems.append(Where(file=name, note=f"{len(data)} bytes, the manifest says {size}"))
+        elif sha256(data) != digest:
             file_problems.append(Where(file=name, note="SHA-256 differs from the manifest"))
-    if file_problems and _content_matches_plan_id(manifest, blobs):
+    if file_problems and _content_matches_plan_id(document, manifest, blobs):
         # the files are the ones compiled (the plan id says so): the manifest's record of them is damaged
         file_problems = [Where(file="manifest.json", note=f"its entry for {w.file}: {w.note}") for w in file_problems]
     checks.append(_count_check("integrity.files", [w.note for w in file_problems],
@@ -126,12 +127,12 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
         checks.append(build_check)
 
     # ids: unique, and the file names carry them
-    ids = [e["id"] for e in entries]
+    ids = [e.id for e in entries]
     id_problems = [Where(robots=(i,), note="id appears more than once") for i in sorted(set(ids)) if ids.count(i) > 1]
     for e in entries:
-        for kind, name in plan_mod.robot_files(e["id"]).items():
-            if e["files"][kind]["name"] != name:
-                id_problems.append(Where(robots=(e["id"],), file=e["files"][kind]["name"],
+        for kind, name in plan_mod.robot_files(e.id).items():
+            if e.files[kind].name != name:
+                id_problems.append(Where(robots=(e.id,), file=e.files[kind].name,
                                          note=f"{kind} file should be named {name}"))
 
     # binaries: decode with every CRC, header agrees with the manifest entry
@@ -139,10 +140,10 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
     bin_problems: list[Where] = []
     csv_problems: list[Where] = []
     dimple_problems: list[Where] = []
-    region_rings = plan_mod._ring_list(_region(manifest))
+    region_rings = plan_mod._ring_list(manifest.region)
     for e in entries:
-        rid = e["id"]
-        name = e["files"]["binary"]["name"]
+        rid = e.id
+        name = e.files["binary"].name
         if name not in blobs:
             bin_problems.append(Where(robots=(rid,), file=name, note="missing"))
             continue
@@ -160,15 +161,15 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
             id_problems.append(Where(robots=(rid,), file=name, note=f"header says robot {head_id}"))
         if head_step != step_ms:
             notes.append(f"step {head_step} ms, the manifest says {step_ms} ms")
-        if len(records) != e["records"]:
-            notes.append(f"{len(records)} records, the manifest says {e['records']}")
+        if len(records) != e.records:
+            notes.append(f"{len(records)} records, the manifest says {e.records}")
         t = records["t_ms"].astype(np.int64)
         if len(t) > 1 and np.any(np.diff(t) <= 0):
             notes.append("record times are not increasing")
         # the writer reports last minus first record time (older plans: plus the last record's step)
         spans = (int(t[-1] - t[0]), int(t[-1] + step_ms - t[0])) if len(t) else (0, 0)
-        if e["duration_ms"] not in spans:
-            notes.append(f"records span {spans[0]} ms, the manifest says {e['duration_ms']} ms")
+        if e.duration_ms not in spans:
+            notes.append(f"records span {spans[0]} ms, the manifest says {e.duration_ms} ms")
         if not _same_rings(rings, region_rings):
             notes.append("its safe region differs from the manifest's")
         values = np.stack([records[k] for k in ("x_mm", "y_mm", "heading_rad", "speed_mm_s", "turn_rad_s")])
@@ -176,7 +177,7 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
             notes.append("records hold NaN or infinite values")
         bin_problems.extend(Where(robots=(rid,), file=name, note=n) for n in notes)
 
-        csv_name = e["files"]["csv"]["name"]
+        csv_name = e.files["csv"].name
         if csv_name in blobs:
             try:
                 twin = decode_csv(blobs[csv_name])
@@ -193,16 +194,16 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
         else:
             csv_problems.append(Where(robots=(rid,), file=csv_name, note="missing"))
 
-        dim_name = e["files"]["dimples"]["name"]
+        dim_name = e.files["dimples"].name
         dimples = np.zeros((0, 3))
         if dim_name in blobs:
             try:
                 dimples = decode_dimples(blobs[dim_name])
                 if dimples.shape[1:] != (3,) or not np.all(np.isfinite(dimples)):
                     raise ValueError("rows are not t_ms,x_mm,y_mm numbers")
-                if len(dimples) != e["dimples"]:
+                if len(dimples) != e.dimples:
                     dimple_problems.append(Where(robots=(rid,), file=dim_name,
-                                                 note=f"{len(dimples)} dimples, the manifest says {e['dimples']}"))
+                                                 note=f"{len(dimples)} dimples, the manifest says {e.dimples}"))
                 if len(dimples) > 1 and np.any(np.diff(dimples[:, 0]) < 0):
                     dimple_problems.append(Where(robots=(rid,), file=dim_name, note="dimple times go backwards"))
             except (ValueError, UnicodeDecodeError) as exc:
@@ -224,12 +225,12 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
 
     # target grid
     target, target_notes = None, []
-    tname = manifest["target"]["name"]
+    tname = manifest.target.name
     if tname in blobs:
         try:
             target = np.load(io.BytesIO(blobs[tname]), allow_pickle=False).astype(np.float64)
-            if list(target.shape) != list(manifest["target"]["shape"]):
-                target_notes.append(f"shape {list(target.shape)}, the manifest says {manifest['target']['shape']}")
+            if list(target.shape) != list(manifest.target.shape):
+                target_notes.append(f"shape {list(target.shape)}, the manifest says {list(manifest.target.shape)}")
             if target.ndim != 2 or not np.all(np.isfinite(target)) or target.min() < 0 or target.sum() <= 0:
                 target_notes.append("not a finite, non-negative 2-D density with positive mass")
                 target = None
@@ -242,14 +243,13 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
                                [Where(file=tname, note=n) for n in target_notes]))
 
     # plan_id: the manifest's own content, the binaries and the target, as the writer derived it
-    if all(e["files"]["binary"]["name"] in blobs for e in entries) and tname in blobs:
-        parts = [blobs.get(e["files"][kind]["name"], b"") for e in sorted(entries, key=lambda e: e["id"])
-                 for kind in ("binary", "dimples")]
-        expected = content_plan_id(manifest, parts + [blobs[tname]])
-        ok = expected == manifest["plan_id"]
+    if all(e.files["binary"].name in blobs for e in entries) and tname in blobs:
+        # the document as stored is what the plan id digests (whatever fields it holds)
+        expected = content_plan_id(document, _plan_id_parts(manifest, blobs))
+        ok = expected == manifest.plan_id
         checks.append(Check("integrity.plan-id", 0.0 if ok else 1.0, 0.0, "problems", ok,
-                            f"plan_id {manifest['plan_id']} matches the content" if ok else
-                            f"plan_id {manifest['plan_id']} does not match the content ({expected}): the manifest "
+                            f"plan_id {manifest.plan_id} matches the content" if ok else
+                            f"plan_id {manifest.plan_id} does not match the content ({expected}): the manifest "
                             "or a binary was changed after compile", None, "<=",
                             () if ok else (Where(file="manifest.json", note=f"content gives {expected}"),)))
     else:
@@ -258,18 +258,21 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
 
     checks.append(job_hash_check(manifest, job))
     usable = target is not None and len(robots) > 0
-    return OpenedPlan(folder, manifest, tuple(robots), target, step_ms, tuple(checks), usable)
+    return OpenedPlan(folder, document, manifest, tuple(robots), target, step_ms, tuple(checks), usable)
 
 
-def _content_matches_plan_id(manifest: dict, blobs: dict[str, bytes]) -> bool:
-    """The plan_id recomputed from the files on disk equals the manifest's (every binary and the target read)."""
-    entries = manifest["robots"]
-    target_name = manifest["target"]["name"]
-    if target_name not in blobs or any(e["files"]["binary"]["name"] not in blobs for e in entries):
-        return False
-    parts = [blobs.get(e["files"][kind]["name"], b"") for e in sorted(entries, key=lambda e: e["id"])
+def _plan_id_parts(manifest: Manifest, blobs: dict[str, bytes]) -> list[bytes]:
+    """What plan_id digests beside the manifest: each robot's binary and dimple file by id, the target."""
+    parts = [blobs.get(e.files[kind].name, b"") for e in sorted(manifest.robots, key=lambda e: e.id)
              for kind in ("binary", "dimples")]
-    return content_plan_id(manifest, parts + [blobs[target_name]]) == manifest["plan_id"]
+    return parts + [blobs[manifest.target.name]]
+
+
+def _content_matches_plan_id(document: dict, manifest: Manifest, blobs: dict[str, bytes]) -> bool:
+    """The plan_id recomputed from the files on disk equals the manifest's (every binary and the target read)."""
+    if manifest.target.name not in blobs or any(e.files["binary"].name not in blobs for e in manifest.robots):
+        return False
+    return content_plan_id(document, _plan_id_parts(manifest, blobs)) == manifest.plan_id
 
 
 def build_info_check(folder: Path) -> Check | None:
@@ -288,13 +291,13 @@ def build_info_check(folder: Path) -> Check | None:
                  items=() if ok else (where,))
 
 
-def job_hash_check(manifest: dict, job) -> Check:
+def job_hash_check(manifest: Manifest, job) -> Check:
     if job is None:
-        return skip("integrity.job-hash", f"job {manifest['job']['name']!r}: not compared (give --job JOB.yaml)")
-    ok = job.job_hash == manifest["job"]["hash"]
+        return skip("integrity.job-hash", f"job {manifest.job.name!r}: not compared (give --job JOB.yaml)")
+    ok = job.job_hash == manifest.job.hash
     detail = (f"made from {job.source.name} ({job.job_hash[:12]})" if ok else
               f"made from a different job: {job.source.name} hashes to {job.job_hash[:12]}, "
-              f"the plan says {manifest['job']['hash'][:12]} (job {manifest['job']['name']!r})")
+              f"the plan says {manifest.job.hash[:12]} (job {manifest.job.name!r})")
     return Check("integrity.job-hash", 0.0 if ok else 1.0, 0.0, "problems", ok, detail, None, "<=",
                  () if ok else (Where(file=str(job.source), note="job hash differs"),))
 
@@ -304,10 +307,6 @@ def _count_check(name: str, problems: list[str], ok_detail: str, items) -> Check
     detail = ok_detail if n == 0 else f"{n} problem{'s' * (n != 1)}: " + "; ".join(
         (w.describe() if isinstance(w, Where) else str(w)) for w in list(items)[:4]) + (" ..." if n > 4 else "")
     return gate(name, float(n), "<=", 0.0, "problems", detail, None, tuple(items))
-
-
-def _region(manifest: dict):
-    return shape(manifest["safe_region"])
 
 
 def _same_rings(rings, expected) -> bool:

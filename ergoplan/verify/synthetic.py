@@ -8,7 +8,6 @@ one step along its arc) and drops dimples at the constant rate while the tool is
 from __future__ import annotations
 
 import hashlib
-import json
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +15,8 @@ import shapely
 from shapely.geometry.base import BaseGeometry
 
 from .. import __version__
-from ..plan import CONVENTION, RobotPlan, build_plan_files, make_records, region_geojson, write_plan_folder
+from ..manifest import Dimpling, Domain, Fourier, JobRef, Manifest, RobotModelEntry
+from ..plan import RobotPlan, build_plan_files, make_records, region_geojson, write_plan_folder
 from ..region import effective_tool_region
 from .motion import Motion
 
@@ -56,42 +56,38 @@ def robot_from_commands(robot_id: int, start_pose, commands, step_s: float, tool
 
 def manifest_base(width_mm: float, height_mm: float, region: BaseGeometry, K: int, step_ms: int,
                   robot_model: dict | None = None, acceptance: dict | None = None, job_name: str = "synthetic",
-                  job_hash: str | None = None, rate_hz: float = 3.9, dimple_diameter_mm: float = 0.17) -> dict:
-    """The manifest fields compile writes before the per-robot entries (see pipeline.compile_job)."""
-    model = {**DEFAULT_MODEL, **(robot_model or {})}
-    accept = {**DEFAULT_ACCEPTANCE, **(acceptance or {})}
-    return {
-        "ergoplan_version": __version__,
-        "casadi_version": "n/a",
-        "job": {"name": job_name, "hash": job_hash or hashlib.sha256(job_name.encode()).hexdigest(),
-                "resolved": {"name": job_name}},
-        "domain": {"width_mm": float(width_mm), "height_mm": float(height_mm),
-                   "origin": "lower-left corner, x right, y up",
-                   "units": {"length": "mm", "time_in_files": "ms", "angle": "rad"}},
-        "safe_region": region_geojson(region),
-        "fourier": {"K": int(K), "convention": CONVENTION},
-        "timestep_ms": int(step_ms),
-        "method": "synthetic",
-        "communication": "full",
-        "seed": 0,
-        "dimpling": {"rate_hz": rate_hz, "dimple_diameter_mm": dimple_diameter_mm},
-        "robot_model": model,
-        "acceptance": accept,
-        "metrics": {"ergodic_metric_dimples": None, "ergodic_metric_trajectory": None, "heterogeneity": None,
-                    "dimples": 0},
-        "solver": {"solves": 0, "failures": 0},
-    }
+                  job_hash: str | None = None, rate_hz: float = 3.9, dimple_diameter_mm: float = 0.17) -> Manifest:
+    """The manifest fields compile writes before the per-robot entries (see pipeline.compile_job);
+    robot_model: fields over DEFAULT_MODEL, acceptance: over DEFAULT_ACCEPTANCE."""
+    return Manifest(
+        ergoplan_version=__version__,
+        casadi_version="n/a",
+        job=JobRef(job_name, job_hash or hashlib.sha256(job_name.encode()).hexdigest(), {"name": job_name}),
+        domain=Domain(float(width_mm), float(height_mm)),
+        safe_region=region_geojson(region),
+        fourier=Fourier(int(K)),
+        timestep_ms=int(step_ms),
+        method="synthetic",
+        communication="full",
+        seed=0,
+        dimpling=Dimpling(rate_hz, dimple_diameter_mm),
+        robot_model=RobotModelEntry.from_json_dict({**DEFAULT_MODEL, **(robot_model or {})}),
+        acceptance={**DEFAULT_ACCEPTANCE, **(acceptance or {})},
+        metrics={"ergodic_metric_dimples": None, "ergodic_metric_trajectory": None, "heterogeneity": None,
+                 "dimples": 0},
+        solver={"solves": 0, "failures": 0},
+    )
 
 
 def write_synthetic_plan(folder: Path, robots: list[RobotPlan], region: BaseGeometry, target: np.ndarray,
                          width_mm: float, height_mm: float, K: int = 8, step_ms: int = 100,
-                         overwrite: bool = True, **manifest_fields) -> dict:
+                         overwrite: bool = True, **manifest_fields) -> Manifest:
     """Write a plan folder through plan.build_plan_files / write_plan_folder; returns the manifest."""
     base = manifest_base(width_mm, height_mm, region, K, step_ms, **manifest_fields)
-    base["metrics"]["dimples"] = int(sum(len(r.dimples) for r in robots))
+    base = base.with_fields(metrics={**base.metrics, "dimples": int(sum(len(r.dimples) for r in robots))})
     manifest, files = build_plan_files(base, robots, np.asarray(target, float), step_ms, region)
     write_plan_folder(Path(folder), files, {"synthetic": True}, overwrite)
-    return json.loads(files["manifest.json"])
+    return manifest
 
 
 # ---------------------------------------------------------------- a small scene used by tests and demos
@@ -137,7 +133,7 @@ def scene_robots(step_s: float = 0.1) -> list[RobotPlan]:
     return [r1, r2]
 
 
-def scene_plan(folder: Path, robots: list[RobotPlan] | None = None, step_ms: int = 100, **manifest_fields) -> dict:
+def scene_plan(folder: Path, robots: list[RobotPlan] | None = None, step_ms: int = 100, **manifest_fields) -> Manifest:
     """Write the scene as a plan folder (generous coverage thresholds: the scene is about safety)."""
     region = scene_region()
     fields = {"acceptance": {"max_ergodic_metric": 1.0, "max_tv_distance": 1.0}, **manifest_fields}

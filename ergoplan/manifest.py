@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import MISSING, dataclass, field, fields, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -38,30 +38,44 @@ DEFAULT_DIMPLE_DIAMETER_MM = 0.17
 PLAN_ID_EXCLUDED = ("format", "format_version", "plan_id", "robots", "target")
 
 
-def _without_none(pairs) -> dict:
-    return {k: v for k, v in pairs if v is not None}
-
-
 def _require(d: Mapping, key: str, where: str):
     if not isinstance(d, Mapping) or key not in d:
         raise InputError(f"manifest: {where}{key} missing")
     return d[key]
 
 
+class _Record:
+    """A JSON object whose keys are the dataclass's fields in order: None left out, tuples as lists.
+    Fields without a default are required when reading."""
+
+    PATH = ""                           # where it sits in the manifest, for messages
+
+    def to_json_dict(self) -> dict:
+        out = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value is not None:
+                out[f.name] = list(value) if isinstance(value, tuple) else value
+        return out
+
+    @classmethod
+    def from_json_dict(cls, d: Mapping):
+        values = {}
+        for f in fields(cls):
+            required = f.default is MISSING and f.default_factory is MISSING
+            value = _require(d, f.name, cls.PATH) if required else d.get(f.name)
+            values[f.name] = tuple(value) if isinstance(value, list) and "tuple" in str(f.type) else value
+        return cls(**values)
+
+
 @dataclass(frozen=True)
-class FileEntry:
+class FileEntry(_Record):
     """A file of the folder with its size and SHA-256."""
 
     name: str
     bytes: int
     sha256: str
-
-    def to_json_dict(self) -> dict:
-        return {"name": self.name, "bytes": self.bytes, "sha256": self.sha256}
-
-    @classmethod
-    def from_json_dict(cls, d: Mapping) -> "FileEntry":
-        return cls(*(_require(d, k, "file entry: ") for k in ("name", "bytes", "sha256")))
+    PATH = "robots[].files.*."
 
 
 @dataclass(frozen=True)
@@ -80,93 +94,59 @@ class RobotEntry:
 
     @classmethod
     def from_json_dict(cls, d: Mapping) -> "RobotEntry":
-        files = _require(d, "files", "robots[]: ")
-        return cls(_require(d, "id", "robots[]: "), {k: FileEntry.from_json_dict(v) for k, v in files.items()},
-                   *(_require(d, k, "robots[]: ") for k in ("records", "duration_ms", "dimples")))
+        files = _require(d, "files", "robots[].")
+        return cls(_require(d, "id", "robots[]."), {k: FileEntry.from_json_dict(v) for k, v in files.items()},
+                   *(_require(d, k, "robots[].") for k in ("records", "duration_ms", "dimples")))
 
 
 @dataclass(frozen=True)
-class TargetEntry:
+class TargetEntry(_Record):
     """The target density grid file and its shape (rows, columns)."""
 
     name: str
     sha256: str
     shape: tuple[int, ...]
-
-    def to_json_dict(self) -> dict:
-        return {"name": self.name, "sha256": self.sha256, "shape": list(self.shape)}
-
-    @classmethod
-    def from_json_dict(cls, d: Mapping) -> "TargetEntry":
-        return cls(_require(d, "name", "target."), _require(d, "sha256", "target."),
-                   tuple(_require(d, "shape", "target.")))
+    PATH = "target."
 
 
 @dataclass(frozen=True)
-class JobRef:
+class JobRef(_Record):
     """The job the plan was made from: name, hash of its bytes, the job with defaults filled."""
 
     name: str
     hash: str
     resolved: dict
-
-    def to_json_dict(self) -> dict:
-        return {"name": self.name, "hash": self.hash, "resolved": self.resolved}
-
-    @classmethod
-    def from_json_dict(cls, d: Mapping) -> "JobRef":
-        return cls(*(_require(d, k, "job.") for k in ("name", "hash", "resolved")))
+    PATH = "job."
 
 
 @dataclass(frozen=True)
-class Domain:
+class Domain(_Record):
     """The workpiece [0, width_mm] x [0, height_mm]."""
 
     width_mm: float
     height_mm: float
     origin: str | None = ORIGIN
     units: dict | None = field(default_factory=lambda: dict(UNITS))
-
-    def to_json_dict(self) -> dict:
-        return _without_none([("width_mm", self.width_mm), ("height_mm", self.height_mm), ("origin", self.origin),
-                              ("units", self.units)])
-
-    @classmethod
-    def from_json_dict(cls, d: Mapping) -> "Domain":
-        return cls(_require(d, "width_mm", "domain."), _require(d, "height_mm", "domain."), d.get("origin"),
-                   d.get("units"))
+    PATH = "domain."
 
 
 @dataclass(frozen=True)
-class Fourier:
+class Fourier(_Record):
     """Fourier terms per axis of the pinned metric convention."""
 
     K: int
     convention: str | None = CONVENTION
-
-    def to_json_dict(self) -> dict:
-        return _without_none([("K", self.K), ("convention", self.convention)])
-
-    @classmethod
-    def from_json_dict(cls, d: Mapping) -> "Fourier":
-        return cls(_require(d, "K", "fourier."), d.get("convention"))
+    PATH = "fourier."
 
 
 @dataclass(frozen=True)
-class Dimpling:
+class Dimpling(_Record):
     rate_hz: float | None = None
     dimple_diameter_mm: float | None = None
 
-    def to_json_dict(self) -> dict:
-        return _without_none([("rate_hz", self.rate_hz), ("dimple_diameter_mm", self.dimple_diameter_mm)])
-
-    @classmethod
-    def from_json_dict(cls, d: Mapping) -> "Dimpling":
-        return cls(d.get("rate_hz"), d.get("dimple_diameter_mm"))
-
 
 @dataclass(frozen=True)
-class RobotModelEntry:
+class RobotModelEntry(_Record):
     """The robot the plan was made for; headroom_fraction and clearance_mm None when not written."""
 
     diameter_mm: float
@@ -176,6 +156,7 @@ class RobotModelEntry:
     tool_offset_mm: tuple[float, float]
     headroom_fraction: float | None = None
     clearance_mm: float | None = None
+    PATH = "robot_model."
 
     @property
     def headroom(self) -> float:
@@ -185,19 +166,6 @@ class RobotModelEntry:
     @property
     def offset_mm(self) -> tuple[float, float]:
         return (float(self.tool_offset_mm[0]), float(self.tool_offset_mm[1]))
-
-    def to_json_dict(self) -> dict:
-        return _without_none([("diameter_mm", self.diameter_mm), ("wheel_base_mm", self.wheel_base_mm),
-                              ("max_wheel_speed_mm_s", self.max_wheel_speed_mm_s),
-                              ("max_accel_mm_s2", self.max_accel_mm_s2), ("tool_offset_mm", list(self.tool_offset_mm)),
-                              ("headroom_fraction", self.headroom_fraction), ("clearance_mm", self.clearance_mm)])
-
-    @classmethod
-    def from_json_dict(cls, d: Mapping) -> "RobotModelEntry":
-        required = ("diameter_mm", "wheel_base_mm", "max_wheel_speed_mm_s", "max_accel_mm_s2", "tool_offset_mm")
-        values = [_require(d, k, "robot_model.") for k in required]
-        values[4] = tuple(values[4])
-        return cls(*values, d.get("headroom_fraction"), d.get("clearance_mm"))
 
 
 # the manifest's fields in the order the file holds them (before `extra`, then robots and target)

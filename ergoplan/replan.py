@@ -90,7 +90,7 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
         start_poses=np.array([_last_pose(logs[rid]) for rid in kept]), duration_s=duration_s,
         timestep_s=step_s, horizon_s=max(horizon_s, step_s), execute_s=min(execute_s, max(horizon_s, step_s)),
         rate_hz=rate, communication=m.communication or "full", seed=int(m.seed or 0),
-        min_separation_mm=float(rm["diameter_mm"]) + clearance, region=region,
+        min_separation_mm=float(rm.diameter_mm) + clearance, region=region,
         prior_coefficients=prior, prior_time_s=len(history) / rate)
     summary = {"parent_planned_dimples": planned, "placed_dimples": int(len(placed_xy)),
                "remaining_dimples": int(remaining), "robots": kept, "duration_s": duration_s}

@@ -9,7 +9,9 @@
       build.json               when and how long: kept out of the hashed, byte-identical content
 
 The folder is written to a temporary sibling and renamed at the end, so an interrupted compile leaves
-nothing half-written. Same job and seed: byte-identical files (build.json aside).
+nothing half-written. Same job and seed: byte-identical files (build.json aside). The manifest's type,
+and the one place it becomes JSON and back, is manifest.py; both writers here (in memory and
+streamed) finish a plan through `_finish_plan`.
 """
 
 from __future__ import annotations

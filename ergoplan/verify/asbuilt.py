@@ -51,7 +51,7 @@ from ..errors import InputError
 from .coverage_checks import coverage_checks
 from .model import Check, Where, failed, gate, info
 from .motion import Motion
-from .pictures import pictures as build_pictures
+from .pictures import build_pictures
 from .safety import box_distance, dimple_safety, path_safety, separation, worst_safety
 
 POSES_HEADER = "t_ms,x_mm,y_mm,heading_rad"

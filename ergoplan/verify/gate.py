@@ -24,7 +24,7 @@ from .dynamics import dimples_on_path, wheel_checks
 from .integrity import open_plan
 from .model import VerifyReport, skip
 from .motion import Motion
-from .pictures import pictures as plan_pictures
+from .pictures import build_pictures
 from .safety import RegionDistance, box_distance, dimple_safety, path_safety, separation, worst_safety
 from .thresholds import resolve_thresholds
 
@@ -65,8 +65,8 @@ def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_bu
     cov = coverage_checks(dimples, motions, opened.target, basis, region, manifest.dimple_diameter_mm, thresholds)
     checks.extend(cov.checks)
     worst = worst_safety(checks, ("safety.tool-path", "safety.dimples"))
-    pictures = plan_pictures(W, H, region, opened.target, cov, motions, dimples, worst, "plan",
-                             diameter_mm=2 * radius)
+    pictures = build_pictures(W, H, region, opened.target, cov, motions, dimples, worst, "plan",
+                              diameter_mm=2 * radius)
 
     if as_built is not None:
         ab_checks, ab_pictures = as_built_checks(Path(as_built), opened, motions, thresholds, basis, region, sd)

@@ -12,8 +12,8 @@ from .coverage_checks import CoverageResult
 from .model import Pictures, RobotPicture
 
 
-def pictures(W, H, region, target, cov: CoverageResult, motions, dimples, worst, source, logged=None,
-              diameter_mm: float = 0.0) -> Pictures:
+def build_pictures(W, H, region, target, cov: CoverageResult, motions, dimples, worst, source, logged=None,
+                   diameter_mm: float = 0.0) -> Pictures:
     """What the report draws: each robot's sampled tool path, tool flag, dimples and start, the
     smoothed densities and metric histories of `cov`, the worst safety point; logged: robot id ->
     logged centre path (as-built)."""

@@ -236,7 +236,7 @@ def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds
     logged_xy = {m.robot_id: m.sample(0.05)[1] for m in motions}
     plan_used = [plan_by_id[rid] for rid in used if rid in plan_by_id]
     pictures = build_pictures(W, H, region, opened.target, cov, plan_used, dimples, worst, "as-built", logged_xy,
-                         diameter_mm=2 * radius)
+                              diameter_mm=2 * radius)
     all_planned = np.concatenate([d[:, 1:3] for d in planned.values()] + [np.zeros((0, 2))])
     missed = np.concatenate([planned[rid][fates[rid] < 0, 1:3] for rid in planned] + [np.zeros((0, 2))])
     pictures = replace(pictures, planned_dimples=all_planned, missed_dimples=missed)

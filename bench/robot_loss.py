@@ -69,8 +69,8 @@ def row(name: str, plan, points: np.ndarray, planned: int, wall_s: float, uninte
 
 def planner_cases(plan_folder: Path, work: Path, seed: int, lost: int, halt_s: float, replan: bool) -> list[dict]:
     plan = load_plan(plan_folder)
-    planned = sum(int(r["dimples"]) for r in plan.manifest["robots"])
-    method = plan.manifest["method"]
+    planned = plan.manifest.planned_dimples
+    method = plan.manifest.method
     t0 = time.perf_counter()
     whole = simulate(plan, seed=seed)
     rows = [row(f"{method}: uninterrupted", plan, landed(whole), planned, time.perf_counter() - t0, None)]

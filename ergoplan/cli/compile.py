@@ -95,17 +95,17 @@ def compile_command(
 
 def _summary(compiled, folder: Path) -> dict:
     m = compiled.manifest
-    metrics = m["metrics"]
+    metrics = m.metrics
     unreached = getattr(compiled.result, "unreached", ())   # rows the raster planner could not cover
-    return {"plan": str(folder), "plan_id": m["plan_id"], "job": m["job"]["name"], "method": m["method"],
-            "communication": m["communication"],
-            "robots": [{"id": r["id"], "records": r["records"], "dimples": r["dimples"],
-                        "duration_ms": r["duration_ms"]} for r in m["robots"]],
+    return {"plan": str(folder), "plan_id": m.plan_id, "job": m.job.name, "method": m.method,
+            "communication": m.communication,
+            "robots": [{"id": r.id, "records": r.records, "dimples": r.dimples, "duration_ms": r.duration_ms}
+                       for r in m.robots],
             "dimples": metrics["dimples"], "area_coverage": metrics["area_coverage"],
             "ergodic_metric_dimples": metrics["ergodic_metric_dimples"],
             "ergodic_metric_trajectory": metrics["ergodic_metric_trajectory"],
-            "heterogeneity": metrics["heterogeneity"], "solves": m["solver"]["solves"],
-            "solver_failures": m["solver"]["failures"],
+            "heterogeneity": metrics["heterogeneity"], "solves": m.solver["solves"],
+            "solver_failures": m.solver["failures"],
             "unreached_rows": len({u.row for u in unreached}),
             "unreached_mm": round(sum(u.length_mm for u in unreached), 3), "wall_s": compiled.build_info["wall_s"]}
 

@@ -82,7 +82,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .base import PlanningProblem, exact_signed_distance, max_sagitta_mm
+from .base import PlanningProblem, exact_signed_distance
+from .kinematics import (SINC_SERIES_MAX_RAD, arc_displacement, max_sagitta_mm, sinc_series, tool_xy,
+                         unicycle_speeds)
 
 NX, NU = 3, 2
 
@@ -111,9 +113,16 @@ class NlpSettings:
     numpy_gauss_newton: bool = False  # the Gauss-Newton block by numpy (long horizons, not compiled)
 
 
-def sinc_series(a):
-    a2 = a * a
-    return 1.0 - a2 / 6.0 + a2 * a2 / 120.0 - a2 * a2 * a2 / 5040.0
+def _speeds(u, wheel_base_mm: float):
+    """`unicycle_speeds` of a wheel-speed symbol u (2,), each from its own reads of u: reads shared by
+    v and w would change the order in which CasADi's derivatives sum, and so the solutions' last bits."""
+    return unicycle_speeds(u[0], u[1], wheel_base_mm)[0], unicycle_speeds(u[0], u[1], wheel_base_mm)[1]
+
+
+def _sinc_symbolic(a):
+    """sin(a)/a of a CasADi symbol for robots that turn more than SINC_SERIES_MAX_RAD in half a step:
+    the series near 0 (where sin(a)/a is 0/0), sin(a)/a beyond, as `kinematics.sinc` computes it."""
+    return ca.if_else(ca.fabs(a) <= SINC_SERIES_MAX_RAD, sinc_series(a), ca.sin(a) / a)
 
 
 def _resampled_table(problem: PlanningProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -278,6 +287,7 @@ class HorizonNlp:
         self.a_dt = a_dt
         ox, oy = robot.tool_offset_mm
         b = robot.wheel_base_mm
+        sinc = sinc_series if robot.max_half_turn_rad(dt) <= SINC_SERIES_MAX_RAD else _sinc_symbolic
 
         # ---- symbols
         stage = NU + NX
@@ -295,18 +305,13 @@ class HorizonNlp:
         xs = [w[t * stage + NU: (t + 1) * stage] for t in range(n)]
 
         def tool(x):
-            c, s = ca.cos(x[2]), ca.sin(x[2])
             if ox == 0.0 and oy == 0.0:
                 return x[0:2]
-            return ca.vertcat(x[0] + c * ox - s * oy, x[1] + s * ox + c * oy)
+            return ca.vertcat(*tool_xy(x[0], x[1], x[2], robot.tool_offset_mm, ca.cos, ca.sin))
 
         def step(x, u):
-            v = 0.5 * (u[0] + u[1])
-            om = (u[1] - u[0]) / b
-            half = 0.5 * om * dt
-            chord = v * dt * sinc_series(half)
-            return ca.vertcat(x[0] + chord * ca.cos(x[2] + half), x[1] + chord * ca.sin(x[2] + half),
-                              x[2] + om * dt)
+            dx, dy, dth = arc_displacement(x[2], *_speeds(u, b), dt, ca.cos, ca.sin, sinc)
+            return ca.vertcat(x[0] + dx, x[1] + dy, x[2] + dth)
 
         def arc_length(u):
             v = 0.5 * (u[0] + u[1])

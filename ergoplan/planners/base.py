@@ -1,14 +1,14 @@
-"""What every planner takes and returns: the robot, the problem, the trajectories and the result.
+"""What every planner takes and returns: the problem, the trajectories and the result.
 
 A planner is a function `plan(problem, progress=None) -> PlanResult`. It never reads a job file:
 the caller (the compile command, or a test through `problem_from_polygons`) resolves the job into a
-`PlanningProblem` first. Shared kinematics (the differential drive integrated exactly over a step,
-the tool point, dimples along the executed path) live here so every planner emits the same records.
+`PlanningProblem` first. The robot model and its exact arcs are planners/kinematics.py; the safety
+check, the start check and the records with their dimples along the executed path live here, so
+every planner emits the same records.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -19,6 +19,8 @@ from ..ergodic import (FourierBasis, density_coefficients, ergodic_metric,
                        heterogeneity)
 from ..errors import InputError
 from ..region import SignedDistanceField, effective_tool_region, signed_distance_field
+from .kinematics import (RobotModel, body_speeds, max_sagitta_mm, step_pose, step_pose_scalar, tool_point,
+                         tool_step_length_mm)
 
 COMMUNICATION_MODES = ("full", "none")
 
@@ -27,32 +29,6 @@ Progress = Callable[[float, float, float], None]
 
 class PlanningError(InputError, ValueError):
     """The problem cannot be planned as given (e.g. a robot starts with its tool in a hole): exit 2."""
-
-
-@dataclass(frozen=True)
-class RobotModel:
-    """A differential-drive robot: a disc of `diameter_mm` with its tool at `tool_offset_mm`
-    (x forward, y left, in the robot frame, from the wheel-axle centre)."""
-
-    wheel_base_mm: float
-    max_wheel_speed_mm_s: float
-    max_accel_mm_s2: float
-    diameter_mm: float
-    tool_offset_mm: tuple[float, float] = (0.0, 0.0)
-
-    def __post_init__(self) -> None:
-        problems = [f"{name} must be positive, got {getattr(self, name)!r}"
-                    for name in ("wheel_base_mm", "max_wheel_speed_mm_s", "max_accel_mm_s2",
-                                 "diameter_mm") if not getattr(self, name) > 0]
-        if len(tuple(self.tool_offset_mm)) != 2:
-            problems.append(f"tool_offset_mm must be (x, y), got {self.tool_offset_mm!r}")
-        if problems:
-            raise ValueError("RobotModel: " + "; ".join(problems))
-        object.__setattr__(self, "tool_offset_mm", tuple(float(v) for v in self.tool_offset_mm))
-
-    @property
-    def radius_mm(self) -> float:
-        return self.diameter_mm / 2.0
 
 
 @dataclass(frozen=True)
@@ -188,64 +164,12 @@ class PlanResult:
     dimple_counts: np.ndarray = field(repr=False)
 
 
-# ----------------------------------------------------------------------------------------- kinematics
-
-def sinc_half(a: np.ndarray) -> np.ndarray:
-    """sin(a)/a for |a| <= ~1 by its Taylor series (the CasADi side uses the same polynomial)."""
-    a2 = a * a
-    return 1.0 - a2 / 6.0 + a2 * a2 / 120.0 - a2 * a2 * a2 / 5040.0
-
-
-def step_pose(pose: np.ndarray, wheels: np.ndarray, dt_s: float, wheel_base_mm: float) -> np.ndarray:
-    """Exact arc of a differential drive holding wheel speeds (vL, vR) for dt_s.
-    pose (..., 3), wheels (..., 2) -> (..., 3)."""
-    pose = np.asarray(pose, dtype=float)
-    wheels = np.asarray(wheels, dtype=float)
-    v = 0.5 * (wheels[..., 0] + wheels[..., 1])
-    w = (wheels[..., 1] - wheels[..., 0]) / wheel_base_mm
-    half = 0.5 * w * dt_s
-    chord = v * dt_s * sinc_half(half)
-    mid = pose[..., 2] + half
-    return np.stack([pose[..., 0] + chord * np.cos(mid), pose[..., 1] + chord * np.sin(mid),
-                     pose[..., 2] + w * dt_s], axis=-1)
-
-
-def tool_point(pose: np.ndarray, tool_offset_mm: tuple[float, float]) -> np.ndarray:
-    pose = np.asarray(pose, dtype=float)
-    ox, oy = tool_offset_mm
-    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    return np.stack([pose[..., 0] + c * ox - s * oy, pose[..., 1] + s * ox + c * oy], axis=-1)
-
-
-def body_speeds(wheels: np.ndarray, wheel_base_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    wheels = np.asarray(wheels, dtype=float)
-    return 0.5 * (wheels[..., 0] + wheels[..., 1]), (wheels[..., 1] - wheels[..., 0]) / wheel_base_mm
-
+# ------------------------------------------------------------------------------------ motion helpers
 
 def wheel_speeds(trajectory: RobotTrajectory, robot: RobotModel) -> np.ndarray:
     """(M, 2) left and right wheel speeds of the records' commands."""
     half = 0.5 * trajectory.turn_rad_s * robot.wheel_base_mm
     return np.stack([trajectory.speed_mm_s - half, trajectory.speed_mm_s + half], axis=-1)
-
-
-def tool_step_length_mm(wheels: np.ndarray, dt_s: float, robot: RobotModel) -> np.ndarray:
-    """Arc length the tool point travels in one step (it moves on a circle about the ICR)."""
-    v, w = body_speeds(wheels, robot.wheel_base_mm)
-    ox, oy = robot.tool_offset_mm
-    return dt_s * np.hypot(v - w * oy, w * ox)
-
-
-def max_sagitta_mm(robot: RobotModel, dt_s: float, samples: int = 81) -> float:
-    """Largest bulge of a one-step arc of the robot centre beyond its chord, over all wheel speeds."""
-    vmax = robot.max_wheel_speed_mm_s
-    g = np.linspace(-vmax, vmax, samples)
-    wl, wr = np.meshgrid(g, g)
-    v, w = body_speeds(np.stack([wl, wr], -1), robot.wheel_base_mm)
-    theta = np.abs(w) * dt_s
-    with np.errstate(divide="ignore", invalid="ignore"):
-        radius = np.where(theta > 1e-12, np.abs(v) * dt_s / np.maximum(theta, 1e-12), np.inf)
-        sag = np.where(theta > 1e-12, radius * (1 - np.cos(np.minimum(theta, np.pi) / 2)), 0.0)
-    return float(np.nanmax(sag))
 
 
 def exact_signed_distance(region, points: np.ndarray, boundary=None) -> np.ndarray:
@@ -320,13 +244,7 @@ class SafetyChecker:
         x, y, th = (float(v) for v in x0)
         out = []
         for ul, ur in np.asarray(controls, float).tolist():
-            v = 0.5 * (ul + ur)
-            w = (ur - ul) / b
-            half = 0.5 * w * dt
-            a2 = half * half
-            chord = v * dt * (1.0 - a2 / 6.0 + a2 * a2 / 120.0 - a2 * a2 * a2 / 5040.0)
-            mid = th + half
-            x, y, th = x + chord * math.cos(mid), y + chord * math.sin(mid), th + w * dt
+            x, y, th = step_pose_scalar(x, y, th, ul, ur, dt, b)
             out.append((x, y, th))
         return np.array(out).reshape(-1, 3)
 

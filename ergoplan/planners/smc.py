@@ -38,8 +38,10 @@ import shapely
 
 from ..ergodic import ergodic_metric
 from ..region import region_rings
-from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, body_speeds, brake_step,
-                   check_start, make_trajectory, sinc_half, tool_point, tool_step_length_mm)
+from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake_step, check_start,
+                   make_trajectory)
+from .kinematics import (arc_displacement, body_speeds, tool_arc_length_mm, tool_point, tool_step_length_mm,
+                         tool_xy, unicycle_speeds)
 from .output import PlanOutput, trajectory_result
 
 METHOD = "smc"
@@ -228,32 +230,21 @@ class _Filter:
         the body speeds v, w (m, S+1): step_pose's arithmetic for all steps at once, headings and
         positions summed in step order."""
         dt = self.p.timestep_s
-        v = 0.5 * (seq[..., 0] + seq[..., 1])
-        w = (seq[..., 1] - seq[..., 0]) / self.p.robot.wheel_base_mm
-        half = 0.5 * w * dt
-        chord = v * dt * sinc_half(half)
+        v, w = unicycle_speeds(seq[..., 0], seq[..., 1], self.p.robot.wheel_base_mm)
         m, P = len(poses), seq.shape[1] + 1
         th, xy = np.empty((m, P)), np.empty((2, m, P))
         th[:, 0], th[:, 1:] = poses[:, 2], w * dt
         np.add.accumulate(th, axis=1, out=th)
-        mid = th[:, :-1] + half
+        # the arcs from the headings before each step (the turn is summed in step order above)
+        xy[0, :, 1:], xy[1, :, 1:], _ = arc_displacement(th[:, :-1], v, w, dt)
         xy[:, :, 0] = poses[:, :2].T
-        np.multiply(chord, np.cos(mid), out=xy[0, :, 1:])
-        np.multiply(chord, np.sin(mid), out=xy[1, :, 1:])
         np.add.accumulate(xy, axis=2, out=xy)
         return xy, th, v, w
 
     def _tool_paths(self, x, y, th, v, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Tool points x, y (m, S+2) along the paths and half of each step's tool arc length (m, S+1):
-        tool_point's and tool_step_length_mm's arithmetic. With the tool at the centre, the centre
-        itself and dt |v| / 2: the same numbers (x + 0 - 0 = x for x != 0, and no centre at 0 passes
-        the body test; hypot(v, 0) = |v|)."""
-        ox, oy = self.p.robot.tool_offset_mm
-        dt = self.p.timestep_s
-        if ox == 0 and oy == 0:
-            return x, y, 0.5 * (dt * np.abs(v))
-        c, s = np.cos(th), np.sin(th)
-        return x + c * ox - s * oy, y + s * ox + c * oy, 0.5 * (dt * np.hypot(v - w * oy, w * ox))
+        """Tool points x, y (m, S+2) along the paths and half of each step's tool arc length (m, S+1)."""
+        offset = self.p.robot.tool_offset_mm
+        return (*tool_xy(x, y, th, offset), 0.5 * tool_arc_length_mm(v, w, self.p.timestep_s, offset))
 
     def _tool_paths_inside(self, tx, ty, seq, half) -> np.ndarray:
         """Whether each tool path (n, S+2) passes the arc and CBF tests: decided from certified distance

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from ..base import PlanningProblem, RobotTrajectory, exact_signed_distance, make_trajectory, step_pose
+from ..base import PlanningProblem, RobotTrajectory, exact_signed_distance, make_trajectory
+from ..kinematics import step_pose
 
 
 @dataclass(frozen=True)

@@ -207,7 +207,7 @@ def _manifest_base(job: Job, problem: PlanningProblem, density: Density, result:
                         "headroom_fraction": job.robots.headroom_fraction, "clearance_mm": job.robots.clearance_mm},
         "acceptance": json.loads(job.resolved)["acceptance"],
         "metrics": _rounded(metrics),
-        "solver": {"solves": int(result.stats.solves), "failures": int(result.stats.failures)},
+        "solver": result.stats.manifest_entry(),
     }
 
 

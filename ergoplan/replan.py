@@ -123,7 +123,7 @@ def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids
         for row, rid in zip(metrics.get("per_robot", []), kept):
             row["id"] = rid
         base.update({"ergoplan_version": __version__, "method": result.method, "metrics": _rounded(metrics),
-                     "solver": {"solves": int(result.stats.solves), "failures": int(result.stats.failures)},
+                     "solver": result.stats.manifest_entry(),
                      "parent_plan_id": parent.plan_id, "continues_logs": log_hashes(Path(log_folder), logs),
                      "continuation": summary})
         manifest = writer.finish(base, parent.target)

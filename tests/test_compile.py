@@ -238,3 +238,33 @@ def test_the_planning_problem_carries_the_headroom_and_the_clearance(tmp_path):
     assert problem.robot.max_wheel_speed_mm_s == pytest.approx(0.7 * 80)
     assert problem.robot.max_accel_mm_s2 == pytest.approx(0.7 * 200)
     assert problem.separation_mm == pytest.approx(75 + 9.0)
+
+
+def test_the_manifest_carries_every_solver_count(tmp_path, cli, monkeypatch):
+    """The manifest's "solver" record is the planner's counts, whole: its solves and IPOPT iterations
+    are those of the NLP's solve calls, counted here around them (in this process: no solver processes);
+    no wall time in it."""
+    import ergoplan.planners.ergodic as ergodic
+    from ergoplan.planners._nlp import HorizonNlp
+    from ergoplan.planners.pool import InlinePool
+    from ergoplan.planners.stats import COUNTS
+
+    calls = {"solves": 0, "iterations": 0}
+    solve = HorizonNlp.solve
+
+    def counted(self, *args, **kwargs):
+        answer = solve(self, *args, **kwargs)
+        calls["solves"] += 1
+        calls["iterations"] += int(answer[4])
+        return answer
+
+    monkeypatch.setattr(HorizonNlp, "solve", counted)
+    monkeypatch.setattr(ergodic, "make_pool", lambda problem, settings, stepper, *rest: InlinePool(stepper))
+    out = tmp_path / "a.plan"
+    result = cli("compile", short_job(tmp_path), "-o", out, "--quiet", "--no-verify")
+    assert result.code == 0, result.err
+    solver = load_plan(out).manifest["solver"]
+    assert list(solver) == list(COUNTS)
+    assert solver["solves"] == calls["solves"] >= 2 * 6          # two robots, six rounds
+    assert solver["iterations"] == calls["iterations"] > solver["solves"]
+    assert solver["failures"] == solver["fallbacks_shift"] + solver["fallbacks_stop"]

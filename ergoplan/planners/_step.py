@@ -12,6 +12,7 @@ import numpy as np
 
 from ._nlp import HorizonNlp, NlpSettings
 from .base import PlanningProblem, SafetyChecker, brake
+from .stats import SolverStats
 
 # the finishing window's objective is small (alpha = 1): unscaled, IPOPT called it acceptable after as
 # few as 6 iterations (dog, two passes: 8.7e-6 against 8.3e-6 scaled)
@@ -99,25 +100,23 @@ class RobotStepper:
         return (nlp.split(w)[0] if np.all(np.isfinite(w)) else None), status, iters
 
     def __call__(self, task: StepTask | FinishTask) -> tuple:
-        """(controls (n, 2), states (n, 3), tool flag, warm start or None, counts) for the round; a
+        """(controls (n, 2), states (n, 3), tool flag, warm start or None, SolverStats) for the round; a
         FinishTask goes to `finish`."""
         if isinstance(task, FinishTask):
             return self.finish(task)
         nlp = self.nlp
-        counts = {"solves": 0, "iters": 0, "retries": 0, "failures": 0, "shift": 0, "stop": 0}
+        stats = SolverStats()
         for max_iter in (None, nlp.settings.retry_iter):   # a rejected step is solved again, longer (rare)
             w, lam_x, lam_g, status, iters = nlp.solve(*task.job, max_iter=max_iter)
-            counts["solves"] += 1
-            counts["iters"] += iters
-            counts["retries"] += max_iter is not None
+            stats += SolverStats(solves=1, iterations=iters, retries=int(max_iter is not None))
             accepted = self.checked(w, status, task.x0, task.u_prev, task.steps, task.tool_on)
             if accepted is not None:
                 cmd, states = accepted
-                return cmd, states, task.tool_on, self._warm(cmd, states, lam_x, lam_g), counts
-        counts["failures"] += 1
-        cmd, states, tool = fallback(self.checker, task.plan_u, task.x0, task.u_prev, self.E, self.n,
-                                     task.tool_on, counts)
-        return cmd, states, tool, self._warm(cmd, states, np.zeros(nlp.nw), np.zeros(nlp.ng)), counts
+                return cmd, states, task.tool_on, self._warm(cmd, states, lam_x, lam_g), stats
+        cmd, states, tool, used = fallback(self.checker, task.plan_u, task.x0, task.u_prev, self.E, self.n,
+                                           task.tool_on)
+        stats += used + SolverStats(failures=1)
+        return cmd, states, tool, self._warm(cmd, states, np.zeros(nlp.nw), np.zeros(nlp.ng)), stats
 
     def _warm(self, cmd, states, lam_x, lam_g) -> Warm | None:
         """The next round's warm start: plan and multipliers shifted by the executed steps, the tail
@@ -130,19 +129,16 @@ class RobotStepper:
                     *self.nlp.shift_multipliers(lam_x, lam_g, E))
 
 
-def fallback(checker: SafetyChecker, plan_u, x0, u_prev, E, n, tool_on, counts):
+def fallback(checker: SafetyChecker, plan_u, x0, u_prev, E, n, tool_on):
     """A safe action when a solve fails: the previous plan's tail, else braking, else braking with
-    the tool lifted. Returns controls (n, 2), states (n, 3) and the tool flag."""
+    the tool lifted. Returns controls (n, 2), states (n, 3), the tool flag and the fallback's count."""
     if plan_u is not None and len(plan_u) >= 2 * E:
         cmd = checker.clip(u_prev, np.vstack([plan_u[E:], np.repeat(plan_u[-1:], E, axis=0)]))
         states = checker.simulate(x0, cmd)
         if checker.safe(x0, cmd[:E], states[:E], tool_on):
-            counts["shift"] += 1
-            return cmd, states, tool_on
+            return cmd, states, tool_on, SolverStats(fallbacks_shift=1)
     cmd = brake(u_prev, n, checker.a_dt)
     states = checker.simulate(x0, cmd)
-    counts["stop"] += 1
     if checker.safe(x0, cmd[:E], states[:E], tool_on):
-        return cmd, states, tool_on
-    counts["lifted"] = counts.get("lifted", 0) + 1
-    return cmd, states, False
+        return cmd, states, tool_on, SolverStats(fallbacks_stop=1)
+    return cmd, states, False, SolverStats(fallbacks_stop=1, fallbacks_lifted=1)

@@ -21,6 +21,7 @@ from ..errors import InputError
 from ..region import SignedDistanceField, effective_tool_region, signed_distance_field
 from .kinematics import (RobotModel, body_speeds, max_sagitta_mm, step_pose, step_pose_scalar, tool_point,
                          tool_step_length_mm)
+from .stats import SolverStats
 
 COMMUNICATION_MODES = ("full", "none")
 
@@ -135,17 +136,6 @@ class RobotTrajectory:
     turn_rad_s: np.ndarray   # (M,)
     tool_on: np.ndarray      # (M,) bool
     dimples: np.ndarray      # (D, 3) t_s, x_mm, y_mm
-
-
-@dataclass(frozen=True)
-class SolverStats:
-    solves: int
-    failures: int
-    wall_s: float
-    fallbacks_shift: int = 0   # failed solves answered by the previous plan's tail
-    fallbacks_stop: int = 0    # failed solves answered by braking to a stop
-    mean_iterations: float = 0.0
-    notes: tuple[str, ...] = ()   # what a planner reports beyond the counts (e.g. dimples that do not fit)
 
 
 @dataclass(frozen=True)

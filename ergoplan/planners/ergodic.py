@@ -67,7 +67,7 @@ from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyC
                    check_start, segment_dimples, tool_point, tool_step_length_mm)
 
 METHOD = "ergodic"
-CHECKPOINT_FORMAT = "ergoplan-checkpoint/3"      # 3: the partial binaries have plan format 2's 68-byte header
+CHECKPOINT_FORMAT = "ergoplan-checkpoint/4"      # 4: the solver counts are a SolverStats (3: a dict)
 SEPARATION_LOOKAHEAD_STEPS = 3      # conflicts are looked for this far past the executed segment
 FINISH_GROUP = 2                    # robots whose finishing solves run side by side
 
@@ -107,15 +107,14 @@ class _State:
     plan_u: list               # current plan per robot: controls (n, 2) from the round's start
     plan_x: list               # ... and the states (n, 3) after each step
     warm: list
-    counts: dict
+    stats: SolverStats
     output: dict | None = None
 
     @classmethod
     def initial(cls, problem: PlanningProblem) -> "_State":
         N, K = problem.n_robots, problem.basis.K
         return cls(0, np.array(problem.start_poses, float), np.zeros(N, dtype=bool), np.zeros((N, K, K)),
-                   np.zeros(N), np.zeros((N, 2)), [None] * N, [None] * N, [None] * N,
-                   {"solves": 0, "failures": 0, "shift": 0, "stop": 0, "iters": 0, "retries": 0})
+                   np.zeros(N), np.zeros((N, 2)), [None] * N, [None] * N, [None] * N, SolverStats())
 
 
 def run_fingerprint(problem: PlanningProblem, settings: ErgodicSettings) -> str:
@@ -178,17 +177,14 @@ def plan(problem: PlanningProblem, progress: Progress | None = None,
     stepper = RobotStepper(problem, settings.nlp)
     pool = make_pool(problem, settings.nlp, stepper, settings.workers, settings.cluster)
     try:
-        counts = _run(problem, progress, stepper, pool, settings, output)
+        stats = _run(problem, progress, stepper, pool, settings, output)
     finally:
         pool.shutdown()
-    stats = SolverStats(solves=counts["solves"], failures=counts["failures"],
-                        wall_s=time.perf_counter() - wall0, fallbacks_shift=counts["shift"],
-                        fallbacks_stop=counts["stop"],
-                        mean_iterations=counts["iters"] / max(counts["solves"], 1))
-    return output.result(METHOD, stats)
+    return output.result(METHOD, replace(stats, wall_s=time.perf_counter() - wall0))
 
 
-def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanOutput) -> dict:
+def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanOutput) -> SolverStats:
+    """The rounds, the finishing window and the last record; the run's solver counts."""
     nlp, checker = stepper.nlp, stepper.checker
     N, n, E, dt = problem.n_robots, problem.horizon_steps, problem.execute_steps, problem.timestep_s
     basis, phi = problem.basis, np.asarray(problem.phi_k, float)
@@ -203,7 +199,7 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
     if settings.resume:
         output.restore(state.output)
     hist_sum, hist_time, u_prev = state.hist_sum, state.hist_time, state.u_prev
-    plan_u, plan_x, warm, counts = state.plan_u, state.plan_x, state.warm, state.counts
+    plan_u, plan_x, warm = state.plan_u, state.plan_x, state.warm
     saved_at = time.perf_counter()
 
     rounds = -(-total // E)
@@ -268,14 +264,13 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
 
         tasks = [StepTask(jobs[i], x_now[i], u_prev[i], bool(on_now[i]), steps, plan_u[i]) for i in range(N)]
         decided = []
-        for i, (cmd, states, tool, warm_next, delta) in enumerate(pool.solve_all(tasks)):
+        for i, (cmd, states, tool, warm_next, step_stats) in enumerate(pool.solve_all(tasks)):
             plan_u[i], plan_x[i], warm[i] = cmd, states, warm_next
             decided.append((cmd, states, tool))
-            for key, value in delta.items():
-                counts[key] = counts.get(key, 0) + value
+            state.stats += step_stats
         if settings.repair_separation and N > 1:
-            _repair_separation(problem, stepper, x_now, u_prev, offsets, scales, jobs, decided,
-                               plan_u, plan_x, warm, steps, rnd, counts)
+            state.stats += _repair_separation(problem, stepper, x_now, u_prev, offsets, scales, jobs, decided,
+                                              plan_u, plan_x, warm, steps, rnd)
         seg_wheels = np.stack([decided[i][0][:steps] for i in range(N)])
         seg_poses = np.concatenate([x_now[:, None], np.stack([decided[i][1][:steps] for i in range(N)])], axis=1)
         seg_tool = np.array([bool(decided[i][2]) for i in range(N)])
@@ -304,15 +299,16 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
         poses = np.concatenate([held[0][0][:, :1]] + [seg[0][:, 1:] for seg in held], axis=1)
         wheels = np.concatenate([seg[1] for seg in held], axis=1)
         tools = np.concatenate([seg[2] for seg in held], axis=1)
-        poses, wheels = replan_window(problem, stepper, pool, settings, at_window,
-                                      (output.dimple_sums.copy(), output.dimple_counts.copy()), poses, wheels,
-                                      tools, counts)
+        poses, wheels, window_stats = replan_window(problem, stepper, pool, settings, at_window,
+                                                    (output.dimple_sums.copy(), output.dimple_counts.copy()),
+                                                    poses, wheels, tools)
+        state.stats += window_stats
         output.add_steps(k_window, poses, wheels, tools)
         state.x_now = poses[:, -1].copy()
     # last record: tool flag as it would be for a next step
     tools_end = tool_point(state.x_now, robot.tool_offset_mm)
     output.finish(state.x_now, state.tool_last & (checker.distance(tools_end) >= 0))
-    return counts
+    return state.stats
 
 
 def finishing_window(problem: PlanningProblem, settings: ErgodicSettings) -> int:
@@ -327,8 +323,9 @@ def finishing_window(problem: PlanningProblem, settings: ErgodicSettings) -> int
 
 
 def replan_window(problem: PlanningProblem, stepper: RobotStepper, pool, settings: ErgodicSettings, start,
-                  dimples_before, poses: np.ndarray, wheels: np.ndarray, tools: np.ndarray, counts: dict):
-    """The window's plans (poses (N, m+1, 3), wheels (N, m, 2)) re-planned on the exact final metric.
+                  dimples_before, poses: np.ndarray, wheels: np.ndarray, tools: np.ndarray):
+    """The window's plans (poses (N, m+1, 3), wheels (N, m, 2)) re-planned on the exact final metric, and
+    the solver counts of the re-planning.
 
     The receding horizon sees 2 s ahead, so the metric at the run's end is the level its last strokes
     happen to leave (on dog it swings 1.0-1.9e-5 over the last 20 s). Here the robots, two at a time
@@ -386,11 +383,11 @@ def replan_window(problem: PlanningProblem, stepper: RobotStepper, pool, setting
 
     order = [int(i) for i in np.nonzero(np.all(tools, axis=1))[0]]
     groups = [order[g:g + FINISH_GROUP] for g in range(0, len(order), FINISH_GROUP)]
+    stats = SolverStats()
     for _ in range(settings.finish_passes):
         for group in groups:
             for i, (controls, status, iters) in zip(group, pool.solve_all([task(i) for i in group])):
-                counts["solves"] += 1
-                counts["iters"] += iters
+                stats += SolverStats(solves=1, iterations=iters)
                 if controls is None or status not in ACCEPT_STATUS:
                     continue
                 cmd = checker.clip(u_start[i], controls)
@@ -409,11 +406,11 @@ def replan_window(problem: PlanningProblem, stepper: RobotStepper, pool, setting
                 wheels[i], poses[i, 1:] = cmd, states
                 sums[i] = dt * sums_per_robot(tool_point(states[None], robot.tool_offset_mm), basis)[0]
                 d_sums[i], d_counts[i] = new_d_sum[0], new_d_count[0]
-    return poses, wheels
+    return poses, wheels, stats
 
 
 def _repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, scales, jobs, decided, plan_u,
-                       plan_x, warm, steps, rnd, counts) -> None:
+                       plan_x, warm, steps, rnd) -> SolverStats:
     """Robots replan at the same instant against each other's previous plans, so two may both head
     into the same free space. For each pair whose new plans, over the executed segment and a few steps
     beyond it, come closer than the separation (and closer than they already were), the robot of lower
@@ -422,7 +419,8 @@ def _repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, s
     communication the robots share one goal and braking makes them stand each other off for good
     (measured on club, 120 s: dimple metric 0.15 against 0.0012), so there the re-plan is kept. The order is fixed, so the result does
     not depend on where the round's solves ran. Measured on club, 900 s, K = 24: no contacts, dimple
-    metric 8.6e-6 (7.3e-6 without the repair, which left three body contacts of up to 3.8 mm)."""
+    metric 8.6e-6 (7.3e-6 without the repair, which left three body contacts of up to 3.8 mm).
+    Returns the repair's solver counts."""
     nlp, checker = stepper.nlp, stepper.checker
     N = len(decided)
     limit = problem.separation_mm
@@ -435,24 +433,24 @@ def _repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, s
     reach = min(nlp.n, steps + SEPARATION_LOOKAHEAD_STEPS)
     may_brake = problem.communication == "full"
     braked: set[int] = set()
+    stats = SolverStats()
     for _ in range(3 * N):
         pending = conflicts(np.stack([centres(k, reach) for k in range(N)]), limit, start)
         if not pending:
-            return
+            return stats
         i, j = pending[0]
         order = sorted((i, j), key=lambda r: (r - rnd) % N, reverse=True)
         yielder = order[1] if order[0] in braked else order[0]
         if yielder in braked:
-            return          # both already stopped: their remaining approach is braking distance only
-        counts["separation_repairs"] = counts.get("separation_repairs", 0) + 1
+            return stats    # both already stopped: their remaining approach is braking distance only
+        stats += SolverStats(separation_repairs=1)
         n = nlp.n
         peers = np.stack([decided[k][1][:n, :2] for k in nearest_peers(x_now, yielder, nlp.n_peers)])
         params = nlp.params(x_now[yielder], u_prev[yielder], offsets[yielder], peers, scales[yielder])
         first_cmd, first_states, _ = decided[yielder]
         job = (params, nlp.pack(first_cmd, first_states), np.zeros(nlp.nw), np.zeros(nlp.ng)) + tuple(jobs[yielder][4:])
         w, _, _, status, iters = nlp.solve(*job, max_iter=nlp.settings.repair_iter)
-        counts["solves"] += 1
-        counts["iters"] += iters
+        stats += SolverStats(solves=1, iterations=iters)
         tool = decided[yielder][2]
         accepted = stepper.checked(w, status, x_now[yielder], u_prev[yielder], steps, tool)
         candidate = None if accepted is None else (*accepted, tool)
@@ -471,12 +469,13 @@ def _repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, s
             if not checker.safe(x_now[yielder], cmd[:steps], states[:steps], tool):
                 tool = False
             candidate = (cmd, states, tool)
-            counts["separation_brakes"] = counts.get("separation_brakes", 0) + 1
+            stats += SolverStats(separation_brakes=1)
             decided[yielder] = candidate
             braked.add(yielder)
         cmd, states, _ = candidate
         plan_u[yielder], plan_x[yielder] = cmd, states
         warm[yielder] = None
+    return stats
 
 
 def nearest_peers(poses: np.ndarray, i: int, count: int) -> np.ndarray:

@@ -404,5 +404,5 @@ def plan(problem: PlanningProblem, progress: Progress | None = None, output: Pla
     tool_on[:, -1] = tool_on[:, -2] if total > 0 else on
     trajectories = [make_trajectory(dt, poses[i], wheels[i], tool_on[i], problem.rate_hz, robot)
                     for i in range(N)]
-    stats = SolverStats(solves=0, failures=fallbacks, wall_s=time.perf_counter() - wall0)
+    stats = SolverStats(failures=fallbacks, wall_s=time.perf_counter() - wall0)
     return trajectory_result(problem, trajectories, METHOD, stats, output)

@@ -133,5 +133,5 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     errors = np.concatenate([np.hypot(*(f - q).T) for f, q in zip(fired, planned)] + [np.zeros(0)])
     if len(errors):
         notes.append(f"stipple: fired dimples lie at most {errors.max():.2g} mm from their stipple points")
-    stats = SolverStats(solves=0, failures=0, wall_s=time.perf_counter() - started, notes=tuple(notes))
+    stats = SolverStats(wall_s=time.perf_counter() - started, notes=tuple(notes))
     return trajectory_result(p, [d.trajectory for d in drives], METHOD, stats, output)

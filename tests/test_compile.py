@@ -255,7 +255,7 @@ def test_the_manifest_carries_every_solver_count(tmp_path, cli, monkeypatch):
     def counted(self, *args, **kwargs):
         answer = solve(self, *args, **kwargs)
         calls["solves"] += 1
-        calls["iterations"] += int(answer[4])
+        calls["iterations"] += int(answer.iterations)
         return answer
 
     monkeypatch.setattr(HorizonNlp, "solve", counted)

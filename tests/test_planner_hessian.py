@@ -77,11 +77,11 @@ def test_compiled_nlp_solves_as_the_interpreted_one(tmp_path, monkeypatch):
         ctrl = np.tile([10.0, 12.0], (compiled.n, 1))
         checker = SafetyChecker(problem, compiled.sagitta_mm)
         w0 = compiled.pack(ctrl, checker.simulate(x0, ctrl))
-        job = (params, w0, np.zeros(compiled.nw), np.zeros(compiled.ng), compiled.lbg(0.0, 0.0))
-        a, b = compiled.solve(*job), interpreted.solve(*job)
-        assert a[3] == b[3] and a[4] == b[4]
-        np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-6)
-        assert np.max(np.abs(a[0] - w0)) > 1e-3      # the solver moved: the comparison is not vacuous
+        job = compiled.job(params, w0, compiled.lbg(0.0, 0.0))
+        a, b = compiled.solve(job), interpreted.solve(job)
+        assert a.status == b.status and a.iterations == b.iterations
+        np.testing.assert_allclose(a.w, b.w, rtol=0, atol=1e-6)
+        assert np.max(np.abs(a.w - w0)) > 1e-3      # the solver moved: the comparison is not vacuous
 
 
 def test_numpy_gauss_newton_block_equals_the_casadi_one():

@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ._nlp import HorizonNlp, NlpSettings
+from ._nlp import HorizonNlp, NlpJob, NlpSettings
 from .base import PlanningProblem, SafetyChecker, brake
 from .stats import SolverStats
 
@@ -32,11 +32,10 @@ class Warm:
 
 @dataclass(frozen=True)
 class StepTask:
-    """What a robot's step needs: the NLP inputs (job: parameters, warm start, multipliers, bounds),
-    its state, last command and tool flag at the round's start, the steps it executes, and its
-    previous plan's controls for the fallback."""
+    """What a robot's step needs: the NLP's inputs, its state, last command and tool flag at the round's
+    start, the steps it executes, and its previous plan's controls for the fallback."""
 
-    job: tuple
+    job: NlpJob
     x0: np.ndarray
     u_prev: np.ndarray
     tool_on: bool
@@ -93,11 +92,11 @@ class RobotStepper:
         """(controls (m, 2), IPOPT status, iterations) of a finishing solve; the planner checks them."""
         m = len(task.controls)
         nlp = self.finishing_nlp(m, task.max_iter)
-        lbx, ubx = nlp.bounds(np.clip((m - np.arange(m)) * self.checker.a_dt, 0.0, self.checker.vmax))
+        speed_limit = np.clip((m - np.arange(m)) * self.checker.a_dt, 0.0, self.checker.vmax)
         params = nlp.params(task.x0, task.u_prev, task.P, task.peers)
-        w, _, _, status, iters = nlp.solve(params, nlp.pack(task.controls, task.states), np.zeros(nlp.nw),
-                                           np.zeros(nlp.ng), nlp.lbg(0.0, 0.0), lbx, ubx)
-        return (nlp.split(w)[0] if np.all(np.isfinite(w)) else None), status, iters
+        sol = nlp.solve(nlp.job(params, nlp.pack(task.controls, task.states), nlp.lbg(0.0, 0.0),
+                                speed_limit=speed_limit))
+        return (nlp.split(sol.w)[0] if np.all(np.isfinite(sol.w)) else None), sol.status, sol.iterations
 
     def __call__(self, task: StepTask | FinishTask) -> tuple:
         """(controls (n, 2), states (n, 3), tool flag, warm start or None, SolverStats) for the round; a
@@ -107,12 +106,12 @@ class RobotStepper:
         nlp = self.nlp
         stats = SolverStats()
         for max_iter in (None, nlp.settings.retry_iter):   # a rejected step is solved again, longer (rare)
-            w, lam_x, lam_g, status, iters = nlp.solve(*task.job, max_iter=max_iter)
-            stats += SolverStats(solves=1, iterations=iters, retries=int(max_iter is not None))
-            accepted = self.checked(w, status, task.x0, task.u_prev, task.steps, task.tool_on)
+            sol = nlp.solve(task.job, max_iter=max_iter)
+            stats += SolverStats(solves=1, iterations=sol.iterations, retries=int(max_iter is not None))
+            accepted = self.checked(sol.w, sol.status, task.x0, task.u_prev, task.steps, task.tool_on)
             if accepted is not None:
                 cmd, states = accepted
-                return cmd, states, task.tool_on, self._warm(cmd, states, lam_x, lam_g), stats
+                return cmd, states, task.tool_on, self._warm(cmd, states, sol.lam_x, sol.lam_g), stats
         cmd, states, tool, used = fallback(self.checker, task.plan_u, task.x0, task.u_prev, self.E, self.n,
                                            task.tool_on)
         stats += used + SolverStats(failures=1)

@@ -58,7 +58,7 @@ import shapely
 
 from ..ergodic import ergodic_metric, sums_per_robot
 from ..files import atomic_write_bytes
-from ._nlp import HorizonNlp, NlpSettings
+from ._nlp import HorizonNlp, NlpJob, NlpSettings
 from ._separation import conflicts, min_pair_distances
 from ._step import ACCEPT_STATUS, FinishTask, RobotStepper, StepTask
 from .output import PlanOutput
@@ -256,11 +256,10 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
             else:
                 lbg = nlp.lbg(gamma * min(h_plan[i], 0.0) - 1e-3, -1e9)
             if warm[i] is None:
-                w0 = _cold_start(nlp, checker, x_now[i], u_prev[i])
-                lam_x0, lam_g0 = np.zeros(nlp.nw), np.zeros(nlp.ng)
+                jobs.append(nlp.job(params, _cold_start(nlp, checker, x_now[i], u_prev[i]), lbg,
+                                    speed_limit=speed_limit))
             else:
-                w0, lam_x0, lam_g0 = warm[i].w, warm[i].lam_x, warm[i].lam_g
-            jobs.append((params, w0, lam_x0, lam_g0, lbg) + nlp.bounds(speed_limit))
+                jobs.append(nlp.job(params, warm[i].w, lbg, warm[i].lam_x, warm[i].lam_g, speed_limit))
 
         tasks = [StepTask(jobs[i], x_now[i], u_prev[i], bool(on_now[i]), steps, plan_u[i]) for i in range(N)]
         decided = []
@@ -409,7 +408,7 @@ def replan_window(problem: PlanningProblem, stepper: RobotStepper, pool, setting
     return poses, wheels, stats
 
 
-def _repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, scales, jobs, decided, plan_u,
+def _repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, scales, jobs: list[NlpJob], decided, plan_u,
                        plan_x, warm, steps, rnd) -> SolverStats:
     """Robots replan at the same instant against each other's previous plans, so two may both head
     into the same free space. For each pair whose new plans, over the executed segment and a few steps
@@ -448,11 +447,12 @@ def _repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, s
         peers = np.stack([decided[k][1][:n, :2] for k in nearest_peers(x_now, yielder, nlp.n_peers)])
         params = nlp.params(x_now[yielder], u_prev[yielder], offsets[yielder], peers, scales[yielder])
         first_cmd, first_states, _ = decided[yielder]
-        job = (params, nlp.pack(first_cmd, first_states), np.zeros(nlp.nw), np.zeros(nlp.ng)) + tuple(jobs[yielder][4:])
-        w, _, _, status, iters = nlp.solve(*job, max_iter=nlp.settings.repair_iter)
-        stats += SolverStats(solves=1, iterations=iters)
+        job = replace(jobs[yielder], params=params, w0=nlp.pack(first_cmd, first_states),
+                      lam_x0=np.zeros(nlp.nw), lam_g0=np.zeros(nlp.ng))
+        sol = nlp.solve(job, max_iter=nlp.settings.repair_iter)
+        stats += SolverStats(solves=1, iterations=sol.iterations)
         tool = decided[yielder][2]
-        accepted = stepper.checked(w, status, x_now[yielder], u_prev[yielder], steps, tool)
+        accepted = stepper.checked(sol.w, sol.status, x_now[yielder], u_prev[yielder], steps, tool)
         candidate = None if accepted is None else (*accepted, tool)
         if candidate is not None:
             saved = decided[yielder]

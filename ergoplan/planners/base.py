@@ -19,6 +19,7 @@ from ..ergodic import (FourierBasis, density_coefficients, ergodic_metric,
                        heterogeneity)
 from ..errors import InputError
 from ..region import SignedDistanceField, effective_tool_region, signed_distance_field
+from .arc_inside import ends_have_room
 from .kinematics import (RobotModel, body_speeds, max_sagitta_mm, step_pose, step_pose_scalar, tool_point,
                          tool_step_length_mm)
 from .stats import SolverStats
@@ -191,8 +192,9 @@ class SafetyChecker:
     """Clips commands to the limits, simulates them exactly, and decides whether a segment is safe:
     body centre within the workpiece shrunk by the radius and the largest arc bulge; with the tool on,
     the tool point's true distance to the region boundary at least half the step's arc length at both
-    ends of every step (the distance is 1-Lipschitz, so the whole arc is inside). The true distance is
-    exact when the problem carries its region, else the raster field less 0.75 cell."""
+    ends of every step (planners/arc_inside.py's first stage: the whole arc is inside; the NLP plans
+    with the same bound). The true distance is exact when the problem carries its region, else the
+    raster field less 0.75 cell."""
 
     def __init__(self, problem: PlanningProblem, sagitta_mm: float | None = None):
         self.problem = problem
@@ -247,7 +249,7 @@ class SafetyChecker:
         tools = tool_point(np.vstack([x0, states]), self.robot.tool_offset_mm)
         d = self.distance(tools)
         half = 0.5 * tool_step_length_mm(controls, self.dt, self.robot)
-        return bool(np.all(d[:-1] >= half - eps) and np.all(d[1:] >= half - eps))
+        return bool(np.all(ends_have_room(d[:-1], d[1:], half - eps)))
 
 
 

@@ -12,9 +12,9 @@ within the acceleration limit, the one whose next tool point descends B the most
 Safety filter: a command is admissible only if its step keeps the tool's exact arc inside the
 region, keeps the body on the workpiece, AND braking to a stop right after it keeps all of that too,
 with the discrete CBF h(p+) >= (1 - gamma) h(p) on every step of the sequence. An arc is inside if the
-tool's true distance to the boundary is at least half the arc's length at both ends (the distance is
-1-Lipschitz), or, with the exact region, if its chord starts inside and keeps farther from the boundary
-than the arc's sagitta. The bound alone rejects every step longer than twice the distance, in any
+tool's true distance to the boundary is at least half the arc's length at both ends, or, with the exact
+region, if its chord starts inside and keeps farther from the boundary than the arc's sagitta (the two
+stages of planners/arc_inside.py). The bound alone rejects every step longer than twice the distance, in any
 direction, so a tool that had braked near the edge could not move away from it; the exact test lets it.
 Braking from the previous command is always among the candidates, and it is admissible by induction
 (it continues the brake sequence checked one step earlier), so a safe command always exists: the
@@ -38,6 +38,7 @@ import shapely
 
 from ..ergodic import ergodic_metric
 from ..region import region_rings
+from .arc_inside import arc_sagitta_mm, chords_clear, ends_have_room
 from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake_step, check_start,
                    make_trajectory)
 from .kinematics import (arc_displacement, body_speeds, tool_arc_length_mm, tool_point, tool_step_length_mm,
@@ -165,11 +166,11 @@ def _arc_decisions(lo: np.ndarray, hi: np.ndarray, half: np.ndarray) -> tuple[np
     (n,), and those chord tests (n, S+1). With lo = hi = d every row is one or the other, as the exact
     test decides: an arc is inside if d >= half at both ends, or else if it starts at d >= 0 and its
     chord clears the boundary by its sagitta, and the CBF must hold on every step."""
-    a_yes = np.minimum(lo[:, :-1], lo[:, 1:]) >= half
+    a_yes = ends_have_room(lo[:, :-1], lo[:, 1:], half)
     cbf_yes = np.logical_and.reduce(lo[:, 1:] >= (1 - GAMMA) * hi[:, :-1] - 1e-9, axis=1)
     if a_yes.all() and cbf_yes.all():
         return np.zeros(len(lo), dtype=bool), cbf_yes, np.zeros(half.shape, dtype=bool)
-    a_no = np.minimum(hi[:, :-1], hi[:, 1:]) < half
+    a_no = ~ends_have_room(hi[:, :-1], hi[:, 1:], half)
     cbf_no = np.logical_or.reduce(hi[:, 1:] < (1 - GAMMA) * lo[:, :-1] - 1e-9, axis=1)
     chord = a_no & (lo[:, :-1] >= 0) & cbf_yes[:, None]
     rejected = cbf_no | np.logical_or.reduce(a_no & (hi[:, :-1] < 0), axis=1)
@@ -313,18 +314,12 @@ class _Filter:
         return starts[near], vectors[near]
 
     def _chords_clear(self, starts: np.ndarray, ends: np.ndarray, wheels: np.ndarray) -> np.ndarray:
-        """Whether each one-step tool arc (from starts to ends (n, 2) under wheels (n, 2)) is inside the
-        exact region: its chord stays farther from the boundary than the arc's sagitta (the arc turns
-        by |w| dt <= pi, so each of its points lies within the sagitta of the chord), and the chord
-        starts inside."""
+        """Whether each one-step tool arc (from starts to ends (n, 2) under wheels (n, 2)), which starts
+        inside, passes the chord test (planners/arc_inside.py, stage 2)."""
         robot, dt = self.p.robot, self.p.timestep_s
         _, w = body_speeds(wheels, robot.wheel_base_mm)
-        turn = np.abs(w) * dt
-        length = tool_step_length_mm(wheels, dt, robot)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            sagitta = np.where(turn > 1e-12, length * 2.0 * np.sin(0.25 * turn) ** 2 / turn, 0.0)
-        gap = shapely.distance(shapely.linestrings(np.stack([starts, ends], axis=1)), self.c.boundary)
-        return gap > sagitta
+        sagitta = arc_sagitta_mm(tool_step_length_mm(wheels, dt, robot), w * dt)
+        return chords_clear(self.c.boundary, starts, ends, sagitta)
 
 
 def plan(problem: PlanningProblem, progress: Progress | None = None, output: PlanOutput | None = None) -> PlanResult:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
+from ..arc_inside import arcs_inside
 from ..base import PlanningProblem, RobotTrajectory, exact_signed_distance, make_trajectory
 from ..kinematics import step_pose
 
@@ -99,12 +100,6 @@ def margin_mm(pose: np.ndarray, cmd: np.ndarray, j: int, others, problem: Planni
     return float(np.sqrt(np.min(np.einsum("nlk,nlk->nl", gap, gap)))) - need
 
 
-def chord_inside(region, a: np.ndarray, b: np.ndarray, room_a_mm: float, room_b_mm: float) -> bool:
-    """Whether the straight chord a-b lies in the region: by the 1-Lipschitz distance when both ends
-    have room for half its length, else by shapely's exact containment."""
-    if min(room_a_mm, room_b_mm) >= 0.5 * float(np.hypot(*(b - a))):
-        return True
-    return bool(shapely.contains(region, shapely.LineString([a, b])))
 
 
 def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, others=(),
@@ -144,8 +139,10 @@ def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarra
             candidates = list(candidates) + [look_ahead + int(i) for i in near]
         best = (-np.inf, None, None)
         for pick in candidates:
-            if not chord_inside(region, pose[:2], points_mm[remaining[pick]], here, room[remaining[pick]]):
-                continue
+            target = points_mm[remaining[pick]]
+            if not arcs_inside(boundary, pose[None, :2], target[None], [here], [room[remaining[pick]]],
+                               [np.hypot(*(target - pose[:2]))], 0.0)[0]:
+                continue                              # the straight hop would leave the region
             c, _ = move(pose, points_mm[remaining[pick]], p)
             if fired_at is not None:
                 spin = int(np.count_nonzero(c[:, 0] != c[:, 1]))

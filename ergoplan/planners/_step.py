@@ -7,6 +7,7 @@ round's checks and retries are shared between the solvers instead of queuing in 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -58,6 +59,26 @@ class FinishTask:
     max_iter: int
 
 
+class StepResult(NamedTuple):
+    """A robot's round: its plan's controls (n, 2) and states (n, 3) from the round's start, the tool
+    flag, the next round's warm start (None when the whole horizon is executed) and the solver counts."""
+
+    controls: np.ndarray
+    states: np.ndarray
+    tool_on: bool
+    warm: Warm | None
+    stats: SolverStats
+
+
+class FinishResult(NamedTuple):
+    """A finishing solve: its controls (m, 2) (None if not finite), IPOPT's status and iterations; the
+    planner checks them."""
+
+    controls: np.ndarray | None
+    status: str
+    iterations: int
+
+
 class RobotStepper:
     """A built NLP and safety checker that run robots' steps; `RobotStepper(problem, settings)` is
     how every solver process builds its own."""
@@ -88,19 +109,18 @@ class RobotStepper:
                         ipopt_options=settings.ipopt_options + FINISH_IPOPT))
         return self._finishing[steps, max_iter]
 
-    def finish(self, task: FinishTask) -> tuple:
-        """(controls (m, 2), IPOPT status, iterations) of a finishing solve; the planner checks them."""
+    def finish(self, task: FinishTask) -> FinishResult:
+        """A finishing solve (the planner checks its answer)."""
         m = len(task.controls)
         nlp = self.finishing_nlp(m, task.max_iter)
         speed_limit = np.clip((m - np.arange(m)) * self.checker.a_dt, 0.0, self.checker.vmax)
         params = nlp.params(task.x0, task.u_prev, task.P, task.peers)
         sol = nlp.solve(nlp.job(params, nlp.pack(task.controls, task.states), nlp.lbg(0.0, 0.0),
                                 speed_limit=speed_limit))
-        return (nlp.split(sol.w)[0] if np.all(np.isfinite(sol.w)) else None), sol.status, sol.iterations
+        return FinishResult(nlp.split(sol.w)[0] if np.all(np.isfinite(sol.w)) else None, sol.status, sol.iterations)
 
-    def __call__(self, task: StepTask | FinishTask) -> tuple:
-        """(controls (n, 2), states (n, 3), tool flag, warm start or None, SolverStats) for the round; a
-        FinishTask goes to `finish`."""
+    def __call__(self, task: StepTask | FinishTask) -> StepResult | FinishResult:
+        """The robot's round; a FinishTask goes to `finish`."""
         if isinstance(task, FinishTask):
             return self.finish(task)
         nlp = self.nlp
@@ -111,11 +131,11 @@ class RobotStepper:
             accepted = self.checked(sol.w, sol.status, task.x0, task.u_prev, task.steps, task.tool_on)
             if accepted is not None:
                 cmd, states = accepted
-                return cmd, states, task.tool_on, self._warm(cmd, states, sol.lam_x, sol.lam_g), stats
+                return StepResult(cmd, states, task.tool_on, self._warm(cmd, states, sol.lam_x, sol.lam_g), stats)
         cmd, states, tool, used = fallback(self.checker, task.plan_u, task.x0, task.u_prev, self.E, self.n,
                                            task.tool_on)
         stats += used + SolverStats(failures=1)
-        return cmd, states, tool, self._warm(cmd, states, np.zeros(nlp.nw), np.zeros(nlp.ng)), stats
+        return StepResult(cmd, states, tool, self._warm(cmd, states, np.zeros(nlp.nw), np.zeros(nlp.ng)), stats)
 
     def _warm(self, cmd, states, lam_x, lam_g) -> Warm | None:
         """The next round's warm start: plan and multipliers shifted by the executed steps, the tail

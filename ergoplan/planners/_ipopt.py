@@ -22,7 +22,6 @@ of them but doubled the reference job's metric) and a fifth the Hessian.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import subprocess

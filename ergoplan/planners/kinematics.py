@@ -72,7 +72,7 @@ def sinc(a):
     far = np.abs(a) > SINC_SERIES_MAX_RAD
     if not far.any():
         return series
-    series = np.array(series, dtype=float)
+    a, series = np.asarray(a, float), np.array(series, dtype=float)
     series[far] = np.sin(a[far]) / a[far]
     return series
 

@@ -205,7 +205,7 @@ def _manifest_base(job: Job, problem: PlanningProblem, density: Density, result:
                                     tuple(r.tool_offset_mm), r.headroom_fraction, r.clearance_mm),
         acceptance=resolved["acceptance"],
         metrics=_rounded(metrics),
-        solver={"solves": int(result.stats.solves), "failures": int(result.stats.failures)},
+        solver=result.stats.manifest_entry(),
     )
 
 

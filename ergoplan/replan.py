@@ -142,7 +142,7 @@ def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids
             row["id"] = rid
         content = parent.manifest.with_fields(
             ergoplan_version=__version__, method=result.method, metrics=_rounded(metrics),
-            solver={"solves": int(result.stats.solves), "failures": int(result.stats.failures)},
+            solver=result.stats.manifest_entry(),
             parent_plan_id=parent.plan_id, continues_logs=log_hashes(Path(log_folder), logs), continuation=summary)
         manifest = writer.finish(content, parent.target)
         move_into_place(partial, out, {"plan_id": manifest.plan_id, "parent_plan_id": parent.plan_id}, overwrite)

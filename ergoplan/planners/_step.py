@@ -7,11 +7,13 @@ round's checks and retries are shared between the solvers instead of queuing in 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
-from ._nlp import HorizonNlp, NlpSettings
+from ._nlp import HorizonNlp, NlpJob, NlpSettings
 from .base import PlanningProblem, SafetyChecker, brake
+from .stats import SolverStats
 
 # the finishing window's objective is small (alpha = 1): unscaled, IPOPT called it acceptable after as
 # few as 6 iterations (dog, two passes: 8.7e-6 against 8.3e-6 scaled)
@@ -31,11 +33,10 @@ class Warm:
 
 @dataclass(frozen=True)
 class StepTask:
-    """What a robot's step needs: the NLP inputs (job: parameters, warm start, multipliers, bounds),
-    its state, last command and tool flag at the round's start, the steps it executes, and its
-    previous plan's controls for the fallback."""
+    """What a robot's step needs: the NLP's inputs, its state, last command and tool flag at the round's
+    start, the steps it executes, and its previous plan's controls for the fallback."""
 
-    job: tuple
+    job: NlpJob
     x0: np.ndarray
     u_prev: np.ndarray
     tool_on: bool
@@ -56,6 +57,26 @@ class FinishTask:
     controls: np.ndarray
     states: np.ndarray
     max_iter: int
+
+
+class StepResult(NamedTuple):
+    """A robot's round: its plan's controls (n, 2) and states (n, 3) from the round's start, the tool
+    flag, the next round's warm start (None when the whole horizon is executed) and the solver counts."""
+
+    controls: np.ndarray
+    states: np.ndarray
+    tool_on: bool
+    warm: Warm | None
+    stats: SolverStats
+
+
+class FinishResult(NamedTuple):
+    """A finishing solve: its controls (m, 2) (None if not finite), IPOPT's status and iterations; the
+    planner checks them."""
+
+    controls: np.ndarray | None
+    status: str
+    iterations: int
 
 
 class RobotStepper:
@@ -88,36 +109,33 @@ class RobotStepper:
                         ipopt_options=settings.ipopt_options + FINISH_IPOPT))
         return self._finishing[steps, max_iter]
 
-    def finish(self, task: FinishTask) -> tuple:
-        """(controls (m, 2), IPOPT status, iterations) of a finishing solve; the planner checks them."""
+    def finish(self, task: FinishTask) -> FinishResult:
+        """A finishing solve (the planner checks its answer)."""
         m = len(task.controls)
         nlp = self.finishing_nlp(m, task.max_iter)
-        lbx, ubx = nlp.bounds(np.clip((m - np.arange(m)) * self.checker.a_dt, 0.0, self.checker.vmax))
+        speed_limit = np.clip((m - np.arange(m)) * self.checker.a_dt, 0.0, self.checker.vmax)
         params = nlp.params(task.x0, task.u_prev, task.P, task.peers)
-        w, _, _, status, iters = nlp.solve(params, nlp.pack(task.controls, task.states), np.zeros(nlp.nw),
-                                           np.zeros(nlp.ng), nlp.lbg(0.0, 0.0), lbx, ubx)
-        return (nlp.split(w)[0] if np.all(np.isfinite(w)) else None), status, iters
+        sol = nlp.solve(nlp.job(params, nlp.pack(task.controls, task.states), nlp.lbg(0.0, 0.0),
+                                speed_limit=speed_limit))
+        return FinishResult(nlp.split(sol.w)[0] if np.all(np.isfinite(sol.w)) else None, sol.status, sol.iterations)
 
-    def __call__(self, task: StepTask | FinishTask) -> tuple:
-        """(controls (n, 2), states (n, 3), tool flag, warm start or None, counts) for the round; a
-        FinishTask goes to `finish`."""
+    def __call__(self, task: StepTask | FinishTask) -> StepResult | FinishResult:
+        """The robot's round; a FinishTask goes to `finish`."""
         if isinstance(task, FinishTask):
             return self.finish(task)
         nlp = self.nlp
-        counts = {"solves": 0, "iters": 0, "retries": 0, "failures": 0, "shift": 0, "stop": 0}
+        stats = SolverStats()
         for max_iter in (None, nlp.settings.retry_iter):   # a rejected step is solved again, longer (rare)
-            w, lam_x, lam_g, status, iters = nlp.solve(*task.job, max_iter=max_iter)
-            counts["solves"] += 1
-            counts["iters"] += iters
-            counts["retries"] += max_iter is not None
-            accepted = self.checked(w, status, task.x0, task.u_prev, task.steps, task.tool_on)
+            sol = nlp.solve(task.job, max_iter=max_iter)
+            stats += SolverStats(solves=1, iterations=sol.iterations, retries=int(max_iter is not None))
+            accepted = self.checked(sol.w, sol.status, task.x0, task.u_prev, task.steps, task.tool_on)
             if accepted is not None:
                 cmd, states = accepted
-                return cmd, states, task.tool_on, self._warm(cmd, states, lam_x, lam_g), counts
-        counts["failures"] += 1
-        cmd, states, tool = fallback(self.checker, task.plan_u, task.x0, task.u_prev, self.E, self.n,
-                                     task.tool_on, counts)
-        return cmd, states, tool, self._warm(cmd, states, np.zeros(nlp.nw), np.zeros(nlp.ng)), counts
+                return StepResult(cmd, states, task.tool_on, self._warm(cmd, states, sol.lam_x, sol.lam_g), stats)
+        cmd, states, tool, used = fallback(self.checker, task.plan_u, task.x0, task.u_prev, self.E, self.n,
+                                           task.tool_on)
+        stats += used + SolverStats(failures=1)
+        return StepResult(cmd, states, tool, self._warm(cmd, states, np.zeros(nlp.nw), np.zeros(nlp.ng)), stats)
 
     def _warm(self, cmd, states, lam_x, lam_g) -> Warm | None:
         """The next round's warm start: plan and multipliers shifted by the executed steps, the tail
@@ -130,19 +148,16 @@ class RobotStepper:
                     *self.nlp.shift_multipliers(lam_x, lam_g, E))
 
 
-def fallback(checker: SafetyChecker, plan_u, x0, u_prev, E, n, tool_on, counts):
+def fallback(checker: SafetyChecker, plan_u, x0, u_prev, E, n, tool_on):
     """A safe action when a solve fails: the previous plan's tail, else braking, else braking with
-    the tool lifted. Returns controls (n, 2), states (n, 3) and the tool flag."""
+    the tool lifted. Returns controls (n, 2), states (n, 3), the tool flag and the fallback's count."""
     if plan_u is not None and len(plan_u) >= 2 * E:
         cmd = checker.clip(u_prev, np.vstack([plan_u[E:], np.repeat(plan_u[-1:], E, axis=0)]))
         states = checker.simulate(x0, cmd)
         if checker.safe(x0, cmd[:E], states[:E], tool_on):
-            counts["shift"] += 1
-            return cmd, states, tool_on
+            return cmd, states, tool_on, SolverStats(fallbacks_shift=1)
     cmd = brake(u_prev, n, checker.a_dt)
     states = checker.simulate(x0, cmd)
-    counts["stop"] += 1
     if checker.safe(x0, cmd[:E], states[:E], tool_on):
-        return cmd, states, tool_on
-    counts["lifted"] = counts.get("lifted", 0) + 1
-    return cmd, states, False
+        return cmd, states, tool_on, SolverStats(fallbacks_stop=1)
+    return cmd, states, False, SolverStats(fallbacks_stop=1, fallbacks_lifted=1)

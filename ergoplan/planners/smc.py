@@ -12,9 +12,9 @@ within the acceleration limit, the one whose next tool point descends B the most
 Safety filter: a command is admissible only if its step keeps the tool's exact arc inside the
 region, keeps the body on the workpiece, AND braking to a stop right after it keeps all of that too,
 with the discrete CBF h(p+) >= (1 - gamma) h(p) on every step of the sequence. An arc is inside if the
-tool's true distance to the boundary is at least half the arc's length at both ends (the distance is
-1-Lipschitz), or, with the exact region, if its chord starts inside and keeps farther from the boundary
-than the arc's sagitta. The bound alone rejects every step longer than twice the distance, in any
+tool's true distance to the boundary is at least half the arc's length at both ends, or, with the exact
+region, if its chord starts inside and keeps farther from the boundary than the arc's sagitta (the two
+stages of planners/arc_inside.py). The bound alone rejects every step longer than twice the distance, in any
 direction, so a tool that had braked near the edge could not move away from it; the exact test lets it.
 Braking from the previous command is always among the candidates, and it is admissible by induction
 (it continues the brake sequence checked one step earlier), so a safe command always exists: the
@@ -38,8 +38,11 @@ import shapely
 
 from ..ergodic import ergodic_metric
 from ..region import region_rings
-from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, body_speeds, brake_step,
-                   check_start, make_trajectory, sinc_half, tool_point, tool_step_length_mm)
+from .arc_inside import arc_sagitta_mm, chords_clear, ends_have_room
+from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake_step, check_start,
+                   make_trajectory)
+from .kinematics import (arc_displacement, body_speeds, tool_arc_length_mm, tool_point, tool_step_length_mm,
+                         tool_xy, unicycle_speeds)
 from .output import PlanOutput, trajectory_result
 
 METHOD = "smc"
@@ -163,11 +166,11 @@ def _arc_decisions(lo: np.ndarray, hi: np.ndarray, half: np.ndarray) -> tuple[np
     (n,), and those chord tests (n, S+1). With lo = hi = d every row is one or the other, as the exact
     test decides: an arc is inside if d >= half at both ends, or else if it starts at d >= 0 and its
     chord clears the boundary by its sagitta, and the CBF must hold on every step."""
-    a_yes = np.minimum(lo[:, :-1], lo[:, 1:]) >= half
+    a_yes = ends_have_room(lo[:, :-1], lo[:, 1:], half)
     cbf_yes = np.logical_and.reduce(lo[:, 1:] >= (1 - GAMMA) * hi[:, :-1] - 1e-9, axis=1)
     if a_yes.all() and cbf_yes.all():
         return np.zeros(len(lo), dtype=bool), cbf_yes, np.zeros(half.shape, dtype=bool)
-    a_no = np.minimum(hi[:, :-1], hi[:, 1:]) < half
+    a_no = ~ends_have_room(hi[:, :-1], hi[:, 1:], half)
     cbf_no = np.logical_or.reduce(hi[:, 1:] < (1 - GAMMA) * lo[:, :-1] - 1e-9, axis=1)
     chord = a_no & (lo[:, :-1] >= 0) & cbf_yes[:, None]
     rejected = cbf_no | np.logical_or.reduce(a_no & (hi[:, :-1] < 0), axis=1)
@@ -228,32 +231,21 @@ class _Filter:
         the body speeds v, w (m, S+1): step_pose's arithmetic for all steps at once, headings and
         positions summed in step order."""
         dt = self.p.timestep_s
-        v = 0.5 * (seq[..., 0] + seq[..., 1])
-        w = (seq[..., 1] - seq[..., 0]) / self.p.robot.wheel_base_mm
-        half = 0.5 * w * dt
-        chord = v * dt * sinc_half(half)
+        v, w = unicycle_speeds(seq[..., 0], seq[..., 1], self.p.robot.wheel_base_mm)
         m, P = len(poses), seq.shape[1] + 1
         th, xy = np.empty((m, P)), np.empty((2, m, P))
         th[:, 0], th[:, 1:] = poses[:, 2], w * dt
         np.add.accumulate(th, axis=1, out=th)
-        mid = th[:, :-1] + half
+        # the arcs from the headings before each step (the turn is summed in step order above)
+        xy[0, :, 1:], xy[1, :, 1:], _ = arc_displacement(th[:, :-1], v, w, dt)
         xy[:, :, 0] = poses[:, :2].T
-        np.multiply(chord, np.cos(mid), out=xy[0, :, 1:])
-        np.multiply(chord, np.sin(mid), out=xy[1, :, 1:])
         np.add.accumulate(xy, axis=2, out=xy)
         return xy, th, v, w
 
     def _tool_paths(self, x, y, th, v, w) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Tool points x, y (m, S+2) along the paths and half of each step's tool arc length (m, S+1):
-        tool_point's and tool_step_length_mm's arithmetic. With the tool at the centre, the centre
-        itself and dt |v| / 2: the same numbers (x + 0 - 0 = x for x != 0, and no centre at 0 passes
-        the body test; hypot(v, 0) = |v|)."""
-        ox, oy = self.p.robot.tool_offset_mm
-        dt = self.p.timestep_s
-        if ox == 0 and oy == 0:
-            return x, y, 0.5 * (dt * np.abs(v))
-        c, s = np.cos(th), np.sin(th)
-        return x + c * ox - s * oy, y + s * ox + c * oy, 0.5 * (dt * np.hypot(v - w * oy, w * ox))
+        """Tool points x, y (m, S+2) along the paths and half of each step's tool arc length (m, S+1)."""
+        offset = self.p.robot.tool_offset_mm
+        return (*tool_xy(x, y, th, offset), 0.5 * tool_arc_length_mm(v, w, self.p.timestep_s, offset))
 
     def _tool_paths_inside(self, tx, ty, seq, half) -> np.ndarray:
         """Whether each tool path (n, S+2) passes the arc and CBF tests: decided from certified distance
@@ -322,18 +314,12 @@ class _Filter:
         return starts[near], vectors[near]
 
     def _chords_clear(self, starts: np.ndarray, ends: np.ndarray, wheels: np.ndarray) -> np.ndarray:
-        """Whether each one-step tool arc (from starts to ends (n, 2) under wheels (n, 2)) is inside the
-        exact region: its chord stays farther from the boundary than the arc's sagitta (the arc turns
-        by |w| dt <= pi, so each of its points lies within the sagitta of the chord), and the chord
-        starts inside."""
+        """Whether each one-step tool arc (from starts to ends (n, 2) under wheels (n, 2)), which starts
+        inside, passes the chord test (planners/arc_inside.py, stage 2)."""
         robot, dt = self.p.robot, self.p.timestep_s
         _, w = body_speeds(wheels, robot.wheel_base_mm)
-        turn = np.abs(w) * dt
-        length = tool_step_length_mm(wheels, dt, robot)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            sagitta = np.where(turn > 1e-12, length * 2.0 * np.sin(0.25 * turn) ** 2 / turn, 0.0)
-        gap = shapely.distance(shapely.linestrings(np.stack([starts, ends], axis=1)), self.c.boundary)
-        return gap > sagitta
+        sagitta = arc_sagitta_mm(tool_step_length_mm(wheels, dt, robot), w * dt)
+        return chords_clear(self.c.boundary, starts, ends, sagitta)
 
 
 def plan(problem: PlanningProblem, progress: Progress | None = None, output: PlanOutput | None = None) -> PlanResult:
@@ -413,5 +399,5 @@ def plan(problem: PlanningProblem, progress: Progress | None = None, output: Pla
     tool_on[:, -1] = tool_on[:, -2] if total > 0 else on
     trajectories = [make_trajectory(dt, poses[i], wheels[i], tool_on[i], problem.rate_hz, robot)
                     for i in range(N)]
-    stats = SolverStats(solves=0, failures=fallbacks, wall_s=time.perf_counter() - wall0)
+    stats = SolverStats(failures=fallbacks, wall_s=time.perf_counter() - wall0)
     return trajectory_result(problem, trajectories, METHOD, stats, output)

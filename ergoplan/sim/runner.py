@@ -77,7 +77,8 @@ class SimRun:
 def robot_config(plan: Plan, robot_id: int, conditions: Conditions, seed: int) -> fw_config.Config:
     """The firmware settings of one simulated robot: the /config.json `ergoplan robot-config` writes for it
     (`robot_config.robot_settings`: robot id and the plan's robot model), then the twin's world
-    (loc_latency_ms: its camera's latency), the robot's calibration (motor lag, wheel gains, tool lead:
+    (loc_latency_ms: its camera's latency), the robot's tool (the cam driver when the tool strikes late)
+    and calibration (motor lag, wheel gains, tool lead:
     what `ergofw.motor.fit` recovers on this body, tests/test_sim_calibration.py), the run seed and
     `conditions.firmware`'s overrides (a conditions file may set another calibration to study a
     mis-calibration), in that order."""
@@ -85,7 +86,8 @@ def robot_config(plan: Plan, robot_id: int, conditions: Conditions, seed: int) -
     settings.update({"seed": int(seed) & 0x7FFFFFFF, "loc_latency_ms": int(round(conditions.camera_latency_ms)),
                      "motor_tau_ms": float(conditions.motor_lag_ms),
                      "wheel_gain": [1.0 - float(conditions.wheel_slip)] * 2,
-                     "tool_lead_ms": int(round(conditions.tool_latency_ms))})
+                     "tool_lead_ms": int(round(conditions.tool_latency_ms)),
+                     "tool_driver": "cam" if conditions.tool_latency_ms > 0 else "pulse"})
     settings.update(conditions.firmware)
     try:
         return fw_config.Config(settings)
@@ -133,7 +135,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
             body = Body(x0, y0, float(r0["heading_rad"]), cfg.wheel_base_mm, 0.5 * cfg.body_diameter_mm,
                         cfg.tool_offset_mm,
                         conditions.motor_lag_ms, conditions.wheel_slip, conditions.slip_time_ms, rng)
-            if conditions.tool_latency_ms > 0:   # a cam tool: its driver and a fake index pin
+            if cfg.tool_driver == "cam":   # a cam tool: its driver (as on the board) and a fake index pin
                 act = CamActuators(cfg.max_wheel_mm_s, conditions.tool_latency_ms, cfg.cam_timeout_ms)
             else:
                 act = Actuators(cfg.max_wheel_mm_s)

@@ -95,8 +95,15 @@ DEFAULTS = {
     "motor_invert": [False, True],
     "pwm_freq_hz": 20000,
     "min_duty": 0.08,             # duty that just overcomes static friction
-    "tool_pin": 5,
+    "tool_driver": "pulse",       # "pulse": tool_pin held on tool_pulse_ms per dimple; "cam": tool_pin drives
+                                  # the cam motor one revolution per dimple, to the index sensor (ergofw.tool)
+    "tool_pin": 5,                # the tool's output (the pulse driver's input, or the cam motor's)
     "tool_active_high": True,
+    "cam_motor_duty": 1.0,        # cam motor drive while turning: 1.0 a plain digital output, less: PWM
+                                  # at pwm_freq_hz with this duty
+    "cam_index_pin": 6,           # the cam's index sensor (XIAO D5), its edge is the impact
+    "cam_index_active_low": True,  # the sensor pulls the pin low at the mark (internal pull-up, falling
+                                  # edge); False: it drives it high (pull-down, rising edge)
     "bump_pins": [7, 8],          # to ground when pressed, internal pull-up; falling-edge IRQs are
                                   # scheduled on the ESP32 (soft), so a stop waits for the VM
     "bump_debounce_ms": 40,       # edges this soon after a hit are bounce; confirmed low after it
@@ -139,11 +146,13 @@ RANGES = (
     ("rejoin_done_mm", 0.0, None), ("position_tolerance_mm", 0.0, None), ("tool_min_interval_ms", 0, None),
     ("tool_lead_ms", 0, 10000), ("cam_timeout_ms", 1, None), ("makeup_slots", 0, 4096),
     ("shift_max_ms", 0, None), ("shift_doublings", 0, 16), ("shift_skip_after", 1, None),
-    ("shift_skip_ms", 0, None), ("shift_skip_max_ms", 0, None),
+    ("shift_skip_ms", 0, None), ("shift_skip_max_ms", 0, None), ("cam_motor_duty", 0.01, 1.0),
+    ("cam_index_pin", 0, 48),
 )
 LINKS = ("usb", "tcp")
 DIMPLE_TRIGGERS = ("position", "clock")
 BUMP_REJOINS = ("shift", "skip")
+TOOL_DRIVERS = ("pulse", "cam")
 AUTH_MODES = ("key", "open")
 
 
@@ -160,7 +169,8 @@ def _range_problems(values):
                             % (key, "-inf" if lo is None else lo, "inf" if hi is None else hi, v))
     if values["link"] not in LINKS:
         problems.append("setting 'link': expected one of %s, found %r" % (", ".join(LINKS), values["link"]))
-    for key, allowed in (("dimple_trigger", DIMPLE_TRIGGERS), ("bump_rejoin", BUMP_REJOINS)):
+    for key, allowed in (("dimple_trigger", DIMPLE_TRIGGERS), ("bump_rejoin", BUMP_REJOINS),
+                         ("tool_driver", TOOL_DRIVERS)):
         if values[key] not in allowed:
             problems.append("setting %r: expected one of %s, found %r" % (key, ", ".join(allowed), values[key]))
     if values["auth"] not in AUTH_MODES:

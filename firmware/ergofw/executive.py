@@ -503,6 +503,8 @@ class Executive:
             terr = math.sqrt((tx - rx) ** 2 + (ty - ry) ** 2)
             self.dimpler.update(now_ms, self.run_ms, dt, bool(ref[5] & planfile.REC_TOOL_ON), terr, (tx, ty),
                                 self.plan_clock.rate, inhibit, flags)
+            if self.cam is not None:
+                self._cam_watch(now_ms)  # (the clock trigger logs each dimple when it fires)
         if self.log is not None and self.run_ms - self._last_pose_log >= cfg.pose_log_ms:
             self._last_pose_log = self.run_ms
             self.log.pose(self.run_ms, x, y, th, self.mode)
@@ -538,13 +540,18 @@ class Executive:
     def _cam_step(self, now_ms, tx, ty, tvx, tvy):
         """The cam tool: a jam latches F_TOOL_JAMMED; an impact is logged where the tool point was at
         its index edge (the estimate now, moved back by the time since)."""
+        self._cam_watch(now_ms)
+        t = self.cam.take_impact()
+        if t is not None and self.log is not None:
+            back_ms = self.ticks_diff(now_ms, t)
+            back = back_ms * 0.001
+            self.log.dimple(self.run_ms - back_ms, tx - tvx * back, ty - tvy * back, 0, self._cam_plan_ms)
+
+    def _cam_watch(self, now_ms):
+        """A cam revolution past cam_timeout_ms is a jam: F_TOOL_JAMMED, latched until START."""
         self.cam.service(now_ms)
         if self.cam.jammed and not self.faults.bits & faults_mod.F_TOOL_JAMMED:
             self.faults.set(faults_mod.F_TOOL_JAMMED)
-        t = self.cam.take_impact()
-        if t is not None and self.log is not None:
-            back = self.ticks_diff(now_ms, t) * 0.001
-            self.log.dimple(self.run_ms - int(back * 1000), tx - tvx * back, ty - tvy * back, 0, self._cam_plan_ms)
 
     def _enter_rejoin(self, now_ms):
         self.mode = log_mod.MODE_REJOIN

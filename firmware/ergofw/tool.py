@@ -7,7 +7,9 @@ motor off, `jammed` set (the executive latches faults.F_TOOL_JAMMED until the ne
 
 Behind the hardware interface: `motor_on()` / `motor_off()` drive the cam motor, `index_edge(now_ms)`
 is called from the index pin's interrupt (sets fields only, no allocation), `service(now_ms)` from
-the control task. Host tests and the simulator drive it with a fake motor and index pin.
+the control task, `halt()` when the robot stops its tool. On the board `hardware.Hardware` builds
+it on `tool_pin` (the cam motor) and `cam_index_pin` (`tool_driver` "cam"); the simulator and the
+host tests drive the same class with a fake motor and index pin.
 """
 
 
@@ -52,6 +54,13 @@ class CamTool:
             self._off()
             self.busy = False
             self.jammed = True
+
+    def halt(self):
+        """Tool off (STOP, a fault, the run's end): a revolution in progress is abandoned, motor off;
+        a jam stays latched."""
+        if self.busy:
+            self._off()
+        self.busy = False
 
     def take_impact(self):
         """The time of the impact since the last call, or None."""

@@ -2,13 +2,14 @@
 
 The scripts see `firmware/` (so `import ergofw` is the firmware package), `tests/firmware/fakes`
 (the strict `machine` fake; builtin modules such as `micropython` still win) and
-`tests/firmware/port` (MicroPython-side test helpers) through MICROPYPATH. Every run has a
-timeout. A missing port is a test failure, not a skip.
+`tests/firmware/port` (MicroPython-side test helpers) through MICROPYPATH; `run_host` runs the
+same script under CPython on the same path. Every run has a timeout. A missing port is a test failure, not a skip.
 """
 import os
 import select
 import shutil
 import subprocess
+import sys
 import sysconfig
 import time
 
@@ -51,6 +52,25 @@ def run(source, *args, cwd, timeout=60, heap=HEAP):
     out = proc.stdout.decode()
     if proc.returncode != 0:
         pytest.fail("micropython exited %d:\n%s\n%s" % (proc.returncode, out, proc.stderr.decode()))
+    return out
+
+
+def run_host(source, *args, cwd, timeout=60):
+    """Run source under CPython with the same path as the port's (firmware, fakes, port helpers):
+    the same script on both runtimes. Returns its stdout (fails on a non-zero exit)."""
+    path = os.path.join(cwd, "_host_script.py")
+    with open(path, "w") as f:
+        f.write(source)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(PATH[:3])
+    try:
+        proc = subprocess.run([sys.executable, path] + [str(a) for a in args], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, env=env, timeout=timeout, cwd=cwd)
+    except subprocess.TimeoutExpired as e:
+        pytest.fail("python timed out after %s s; output so far: %r" % (timeout, e.stdout))
+    out = proc.stdout.decode()
+    if proc.returncode != 0:
+        pytest.fail("python exited %d:\n%s\n%s" % (proc.returncode, out, proc.stderr.decode()))
     return out
 
 

@@ -54,3 +54,47 @@ def test_board_reports_reset_cause_and_battery_through_the_divider(fake_machine,
     assert hw.reset_cause() == fake_machine.WDT_RESET
     h = link.LinkHandler(1, store.PlanStore(str(tmp_path), 1), board=hw)
     assert P.decode_hello_reply(h.handle(P.HELLO, b"")[1])[6][2:] == (fake_machine.WDT_RESET, 3700)
+
+
+def test_the_cam_tool_on_its_pins_digital_or_pwm_and_either_index_polarity(fake_machine):
+    from ergofw import config
+    hw_mod = importlib.import_module("ergofw.hardware")
+    # a digital cam motor, an index sensor that pulls low at the mark
+    cfg = config.Config({"tool_driver": "cam", "tool_pin": 5, "cam_index_pin": 6, "cam_timeout_ms": 300})
+    hw = hw_mod.Hardware(cfg)
+    motor, index = fake_machine.Pin.instances[5], fake_machine.Pin.instances[6]
+    assert motor.history == [0] and index.pull == fake_machine.Pin.PULL_UP
+    assert index.trigger == fake_machine.Pin.IRQ_FALLING
+    hw.fire_tool(1000)
+    assert motor.value() == 1 and hw.cam.busy
+    hw.fire_tool(1010)                      # one revolution at a time: no second start
+    assert motor.history == [0, 1]
+    index.drive(0)                          # the mark reaches the sensor: the tool struck
+    assert motor.value() == 0 and hw.cam.impacts == 1 and not hw.cam.busy
+    index.drive(1)
+    hw.fire_tool(2000)
+    hw.tool_off()                           # STOP mid-revolution: motor off, no jam, no impact
+    assert motor.value() == 0 and not hw.cam.busy and not hw.cam.jammed and hw.cam.impacts == 1
+    # a PWM cam motor at 60 %, an active-low driver (inverted PWM), a sensor that drives high
+    fake_machine.Pin.instances.clear()
+    cfg = config.Config({"tool_driver": "cam", "cam_motor_duty": 0.6, "tool_active_high": False,
+                         "cam_index_active_low": False, "cam_index_pin": 9})
+    hw = hw_mod.Hardware(cfg)
+    pwm, index = hw.cam_motor.pwm, fake_machine.Pin.instances[9]
+    assert pwm.invert and pwm.duty_u16() == 0 and pwm.freq() == cfg.pwm_freq_hz
+    assert index.pull == fake_machine.Pin.PULL_DOWN and index.trigger == fake_machine.Pin.IRQ_RISING
+    hw.fire_tool(0)
+    assert pwm.duty_u16() == int(0.6 * 65535)
+    index.drive(1)
+    assert pwm.duty_u16() == 0 and hw.cam.impacts == 1
+
+
+def test_the_pulse_tool_has_no_cam_and_a_bad_tool_driver_is_refused():
+    from ergofw import config
+    assert config.Config().tool_driver == "pulse"
+    try:
+        config.Config({"tool_driver": "solenoid"})
+    except config.ConfigError as e:
+        assert "'tool_driver': expected one of pulse, cam, found 'solenoid'" in str(e)
+    else:
+        raise AssertionError("tool_driver 'solenoid' accepted")

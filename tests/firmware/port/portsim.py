@@ -80,3 +80,45 @@ def run(exe, plant, act, start_ms, duration_ms, period_ms=20, fix_every_ms=100, 
         if exe.state == 4:
             break
     return now, err_max, err_sum / n if n else 0.0
+
+
+class CamIndex:
+    """The cam and its index sensor on hardware.Hardware's pins (the strict machine fake): the mark
+    passes the sensor latency_ms after the cam motor turns on (an edge into the pin's interrupt),
+    unless the cam has jammed (after jam_after revolutions; None: never). `edges`: the tick of each."""
+
+    def __init__(self, hw, latency_ms, jam_after=None):
+        self.hw = hw
+        self.latency_ms = latency_ms
+        self.jam_after = jam_after
+        self.active = 0 if hw.cfg.cam_index_active_low else 1
+        self.edges = []
+        self.starts = 0
+        self._on_since = None
+
+    def motor_on(self):
+        m = self.hw.cam_motor
+        if m.pwm is not None:
+            return m.pwm.duty_u16() > 0
+        return m.pin.value() == m._on_level
+
+    def poll(self, now_ms):
+        if not self.motor_on():
+            self._on_since = None
+            return
+        if self._on_since is None:
+            self._on_since = now_ms
+            self.starts += 1
+        if self.jam_after is not None and len(self.edges) >= self.jam_after:
+            return
+        if now_ms - self._on_since >= self.latency_ms:
+            self.edges.append(now_ms)
+            self.hw.cam_index.drive(self.active)      # the mark at the sensor: the tool strikes
+            self.hw.cam_index.drive(1 - self.active)
+            self._on_since = None
+
+    async def run(self, ticks_ms, sleep_ms):
+        """Poll every ms (sleep_ms(1): an awaitable) against the clock ticks_ms."""
+        while True:
+            self.poll(ticks_ms())
+            await sleep_ms(1)

@@ -122,11 +122,13 @@ def feedforward(reader, t_ms, tau_ms, rate=1.0):
 
 
 def slew(prev, target, max_step):
-    """target, moved at most max_step from prev."""
-    if target > prev + max_step:
-        return prev + max_step
-    if target < prev - max_step:
-        return prev - max_step
+    """target, moved at most max_step from prev (each bound computed once: a float is a heap object)."""
+    hi = prev + max_step
+    if target > hi:
+        return hi
+    lo = prev - max_step
+    if target < lo:
+        return lo
     return target
 
 

@@ -97,9 +97,10 @@ class Gains:
         self.damping = damping
         self.b = (bandwidth_rad_s / v_ref_mm_s) ** 2
         self.k_min = 2.0 * damping * bandwidth_rad_s * min_gain_fraction
+        self._two_damping = 2.0 * damping
 
     def k13(self, v_d, w_d):
-        k = 2.0 * self.damping * math.sqrt(w_d * w_d + self.b * v_d * v_d)
+        k = self._two_damping * math.sqrt(w_d * w_d + self.b * v_d * v_d)
         return k if k > self.k_min else self.k_min
 
 
@@ -110,7 +111,7 @@ def errors(pose, ref):
     dy = ref[1] - y
     c = math.cos(th)
     s = math.sin(th)
-    return c * dx + s * dy, -s * dx + c * dy, wrap_angle(ref[2] - th)
+    return c * dx + s * dy, c * dy - s * dx, wrap_angle(ref[2] - th)
 
 
 def track(pose, ref, gains):
@@ -177,6 +178,15 @@ class PlanClock:
         """max_rate: a cap on the rate (time scaling while the wheels saturate); self.capped says
         whether it bit."""
         lag = schedule_ms - self.t_ms
+        if 0.0 < lag <= dt_ms and error_mm <= self.slow_mm and error_mm < self.hold_mm and (
+                max_rate is None or max_rate >= 1.0 + self.max_catchup):
+            # the usual step: the clock catches up within it at any rate it may take (>= 1, not
+            # capped, not slowed), so it lands on the schedule; what the full rule below gives,
+            # without its dozen float temporaries (each a heap object on the device)
+            self.capped = False
+            self.rate = lag / dt_ms
+            self.t_ms = schedule_ms
+            return self.rate
         rate = 1.0
         if lag > 0.0:
             rate = 1.0 + min(self.max_catchup, lag / self.catchup_time_ms)

@@ -5,6 +5,13 @@ Run on a robot with the firmware in /lib/ergofw:  mpremote run firmware/tools/be
 It drives the executive over a synthetic plan shaped like the shipped jobs (29.6 mm wheel base,
 75 mm/s, 3.9 Hz dimpling, tool on two thirds of the time, a 4-point region) in simulated time,
 with a fix every 100 ms and one bump, and prints `key=value` lines. Touches no pins.
+
+Bytes per step depend on the build: a float temporary is a heap object of one GC block (floats are
+boxed, MICROPY_OBJ_REPR_A, on both the ESP32 port and the unix port), 16 bytes on the 32-bit ESP32-S3
+and 32 on the 64-bit unix port, and a small tuple takes the same number of blocks on both. So
+`float_bytes` says the block size, `alloc_blocks_mean` (allocations, in blocks) is the same figure on
+both, and the unix port's `alloc_bytes_mean` is twice the board's. `bench/firmware_step.py` runs this
+under the unix port from the host.
 """
 import gc
 import io
@@ -76,6 +83,18 @@ class Actuators:
 
     def tool_off(self):
         pass
+
+
+def float_bytes():
+    """Heap bytes one float temporary takes (its GC block): 16 on the ESP32, 32 on the 64-bit unix port."""
+    x = 1.25
+    gc.collect()
+    gc.disable()
+    a0 = gc.mem_alloc()
+    y = x * 3.0
+    a1 = gc.mem_alloc()
+    gc.enable()
+    return (a1 - a0) if y else 0
 
 
 def bench(steps=3000, log_dir="/bench", control_hz=50, bump_at=None):
@@ -158,8 +177,10 @@ def bench(steps=3000, log_dir="/bench", control_hz=50, bump_at=None):
         size = os.stat(exe.log_path())[6]
     except OSError:
         pass
+    block = float_bytes()
     return {"steps": n, "step_us_mean": step_sum // n, "step_us_max": step_max,
-            "alloc_bytes_mean": alloc_sum // n, "alloc_bytes_max": alloc_max,
+            "alloc_bytes_mean": alloc_sum // n, "alloc_bytes_max": alloc_max, "float_bytes": block,
+            "alloc_blocks_mean": alloc_sum // (n * block) if block else 0,
             "gc_count": gc_n, "gc_us_mean": gc_sum // gc_n if gc_n else 0, "gc_us_max": gc_max,
             "gc_full_us": gc_full, "log_entries": entries, "log_bytes": size, "log_write_us": log_write,
             "dimples": exe.dimpler.count, "bumps": exe.recovery.count, "heap_free": gc.mem_free()}
@@ -175,7 +196,8 @@ def main():
         pass
     print("platform=%s %s" % (sys.platform, sys.implementation))
     out = bench(steps, log_dir)
-    for key in ("steps", "step_us_mean", "step_us_max", "alloc_bytes_mean", "alloc_bytes_max", "gc_count",
+    for key in ("steps", "step_us_mean", "step_us_max", "alloc_bytes_mean", "alloc_bytes_max", "float_bytes",
+                "alloc_blocks_mean", "gc_count",
                 "gc_us_mean", "gc_us_max", "gc_full_us", "log_entries", "log_bytes", "log_write_us", "dimples",
                 "bumps", "heap_free"):
         print("%s=%d" % (key, out[key]))

@@ -25,7 +25,10 @@ import mpy
 
 PORT_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "port")
 BENCH = os.path.join(mpy.FIRMWARE, "tools", "bench_device.py")
-ALLOC_BUDGET_BYTES = 4600  # mean bytes allocated per Executive.step on the unix port (64-bit)
+# mean heap allocated per Executive.step by the device bench on the unix port: 4310 bytes, 134 GC blocks
+# of 32 bytes (floats boxed, as on the ESP32, whose 16-byte blocks make it 2144 bytes there). The bench
+# runs in simulated time, so the figure is the same on every run: the budget is that plus ~4 %
+ALLOC_BUDGET_BYTES = 4500
 
 
 def _model(settings):
@@ -566,7 +569,9 @@ def test_allocation_per_step_within_budget_and_the_bench_runs(tmp_path):
     got = {k: int(v) for k, v in mpy.values(out).items() if k != "platform"}
     assert got["steps"] == 1500 and got["bumps"] == 1 and got["dimples"] > 50
     assert got["gc_count"] == 1500 // 25
+    assert got["float_bytes"] == 32  # a float temporary is one 32-byte block here (16 on the board)
     assert 0 < got["alloc_bytes_mean"] <= ALLOC_BUDGET_BYTES, got["alloc_bytes_mean"]
+    assert got["alloc_blocks_mean"] == got["alloc_bytes_mean"] // 32
     assert got["step_us_mean"] > 0 and got["step_us_max"] >= got["step_us_mean"]
     # STOP adds EV_STOP and the fates of the planned dimples the run did not reach
     written = got["log_bytes"] - LOG.LOG_HEADER_SIZE

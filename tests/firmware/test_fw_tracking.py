@@ -120,3 +120,52 @@ def test_plan_clock_catches_up_within_limits_and_holds_when_far():
     assert 0.0 < pc.update(3000, 7.5, 20, 30.0, 0.0) < 1.5
     pc.reset(1000)
     assert pc.update(1020, 0.0, 20) == 1.0 and pc.t_ms == 1020  # on schedule: real time
+
+
+def _plan_clock_rule(t_ms, schedule_ms, error_mm, dt_ms, ff_speed, ff_turn, max_rate, pc):
+    """The plan clock's rule as the docstrings state it, written out once more: (t, rate, capped)."""
+    lag = schedule_ms - t_ms
+    rate = 1.0
+    if lag > 0:
+        rate = 1.0 + min(pc.max_catchup, lag / pc.catchup_time_ms)
+        m = max(abs(ff_speed - 0.5 * pc.wheel_base_mm * ff_turn), abs(ff_speed + 0.5 * pc.wheel_base_mm * ff_turn))
+        if m > 0:
+            rate = max(1.0, min(rate, pc.max_wheel_mm_s / m))
+    elif lag < 0:
+        rate = 0.0
+    capped = max_rate is not None and rate > max_rate
+    if capped:
+        rate = max_rate
+    if error_mm >= pc.hold_mm:
+        rate = 0.0
+    elif error_mm > pc.slow_mm:
+        rate *= (pc.hold_mm - error_mm) / (pc.hold_mm - pc.slow_mm)
+    t = t_ms + rate * dt_ms
+    if lag >= 0 and t > schedule_ms:
+        t = schedule_ms
+        rate = (t - t_ms) / dt_ms
+    return t, rate, capped
+
+
+def test_plan_clock_steps_as_its_rule_says_in_the_caught_up_case_and_out_of_it():
+    """The caught-up step (lag within one step, no cap, no slowing: the usual one) takes a shortcut;
+    every case gives what the full rule gives."""
+    import random
+    rnd = random.Random(5)
+    pc = T.PlanClock(max_catchup=0.5, catchup_time_ms=1000, slow_mm=5, hold_mm=10, wheel_base_mm=L,
+                     max_wheel_mm_s=VMAX)
+    shortcut = 0
+    for _ in range(2000):
+        t0 = rnd.choice([1000.0, 1000.5, 999.25])
+        dt = rnd.choice([20, 10, 1])
+        lag = rnd.choice([0.5, 1.0, dt - 0.25, dt, dt + 1.0, 300.0, -3.0, 0.0])
+        err = rnd.choice([0.0, 4.9, 5.0, 7.5, 10.0, 12.0])
+        cap = rnd.choice([None, 2.0, 1.5, 1.2, 0.8])
+        ff = rnd.choice([(30.0, 0.0), (80.0, 0.0), (60.0, 2.0), (0.0, 0.0)])
+        pc.reset(0)
+        pc.t_ms = t0
+        got = pc.update(t0 + lag, err, dt, ff[0], ff[1], cap)
+        want = _plan_clock_rule(t0, t0 + lag, err, dt, ff[0], ff[1], cap, pc)
+        assert (pc.t_ms, got, pc.capped) == pytest.approx(want, rel=1e-12, abs=1e-12)
+        shortcut += 0 < lag <= dt and err <= 5.0 and (cap is None or cap >= 1.5)
+    assert shortcut > 100

@@ -8,6 +8,7 @@ same script under CPython on the same path. Every run has a timeout. A missing p
 import os
 import select
 import shutil
+import socket
 import subprocess
 import sys
 import sysconfig
@@ -37,41 +38,43 @@ def _env():
     return env
 
 
-def run(source, *args, cwd, timeout=60, heap=HEAP):
-    """Run source (a script's text, saved in folder cwd) under the port; returns its stdout
-    (fails on a non-zero exit)."""
-    path = os.path.join(cwd, "_mpy_script.py")
+def _script(source, cwd, name, command, args, env, timeout):
+    """Save source as cwd/name, run command + [that path] + args; its stdout (fails on a non-zero exit)."""
+    path = os.path.join(cwd, name)
     with open(path, "w") as f:
         f.write(source)
     try:
-        proc = subprocess.run([binary(), "-X", "heapsize=" + heap, path] + [str(a) for a in args],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(), timeout=timeout,
-                              cwd=cwd)
+        proc = subprocess.run(command + [path] + [str(a) for a in args], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, env=env, timeout=timeout, cwd=cwd)
     except subprocess.TimeoutExpired as e:
-        pytest.fail("micropython timed out after %s s; output so far: %r" % (timeout, e.stdout))
+        pytest.fail("%s timed out after %s s; output so far: %r" % (command[0], timeout, e.stdout))
     out = proc.stdout.decode()
     if proc.returncode != 0:
-        pytest.fail("micropython exited %d:\n%s\n%s" % (proc.returncode, out, proc.stderr.decode()))
+        pytest.fail("%s exited %d:\n%s\n%s" % (command[0], proc.returncode, out, proc.stderr.decode()))
     return out
+
+
+def run(source, *args, cwd, timeout=60, heap=HEAP):
+    """Run source (a script's text, saved in folder cwd) under the port; returns its stdout
+    (fails on a non-zero exit)."""
+    return _script(source, cwd, "_mpy_script.py", [binary(), "-X", "heapsize=" + heap], args, _env(), timeout)
 
 
 def run_host(source, *args, cwd, timeout=60):
     """Run source under CPython with the same path as the port's (firmware, fakes, port helpers):
     the same script on both runtimes. Returns its stdout (fails on a non-zero exit)."""
-    path = os.path.join(cwd, "_host_script.py")
-    with open(path, "w") as f:
-        f.write(source)
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(PATH[:3])
-    try:
-        proc = subprocess.run([sys.executable, path] + [str(a) for a in args], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, env=env, timeout=timeout, cwd=cwd)
-    except subprocess.TimeoutExpired as e:
-        pytest.fail("python timed out after %s s; output so far: %r" % (timeout, e.stdout))
-    out = proc.stdout.decode()
-    if proc.returncode != 0:
-        pytest.fail("python exited %d:\n%s\n%s" % (proc.returncode, out, proc.stderr.decode()))
-    return out
+    return _script(source, cwd, "_host_script.py", [sys.executable], args, env, timeout)
+
+
+def free_port():
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
 
 
 def run_file(path, *args, cwd, timeout=60, heap=HEAP):

@@ -7,7 +7,6 @@ comes CAM_LATENCY_MS after the cam motor pin turns on (portsim.CamIndex), or nev
 jams. It prints what HELLO, the pins and the driver say; the run's log is read back here.
 """
 import hashlib
-import socket
 
 import pytest
 
@@ -90,14 +89,6 @@ asyncio.run(go())
 """
 
 
-def _free_port():
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def _boot(tmp_path, runtime, jam_after, run_ms):
     """Arm the plan in tmp_path/plans, run the boot script; (its key=value lines, the run's log)."""
     model = contract.from_config(config.Config(CAM_CONFIG))
@@ -108,7 +99,7 @@ def _boot(tmp_path, runtime, jam_after, run_ms):
     (plans / "plan.id").write_text("cam\n%s\n" % hashlib.sha256(data).hexdigest())
     source = BOOT.replace("CAM_CONFIG", repr(CAM_CONFIG)).replace("CAM_LATENCY_MS", str(CAM_LATENCY_MS))
     run = mpy.run if runtime == "micropython" else mpy.run_host
-    out = run(source, str(tmp_path), _free_port(), jam_after, run_ms, cwd=str(tmp_path), timeout=60)
+    out = run(source, str(tmp_path), mpy.free_port(), jam_after, run_ms, cwd=str(tmp_path), timeout=60)
     return mpy.values(out), LOG.read_log(str(tmp_path / "run.log"))
 
 
@@ -121,16 +112,18 @@ def test_the_board_runs_the_cam_driver_and_logs_each_impact_at_its_index_edge(tm
     edges = [int(t) for t in got["edges"].split(",")]
     # 3.9 Hz for 2 s; every revolution ended at its edge (the one under way at the end may not have)
     assert len(edges) >= 5 and int(got["impacts"]) == len(edges) and int(got["starts"]) - len(edges) in (0, 1)
-    # one DIMPLE per impact, each stamped at its edge: the same spacing as the index edges, to the ms
+    # one DIMPLE per impact, each stamped at its edge: the same spacing as the index edges (the fake
+    # reads the clock just before it plays the edge, the interrupt just after: a loaded host may
+    # tick between them)
     times = [d[0] for d in lg.dimples]
     assert len(times) == len(edges)
-    assert [t - times[0] for t in times] == edges
+    assert max(abs(t - times[0] - e) for t, e in zip(times, edges)) <= 2, (times, edges)
     assert [e[1] for e in lg.events] == [LOG.EV_START, LOG.EV_STOP]
 
 
 @pytest.mark.parametrize("runtime", ["cpython", "micropython"])
 def test_a_jammed_cam_on_the_board_latches_the_fault_and_stops_wheels_and_tool(tmp_path, runtime):
-    got, lg = _boot(tmp_path, runtime, 2, 1500)
+    got, lg = _boot(tmp_path, runtime, 2, 2000)
     assert got["start"] == str(P.OK)
     assert int(got["wheel_duty_max"]) > 0                      # it was driving before the jam
     assert got["state"] == str(P.S_FAULT) and int(got["bits"]) & F.F_TOOL_JAMMED

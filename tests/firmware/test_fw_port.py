@@ -128,14 +128,6 @@ asyncio.run(go())
 """, SERVER_CONFIG=SERVER_CONFIG)
 
 
-def _free_port():
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 class _Client:
     def __init__(self, port, timeout=5.0):
         self.sock = socket.create_connection(("127.0.0.1", port), timeout=timeout)
@@ -176,7 +168,7 @@ def test_upload_over_tcp_refusals_answered_and_the_session_continues(tmp_path):
     good = fwsim.plan_bytes(recs, robot_id=1, model=model)
     other_robot = fwsim.plan_bytes(recs, robot_id=2, model=model)
     sha = hashlib.sha256(good).digest()
-    port = _free_port()
+    port = mpy.free_port()
     server = mpy.Server(SERVER, port, str(tmp_path), cwd=str(tmp_path))
     try:
         server.wait_for("READY")
@@ -278,7 +270,7 @@ def test_commit_of_a_plan_for_another_robot_model_over_tcp_is_refused_and_the_se
     other_model = contract.from_config(fwsim.make_config())  # the 60 mm, 100 mm/s, 2 Hz test robot
     other = fwsim.plan_bytes(recs, model=other_model)
     assert model[0] == other_model[0] and model[1:] != other_model[1:]
-    port = _free_port()
+    port = mpy.free_port()
     server = mpy.Server(SERVER, port, str(tmp_path), cwd=str(tmp_path))
     try:
         server.wait_for("READY")

@@ -7,8 +7,9 @@ planned dimples less the placed ones (of every robot, the lost ones too), shared
 at the dimpling rate, and the placed dimples' coefficients are the plan's history (weighing placed /
 rate_hz seconds of tool-on time), so that placed plus planned aims at the target. A robot left out
 stands where its log ends (it died there, or waits for a battery): its disc, grown by a body and the
-clearance, leaves the region the others plan in, so they neither plan through it nor jam on it. The planner is the
-SMC one (the only one that takes a history yet); the new manifest names its parent plan id and the
+clearance, leaves the region the others plan in, so they neither plan through it nor jam on it. The
+planner is the ergodic one (its receding horizon starts from the history, and keeps the robots apart) or
+SMC (seconds, but it does not separate the robots); the new manifest names its parent plan id and the
 SHA-256 of every log it continues from.
 """
 
@@ -33,7 +34,7 @@ from .planners.output import PlanOutput
 from .region import signed_distance_field
 from .verify.asbuilt import read_logs
 
-METHODS = ("smc",)
+METHODS = ("ergodic", "smc")  # planners that take a history (the first is the default)
 
 
 def _last_pose(log) -> np.ndarray:
@@ -125,8 +126,11 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
 
 
 def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids=None, overwrite=False,
-                       earlier_xy: np.ndarray | None = None) -> Manifest:
-    """Plan the rest and write it as a plan folder at `out`; returns the new manifest."""
+                       earlier_xy: np.ndarray | None = None, method: str = METHODS[0]) -> Manifest:
+    """Plan the rest with `method` (one of METHODS) and write it as a plan folder at `out`; returns the
+    new manifest."""
+    if method not in METHODS:
+        raise InputError(f"--method {method!r}: the continuation planners are {', '.join(METHODS)}")
     out = Path(out)
     check_plan_destination(out, overwrite)
     problem, kept, parent, logs, summary = continuation_problem(plan_folder, log_folder, robot_ids, earlier_xy)
@@ -136,7 +140,7 @@ def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids
     partial.mkdir()
     writer = StreamingPlanWriter(partial, kept, step_ms, parent.region)
     try:
-        result = planner_for(METHODS[0])(problem, output=PlanOutput(problem, writer))
+        result = planner_for(method)(problem, output=PlanOutput(problem, writer))
         metrics = plan_metrics(result, problem)
         for row, rid in zip(metrics.get("per_robot", []), kept):
             row["id"] = rid

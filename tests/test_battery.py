@@ -29,3 +29,13 @@ def test_charged_and_batteryless_robots_start(cli, robots, plan2):
     got = rows(result)
     assert got[1]["battery_v"] == CHARGED_MV / 1000 and got[2]["battery_v"] is None
 
+
+
+def test_min_battery_v_sets_the_threshold_and_bad_values_are_refused(cli, robots, plan2):
+    folder, _, _ = plan2
+    low = robots(1, "--battery-mv", LOW_MV)
+    lowered = cli("start", folder, "--robot", f"1={low.address}", "--min-battery-v", f"{(LOW_MV - 100) / 1000}",
+                  "--delay", "0.2", "--json", *FAST)
+    assert lowered.code == 0, lowered.err
+    bad = cli("start", folder, "--robot", f"1={low.address}", "--min-battery-v", "-1", *FAST)
+    assert bad.code == 2 and "--min-battery-v" in bad.err and "Traceback" not in bad.err

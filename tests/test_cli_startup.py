@@ -53,9 +53,10 @@ def test_the_cli_defaults_are_the_library_constants():
     from ergoplan.cli import hub as cli_hub
     from ergoplan.cli import options
     from ergoplan.hub.markers import DEFAULT_DICTIONARY
-    from ergoplan.link.fleet import MAX_FIX_AGE_MS
+    from ergoplan.link.fleet import MAX_FIX_AGE_MS, MIN_BATTERY_MV
     from ergoplan.planners.pool import CLUSTER_ENV
     assert options.MAX_FIX_AGE_MS == MAX_FIX_AGE_MS
+    assert round(options.MIN_BATTERY_V * 1000) == MIN_BATTERY_MV
     assert options.CLUSTER_ENV == CLUSTER_ENV
     assert cli_hub.DEFAULT_DICTIONARY == DEFAULT_DICTIONARY
 

@@ -6,13 +6,14 @@ import hashlib
 import io
 
 import numpy as np
+import pytest
 
 from ergofw import log as fwlog
 from ergofw import planfile
 from ergoplan.ergodic import ergodic_metric, point_coefficients
 from ergoplan.plan import load_plan
-from ergoplan.planners.smc import plan as smc_plan
-from ergoplan.replan import continuation_problem
+from ergoplan.pipeline import planner_for
+from ergoplan.replan import METHODS, continuation_problem
 from ergoplan.verify.synthetic import circle_commands, robot_from_commands, scene_plan, scene_robots
 
 CUT_S = 4.0
@@ -74,17 +75,20 @@ def test_replan_without_a_lost_robot_plans_the_rest_from_where_the_other_is(cli,
     assert abs(first["x_mm"] - last["x_mm"]) < 1e-3 and abs(first["y_mm"] - last["y_mm"]) < 1e-3
 
 
-def test_the_placed_dimples_as_history_bring_the_union_closer_to_the_target(tmp_path):
+@pytest.mark.parametrize("method", METHODS)
+def test_the_placed_dimples_as_history_bring_the_union_closer_to_the_target(tmp_path, method):
     """Each robot placed its first 15 s on its own circle: planned with that history, the rest goes
-    elsewhere; planned without it, it covers the circles' surroundings again (measured: 0.015 against 0.034)."""
+    elsewhere; planned without it, it covers the circles' surroundings again (measured: smc 0.015 against
+    0.034)."""
     parent = tmp_path / "long.plan"
     scene_plan(parent, long_robots())
     logs = tmp_path / "logs"
     placed = np.concatenate(list(partial_logs(parent, logs, long_robots(), 15.0).values()))
     problem, kept, _plan, _logs, _s = continuation_problem(parent, logs, [1, 2])
+    planner = planner_for(method)
 
     def union_metric(p):
-        result = smc_plan(p)
+        result = planner(p)
         new = np.concatenate([t.dimples[:, 1:3] for t in result.trajectories])
         return ergodic_metric(point_coefficients(np.concatenate([placed, new]), p.basis), p.phi_k, p.basis)
 

@@ -26,6 +26,7 @@ from ..link.client import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S
 # The oldest localization fix a start accepts by default: the firmware's default loc_timeout_ms, past
 # which it would stop on its first step (ergoplan.link.fleet.MAX_FIX_AGE_MS; a test holds them equal).
 MAX_FIX_AGE_MS = fw_config.DEFAULTS["loc_timeout_ms"]
+MIN_BATTERY_V = 3.7  # ergoplan.link.fleet.MIN_BATTERY_MV / 1000 (a test holds them equal)
 CLUSTER_ENV = "ERGOPLAN_CLUSTER"   # ergoplan.planners.pool.CLUSTER_ENV (a test holds them equal)
 
 ROBOT_HELP = "ID=ADDRESS, e.g. 1=/dev/ttyACM0 or 2=socket://robot-2.local:3333 (repeatable)."
@@ -99,6 +100,8 @@ Timeout = Annotated[float, typer.Option("--timeout", help="Seconds to wait for e
 Retries = Annotated[int, typer.Option("--retries", help="Resends per request, and reconnections per robot.")]
 Baud = Annotated[int, typer.Option("--baud", help="Baud rate for serial ports.")]
 MaxFixAge = Annotated[int, max_fix_age("The oldest localization fix that counts as fresh, ms.")]
+MinBattery = Annotated[float, typer.Option("--min-battery-v", help="Refuse to start a robot whose battery "
+                                           "(where its board reports one) is under this, V.")]
 
 
 @dataclass(frozen=True)

@@ -123,6 +123,13 @@ def upload(plan: opt.PlanFolder,
             f"upload {plan} ({plan_id})")
 
 
+def battery_mv(volts: float) -> int:
+    """--min-battery-v in mV, checked (0 turns the check off)."""
+    if not 0 <= volts <= 60:
+        raise InputError(f"--min-battery-v must be between 0 and 60 V, got {volts:g}")
+    return int(round(volts * 1000))
+
+
 @app.command()
 @opt.link_options
 def start(plan: opt.PlanFolder,
@@ -130,20 +137,24 @@ def start(plan: opt.PlanFolder,
           delay: Annotated[float, opt.delay("Seconds from now until all robots begin together.")] = 3.0,
           max_fix_age: Annotated[int, opt.max_fix_age("Refuse to start unless every robot's last localization fix "
                                                       "is at most this many ms old.")] = opt.MAX_FIX_AGE_MS,
+          min_battery_v: opt.MinBattery = opt.MIN_BATTERY_V,
           json_output: opt.Json = False,
           quiet: Annotated[bool, opt.quiet("No progress bars, table only on failure.")] = False) -> None:
     """Arm every robot (uploading where needed), then start all at one instant --delay s from now.
-    If any robot is not ready (another robot model in its config, no fresh localization fix), none is started."""
+    If any robot is not ready (another robot model in its config, no fresh localization fix, a low battery), none is
+    started."""
     from ..link import fleet
 
     if not 0.1 <= delay <= 3600:
         raise InputError(f"--delay must be between 0.1 and 3600 s, got {delay:g}")
     if not 0 < max_fix_age <= 60000:
         raise InputError(f"--max-fix-age must be between 1 and 60000 ms, got {max_fix_age}")
+    min_battery_mv = battery_mv(min_battery_v)
     options = client_options(link)
     addresses, plan_id, files = fleet_for_plan(plan, link, quiet)
     with _bars(addresses, "arm", quiet) as progress_for:
-        results = fleet.start_fleet(addresses, plan_id, files, options, delay, progress_for, max_fix_age)
+        results = fleet.start_fleet(addresses, plan_id, files, options, delay, progress_for, max_fix_age,
+                                    min_battery_mv)
     if any(r.action == "started" for r in results) and not all(r.ok for r in results):
         warn("some robots did start: `ergoplan stop` stops them", quiet)
     _finish("start", results, json_output, quiet, {"plan": str(plan), "plan_id": plan_id, "delay_s": delay},
@@ -158,6 +169,7 @@ def status(link: opt.Link,
            = None,
            max_fix_age: Annotated[int, opt.max_fix_age("With --plan: the oldest localization fix that counts as "
                                                        "fresh, ms.")] = opt.MAX_FIX_AGE_MS,
+           min_battery_v: opt.MinBattery = opt.MIN_BATTERY_V,
            json_output: opt.Json = False,
            quiet: Annotated[bool, opt.quiet("Table only on failure.")] = False) -> None:
     """What every robot reports in HELLO: state, armed plan, firmware, config hash, fix age, reset cause, battery,
@@ -170,7 +182,7 @@ def status(link: opt.Link,
         addresses, plan_id, files = fleet_for_plan(plan, link, quiet)
     else:
         addresses = addresses_of(link)
-    results = fleet.status_fleet(addresses, options, files, max_fix_age)
+    results = fleet.status_fleet(addresses, options, files, max_fix_age, battery_mv(min_battery_v))
     failed = [r for r in results if not r.ok]
     if json_output:
         print_json({"command": "status", "plan": str(plan) if plan else None, "ok": not failed,

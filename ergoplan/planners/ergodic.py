@@ -112,9 +112,18 @@ class _State:
 
     @classmethod
     def initial(cls, problem: PlanningProblem) -> "_State":
+        """A fresh run; a continuation's history (problem.prior_coefficients over prior_time_s) is known
+        history from the start: shared out equally with full communication (the collective sum is the
+        whole prior), each robot's own without (each was told, offline, what had been placed)."""
         N, K = problem.n_robots, problem.basis.K
-        return cls(0, np.array(problem.start_poses, float), np.zeros(N, dtype=bool), np.zeros((N, K, K)),
-                   np.zeros(N), np.zeros((N, 2)), [None] * N, [None] * N, [None] * N, SolverStats())
+        hist_sum, hist_time = np.zeros((N, K, K)), np.zeros(N)
+        prior_s = float(problem.prior_time_s) if problem.prior_coefficients is not None else 0.0
+        if prior_s > 0:
+            share = prior_s / N if problem.communication == "full" else prior_s
+            hist_sum += share * np.asarray(problem.prior_coefficients, float)
+            hist_time += share
+        return cls(0, np.array(problem.start_poses, float), np.zeros(N, dtype=bool), hist_sum,
+                   hist_time, np.zeros((N, 2)), [None] * N, [None] * N, [None] * N, SolverStats())
 
 
 def run_fingerprint(problem: PlanningProblem, settings: ErgodicSettings) -> str:

@@ -10,9 +10,12 @@ own code, default conditions) then runs, per planner:
 - loss, no continuation: the last robot halts at a third of the duration, the others finish their plans
   (its share is left undone);
 - loss, replan (own planner only): every robot halts there, as `ergoplan run --on-fault replan` pauses
-  the fleet; `ergoplan replan` (`ergoplan.replan.write_continuation`, each continuation planner) plans
-  the remaining dimple budget for the three left from their logged poses, with the dimples already placed
-  as history and the lost robot standing where it stopped; the twin runs that plan from where they stand.
+  the fleet; `ergoplan replan` (`ergoplan.replan.write_continuation`) plans the remaining dimple budget
+  for the three left from their logged poses, with the dimples already placed as history: with the
+  ergodic planner around the lost robot left standing where it stopped (what `--on-fault replan` does:
+  the tool cannot reach within a body and the clearance of its centre), and with it lifted off
+  (`--lifted`) by the ergodic and the SMC planner; the twin runs that plan from where they stand (the
+  twin leaves the lost body out of that run).
 
 The figure is the ergodic metric (the plan's K, the job's target) of every dimple that really landed, the
 twin's ground truth, over both runs where there are two. Target (issue 18): replan within 1.5x of the
@@ -42,7 +45,7 @@ from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric,
 from ergoplan.job import load_job  # noqa: E402
 from ergoplan.pipeline import compile_job  # noqa: E402
 from ergoplan.plan import load_plan  # noqa: E402
-from ergoplan.replan import METHODS as CONTINUATION_METHODS, write_continuation  # noqa: E402
+from ergoplan.replan import write_continuation  # noqa: E402
 from ergoplan.sim.runner import simulate, write_run  # noqa: E402
 
 from bench.compare import relative_path  # noqa: E402
@@ -86,13 +89,16 @@ def planner_cases(plan_folder: Path, work: Path, seed: int, lost: int, halt_s: f
         write_run(first, logs)
         first_s = time.perf_counter() - t0
         kept = [r.robot_id for r in plan.robots if r.robot_id != lost]
-        for continuation in CONTINUATION_METHODS:
+        cases = [("ergodic", False), ("ergodic", True), ("smc", True)]
+        for continuation, lifted in cases:
             t0 = time.perf_counter()
-            rest_folder = work / f"{method}-rest-{continuation}.plan"
-            write_continuation(plan_folder, logs, rest_folder, robot_ids=kept, method=continuation)
+            rest_folder = work / f"{method}-rest-{continuation}-{lifted}.plan"
+            write_continuation(plan_folder, logs, rest_folder, robot_ids=kept, method=continuation, lifted=lifted)
             rest = simulate(load_plan(rest_folder), seed=seed + 1)
-            rows.append(row(f"{method}: robot {lost} lost, replan with {continuation} (the {len(kept)} left)", plan,
-                            landed(first, rest), planned, first_s + time.perf_counter() - t0, base))
+            where = "lifted off" if lifted else "left standing"
+            rows.append(row(f"{method}: robot {lost} lost ({where}), replan with {continuation} "
+                            f"(the {len(kept)} left)", plan, landed(first, rest), planned,
+                            first_s + time.perf_counter() - t0, base))
     return rows
 
 
@@ -124,12 +130,12 @@ def main(argv=None) -> int:
             print(f"  compiled {method} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
             lost = max(r.robot_id for r in load_plan(folder).robots)
             rows += planner_cases(folder, work, args.seed, lost, halt_s, replan=method == job.plan.method)
-    replans = {r["case"].split("replan with ")[1].split()[0]: r["ratio"] for r in rows if "replan with" in r["case"]}
+    replans = [r for r in rows if "replan with" in r["case"]]
     raster_loss = next(r["ratio"] for r in rows if r["case"].startswith("raster:") and r["ratio"] is not None)
-    summary = (f"{job.name}, {args.duration:g} s, twin seed {args.seed}, robot {lost} lost at {halt_s:g} s: replan "
-               + ", ".join(f"with {m} {v:.2f}x" for m, v in replans.items())
-               + f" the uninterrupted run's metric (target at most {TARGET_RATIO:g}x), no continuation "
-               f"{rows[1]['ratio']:.2f}x, raster with the same loss {raster_loss:.2f}x its own.")
+    summary = (f"{job.name}, {args.duration:g} s, twin seed {args.seed}, robot {lost} lost at {halt_s:g} s, against the "
+               f"uninterrupted run's metric (target at most {TARGET_RATIO:g}x): "
+               + "; ".join(f"{r['case'].split(': ', 1)[1]} {r['ratio']:.2f}x" for r in replans)
+               + f"; no continuation {rows[1]['ratio']:.2f}x; raster with the same loss {raster_loss:.2f}x its own.")
     md = table(rows)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "robot_loss.md").write_text(f"# One robot lost a third of the way through\n\n{summary}\n\n{md}\n")

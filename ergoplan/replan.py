@@ -7,7 +7,8 @@ planned dimples less the placed ones (of every robot, the lost ones too), shared
 at the dimpling rate, and the placed dimples' coefficients are the plan's history (weighing placed /
 rate_hz seconds of tool-on time), so that placed plus planned aims at the target. A robot left out
 stands where its log ends (it died there, or waits for a battery): its disc, grown by a body and the
-clearance, leaves the region the others plan in, so they neither plan through it nor jam on it. The
+clearance, leaves the region the others plan in, so they neither plan through it nor jam on it (unless
+`lifted`: an operator took it off the workpiece). The
 planner is the ergodic one (its receding horizon starts from the history, and keeps the robots apart) or
 SMC (seconds, but it does not separate the robots); the new manifest names its parent plan id and the
 SHA-256 of every log it continues from.
@@ -69,9 +70,10 @@ def log_hashes(folder: Path, logs: dict) -> list[dict]:
 
 
 def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[int] | None = None,
-                         earlier_xy: np.ndarray | None = None):
+                         earlier_xy: np.ndarray | None = None, lifted: bool = False):
     """-> (PlanningProblem, kept robot ids, parent plan, logs, summary dict). earlier_xy: dimples placed
-    under the parent's own ancestors (a chain of continuations), history too but not of this budget."""
+    under the parent's own ancestors (a chain of continuations), history too but not of this budget.
+    lifted: the robots left out were taken off the workpiece, so the others may plan where they stood."""
     plan = load_plan(plan_folder)
     logs = read_logs(log_folder)
     m = plan.manifest
@@ -96,7 +98,7 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
     rm = m.robot_model
     clearance = 2.0 if rm.clearance_mm is None else float(rm.clearance_mm)
     starts = np.array([_last_pose(logs[rid]) for rid in kept])
-    lost = [_last_pose(log) for rid, log in sorted(logs.items()) if rid not in kept]
+    lost = [] if lifted else [_last_pose(log) for rid, log in sorted(logs.items()) if rid not in kept]
     region, obstacles = standing_obstacles(region, lost, starts, float(rm.diameter_mm), clearance, rm.offset_mm)
     robot = RobotModel(float(rm.wheel_base_mm), rm.headroom * float(rm.max_wheel_speed_mm_s),
                        rm.headroom * float(rm.max_accel_mm_s2), float(rm.diameter_mm), rm.offset_mm)
@@ -126,14 +128,15 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
 
 
 def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids=None, overwrite=False,
-                       earlier_xy: np.ndarray | None = None, method: str = METHODS[0]) -> Manifest:
+                       earlier_xy: np.ndarray | None = None, method: str = METHODS[0], lifted: bool = False
+                       ) -> Manifest:
     """Plan the rest with `method` (one of METHODS) and write it as a plan folder at `out`; returns the
     new manifest."""
     if method not in METHODS:
         raise InputError(f"--method {method!r}: the continuation planners are {', '.join(METHODS)}")
     out = Path(out)
     check_plan_destination(out, overwrite)
-    problem, kept, parent, logs, summary = continuation_problem(plan_folder, log_folder, robot_ids, earlier_xy)
+    problem, kept, parent, logs, summary = continuation_problem(plan_folder, log_folder, robot_ids, earlier_xy, lifted)
     step_ms = parent.manifest.step_ms
     partial = partial_folder(out)
     shutil.rmtree(partial, ignore_errors=True)

@@ -36,12 +36,15 @@ def replan(plan: Annotated[Path, opt.plan_folder("The plan folder the robots ran
            method: Annotated[str, typer.Option("--method", help="Continuation planner: ergodic (default) or smc "
                                                                 "(seconds, but no separation between robots).")]
            = "ergodic",
+           lifted: Annotated[bool, typer.Option("--lifted", help="The robots left out were taken off the workpiece: "
+                                                                "the others may plan where they stood.")] = False,
            overwrite: opt.Overwrite = False, json_output: opt.Json = False,
            quiet: Annotated[bool, opt.quiet("No table.")] = False) -> None:
     """Plan the remaining dimple budget from the robots' current poses, with the placed dimples as history."""
     from ..replan import write_continuation
 
-    manifest = write_continuation(plan, as_built, output, _ids(robots), overwrite, method=method)
+    manifest = write_continuation(plan, as_built, output, _ids(robots), overwrite, method=method,
+                                  lifted=lifted)
     doc = {"command": "replan", "plan": str(output), "plan_id": manifest["plan_id"],
            "parent_plan_id": manifest["parent_plan_id"], "continues_logs": manifest["continues_logs"],
            **manifest["continuation"], "planned_dimples": sum(int(r["dimples"]) for r in manifest["robots"])}

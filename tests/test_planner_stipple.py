@@ -13,7 +13,10 @@ import yaml
 from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
 from ergoplan.planners.base import PlanningError, problem_from_polygons, wheel_speeds
 from ergoplan.planners.stipple import plan
+from ergoplan.planners.stipple.bands import serpentine, turn_angles_rad
+from ergoplan.planners.stipple.drive import drive_robot
 from ergoplan.planners.stipple.placement import place
+from ergoplan.planners.stipple.smooth import SmoothSettings, WindowSolver, drive_smooth
 from ergoplan.planners.stipple.split import assign
 from ergoplan.planners.stipple.tour import nearest_neighbour, path_length_mm, two_opt
 
@@ -172,3 +175,66 @@ def test_budget_that_cannot_keep_the_spacing_exits_2(tmp_path, cli):
     result = cli("compile", job, "-o", tmp_path / "c.plan", "--quiet")
     assert result.code == 2
     assert "cannot place" in result.err
+
+
+def test_serpentine_bands_turn_less_than_a_two_opt_tour():
+    rng = np.random.default_rng(4)
+    points = rng.uniform(50, 250, (300, 2))
+    order = serpentine(points, np.array([40.0, 40.0]), 0.6)
+    assert sorted(order.tolist()) == list(range(300))
+    distance = np.hypot(*(points - [40, 40]).T)
+    assert distance[order[0]] <= np.quantile(distance, 0.05)
+    tour = two_opt(points, nearest_neighbour(points, np.array([40.0, 40.0])))
+    assert np.median(turn_angles_rad(points[order])) < 0.6 * np.median(turn_angles_rad(points[tour]))
+
+
+def exact_arc(pose, v, w, t):
+    """Independent closed form of the unicycle arc (circle about the ICR, or a straight line)."""
+    x, y, th = pose
+    if abs(w) < 1e-12:
+        return np.array([x + v * t * math.cos(th), y + v * t * math.sin(th), th])
+    r = v / w
+    return np.array([x + r * (math.sin(th + w * t) - math.sin(th)), y - r * (math.cos(th + w * t) - math.cos(th)),
+                     th + w * t])
+
+
+@pytest.fixture(scope="module")
+def smooth_run():
+    problem = problem_from_polygons(500, 500, SQUARE, density=ring_density(), K=12, n_robots=1, duration_s=30.0,
+                                    start_poses=[[150, 150, 0.0]])
+    rng = np.random.default_rng(7)
+    xs = 160 + np.cumsum(rng.uniform(6, 11, 14))
+    row = np.column_stack([xs, 150 + rng.uniform(-2, 2, 14)])
+    points = np.vstack([row, row[::-1] + [0, 12]])
+    return problem, points, drive_smooth(problem, 0, points, WindowSolver(problem, SmoothSettings()))
+
+
+def test_smooth_drive_passes_each_dimple_at_a_firing_instant_within_the_wheel_limits(smooth_run):
+    problem, points, drive = smooth_run
+    tr, robot, dt = drive.trajectory, problem.robot, problem.timestep_s
+    assert drive.placed == len(points) and np.array_equal(drive.order, np.arange(len(points)))
+    n = tr.dimples[:, 0] * problem.rate_hz
+    assert np.allclose(n, np.round(n), atol=1e-9) and np.all(np.diff(np.round(n)) >= 1)
+    wheels = wheel_speeds(tr, robot)
+    assert np.abs(wheels).max() <= robot.max_wheel_speed_mm_s + 1e-9
+    from_rest = np.vstack([np.zeros((1, 2)), wheels])
+    assert np.abs(np.diff(from_rest, axis=0)).max() / dt <= robot.max_accel_mm_s2 + 1e-9
+    pose = np.array(problem.start_poses[0])
+    poses = [pose]
+    for v, w in zip(tr.speed_mm_s[:-1], tr.turn_rad_s[:-1]):
+        poses.append(exact_arc(poses[-1], v, w, dt))
+    poses = np.array(poses)
+    assert np.abs(poses[:, :2] - tr.pose[:, :2]).max() < 1e-6
+    for t, x, y in tr.dimples:
+        k = int(math.floor(t / dt + 1e-9))
+        at = exact_arc(poses[k], tr.speed_mm_s[k], tr.turn_rad_s[k], t - k * dt)
+        assert math.dist(at[:2], (x, y)) < 1e-6
+    assert np.abs(tr.dimples[:, 1:3] - points).max() < 1e-6
+    assert shapely.contains_xy(problem.region, tr.pose[:, 0], tr.pose[:, 1]).all()
+
+
+def test_smooth_drive_needs_fewer_periods_than_rest_to_rest(smooth_run):
+    problem, points, drive = smooth_run
+    rest = drive_robot(problem, 0, points)
+    assert rest.placed == len(points)
+    assert drive.trajectory.dimples[-1, 0] < 0.8 * rest.trajectory.dimples[-1, 0]

@@ -8,6 +8,12 @@
 3. tour: each robot's dimples in an open path from its start (nearest neighbour, then 2-opt);
 4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py).
 
+With `StippleSettings(drive="smooth")` (opt-in, measured below) steps 3-4 are serpentine bands
+(bands.py) driven without stopping by a receding window NLP that passes each dimple exactly at a firing
+instant (smooth.py); it does not yet keep robots apart, so rest to rest stays the default. Measured on
+club (120 s), one robot's cell: 3.3-3.5 firing periods per dimple (band width 0.6-1.0 x the spacing)
+against 4.8 rest to rest; the band's zigzag (22-67 degree median turns) still limits it.
+
 The wheel limits, not the path length, set how many periods a hop takes: the heading must follow the
 tour's turns, and a zigzag through blue noise asks for several periods per dimple whatever the spacing.
 So the set is placed again with the count that fits (`fit_rounds` times, scaled by what fitted);
@@ -27,7 +33,9 @@ from ...ergodic import reconstruct
 from ..base import PlanningError, PlanningProblem, PlanResult, SolverStats, check_start, tool_point
 from ..output import PlanOutput, trajectory_result
 from .drive import drive_robot
+from .bands import serpentine
 from .placement import place
+from .smooth import SmoothSettings, WindowSolver, drive_smooth
 from .split import assign
 from .tour import nearest_neighbour, two_opt
 
@@ -41,6 +49,8 @@ class StippleSettings:
     clearance_mm: float = 1.5      # dimples at least this far inside the region (the path bends between)
     fit_rounds: int = 4            # placements with the count scaled to what fitted
     fit_margin: float = 0.95       # the scaled count, times this
+    drive: str = "rest"            # "rest": 2-opt tour, rest to rest; "smooth": serpentine bands, no stops
+    band_width_fraction: float = 0.6   # smooth: band width over the part's mean dimple spacing
 
 
 def target_grid(problem: PlanningProblem) -> np.ndarray:
@@ -79,6 +89,25 @@ def keep_apart(options) -> tuple[tuple[int, ...], float]:
     return tuple(choice), least(choice)
 
 
+def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts):
+    """Each robot's part in a 2-opt tour, from its start or towards it (whichever keeps the bodies
+    apart), driven rest to rest: (the parts in visiting order, the drives)."""
+    options = []
+    for i, part in enumerate(parts):
+        pts = points_mm[part]
+        order = part[two_opt(pts, nearest_neighbour(pts, starts[i]))]
+        options.append([(order, drive_robot(p, i, points_mm[order]))])
+        if p.n_robots > 1:
+            back = order[::-1]
+            options[-1].append((back, drive_robot(p, i, points_mm[back])))
+    choice, _ = keep_apart(options)
+    parts = [options[i][c][0] for i, c in enumerate(choice)]
+    drives = []
+    for i, order in enumerate(parts):
+        drives.append(drive_robot(p, i, points_mm[order], [d.trajectory.pose[:, :2] for d in drives]))
+    return parts, drives
+
+
 def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = None,
          settings: StippleSettings = StippleSettings()) -> PlanResult:
     p = problem
@@ -96,23 +125,19 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     target = target_grid(p)
     starts = tool_point(p.start_poses, p.robot.tool_offset_mm)
     count = budget
+    if settings.drive not in ("rest", "smooth"):
+        raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
+    window = WindowSolver(p, SmoothSettings()) if settings.drive == "smooth" else None
     for round_ in range(settings.fit_rounds):
         placement = place(target, p.region, p.width_mm, p.height_mm, count, p.min_dimple_spacing_mm,
                           settings.clearance_mm)
         parts = assign(placement.points_mm, starts)
-        options = []
-        for i, part in enumerate(parts):
-            pts = placement.points_mm[part]
-            order = part[two_opt(pts, nearest_neighbour(pts, starts[i]))]
-            options.append([(order, drive_robot(p, i, placement.points_mm[order]))])
-            if p.n_robots > 1:
-                back = order[::-1]
-                options[-1].append((back, drive_robot(p, i, placement.points_mm[back])))
-        choice, separation_mm = keep_apart(options)
-        parts = [options[i][c][0] for i, c in enumerate(choice)]
-        drives = []
-        for i, order in enumerate(parts):
-            drives.append(drive_robot(p, i, placement.points_mm[order], [d.trajectory.pose[:, :2] for d in drives]))
+        if window is not None:
+            parts = [part[serpentine(placement.points_mm[part], starts[i], settings.band_width_fraction)]
+                     for i, part in enumerate(parts)]
+            drives = [drive_smooth(p, i, placement.points_mm[part], window) for i, part in enumerate(parts)]
+        else:
+            parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts)
         separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
         dropped = sum(d.dropped for d in drives)
         if progress is not None:

@@ -49,6 +49,7 @@ class StippleSettings:
     clearance_mm: float = 1.5      # dimples at least this far inside the region (the path bends between)
     fit_rounds: int = 4            # placements with the count scaled to what fitted
     fit_margin: float = 0.95       # the scaled count, times this
+    first_fraction: float = 1.0    # of the budget: the first placement's count
     drive: str = "rest"            # "rest": 2-opt tour, rest to rest; "smooth": serpentine bands, no stops
     band_width_fraction: float = 0.6   # smooth: band width over the part's mean dimple spacing
 
@@ -124,7 +125,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     budget = int(math.floor(p.duration_s * p.rate_hz + 1e-9)) * p.n_robots
     target = target_grid(p)
     starts = tool_point(p.start_poses, p.robot.tool_offset_mm)
-    count = budget
+    count = max(p.n_robots, int(budget * settings.first_fraction))
     if settings.drive not in ("rest", "smooth"):
         raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
     window = WindowSolver(p, SmoothSettings()) if settings.drive == "smooth" else None

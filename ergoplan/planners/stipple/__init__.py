@@ -8,11 +8,14 @@
 3. tour: each robot's dimples in an open path from its start (nearest neighbour, then 2-opt);
 4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py).
 
-With `StippleSettings(drive="smooth")` (opt-in, measured below) steps 3-4 are serpentine bands
-(bands.py) driven without stopping by a receding window NLP that passes each dimple exactly at a firing
-instant (smooth.py); it does not yet keep robots apart, so rest to rest stays the default. Measured on
-club (120 s), one robot's cell: 3.3-3.5 firing periods per dimple (band width 0.6-1.0 x the spacing)
-against 4.8 rest to rest; the band's zigzag (22-67 degree median turns) still limits it.
+With `StippleSettings(drive="smooth")` (opt-in) steps 3-4 are serpentine bands (bands.py) driven
+without stopping by a receding window NLP that passes each dimple exactly at a firing instant
+(smooth.py). Measured on club (120 s, 4 robots, first_fraction 0.3, 2 fit rounds): 516 of 1,872
+dimples (3.6 periods per dimple; rest to rest 283, 6.6), metric 2.3e-5 at K = 24 and 5.0e-5 at K = 64
+(rest to rest 7.8e-5, 1.6e-4), TV 0.037 (0.059), least spacing 7.1 mm; but it does not keep robots
+apart yet (17 contacts), so rest to rest stays the default. The band's zigzag still limits it: at one
+dimple per period a robot's cell asks ~38 mm/s, where the wheel speed limit leaves ~24 degrees of turn
+per period.
 
 The wheel limits, not the path length, set how many periods a hop takes: the heading must follow the
 tour's turns, and a zigzag through blue noise asks for several periods per dimple whatever the spacing.

@@ -26,7 +26,8 @@ import shapely
 
 from ..base import (PlanningProblem, brake, exact_signed_distance, make_trajectory, max_sagitta_mm,
                     step_pose)
-from .drive import Drive, chord_inside, move
+from ..arc_inside import arcs_inside
+from .drive import Drive, move
 
 
 @dataclass(frozen=True)
@@ -238,7 +239,8 @@ def fallback(p: PlanningProblem, j: int, pose, u_prev, points_mm, todo, room, wh
         x = step_pose(x, c, dt, b)
     here = float(exact_signed_distance(p.region, x[None, :2])[0])
     point = todo[0]
-    if not chord_inside(p.region, x[:2], points_mm[point], here, room[point]):
+    if not arcs_inside(p.region.boundary, x[None, :2], points_mm[point][None], [here], [room[point]],
+                       [np.hypot(*(points_mm[point] - x[:2]))], 0.0)[0]:
         todo.pop(0)
         return j, pose, u_prev, None
     cmd, _ = move(x, points_mm[point], p)

@@ -18,10 +18,6 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "interfaces.md"
 
-# Packages being reshaped by the house refactor: for now the doc need only name the package (a
-# placeholder section). The merger replaces this with their modules.
-REFACTORING = ("ergoplan.planners", "ergoplan.verify", "ergoplan.cli")
-
 DOTTED = re.compile(r"`((?:ergoplan|ergofw)(?:\.[A-Za-z_][A-Za-z0-9_]*)+)(?:\(\))?`")
 
 
@@ -43,13 +39,6 @@ def module_names() -> list[str]:
 def named(name: str, text: str) -> bool:
     """`name` appears as a whole dotted name (or the prefix of a longer one: `ergoplan.job.load_job`)."""
     return re.search(rf"(?<![\w.]){re.escape(name)}(?![\w])", text) is not None
-
-
-def required_name(module: str) -> str:
-    for package in REFACTORING:
-        if module == package or module.startswith(package + "."):
-            return package
-    return module
 
 
 def source_defines(module: str, attrs: list[str]) -> bool:
@@ -117,8 +106,13 @@ def resolves(dotted: str) -> bool:
 
 def test_every_module_is_named():
     text = doc_text()
-    missing = sorted({required_name(m) for m in module_names() if not named(required_name(m), text)})
+    missing = sorted(m for m in module_names() if not named(m, text))
     assert not missing, f"docs/interfaces.md does not name: {', '.join(missing)}"
+
+
+def test_no_placeholder_sections():
+    """Every section documents its modules: none is left as a to-do marker."""
+    assert "<!--" not in doc_text()
 
 
 def test_module_list_is_complete():

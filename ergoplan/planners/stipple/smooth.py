@@ -8,9 +8,9 @@ the exact arc of the held command (sin(a)/a by the Taylor series `step_pose` use
 targeted instant on its dimple (the arc from the step's start over tau_i: an equality), the wheel speed
 and acceleration limits (`limit_share` of them), the centre in the workpiece less the body and the
 region's bounding box; cost, the wheels' changes. The first `commit_steps` steps are kept. A window is
-accepted only if every kept step's exact arc stays in the region (`arcs_inside`: the distance field is
-1-Lipschitz, so an arc of length L whose ends are d1, d2 inside is inside when d1 + d2 > L, checked on
-up to 64 sub-arcs a step). A window that fails gives its hops one more period each (`attempts` times);
+accepted only if every kept step's exact arc stays in the region (`steps_inside`, over the planners'
+one arc-inside test, `arc_inside.arcs_inside`: room at both ends for half the arc, else the chord
+clearing the boundary by the arc's sagitta). A window that fails gives its hops one more period each (`attempts` times);
 then the robot brakes, turns in place and drives the chord to the next dimple (drive.py's rest-to-rest
 move) and fires it at rest.
 """
@@ -44,22 +44,17 @@ def arc_points(pose: np.ndarray, wheels: np.ndarray, t_s: np.ndarray, wheel_base
     return step_pose(pose, wheels * np.asarray(t_s)[..., None], 1.0, wheel_base_mm)
 
 
-def arcs_inside(region, boundary, poses: np.ndarray, wheels: np.ndarray, dt_s: float, wheel_base_mm: float,
-                splits=(1, 8, 64)) -> np.ndarray:
-    """Per step (m,) whether the exact arc of the centre from poses[k] under wheels[k] lies in `region`."""
-    ok = np.zeros(len(wheels), bool)
-    todo = np.arange(len(wheels))
-    for q in splits:
-        if not len(todo):
-            break
-        t = np.arange(q + 1) * (dt_s / q)
-        pts = arc_points(poses[todo][:, None, :], wheels[todo][:, None, :], t[None, :], wheel_base_mm)[..., :2]
-        d = exact_signed_distance(region, pts.reshape(-1, 2), boundary).reshape(len(todo), q + 1)
-        length = np.abs(0.5 * wheels[todo].sum(1)) * dt_s / q
-        good = np.all(d[:, :-1] + d[:, 1:] > length[:, None] + 1e-9, axis=1) & np.all(d > 0, axis=1)
-        ok[todo[good]] = True
-        todo = todo[~good]
-    return ok
+def steps_inside(region, boundary, poses: np.ndarray, wheels: np.ndarray, dt_s: float, wheel_base_mm: float
+                 ) -> np.ndarray:
+    """Per step (m,) whether the exact arc of the centre from poses[k] under wheels[k] lies in `region`
+    (the planners' one arc-inside test, `arc_inside.arcs_inside`); poses may hold one more (the end)."""
+    poses = poses[:len(wheels)]
+    ends = arc_points(poses, wheels, np.full(len(wheels), dt_s), wheel_base_mm)
+    d = exact_signed_distance(region, np.vstack([poses[:, :2], ends[:, :2]]), boundary)
+    length = np.abs(0.5 * wheels.sum(1)) * dt_s
+    turn = (wheels[:, 1] - wheels[:, 0]) / wheel_base_mm * dt_s
+    return arcs_inside(boundary, poses[:, :2], ends[:, :2], d[:len(wheels)], d[len(wheels):], length, turn) \
+        & (d[len(wheels):] > 0)
 
 
 class WindowSolver:
@@ -181,7 +176,7 @@ def drive_smooth(problem: PlanningProblem, robot_index: int, points_mm: np.ndarr
                 for c in u[:commit]:
                     poses.append(step_pose(poses[-1], c, dt, b))
                 poses = np.array(poses)
-                if arcs_inside(region, boundary, poses, u[:commit], dt, b).all():
+                if steps_inside(region, boundary, poses, u[:commit], dt, b).all():
                     result = (u, w, poses, use, step_of, instants)
                     break
             new = np.flatnonzero(use)

@@ -111,7 +111,12 @@ def signed_distance_field(region: BaseGeometry, width_mm: float, height_mm: floa
     nx = int(np.ceil((width_mm + 2 * pad) / cell_mm))
     ny = int(np.ceil((height_mm + 2 * pad) / cell_mm))
     inside = rasterize(region, -pad, -pad, cell_mm, nx, ny).astype(np.uint8)
-    dist_in = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    dist_out = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # the parallel transform's last bits depend on the thread count: plans would too
+    try:
+        dist_in = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        dist_out = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    finally:
+        cv2.setNumThreads(threads)
     values = np.where(inside > 0, dist_in - 0.5, -(dist_out - 0.5)) * cell_mm
     return SignedDistanceField(-pad, -pad, float(cell_mm), values.astype(np.float64))

@@ -96,3 +96,24 @@ def test_density_preview_of_every_shipped_job(tmp_path, cli, name):
 def test_density_output_folder_must_exist(tmp_path, cli):
     result = cli("density", JOBS / "club.yaml", "-o", tmp_path / "no" / "such.png")
     assert result.code == 2 and "does not exist" in result.err
+
+
+def test_the_distance_field_does_not_depend_on_opencv_threads():
+    """OpenCV's parallel distance transform gives other last bits with other thread counts; the field
+    (and so every plan) must not: same job, same bytes on any machine."""
+    import cv2
+    from shapely.geometry import box
+
+    from ergoplan.region import signed_distance_field
+
+    region = box(40, 40, 1960, 960).difference(box(500, 250, 550, 300))
+    before = cv2.getNumThreads()
+    try:
+        fields = []
+        for threads in (1, 2, 4):
+            cv2.setNumThreads(threads)
+            fields.append(signed_distance_field(region, 2000, 1000, 2.0).values)
+            assert cv2.getNumThreads() == threads  # left as the caller set it
+    finally:
+        cv2.setNumThreads(before)
+    assert all(np.array_equal(fields[0], f) for f in fields[1:])

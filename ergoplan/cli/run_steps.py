@@ -159,9 +159,11 @@ def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max
                for log in read_logs(folder.path / s["logs"]).values()]
     n = len(state.segments)
     new_plan = folder.path / f"continuation-{n}.plan"
+    # the fleet waits while this plans: one robot left needs no separation, and SMC plans it in seconds
+    method = "smc" if len(kept) == 1 else "ergodic"
     manifest = write_continuation(Path(seg["plan"]), folder.path / seg["logs"], new_plan, kept, overwrite=True,
-                                  earlier_xy=np.concatenate(earlier) if earlier else None)
-    folder.event("replanned", plan=str(new_plan), plan_id=manifest["plan_id"],
+                                  earlier_xy=np.concatenate(earlier) if earlier else None, method=method)
+    folder.event("replanned", plan=str(new_plan), plan_id=manifest["plan_id"], method=method,
                  parent_plan_id=manifest["parent_plan_id"], robots=kept,
                  planned_dimples=sum(int(r["dimples"]) for r in manifest["robots"]))
     addresses = {rid: state.robots[rid].address for rid in kept}

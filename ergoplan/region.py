@@ -12,9 +12,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import shapely
+from scipy.ndimage import distance_transform_edt
 from shapely.geometry import MultiPolygon, Polygon, box
 from shapely.geometry.base import BaseGeometry
 
@@ -104,19 +104,15 @@ def rasterize(region: BaseGeometry, x0_mm: float, y0_mm: float, cell_mm: float, 
 
 def signed_distance_field(region: BaseGeometry, width_mm: float, height_mm: float, cell_mm: float
                           ) -> SignedDistanceField:
-    """Distance field of the region over the workpiece (padded by a few cells), via OpenCV's exact
+    """Distance field of the region over the workpiece (padded by a few cells), via SciPy's exact
     Euclidean distance transform on the rasterized mask, inside and outside, corrected by half a
-    cell so the zero level sits on the boundary rather than on the cell centres next to it."""
+    cell so the zero level sits on the boundary rather than on the cell centres next to it. (OpenCV's
+    parallel transform gives other last bits with another thread count, and plans with them.)"""
     pad = SDF_PAD_CELLS * cell_mm
     nx = int(np.ceil((width_mm + 2 * pad) / cell_mm))
     ny = int(np.ceil((height_mm + 2 * pad) / cell_mm))
     inside = rasterize(region, -pad, -pad, cell_mm, nx, ny).astype(np.uint8)
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)  # the parallel transform's last bits depend on the thread count: plans would too
-    try:
-        dist_in = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        dist_out = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    finally:
-        cv2.setNumThreads(threads)
+    dist_in = distance_transform_edt(inside)  # exact, in float64, and the same bits on any machine
+    dist_out = distance_transform_edt(1 - inside)
     values = np.where(inside > 0, dist_in - 0.5, -(dist_out - 0.5)) * cell_mm
     return SignedDistanceField(-pad, -pad, float(cell_mm), values.astype(np.float64))

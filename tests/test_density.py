@@ -99,8 +99,8 @@ def test_density_output_folder_must_exist(tmp_path, cli):
 
 
 def test_the_distance_field_does_not_depend_on_opencv_threads():
-    """OpenCV's parallel distance transform gives other last bits with other thread counts; the field
-    (and so every plan) must not: same job, same bytes on any machine."""
+    """OpenCV's parallel distance transform gave other last bits with other thread counts (so plans did
+    too); the field must not depend on them: same job, same bytes on any machine."""
     import cv2
     from shapely.geometry import box
 
@@ -113,7 +113,6 @@ def test_the_distance_field_does_not_depend_on_opencv_threads():
         for threads in (1, 2, 4):
             cv2.setNumThreads(threads)
             fields.append(signed_distance_field(region, 2000, 1000, 2.0).values)
-            assert cv2.getNumThreads() == threads  # left as the caller set it
     finally:
         cv2.setNumThreads(before)
     assert all(np.array_equal(fields[0], f) for f in fields[1:])

@@ -161,8 +161,11 @@ def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max
     new_plan = folder.path / f"continuation-{n}.plan"
     # the fleet waits while this plans: one robot left needs no separation, and SMC plans it in seconds
     method = "smc" if len(kept) == 1 else "ergodic"
+    # lifted: a robot that stopped answering may have moved since its last fetched log, so where it
+    # stands is not known well enough to plan around (`ergoplan replan` without --lifted does)
     manifest = write_continuation(Path(seg["plan"]), folder.path / seg["logs"], new_plan, kept, overwrite=True,
-                                  earlier_xy=np.concatenate(earlier) if earlier else None, method=method)
+                                  earlier_xy=np.concatenate(earlier) if earlier else None, method=method,
+                                  lifted=True)
     folder.event("replanned", plan=str(new_plan), plan_id=manifest["plan_id"], method=method,
                  parent_plan_id=manifest["parent_plan_id"], robots=kept,
                  planned_dimples=sum(int(r["dimples"]) for r in manifest["robots"]))

@@ -1,7 +1,7 @@
 """How long `ergoplan --help` takes to start, and which heavy modules it loads.
 
     python3 bench/cli_startup.py                    # 15 runs of each command, this checkout
-    python3 bench/cli_startup.py --runs 30 --repo /work/main     # another checkout, for a before/after
+    python3 bench/cli_startup.py --runs 30 --repo ../other-checkout   # another checkout, for a before/after
 
 Each command runs as `python -m ergoplan.cli.main ARGS` in a fresh interpreter in the checkout, with it
 (and its firmware/) first on PYTHONPATH; the commands are interleaved run by run so that a change in this

@@ -5,6 +5,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 from ergofw import log as fwlog
@@ -45,6 +46,27 @@ def wait_for(predicate, timeout_s=30.0):
             return True
         time.sleep(0.1)
     return False
+
+
+def kill_when_robot_1_has_dimpled(run_dir, victim, dimples=5):
+    """A started thread that kills `victim`'s process once the run's state.json shows robot 1 with
+    `dimples` placed; -> (thread, killed: a dict that holds "yes" once it has)."""
+    killed = {}
+
+    def dimpling():
+        try:
+            return json.loads((run_dir / "state.json").read_text())["robots"][0]["dimples"] >= dimples
+        except (OSError, ValueError, IndexError, KeyError):
+            return False
+
+    def kill():
+        if wait_for(dimpling):
+            victim.proc.kill()
+            killed["yes"] = True
+
+    thread = threading.Thread(target=kill, daemon=True)
+    thread.start()
+    return thread, killed
 
 
 def test_run_to_the_end_writes_state_events_logs_and_the_record(cli, robots, tmp_path):
@@ -113,25 +135,10 @@ def test_on_fault_pause_pauses_the_others_and_resume_finishes_without_the_lost_r
     folder = scene(tmp_path)
     r1, r2 = robots(1), robots(2)
     run_dir = tmp_path / "scene.plan.run"
-    killer = {"done": False}
-
-    import threading
-
-    def kill_robot_2():
-        def dimpling():
-            try:
-                return json.loads((run_dir / "state.json").read_text())["robots"][0]["dimples"] >= 5  # robot 1
-            except (OSError, ValueError, IndexError, KeyError):
-                return False
-        if wait_for(dimpling):
-            r2.proc.kill()
-            killer["done"] = True
-
-    thread = threading.Thread(target=kill_robot_2, daemon=True)
-    thread.start()
+    thread, killed = kill_when_robot_1_has_dimpled(run_dir, r2)
     paused = cli("run", folder, *fleet(r1, r2), *RUN, "--on-fault", "pause", "--json")
     thread.join(timeout=35)
-    assert killer["done"]
+    assert killed
     assert paused.code == 4 and "--resume" in paused.err
     doc = paused.json()
     assert doc["phase"] == "paused"
@@ -159,25 +166,10 @@ def test_bad_input_is_one_line_exit_2(cli, tmp_path):
 
 
 def test_on_fault_replan_finishes_the_job_on_the_robot_left(cli, robots, tmp_path):
-    import threading
-
     folder = scene(tmp_path)
     r1, r2 = robots(1), robots(2)
     run_dir = tmp_path / "scene.plan.run"
-    killed = {}
-
-    def kill_robot_2():
-        def dimpling():
-            try:
-                return json.loads((run_dir / "state.json").read_text())["robots"][0]["dimples"] >= 5  # robot 1
-            except (OSError, ValueError, IndexError, KeyError):
-                return False
-        if wait_for(dimpling):
-            r2.proc.kill()
-            killed["yes"] = True
-
-    thread = threading.Thread(target=kill_robot_2, daemon=True)
-    thread.start()
+    thread, killed = kill_when_robot_1_has_dimpled(run_dir, r2)
     done = cli("run", folder, *fleet(r1, r2), *RUN, "--on-fault", "replan", "--json")
     thread.join(timeout=35)
     assert killed and done.code == 0, done.err

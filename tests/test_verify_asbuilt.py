@@ -300,11 +300,27 @@ def test_the_placed_fraction_takes_the_firmwares_fates_when_the_log_has_them():
     fates = np.array([[0.0, 0, 1, 0.3, 0.3, 0.0], [1500.0, 1, 2, 0.2, 10.2, 0.0], [1000.0, 2, 3, 2.5, 20.0, 2.5],
                       [1600.0, 3, 1, 4.0, 34.0, 0.0]])
     log = RobotLog(1, poses, dimples, "x", fates=fates)
-    assert planned_dimple_fates(planned, log, 2.0).tolist() == [0, 1, -1, -1]
+    assert planned_dimple_fates(planned, log, 2.0, 2.0).tolist() == [0, 1, -1, -1]
     log = RobotLog(1, poses, dimples, "x", fates=fates[:1])       # a run cut short: no fates after the first
-    assert planned_dimple_fates(planned, log, 2.0).tolist() == [0, -1, -1, -1]
+    assert planned_dimple_fates(planned, log, 2.0, 2.0).tolist() == [0, -1, -1, -1]
     log = RobotLog(1, poses, dimples, "x")                         # no fates (a v2 log, CSV): matched
-    assert planned_dimple_fates(planned, log, 2.0).tolist() == [0, 1, 2, -1]
+    assert planned_dimple_fates(planned, log, 2.0, 2.0).tolist() == [0, 1, 2, -1]
+
+
+def test_a_fate_names_its_dimple_by_the_firing_instant_not_by_its_row():
+    """Stipple and raster plans leave the tool off at some instants: the firmware's fate for instant n
+    belongs to the planned dimple at n / rate_hz, whatever its row in the dimple file."""
+    from ergoplan.verify.asbuilt import RobotLog, planned_dimple_fates
+
+    rate_hz = 3.9
+    instants = np.array([15, 25, 47, 54])
+    planned = np.column_stack([np.rint(instants * 1000.0 / rate_hz), [10.0, 20.0, 30.0, 40.0], np.zeros(4)])
+    dimples = np.array([[3846.0, 10.1, 0.0], [12051.0, 30.2, 0.0]])
+    poses = np.array([[0.0, 0.0, 0.0, 0.0], [14000.0, 1.0, 0.0, 0.0]])
+    fates = np.array([[3846.0, 15, 1, 0.1, 10.1, 0.0], [6410.0, 25, 3, 3.0, 23.0, 0.0],
+                      [12051.0, 47, 1, 0.2, 30.2, 0.0], [13846.0, 2, 1, 0.0, 30.0, 0.0]])  # instant 2: no dimple
+    log = RobotLog(1, poses, dimples, "x", fates=fates)
+    assert planned_dimple_fates(planned, log, 2.0, rate_hz).tolist() == [0, -1, 1, -1]
 
 
 def test_the_gates_fail_through_the_cli_and_can_be_overridden(plan, tmp_path, cli):

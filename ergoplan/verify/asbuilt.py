@@ -222,7 +222,8 @@ def as_built_checks(folder: Path, opened, plan_motions: list[Motion], thresholds
     checks.append(tracking_check(motions, plan_by_id, logs, thresholds.max_tracking_p95_mm))
     checks.append(off_plan_check(logs, used, plan_by_id, thresholds.on_plan_mm))
     planned = {r.robot_id: r.dimples for r in opened.robots}
-    fates = {rid: planned_dimple_fates(d, logs.get(rid), thresholds.on_plan_mm) for rid, d in planned.items()}
+    rate_hz = manifest.rate_hz
+    fates = {rid: planned_dimple_fates(d, logs.get(rid), thresholds.on_plan_mm, rate_hz) for rid, d in planned.items()}
     from_fw = sorted(rid for rid in planned if logs.get(rid) is not None and logs[rid].fates is not None)
     checks.append(placed_fraction_check(planned, fates, thresholds.min_placed_fraction, thresholds.on_plan_mm,
                                         from_fw))
@@ -256,29 +257,36 @@ def match_dimples(planned_xy: np.ndarray, logged_xy: np.ndarray, tol_mm: float) 
     return maximum_bipartite_matching(graph, perm_type="column").astype(np.int64)
 
 
-def planned_dimple_fates(planned: np.ndarray, log: RobotLog | None, tol_mm: float) -> np.ndarray:
+def planned_dimple_fates(planned: np.ndarray, log: RobotLog | None, tol_mm: float, rate_hz: float) -> np.ndarray:
     """Each planned dimple (D, 3) [t_ms, x, y]: the index of the logged dimple that placed it, -1 missed.
     The firmware's own fates when the log records them (`RobotLog.fates`: placed or made up, at a point
     within tol_mm of the planned one), else a one-to-one matching within tol_mm (`match_dimples`)."""
     if log is None or len(log.poses) < 2:
         return np.full(len(planned), -1, dtype=np.int64)
     if log.fates is not None:
-        return fates_to_planned(planned, log.fates, log.dimples, tol_mm)
+        return fates_to_planned(planned, log.fates, log.dimples, tol_mm, rate_hz)
     return match_dimples(planned[:, 1:3], log.dimples[:, 1:3], tol_mm)
 
 
 FATE_PLACED, FATE_MADE_UP = 1, 2        # ergofw.dimpler (kept here: no import for a constant)
 
 
-def fates_to_planned(planned: np.ndarray, fates: np.ndarray, dimples: np.ndarray, tol_mm: float) -> np.ndarray:
+def fates_to_planned(planned: np.ndarray, fates: np.ndarray, dimples: np.ndarray, tol_mm: float,
+                     rate_hz: float) -> np.ndarray:
     """Per planned dimple the logged dimple (nearest to the point the fate records) that placed it, -1
-    missed, from the firmware's fates (F, 6) [t_ms, index, fate, error_mm, x_mm, y_mm]."""
+    missed, from the firmware's fates (F, 6) [t_ms, instant, fate, error_mm, x_mm, y_mm]. A fate names
+    its dimple by the firing instant n (at n / rate_hz): plans whose tool is off at some instants
+    (stipple, raster turns) have fewer dimples than instants."""
     out = np.full(len(planned), -1, dtype=np.int64)
     fates = np.asarray(fates, float).reshape(-1, 6)
     if len(planned) == 0 or len(fates) == 0:
         return out
-    index = fates[:, 1].astype(np.int64)
-    ok = np.isin(fates[:, 2], (FATE_PLACED, FATE_MADE_UP)) & (index >= 0) & (index < len(planned))
+    instants = np.rint(np.asarray(planned[:, 0], float) * (rate_hz / 1000.0)).astype(np.int64)
+    row = np.searchsorted(instants, fates[:, 1].astype(np.int64))
+    row_ok = row < len(planned)
+    row_ok[row_ok] &= instants[row[row_ok]] == fates[row_ok, 1].astype(np.int64)
+    index = np.where(row_ok, row, -1)
+    ok = np.isin(fates[:, 2], (FATE_PLACED, FATE_MADE_UP)) & (index >= 0)
     ok[ok] &= np.hypot(*(fates[ok, 4:6] - planned[index[ok], 1:3]).T) <= tol_mm
     if not ok.any():
         return out

@@ -140,11 +140,9 @@ def test_a_robot_fed_only_by_the_hub_runs_its_plan_and_verifies(cli, procs, tmp_
     logdir = tmp_path / "logs"
     fetched = cli("fetch-logs", folder, "-o", logdir, "--robot", f"1={address}", *FAST)
     assert fetched.code == 0, fetched.err
-    # The virtual robot runs in real time: on a loaded shared machine its control loop stalls 100-230 ms
-    # now and then (measured in its log), and a dimple passed during a stall is missed (19-22 of 23 here).
-    # The placed-fraction gate is the twin's to judge (simulated time: 99.95 % on club); here every other
-    # gate holds at its default and the placed fraction at 0.8.
-    verified = cli("verify", folder, "--as-built", logdir, "--min-placed-fraction", 0.8, "--json")
+    # every gate at its default: the virtual robot's clock freezes while its process is starved of the CPU
+    # (StallFreeClock), so a loaded machine slows the run down instead of making it miss dimples
+    verified = cli("verify", folder, "--as-built", logdir, "--json")
     checks = {c["name"]: c for c in verified.json()["checks"]}
     assert verified.code == 0, [(c["name"], c["detail"]) for c in checks.values() if not c["passed"]]
     assert checks["as-built.tracking"]["passed"]

@@ -28,6 +28,10 @@ Test hooks (for the transfer tests; a real robot never does this):
 
 `self_fix=False` (`--no-self-fix`) removes the plant's own fix feed: the robot then knows where it is only
 from FIX messages on its link, as a real one does from the localization hub.
+
+The firmware's clock in this process is a `StallFreeClock`: real time, but a process starved of the CPU
+(a loaded host stalls it for a few hundred milliseconds now and then) freezes the robot's world for the
+stall, plant and plan clock alike, instead of letting the plant drive blind; a robot has a core of its own.
 """
 
 from __future__ import annotations
@@ -62,6 +66,28 @@ class TestHooks:
     battery_mv: int | None = None
     received: int = 0
     dropped: bool = False
+
+
+class StallFreeClock:
+    """Tick source (`ergofw.clock.set_source`): real milliseconds, except that a gap between two reads
+    longer than `max_gap_ms` counts as `max_gap_ms`. The control task reads the clock every period, so a
+    gap longer than a few periods is this process not being scheduled, not time a robot would have lost."""
+
+    def __init__(self, max_gap_ms: float, real_s=time.monotonic):
+        self.max_gap_ms = float(max_gap_ms)
+        self._real_s = real_s
+        self._last_s = real_s()
+        self._ms = 0.0
+        self.frozen_ms = 0.0          # real time not counted (the stalls' total), for diagnostics
+
+    def __call__(self) -> int:
+        now_s = self._real_s()
+        gap_ms = max(0.0, (now_s - self._last_s) * 1000.0)
+        self._last_s = now_s
+        counted = min(gap_ms, self.max_gap_ms)
+        self.frozen_ms += gap_ms - counted
+        self._ms += counted
+        return int(self._ms) & clock.TICKS_MAX
 
 
 class VirtualHardware:
@@ -264,6 +290,7 @@ def run(host: str, port: int, robot_id: int, store_dir: Path, log_dir: Path | No
         key_file: Path | None = None) -> None:
     """Serve in the foreground until Ctrl-C or SIGTERM (blocking)."""
     cfg = load_config(robot_id, config_path, key_file)
+    clock.set_source(StallFreeClock(2 * (1000 // cfg.control_hz)))
 
     def announce(line):
         sys.stdout.write(line + "\n")

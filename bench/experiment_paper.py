@@ -1,6 +1,6 @@
 """The paper's simulation study at full length, and the collision-response comparison. Prints figures.
 
-    python3 bench/experiment_paper.py paper [--trials 25] [--duration 120] [-o DIR]
+    python3 bench/experiment_paper.py paper [--trials 25] [--duration 120] [--cases club-full,...] [-o DIR]
     python3 bench/experiment_paper.py contacts [--seeds 20]
     python3 bench/experiment_paper.py bounce [--seeds 6] [--duration 300] [--heading-diffusion 0]
 
@@ -16,6 +16,7 @@ prints the median and worst ergodic metric of their dimples.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -24,19 +25,73 @@ import numpy as np
 
 
 def paper(args) -> None:
+    """The trials of the selected cases, seed by seed across the cases (a run cut short covers every case
+    evenly), each row appended to OUTPUT/rows.jsonl as it completes; cases already there are not run again
+    (`--resume` is the default: run the same command to go on). Then results.json, trials.csv, figure.png
+    and the issue's target figures."""
     from ergoplan.sim import experiment as ex
 
+    out = Path(args.output)
+    (out / "plans").mkdir(parents=True, exist_ok=True)
+    settings = {"duration_s": args.duration}
+    recorded = out / "paper.json"
+    if recorded.exists() and json.loads(recorded.read_text()) != settings:
+        sys.exit(f"bench: {recorded} records {recorded.read_text().strip()}, not {settings}: use another -o")
+    recorded.write_text(json.dumps(settings) + "\n")
+    rows_path = out / "rows.jsonl"
+    rows = [json.loads(line) for line in rows_path.read_text().splitlines()] if rows_path.exists() else []
+    done = {(r["objective"], r["communication"], r["seed"]) for r in rows}
+    wanted = set(args.cases.split(",")) if args.cases else None
+    todo = sorted((c for c in ex.cases(args.trials) if (c.objective, c.communication, c.seed) not in done
+                   and (wanted is None or f"{c.objective}-{c.communication}" in wanted)),
+                  key=lambda c: (c.seed, c.objective, c.communication))
+    from ergoplan.sim.trials import default_workers, ordered_map
+
     t0 = time.perf_counter()
-    result = ex.run_paper(Path(args.output), args.trials, args.duration, args.workers)
-    paths = ex.write_results(result, Path(args.output))
-    print(f"paper experiment: {args.trials} trials x {args.duration:g} s, wall {time.perf_counter() - t0:.0f} s")
+    workers = args.workers or default_workers()
+    for i in range(0, len(todo), workers):
+        chunk = todo[i:i + workers]
+        for case, row in zip(chunk, ordered_map(ex.run_case, [(c, args.duration, str(out.resolve()), True)
+                                                              for c in chunk], workers)):
+            rows.append(row)
+            with rows_path.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+                print(f"{case.name}: finished {row['finished']}/{row['robots']}, placed {row['dimples_placed']} of "
+                  f"{row['dimples_planned']}, contacts {row['contacts']} ({row['compile_s']:.0f} s compile, "
+                  f"{row['simulate_s']:.0f} s twin)", flush=True)
+    rows.sort(key=lambda r: (ex.OBJECTIVES.index(r["objective"]), ex.COMMUNICATION.index(r["communication"]),
+                             r["seed"]))
+    trials = max((sum(1 for r in rows if (r["objective"], r["communication"]) == k)
+                  for k in {(r["objective"], r["communication"]) for r in rows}), default=0)
+    result = {"trials": trials, "duration_s": args.duration, "robots": 4, "rows": rows,
+              "cases": ex.summarize(rows)}
+    paths = ex.write_results(result, out)
+    print(f"paper experiment: {len(todo)} trials run now ({len(rows)} in all) x {args.duration:g} s, "
+          f"wall {time.perf_counter() - t0:.0f} s")
     print(f"{'objective':10s} {'comm':5s} {'heterogeneity median [IQR]':>28s} {'performance median [IQR]':>28s} "
           f"{'placed E':>10s} {'finished':>9s}")
     for c in result["cases"]:
         h, p, e = c["heterogeneity"], c["performance"], c["ergodic_metric_placed"]
         print(f"{c['objective']:10s} {c['communication']:5s} {h['median']:18.4g} [{h['iqr']:.3g}] "
               f"{p['median']:18.4g} [{p['iqr']:.3g}] {e['median']:10.4g} {c['finished']:>9s}")
+    print_targets(rows)
     print(f"figure: {paths['figure']}")
+
+
+def print_targets(rows: list[dict]) -> None:
+    """Issue 17's figures per case, medians over the trials: tracking p95 and max, trials that finished with
+    no contact, placed fraction, as-built / planned dimple metric."""
+    print(f"{'case':11s} {'trials':>6s} {'no contact, finished':>21s} {'placed':>8s} {'metric ratio':>13s} "
+          f"{'track p95':>10s} {'track max':>10s}")
+    for key in sorted({(r["objective"], r["communication"]) for r in rows}):
+        sel = [r for r in rows if (r["objective"], r["communication"]) == key]
+        clean = sum(r["finished"] == r["robots"] and r["contacts"] == 0 for r in sel)
+        placed = np.median([r["dimples_placed"] / r["dimples_planned"] for r in sel])
+        ratio = np.median([r["ergodic_metric_placed"] / r["ergodic_metric_planned"] for r in sel])
+        p95 = np.median([r["tracking_error_p95_mm"] for r in sel])
+        worst = np.median([r["tracking_error_max_mm"] for r in sel])
+        print(f"{key[0] + '-' + key[1]:11s} {len(sel):6d} {clean:>15d} of {len(sel):<3d} {100 * placed:7.2f}% "
+              f"{ratio:13.3f} {p95:8.2f} mm {worst:7.2f} mm")
 
 
 def contacts(args) -> None:
@@ -93,6 +148,7 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=120.0)
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("-o", "--output", default="bench-experiment-paper")
+    p.add_argument("--cases", default=None, help="comma-separated, e.g. club-full,dog-none (default: all four)")
     c = sub.add_parser("contacts")
     c.add_argument("--seeds", type=int, default=20)
     b = sub.add_parser("bounce")

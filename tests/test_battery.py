@@ -39,3 +39,23 @@ def test_min_battery_v_sets_the_threshold_and_bad_values_are_refused(cli, robots
     assert lowered.code == 0, lowered.err
     bad = cli("start", folder, "--robot", f"1={low.address}", "--min-battery-v", "-1", *FAST)
     assert bad.code == 2 and "--min-battery-v" in bad.err and "Traceback" not in bad.err
+
+
+def test_run_checks_the_battery_against_min_battery_v(cli, robots, tmp_path):
+    """`run` refuses a fleet with a low battery (none started, the run folder says why) unless --min-battery-v
+    is lowered under it; a bad value is one line, exit 2."""
+    from ergoplan.verify.synthetic import scene_plan
+    from test_run import RUN, fleet as fleet_args
+
+    folder = tmp_path / "scene.plan"
+    scene_plan(folder)
+    low, charged = robots(1, "--battery-mv", LOW_MV), robots(2, "--battery-mv", CHARGED_MV)
+    refused = cli("run", folder, *fleet_args(low, charged), *RUN, "--json")
+    assert refused.code == 4 and f"robot 1 ({low.address}): battery at {LOW_MV / 1000:.2f} V" in refused.err
+    assert not (tmp_path / "scene.plan.run" / "state.json").exists()
+    bad = cli("run", folder, *fleet_args(low, charged), *RUN, "--min-battery-v", "70")
+    assert bad.code == 2 and "--min-battery-v" in bad.err and bad.err.count("\n") == 1
+    lowered = cli("run", folder, *fleet_args(low, charged), *RUN, "--min-battery-v", f"{(LOW_MV - 100) / 1000}",
+                  "--json")
+    assert lowered.code == 0, lowered.err
+    assert lowered.json()["phase"] == "done"

@@ -16,7 +16,7 @@ import typer
 from ..errors import InputError
 from . import options as opt
 from .main import app
-from .upload import client_options
+from .upload import battery_mv, client_options
 
 
 @app.command("run")
@@ -30,6 +30,7 @@ def run_job(plan: opt.PlanFolder,
             resume: Annotated[bool, typer.Option("--resume", help="Pick up the job in PLAN.run/ where it is.")] = False,
             delay: Annotated[float, opt.delay("Seconds from the start command until all begin.")] = 3.0,
             max_fix_age: opt.MaxFixAge = opt.MAX_FIX_AGE_MS,
+            min_battery_v: opt.MinBattery = opt.MIN_BATTERY_V,
             heartbeat: Annotated[float, typer.Option("--heartbeat", help="Seconds between heartbeats.")] = 1.0,
             lost_after: Annotated[float, typer.Option("--lost-after", help="A robot that has not answered for this "
                                                                            "many s is lost.")] = 5.0,
@@ -54,16 +55,18 @@ def run_job(plan: opt.PlanFolder,
             raise InputError(f"{name} must be between {low:g} and {high:g}, got {value:g}")
     if max_wait is not None and not max_wait > 0:
         raise InputError(f"--max-wait must be positive, got {max_wait:g}")
+    min_battery_mv = battery_mv(min_battery_v)
     options = client_options(link)
     if resume:
         if link.robot or link.robots_file:
             raise InputError("--resume takes the robots from the run's state.json: no --robot/--robots")
         folder, state = steps.resumed(plan, on_fault)
     else:
-        folder, state = steps.fresh(plan, link, options, on_fault or "pause", delay, max_fix_age, quiet)
+        folder, state = steps.fresh(plan, link, options, on_fault or "pause", delay, max_fix_age, quiet,
+                                    min_battery_mv)
     if state.phase not in ENDED:
         steps.supervise(plan, folder, state, options, heartbeat, lost_after, fault_grace, max_wait, resume, quiet,
-                       json_output, delay, max_fix_age)
+                       json_output, delay, max_fix_age, min_battery_mv)
     record = json.loads((folder.path / "run.json").read_text()) if (folder.path / "run.json").exists() else None
     if record is None and state.phase in ENDED:
         record = steps.record(plan, folder, state)

@@ -69,14 +69,16 @@ def _new_folder(plan: Path) -> sv.RunFolder:
     return folder
 
 
-def fresh(plan: Path, link: opt.Link, options, on_fault, delay, max_fix_age, quiet) -> tuple[sv.RunFolder, sv.JobState]:
-    """A new run: every robot checked ready (else none is started), then all started at one instant."""
+def fresh(plan: Path, link: opt.Link, options, on_fault, delay, max_fix_age, quiet,
+          min_battery_mv: int = fleet.MIN_BATTERY_MV) -> tuple[sv.RunFolder, sv.JobState]:
+    """A new run: every robot checked ready (firmware, model, fix, battery: else none is started), then all
+    started at one instant."""
     addresses, plan_id, files = fleet_for_plan(plan, link, quiet)
     entries = {int(e["id"]): e for e in load_plan(plan).manifest["robots"]}
     folder_path = sv.run_folder(plan)
     if folder_path.exists() and not folder_path.is_dir():
         raise InputError(f"{folder_path}: exists and is not a folder")
-    checked = _check_firmware(fleet.status_fleet(addresses, options, files, max_fix_age))
+    checked = _check_firmware(fleet.status_fleet(addresses, options, files, max_fix_age, min_battery_mv))
     failed = [r for r in checked if not r.ok]
     if failed:
         raise RobotError(f"{len(failed)} of {len(checked)} robots not ready: nothing uploaded or started",
@@ -90,7 +92,8 @@ def fresh(plan: Path, link: opt.Link, options, on_fault, delay, max_fix_age, qui
     state = sv.JobState(str(plan), plan_id, on_fault, robots)
     folder.write_state(state)
     folder.event("checked", plan=str(plan), plan_id=plan_id, robots=sorted(addresses))
-    started = fleet.start_fleet(addresses, plan_id, files, options, delay, max_fix_age_ms=max_fix_age)
+    started = fleet.start_fleet(addresses, plan_id, files, options, delay, max_fix_age_ms=max_fix_age,
+                                min_battery_mv=min_battery_mv)
     bad = [r for r in started if not r.ok]
     if bad:
         if any(r.action == "started" for r in started):
@@ -137,7 +140,8 @@ def _as_built(plan: Path, logs: Path) -> dict:
             for c in report.checks if c.name.startswith("as-built.")}
 
 
-def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max_fix_age: int) -> None:
+def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max_fix_age: int,
+            min_battery_mv: int = fleet.MIN_BATTERY_MV) -> None:
     """--on-fault replan, after the supervisor paused the fleet: leave out the robots that faulted or were
     lost (the paused ones and those done already carry on), plan the rest of the current segment from the others' logs (every earlier segment's dimples as
     history too), abort their paused runs, and start the continuation on them: a new segment."""
@@ -183,7 +187,8 @@ def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max
         entry = entries.get(v.robot_id)
         v.planned_dimples = int(entry["dimples"]) if entry else 0
         v.plan_end_ms = int(entry["duration_ms"]) if entry else 0
-    started = fleet.start_fleet(addresses, plan_id, files, options, delay, max_fix_age_ms=max_fix_age)
+    started = fleet.start_fleet(addresses, plan_id, files, options, delay, max_fix_age_ms=max_fix_age,
+                                min_battery_mv=min_battery_mv)
     bad = [r for r in started if not r.ok]
     if bad:
         raise RobotError("the continuation plan did not start",
@@ -242,7 +247,8 @@ def record(plan: Path, folder: sv.RunFolder, state: sv.JobState) -> dict:
 
 
 def supervise(plan, folder, state, options, heartbeat, lost_after, fault_grace, max_wait, resume, quiet,
-               json_output, delay=3.0, max_fix_age=fleet.MAX_FIX_AGE_MS) -> None:
+               json_output, delay=3.0, max_fix_age=fleet.MAX_FIX_AGE_MS,
+               min_battery_mv=fleet.MIN_BATTERY_MV) -> None:
     live = None
     if show_progress(quiet) and not json_output:
         live = Live(_table(state), console=common.err_console, refresh_per_second=4, transient=False)
@@ -262,7 +268,7 @@ def supervise(plan, folder, state, options, heartbeat, lost_after, fault_grace, 
         while phase == "paused" and state.on_fault == "replan":
             sup.beat()  # the paused robots' logs as they stand: every dimple placed before the pause
             sup.close()
-            _replan(folder, state, options, delay, max_fix_age)
+            _replan(folder, state, options, delay, max_fix_age, min_battery_mv)
             sup = sv.Supervisor(folder, state, options, heartbeat, lost_after, display, fault_grace)
             phase = sup.watch(max_wait)
         if phase in sv.ENDED:

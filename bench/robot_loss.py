@@ -14,8 +14,9 @@ own code, default conditions) then runs, per planner:
   for the three left from their logged poses, with the dimples already placed as history: with the
   ergodic planner around the lost robot left standing where it stopped (what `--on-fault replan` does:
   the tool cannot reach within a body and the clearance of its centre), and with it lifted off
-  (`--lifted`) by the ergodic and the SMC planner; the twin runs that plan from where they stand (the
-  twin leaves the lost body out of that run).
+  (`--lifted`) by the ergodic and the SMC planner; the twin runs that plan from where they stand, with
+  the lost robot's body standing where the first run left it (`simulate(..., standing=)`: the others
+  bump into it, and the contacts count) in the left-standing case, and without it when lifted off.
 
 The figure is the ergodic metric (the plan's K, the job's target) of every dimple that really landed, the
 twin's ground truth, over both runs where there are two. Target (issue 18): replan within 1.5x of the
@@ -64,10 +65,12 @@ def landed(*runs) -> np.ndarray:
     return np.concatenate([r.placed[:, 1:3] for run in runs for r in run.robots] or [np.zeros((0, 2))])
 
 
-def row(name: str, plan, points: np.ndarray, planned: int, wall_s: float, uninterrupted: float | None) -> dict:
+def row(name: str, plan, points: np.ndarray, planned: int, wall_s: float, uninterrupted: float | None,
+        contacts: int) -> dict:
     metric = placed_metric(plan, points)
     return {"case": name, "placed": int(len(points)), "planned": planned, "metric": metric,
-            "ratio": None if uninterrupted is None else metric / uninterrupted, "wall_s": round(wall_s, 1)}
+            "ratio": None if uninterrupted is None else metric / uninterrupted, "contacts": int(contacts),
+            "wall_s": round(wall_s, 1)}
 
 
 def planner_cases(plan_folder: Path, work: Path, seed: int, lost: int, halt_s: float, replan: bool) -> list[dict]:
@@ -76,12 +79,13 @@ def planner_cases(plan_folder: Path, work: Path, seed: int, lost: int, halt_s: f
     method = plan.manifest.method
     t0 = time.perf_counter()
     whole = simulate(plan, seed=seed)
-    rows = [row(f"{method}: uninterrupted", plan, landed(whole), planned, time.perf_counter() - t0, None)]
+    rows = [row(f"{method}: uninterrupted", plan, landed(whole), planned, time.perf_counter() - t0, None,
+                whole.contacts)]
     base = rows[0]["metric"]
     t0 = time.perf_counter()
     alone = simulate(plan, seed=seed, halt_at_s={lost: halt_s})
     rows.append(row(f"{method}: robot {lost} lost, no continuation", plan, landed(alone), planned,
-                    time.perf_counter() - t0, base))
+                    time.perf_counter() - t0, base, alone.contacts))
     if replan:
         t0 = time.perf_counter()
         first = simulate(plan, seed=seed, halt_at_s={r.robot_id: halt_s for r in plan.robots})
@@ -94,20 +98,22 @@ def planner_cases(plan_folder: Path, work: Path, seed: int, lost: int, halt_s: f
             t0 = time.perf_counter()
             rest_folder = work / f"{method}-rest-{continuation}-{lifted}.plan"
             write_continuation(plan_folder, logs, rest_folder, robot_ids=kept, method=continuation, lifted=lifted)
-            rest = simulate(load_plan(rest_folder), seed=seed + 1)
+            standing = [] if lifted else [tuple(r.pose[-1]) for r in first.robots if r.robot_id == lost]
+            rest = simulate(load_plan(rest_folder), seed=seed + 1, standing=standing)
             where = "lifted off" if lifted else "left standing"
             rows.append(row(f"{method}: robot {lost} lost ({where}), replan with {continuation} "
                             f"(the {len(kept)} left)", plan, landed(first, rest), planned,
-                            first_s + time.perf_counter() - t0, base))
+                            first_s + time.perf_counter() - t0, base, first.contacts + rest.contacts))
     return rows
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| case | dimples landed / planned | ergodic metric (landed) | / uninterrupted | wall s |",
-             "|---|---|---|---|---|"]
+    lines = ["| case | dimples landed / planned | ergodic metric (landed) | / uninterrupted | contacts | wall s |",
+             "|---|---|---|---|---|---|"]
     for r in rows:
         ratio = "" if r["ratio"] is None else f"{r['ratio']:.2f}x"
-        lines.append(f"| {r['case']} | {r['placed']} / {r['planned']} | {r['metric']:.3e} | {ratio} | {r['wall_s']:g} |")
+        lines.append(f"| {r['case']} | {r['placed']} / {r['planned']} | {r['metric']:.3e} | {ratio} | {r['contacts']} "
+                     f"| {r['wall_s']:g} |")
     return "\n".join(lines)
 
 
@@ -120,6 +126,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     job = load_job(args.job, overrides={"dimpling.duration_s": args.duration})
     halt_s = args.duration / 3
+    started, load_start = time.perf_counter(), os.getloadavg()[0]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -136,12 +143,15 @@ def main(argv=None) -> int:
                f"uninterrupted run's metric (target at most {TARGET_RATIO:g}x): "
                + "; ".join(f"{r['case'].split(': ', 1)[1]} {r['ratio']:.2f}x" for r in replans)
                + f"; no continuation {rows[1]['ratio']:.2f}x; raster with the same loss {raster_loss:.2f}x its own.")
+    wall_s, load_end = time.perf_counter() - started, os.getloadavg()[0]
+    summary += f" Whole bench {wall_s / 60:.0f} min wall, load average {load_start:.1f} at its start, {load_end:.1f} at its end."
     md = table(rows)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "robot_loss.md").write_text(f"# One robot lost a third of the way through\n\n{summary}\n\n{md}\n")
     (args.out / "robot_loss.json").write_text(json.dumps(
         {"job": relative_path(args.job), "duration_s": args.duration, "seed": args.seed, "halt_s": halt_s,
-         "lost_robot": lost, "target_ratio": TARGET_RATIO, "rows": rows}, indent=1) + "\n")
+         "lost_robot": lost, "target_ratio": TARGET_RATIO, "wall_s": round(wall_s, 1),
+         "load_start": round(load_start, 2), "load_end": round(load_end, 2), "rows": rows}, indent=1) + "\n")
     print(summary)
     print(md)
     return 0

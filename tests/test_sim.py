@@ -280,3 +280,16 @@ def test_a_halted_robot_stops_there_and_the_other_goes_on(apart_plan):
     assert [e[1] for e in log.events][-1] == fwlog.EV_STOP and len(log.dimples) == len(halted.placed)
     # the other goes on to its plan's end (it may bump into the one left standing: bodies still collide)
     assert other.placed[:, 0].max() > whole.robots[1].placed[:, 0].max() - 1.0
+
+
+def test_a_robot_left_standing_is_an_obstacle_the_plans_robot_bumps_into():
+    """One robot whose line runs through where a lost robot stands: with the body there, the twin counts the
+    contact and the firmware's bump protocol runs; without it, the line is clear. The standing body, seen by
+    no camera and never driven, is only pushed aside a little."""
+    plan = plan_from_trajectories([line((100, 250), 0.0, 30.0, 12)], 500, 500)
+    clear = simulate(plan, Conditions(), seed=1)
+    assert clear.contacts == 0 and clear.robots[0].bumps == 0 and clear.robots[0].pose[:, 0].max() > 450.0
+    blocked = simulate(plan, Conditions(), seed=1, standing=[(300.0, 250.0, 0.0)])
+    assert blocked.contacts >= 1 and blocked.robots[0].bumps >= 1
+    # the robot never drove through the standing body: its centre stayed about a body diameter short of it
+    assert blocked.robots[0].pose[:, 0].max() < 300.0 - 75.0 + 15.0

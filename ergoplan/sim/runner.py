@@ -111,13 +111,15 @@ def plan_duration_ms(plan: Plan) -> int:
 
 
 def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, progress=None,
-             halt_at_s: dict[int, float] | None = None) -> SimRun:
-    """Run the plan's robots once. Deterministic for (plan, conditions, seed, halt_at_s).
+             halt_at_s: dict[int, float] | None = None, standing=()) -> SimRun:
+    """Run the plan's robots once. Deterministic for (plan, conditions, seed, halt_at_s, standing).
 
     halt_at_s: robot id -> run time (s after START's instant) at which that robot halts for good (it dies,
     or the fleet is stopped there for a continuation plan): STOP, its log written as of then, its body
-    left standing where it is. progress(done_s, total_s), if given, is called about once per simulated
-    second."""
+    left standing where it is. standing: poses (x_mm, y_mm, heading_rad) of robots not in the plan that
+    stand on the workpiece (a continuation's lost robot, left standing): bodies of the plan's robot model
+    that never drive, seen by no camera; the robots bump into them, and contacts with them count.
+    progress(done_s, total_s), if given, is called about once per simulated second."""
     halt_ms = {int(rid): int(round(1000 * t_s)) for rid, t_s in (halt_at_s or {}).items()}
     conditions = conditions or Conditions()
     root = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x5EED])
@@ -156,7 +158,9 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
             robots[-1].tool_latency_ms = int(round(conditions.tool_latency_ms))
         control_ms = 1000 // robots[0].cfg.control_hz
         cfg0 = robots[0].cfg
-        world = World([r.body for r in robots], conditions.contact,
+        still = [Body(x, y, th, cfg0.wheel_base_mm, 0.5 * cfg0.body_diameter_mm, cfg0.tool_offset_mm, 0.0, 0.0, 1.0,
+                      np.random.default_rng(0)) for x, y, th in standing]
+        world = World([r.body for r in robots] + still, conditions.contact,
                       [math.radians(a) for a in cfg0.bump_angles_deg], math.radians(conditions.bump_arc_deg),
                       conditions.restitution)
         camera = Camera(conditions.camera_rate_hz, conditions.camera_latency_ms, conditions.camera_jitter_ms,
@@ -169,7 +173,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
         t = 0
         next_report = 1000
         while True:
-            camera.capture(t, world.bodies)
+            camera.capture(t, world.bodies[:len(robots)])
             for deliver, index, x, y, th in camera.due(t):
                 robots[index].exe.on_fix(deliver, x, y, th, 0)
             if waiting:
@@ -190,8 +194,11 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                     r.act.physics(t + dt)
                 if r.impacts:
                     r.land(t + dt, start_ms, conditions.tool_jitter_mm)
+            for body in still:
+                body.step(0.0, 0.0, dt, conditions.kick_decay_ms)
             for index, switch in world.resolve(t + dt):
-                robots[index].exe.bumps.hit(switch)
+                if index < len(robots):
+                    robots[index].exe.bumps.hit(switch)
             t += dt
             if progress is not None and t >= next_report:
                 next_report += 1000

@@ -9,6 +9,7 @@ import threading
 import time
 
 from ergofw import log as fwlog
+from ergoplan.plan import load_plan
 from ergoplan.verify.synthetic import scene_plan
 
 from test_upload import FAST, robots  # noqa: F401  (robots: the fixture)
@@ -189,3 +190,11 @@ def test_on_fault_replan_finishes_the_job_on_the_robot_left(cli, robots, tmp_pat
     lost_share = len(fwlog.decode_log((run_dir / "logs" / "robot-2.log").read_bytes()).dimples)
     assert record["dimples"] >= 0.7 * record["planned_dimples"] - lost_share  # robot 1 made up robot 2's part
     assert "replanned" in [json.loads(ln)["event"] for ln in (run_dir / "events.jsonl").read_text().splitlines()]
+    # the chain as a whole: its root found beside the run folder, the logs it continues from inside it
+    chained = cli("verify", run_dir / "continuation-1.plan", "--as-built", run_dir / "logs-1", "--chain", "--json")
+    assert chained.code in (0, 1), chained.err
+    checks = {c["name"]: c for c in chained.json()["checks"]}
+    assert [link["plan_id"] for link in chained.json()["chain"]] == [link["plan_id"] for link in chain]
+    assert checks["chain.links"]["passed"] and checks["chain.safety.dimples"]["passed"]
+    root_planned = sum(len(r.dimples) for r in load_plan(folder).robots)
+    assert round(checks["chain.dimples"]["figure"] * root_planned) == record["dimples"]

@@ -1,7 +1,7 @@
 """`ergoplan verify PLAN`: integrity, safety, dynamics, robots, coverage and task-division checks.
 
 Exit 0 when every check passes, 1 when any fails, 2 when the plan folder (or a log folder, or the
-job) is unusable.
+job) is unusable, or with --chain a link of the chain is missing or does not match.
 """
 
 from __future__ import annotations
@@ -50,6 +50,13 @@ def verify(plan: Annotated[Path, opt.plan_folder("The plan folder (manifest.json
            min_dimple_spacing_mm: float = typer.Option(None, "--min-dimple-spacing-mm",
                                                        help="Gate the least dimple spacing at this (mm; "
                                                             "overrides acceptance.min_dimple_spacing_mm)."),
+           chain: bool = typer.Option(False, "--chain",
+                                      help="PLAN is a continuation (`ergoplan replan`): also check the whole "
+                                           "chain of plans and logs it continues, against the job (--as-built: "
+                                           "PLAN's own logs; without it, its planned dimples)."),
+           links: list[Path] = typer.Option(None, "--link", metavar="DIR",
+                                            help="With --chain: a plan or log folder of the chain that is not "
+                                                 "beside PLAN (repeatable; implies --chain)."),
            quiet: opt.Quiet = False) -> None:
     """Check a plan folder (and optionally what was built) against the job's acceptance thresholds."""
     from ..job import load_job
@@ -61,7 +68,8 @@ def verify(plan: Annotated[Path, opt.plan_folder("The plan folder (manifest.json
                  "feature_mm": feature_mm, "on_plan_mm": on_plan_mm, "min_placed_fraction": min_placed_fraction,
                  "max_as_built_ratio": max_as_built_ratio, "max_tracking_p95_mm": max_tracking_p95_mm,
                  "min_dimple_spacing_mm": min_dimple_spacing_mm}
-    report = run_checks(plan, job=job, overrides=overrides, as_built=as_built)
+    report = run_checks(plan, job=job, overrides=overrides, as_built=as_built, chain=chain or bool(links),
+                        links=links or ())
     html_path = write_report(report, report_dir) if report_dir is not None else None
     if json_output:
         document = report.to_dict()

@@ -1,12 +1,13 @@
 """`run_checks`: the verify gate, every check on a plan folder in order, and its report.
 
-    integrity -> safety and dynamics of the plan -> coverage -> as-built (with logs)
+    integrity -> safety and dynamics of the plan -> coverage -> as-built (with logs) -> chain (with --chain)
 
     integrity.*     the folder is the plan its manifest describes (integrity.py)
     safety.*, robots.separation     where the tool and the bodies go (safety.py)
     dynamics.*, plan.dimples-on-path    what the plan asks of the wheels and the tool (dynamics.py)
     coverage.*, task.*      density fidelity and task division (coverage_checks.py)
     as-built.*      the same of what the robots logged, and how well they followed (asbuilt.py)
+    chain.*         a continuation's whole chain of plans and logs, against the job (chain.py, with --chain)
 
 This module only orchestrates: the checks are pure functions in those modules, the pictures' data
 is built in pictures.py.
@@ -18,7 +19,8 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from ..ergodic import FourierBasis
-from .asbuilt import as_built_checks
+from .asbuilt import as_built_checks, read_logs
+from .chain import chain_checks, find_chain
 from .coverage_checks import coverage_checks
 from .dynamics import dimples_on_path, wheel_checks
 from .integrity import open_plan
@@ -29,9 +31,11 @@ from .safety import RegionDistance, box_distance, dimple_safety, path_safety, se
 from .thresholds import resolve_thresholds
 
 
-def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_built: Path | None = None
-               ) -> VerifyReport:
-    """Every check on a plan folder (and on as-built logs, if given). InputError if it is not a plan."""
+def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_built: Path | None = None,
+               chain: bool = False, links=()) -> VerifyReport:
+    """Every check on a plan folder (and on as-built logs, if given; and, with chain, on the plan chain a
+    continuation plan ends, its links found beside it or among the folders `links`). InputError if it is
+    not a plan, or a link of the chain is missing or does not match."""
     folder = Path(plan_folder)
     opened = open_plan(folder, job)
     manifest = opened.manifest
@@ -44,6 +48,8 @@ def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_bu
         return VerifyReport(str(folder), plan_id, tuple(checks), thresholds, None, str(as_built) if as_built else None)
 
     thresholds = resolve_thresholds(manifest, job, overrides)
+    found = find_chain(folder, opened, links) if chain else ()
+    last_logs = read_logs(Path(as_built)) if chain and as_built is not None else None
     model = manifest.robot_model
     W, H, region = manifest.width_mm, manifest.height_mm, manifest.region
     sd = RegionDistance(region)
@@ -73,8 +79,10 @@ def run_checks(plan_folder: Path, job=None, overrides: dict | None = None, as_bu
         checks.extend(ab_checks)
         if ab_pictures is not None:
             pictures = ab_pictures
+    if found:
+        checks.extend(chain_checks(found, last_logs, thresholds))
     return VerifyReport(str(folder), manifest.plan_id, tuple(checks), thresholds, pictures,
-                        str(as_built) if as_built else None)
+                        str(as_built) if as_built else None, tuple(link.to_dict() for link in found))
 
 
 def verify_compiled(plan_folder: Path, job) -> VerifyReport:

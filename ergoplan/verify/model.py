@@ -172,6 +172,7 @@ class VerifyReport:
     thresholds: Thresholds | None
     pictures: Pictures | None = field(default=None, repr=False, compare=False)
     as_built: str | None = None
+    chain: tuple[dict, ...] = ()        # with --chain: each link {plan, plan_id, parent_plan_id, logs}, root first
 
     @property
     def passed(self) -> bool:
@@ -195,7 +196,7 @@ class VerifyReport:
         return {"plan": self.folder, "plan_id": self.plan_id, "as_built": self.as_built, "passed": self.passed,
                 "failed": [c.name for c in self.failures],
                 "thresholds": self.thresholds.to_dict() if self.thresholds else None,
-                "checks": [c.to_dict() for c in self.checks]}
+                "chain": [dict(link) for link in self.chain], "checks": [c.to_dict() for c in self.checks]}
 
 
 def _f(value):

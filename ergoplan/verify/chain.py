@@ -78,6 +78,7 @@ def _plan_id_of(folder: Path) -> str | None:
 
 def _beside(folder: Path) -> list[Path]:
     """The folders beside `folder` and, for a plan inside a run folder, the run's plan beside that."""
+    folder = folder.resolve()
     parent = folder.parent
     out = sorted(p for p in parent.iterdir() if p.is_dir() and p != folder) if parent.is_dir() else []
     if parent.name.endswith(RUN_SUFFIX):

@@ -70,10 +70,13 @@ def log_hashes(folder: Path, logs: dict) -> list[dict]:
 
 
 def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[int] | None = None,
-                         earlier_xy: np.ndarray | None = None, lifted: bool = False):
+                         earlier_xy: np.ndarray | None = None, lifted: bool = False, standing_poses=()):
     """-> (PlanningProblem, kept robot ids, parent plan, logs, summary dict). earlier_xy: dimples placed
     under the parent's own ancestors (a chain of continuations), history too but not of this budget.
-    lifted: the robots left out were taken off the workpiece, so the others may plan where they stood."""
+    lifted: the robots left out were taken off the workpiece, so the others may plan where they stood.
+    standing_poses: (x_mm, y_mm, heading_rad) of robots left standing under those ancestors (not in these
+    logs), cut out like the ones left out here (unless lifted). A robot left out whose log has no pose
+    is not cut out: where it stands is not known."""
     plan = load_plan(plan_folder)
     logs = read_logs(log_folder)
     m = plan.manifest
@@ -98,7 +101,8 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
     rm = m.robot_model
     clearance = 2.0 if rm.clearance_mm is None else float(rm.clearance_mm)
     starts = np.array([_last_pose(logs[rid]) for rid in kept])
-    lost = [] if lifted else [_last_pose(log) for rid, log in sorted(logs.items()) if rid not in kept]
+    left_out = [_last_pose(log) for rid, log in sorted(logs.items()) if rid not in kept and len(log.poses)]
+    lost = [] if lifted else left_out + [np.asarray(p, float) for p in standing_poses]
     region, obstacles = standing_obstacles(region, lost, starts, float(rm.diameter_mm), clearance, rm.offset_mm)
     robot = RobotModel(float(rm.wheel_base_mm), rm.headroom * float(rm.max_wheel_speed_mm_s),
                        rm.headroom * float(rm.max_accel_mm_s2), float(rm.diameter_mm), rm.offset_mm)
@@ -128,15 +132,16 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
 
 
 def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids=None, overwrite=False,
-                       earlier_xy: np.ndarray | None = None, method: str = METHODS[0], lifted: bool = False
-                       ) -> Manifest:
+                       earlier_xy: np.ndarray | None = None, method: str = METHODS[0], lifted: bool = False,
+                       standing_poses=()) -> Manifest:
     """Plan the rest with `method` (one of METHODS) and write it as a plan folder at `out`; returns the
     new manifest."""
     if method not in METHODS:
         raise InputError(f"--method {method!r}: the continuation planners are {', '.join(METHODS)}")
     out = Path(out)
     check_plan_destination(out, overwrite)
-    problem, kept, parent, logs, summary = continuation_problem(plan_folder, log_folder, robot_ids, earlier_xy, lifted)
+    problem, kept, parent, logs, summary = continuation_problem(plan_folder, log_folder, robot_ids, earlier_xy, lifted,
+                                                               standing_poses)
     step_ms = parent.manifest.step_ms
     partial = partial_folder(out)
     shutil.rmtree(partial, ignore_errors=True)

@@ -187,7 +187,13 @@ def test_on_fault_replan_finishes_the_job_on_the_robot_left(cli, robots, tmp_pat
     assert lifecycle(first) in ([fwlog.EV_START, fwlog.EV_PAUSE], [fwlog.EV_START, fwlog.EV_DONE])
     assert lifecycle(second) == [fwlog.EV_START, fwlog.EV_DONE]
     assert rows[1]["dimples"] == len(first.dimples) + len(second.dimples)
-    lost_share = len(fwlog.decode_log((run_dir / "logs" / "robot-2.log").read_bytes()).dimples)
+    lost_log = fwlog.decode_log((run_dir / "logs" / "robot-2.log").read_bytes())
+    lost_share = len(lost_log.dimples)
+    # robot 2 stands where its last fetched log ends: robot 1's continuation is planned around it
+    continuation = load_plan(run_dir / "continuation-1.plan").manifest
+    standing = continuation["continuation"]["standing_robots"]
+    assert continuation.method == "ergodic" and len(standing) == 1
+    assert abs(standing[0]["x_mm"] - lost_log.poses[-1][1]) < 1e-3 and abs(standing[0]["y_mm"] - lost_log.poses[-1][2]) < 1e-3
     assert record["dimples"] >= 0.7 * record["planned_dimples"] - lost_share  # robot 1 made up robot 2's part
     assert "replanned" in [json.loads(ln)["event"] for ln in (run_dir / "events.jsonl").read_text().splitlines()]
     # the chain as a whole: its root found beside the run folder, the logs it continues from inside it
@@ -198,3 +204,23 @@ def test_on_fault_replan_finishes_the_job_on_the_robot_left(cli, robots, tmp_pat
     assert checks["chain.links"]["passed"] and checks["chain.safety.dimples"]["passed"]
     root_planned = sum(len(r.dimples) for r in load_plan(folder).robots)
     assert round(checks["chain.dimples"]["figure"] * root_planned) == record["dimples"]
+
+
+def test_a_robot_left_out_under_an_earlier_segment_stands_where_its_last_log_ends():
+    """The third segment's continuation is planned around robot 3, left out after the first (its last pose
+    there), not around robot 2, left out now (its pose is in the current logs, which replan reads itself)."""
+    import numpy as np
+    from types import SimpleNamespace
+
+    from ergoplan.cli.run_steps import _standing_before
+    from ergoplan.link.supervisor import JobState
+
+    def log(*poses):
+        return SimpleNamespace(poses=np.array([[1000.0 * i, *p] for i, p in enumerate(poses)]))
+
+    state = JobState("job.plan", "0" * 16, "replan", {}, segments=[
+        {"logs": "logs", "robots": [1, 2, 3]}, {"logs": "logs-1", "robots": [1, 2]}, {"logs": "logs-2", "robots": [1, 2]}])
+    earlier = [{1: log((10, 10, 0)), 2: log((20, 20, 0)), 3: log((30, 30, 0), (31, 32, 0.5))},
+               {1: log((11, 11, 0)), 2: log((21, 21, 0))}]
+    standing = _standing_before(state, earlier)
+    assert len(standing) == 1 and list(standing[0]) == [31.0, 32.0, 0.5]

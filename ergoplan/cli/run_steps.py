@@ -140,11 +140,24 @@ def _as_built(plan: Path, logs: Path) -> dict:
             for c in report.checks if c.name.startswith("as-built.")}
 
 
+def _standing_before(state: sv.JobState, earlier_logs: list[dict]) -> list:
+    """The last logged pose of every robot left out under an earlier segment than the current one (the
+    current segment's logs hold those left out now), latest segment first."""
+    current = set(state.segment()["robots"])
+    poses = {}
+    for logs in reversed(earlier_logs):
+        for rid, log in logs.items():
+            if rid not in current and rid not in poses and len(log.poses):
+                poses[rid] = log.poses[-1, 1:4]
+    return [poses[rid] for rid in sorted(poses)]
+
+
 def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max_fix_age: int,
             min_battery_mv: int = fleet.MIN_BATTERY_MV) -> None:
     """--on-fault replan, after the supervisor paused the fleet: leave out the robots that faulted or were
-    lost (the paused ones and those done already carry on), plan the rest of the current segment from the others' logs (every earlier segment's dimples as
-    history too), abort their paused runs, and start the continuation on them: a new segment."""
+    lost (the paused ones and those done already carry on), plan the rest of the current segment from the
+    others' logs (every earlier segment's dimples as history too, every robot left out standing where its
+    log ends), abort their paused runs, and start the continuation on them: a new segment."""
     import numpy as np
 
     from ..replan import write_continuation
@@ -159,17 +172,16 @@ def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max
     kept = sorted(v.robot_id for v in state.robots.values() if not v.lost)
     if not kept:
         raise RobotError("no robot left to re-plan the job for")
-    earlier = [log.dimples[:, 1:3] for s in state.segments[:-1]
-               for log in read_logs(folder.path / s["logs"]).values()]
+    earlier_logs = [read_logs(folder.path / s["logs"]) for s in state.segments[:-1]]
+    earlier = [log.dimples[:, 1:3] for logs in earlier_logs for log in logs.values()]
     n = len(state.segments)
     new_plan = folder.path / f"continuation-{n}.plan"
-    # the fleet waits while this plans: one robot left needs no separation, and SMC plans it in seconds
-    method = "smc" if len(kept) == 1 else "ergodic"
-    # lifted: a robot that stopped answering may have moved since its last fetched log, so where it
-    # stands is not known well enough to plan around (`ergoplan replan` without --lifted does)
+    # the robots left out stand where their last fetched log ends: the ergodic planner keeps the others
+    # clear of them (and of each other); those left out under an earlier segment stand where that ended
+    method = "ergodic"
     manifest = write_continuation(Path(seg["plan"]), folder.path / seg["logs"], new_plan, kept, overwrite=True,
                                   earlier_xy=np.concatenate(earlier) if earlier else None, method=method,
-                                  lifted=True)
+                                  standing_poses=_standing_before(state, earlier_logs))
     folder.event("replanned", plan=str(new_plan), plan_id=manifest["plan_id"], method=method,
                  parent_plan_id=manifest["parent_plan_id"], robots=kept,
                  planned_dimples=sum(int(r["dimples"]) for r in manifest["robots"]))

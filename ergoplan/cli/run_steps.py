@@ -141,8 +141,8 @@ def _as_built(plan: Path, logs: Path) -> dict:
 
 
 def _standing_before(state: sv.JobState, earlier_logs: list[dict]) -> list:
-    """The last logged pose of every robot left out under an earlier segment than the current one (the
-    current segment's logs hold those left out now), latest segment first."""
+    """The last logged pose (in the latest earlier segment that logged it) of every robot left out before
+    the current segment, by robot id: the current segment's logs hold those left out now."""
     current = set(state.segment()["robots"])
     poses = {}
     for logs in reversed(earlier_logs):

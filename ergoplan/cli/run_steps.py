@@ -69,14 +69,16 @@ def _new_folder(plan: Path) -> sv.RunFolder:
     return folder
 
 
-def fresh(plan: Path, link: opt.Link, options, on_fault, delay, max_fix_age, quiet) -> tuple[sv.RunFolder, sv.JobState]:
-    """A new run: every robot checked ready (else none is started), then all started at one instant."""
+def fresh(plan: Path, link: opt.Link, options, on_fault, delay, max_fix_age, quiet,
+          min_battery_mv: int = fleet.MIN_BATTERY_MV) -> tuple[sv.RunFolder, sv.JobState]:
+    """A new run: every robot checked ready (firmware, model, fix, battery: else none is started), then all
+    started at one instant."""
     addresses, plan_id, files = fleet_for_plan(plan, link, quiet)
     entries = {int(e["id"]): e for e in load_plan(plan).manifest["robots"]}
     folder_path = sv.run_folder(plan)
     if folder_path.exists() and not folder_path.is_dir():
         raise InputError(f"{folder_path}: exists and is not a folder")
-    checked = _check_firmware(fleet.status_fleet(addresses, options, files, max_fix_age))
+    checked = _check_firmware(fleet.status_fleet(addresses, options, files, max_fix_age, min_battery_mv))
     failed = [r for r in checked if not r.ok]
     if failed:
         raise RobotError(f"{len(failed)} of {len(checked)} robots not ready: nothing uploaded or started",
@@ -90,7 +92,8 @@ def fresh(plan: Path, link: opt.Link, options, on_fault, delay, max_fix_age, qui
     state = sv.JobState(str(plan), plan_id, on_fault, robots)
     folder.write_state(state)
     folder.event("checked", plan=str(plan), plan_id=plan_id, robots=sorted(addresses))
-    started = fleet.start_fleet(addresses, plan_id, files, options, delay, max_fix_age_ms=max_fix_age)
+    started = fleet.start_fleet(addresses, plan_id, files, options, delay, max_fix_age_ms=max_fix_age,
+                                min_battery_mv=min_battery_mv)
     bad = [r for r in started if not r.ok]
     if bad:
         if any(r.action == "started" for r in started):
@@ -137,10 +140,24 @@ def _as_built(plan: Path, logs: Path) -> dict:
             for c in report.checks if c.name.startswith("as-built.")}
 
 
-def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max_fix_age: int) -> None:
+def _standing_before(state: sv.JobState, earlier_logs: list[dict]) -> list:
+    """The last logged pose (in the latest earlier segment that logged it) of every robot left out before
+    the current segment, by robot id: the current segment's logs hold those left out now."""
+    current = set(state.segment()["robots"])
+    poses = {}
+    for logs in reversed(earlier_logs):
+        for rid, log in logs.items():
+            if rid not in current and rid not in poses and len(log.poses):
+                poses[rid] = log.poses[-1, 1:4]
+    return [poses[rid] for rid in sorted(poses)]
+
+
+def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max_fix_age: int,
+            min_battery_mv: int = fleet.MIN_BATTERY_MV) -> None:
     """--on-fault replan, after the supervisor paused the fleet: leave out the robots that faulted or were
-    lost (the paused ones and those done already carry on), plan the rest of the current segment from the others' logs (every earlier segment's dimples as
-    history too), abort their paused runs, and start the continuation on them: a new segment."""
+    lost (the paused ones and those done already carry on), plan the rest of the current segment from the
+    others' logs (every earlier segment's dimples as history too, every robot left out standing where its
+    log ends), abort their paused runs, and start the continuation on them: a new segment."""
     import numpy as np
 
     from ..replan import write_continuation
@@ -155,17 +172,16 @@ def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max
     kept = sorted(v.robot_id for v in state.robots.values() if not v.lost)
     if not kept:
         raise RobotError("no robot left to re-plan the job for")
-    earlier = [log.dimples[:, 1:3] for s in state.segments[:-1]
-               for log in read_logs(folder.path / s["logs"]).values()]
+    earlier_logs = [read_logs(folder.path / s["logs"]) for s in state.segments[:-1]]
+    earlier = [log.dimples[:, 1:3] for logs in earlier_logs for log in logs.values()]
     n = len(state.segments)
     new_plan = folder.path / f"continuation-{n}.plan"
-    # the fleet waits while this plans: one robot left needs no separation, and SMC plans it in seconds
-    method = "smc" if len(kept) == 1 else "ergodic"
-    # lifted: a robot that stopped answering may have moved since its last fetched log, so where it
-    # stands is not known well enough to plan around (`ergoplan replan` without --lifted does)
+    # the robots left out stand where their last fetched log ends: the ergodic planner keeps the others
+    # clear of them (and of each other); those left out under an earlier segment stand where that ended
+    method = "ergodic"
     manifest = write_continuation(Path(seg["plan"]), folder.path / seg["logs"], new_plan, kept, overwrite=True,
                                   earlier_xy=np.concatenate(earlier) if earlier else None, method=method,
-                                  lifted=True)
+                                  standing_poses=_standing_before(state, earlier_logs))
     folder.event("replanned", plan=str(new_plan), plan_id=manifest["plan_id"], method=method,
                  parent_plan_id=manifest["parent_plan_id"], robots=kept,
                  planned_dimples=sum(int(r["dimples"]) for r in manifest["robots"]))
@@ -183,7 +199,8 @@ def _replan(folder: sv.RunFolder, state: sv.JobState, options, delay: float, max
         entry = entries.get(v.robot_id)
         v.planned_dimples = int(entry["dimples"]) if entry else 0
         v.plan_end_ms = int(entry["duration_ms"]) if entry else 0
-    started = fleet.start_fleet(addresses, plan_id, files, options, delay, max_fix_age_ms=max_fix_age)
+    started = fleet.start_fleet(addresses, plan_id, files, options, delay, max_fix_age_ms=max_fix_age,
+                                min_battery_mv=min_battery_mv)
     bad = [r for r in started if not r.ok]
     if bad:
         raise RobotError("the continuation plan did not start",
@@ -242,7 +259,8 @@ def record(plan: Path, folder: sv.RunFolder, state: sv.JobState) -> dict:
 
 
 def supervise(plan, folder, state, options, heartbeat, lost_after, fault_grace, max_wait, resume, quiet,
-               json_output, delay=3.0, max_fix_age=fleet.MAX_FIX_AGE_MS) -> None:
+               json_output, delay=3.0, max_fix_age=fleet.MAX_FIX_AGE_MS,
+               min_battery_mv=fleet.MIN_BATTERY_MV) -> None:
     live = None
     if show_progress(quiet) and not json_output:
         live = Live(_table(state), console=common.err_console, refresh_per_second=4, transient=False)
@@ -262,7 +280,7 @@ def supervise(plan, folder, state, options, heartbeat, lost_after, fault_grace, 
         while phase == "paused" and state.on_fault == "replan":
             sup.beat()  # the paused robots' logs as they stand: every dimple placed before the pause
             sup.close()
-            _replan(folder, state, options, delay, max_fix_age)
+            _replan(folder, state, options, delay, max_fix_age, min_battery_mv)
             sup = sv.Supervisor(folder, state, options, heartbeat, lost_after, display, fault_grace)
             phase = sup.watch(max_wait)
         if phase in sv.ENDED:

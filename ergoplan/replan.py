@@ -131,6 +131,28 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
     return problem, kept, plan, logs, summary
 
 
+def ancestry(plan_folder: Path, named=()) -> tuple[np.ndarray | None, list[np.ndarray]]:
+    """What a continuation of `plan_folder` takes from the plans before it, when it is itself a continuation
+    (else (None, [])): the dimples placed under its ancestors (their continued logs, found as `verify --chain`
+    finds them, `named` folders first) and the last logged pose of every robot left out before it (not one
+    of its robots), latest first, as `run --on-fault replan` takes them from its run folder."""
+    from .verify.chain import find_chain
+    from .verify.integrity import open_plan
+
+    opened = open_plan(Path(plan_folder))
+    if not opened.usable or not opened.manifest.extra.get("parent_plan_id"):
+        return None, []
+    links = find_chain(Path(plan_folder), opened, named)
+    earlier = [log.dimples[:, 1:3] for link in links[:-1] for log in link.logs.values()]
+    current = {r.robot_id for r in opened.robots}
+    poses = {}
+    for link in reversed(links[:-1]):
+        for rid, log in link.logs.items():
+            if rid not in current and rid not in poses and len(log.poses):
+                poses[rid] = log.poses[-1, 1:4]
+    return (np.concatenate(earlier) if earlier else None), [poses[rid] for rid in sorted(poses)]
+
+
 def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids=None, overwrite=False,
                        earlier_xy: np.ndarray | None = None, method: str = METHODS[0], lifted: bool = False,
                        standing_poses=()) -> Manifest:

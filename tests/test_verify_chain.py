@@ -108,6 +108,27 @@ def test_a_three_link_chain_counts_every_link(cli, chain):
         brute_metric(union, last.target, SCENE_SIZE_MM, SCENE_SIZE_MM, last.fourier_terms), rel=1e-9)
 
 
+def test_replan_by_hand_of_a_continuation_takes_the_whole_chain_as_the_supervisor_does(cli, chain):
+    """`ergoplan replan rest.plan` (itself a continuation): the dimples placed under scene.plan are history and
+    robot 2, left out there, stands where its log ends: the same plan, to the byte, as write_continuation
+    given both by hand (what `run --on-fault replan` gives it from its run folder)."""
+    partial_logs(chain / "rest.plan", chain / "logs-1b", load_plan(chain / "rest.plan").robots, cut_s=3.0)
+    made = cli("replan", chain / "rest.plan", "--as-built", chain / "logs-1b", "--method", "smc",
+               "-o", chain / "by-hand.plan", "--json")
+    assert made.code == 0, made.err
+    robot_2 = read_logs(chain / "logs")[2]
+    write_continuation(chain / "rest.plan", chain / "logs-1b", chain / "given.plan", None,
+                       earlier_xy=dimples_of(chain / "logs"), method="smc", standing_poses=[robot_2.poses[-1, 1:4]])
+    for name in sorted(p.name for p in (chain / "given.plan").iterdir()):
+        assert (chain / "by-hand.plan" / name).read_bytes() == (chain / "given.plan" / name).read_bytes(), name
+    history_only = cli("replan", chain / "rest.plan", "--as-built", chain / "logs-1b", "--method", "smc",
+                       "--lifted", "-o", chain / "lifted.plan")
+    assert history_only.code == 0, history_only.err
+    differs = [p.name for p in (chain / "given.plan").iterdir()
+               if (chain / "lifted.plan" / p.name).read_bytes() != p.read_bytes()]
+    assert differs, "robot 2 standing made no difference: the test would not see it missing"
+
+
 def test_a_dimple_placed_in_the_keep_out_under_an_earlier_link_fails_the_chain(cli, tmp_path):
     """The root's log holds one dimple in the middle of the keep-out ([138, 172]^2: 12 mm from its edge);
     the continuation's own plan is safe, the chain is not, and says where."""

@@ -38,13 +38,19 @@ def replan(plan: Annotated[Path, opt.plan_folder("The plan folder the robots ran
            = "ergodic",
            lifted: Annotated[bool, typer.Option("--lifted", help="The robots left out were taken off the workpiece: "
                                                                 "the others may plan where they stood.")] = False,
+           link: Annotated[list[Path], typer.Option("--link", help="A plan or log folder of the chain PLAN "
+                                                                 "continues (when not beside it); repeatable.")]
+           = None,
            overwrite: opt.Overwrite = False, json_output: opt.Json = False,
            quiet: Annotated[bool, opt.quiet("No table.")] = False) -> None:
-    """Plan the remaining dimple budget from the robots' current poses, with the placed dimples as history."""
-    from ..replan import write_continuation
+    """Plan the remaining dimple budget from the robots' current poses, with the placed dimples as history.
+    When PLAN is itself a continuation, the dimples placed under every plan before it are history too and
+    the robots left out before it stand where their logs end (unless --lifted)."""
+    from ..replan import ancestry, write_continuation
 
-    manifest = write_continuation(plan, as_built, output, _ids(robots), overwrite, method=method,
-                                  lifted=lifted)
+    earlier_xy, standing = ancestry(plan, link or ())
+    manifest = write_continuation(plan, as_built, output, _ids(robots), overwrite, earlier_xy=earlier_xy,
+                                  method=method, lifted=lifted, standing_poses=standing)
     doc = {"command": "replan", "plan": str(output), "plan_id": manifest["plan_id"],
            "parent_plan_id": manifest["parent_plan_id"], "continues_logs": manifest["continues_logs"],
            **manifest["continuation"], "planned_dimples": sum(int(r["dimples"]) for r in manifest["robots"])}

@@ -49,7 +49,7 @@ def compile_density(job: Job) -> Density:
     wp = job.workpiece
     cell = grid_cell_mm(wp.width_mm, wp.height_mm)
     nx, ny = max(1, round(wp.width_mm / cell)), max(1, round(wp.height_mm / cell))
-    region = job.effective_region()
+    region = job.effective_region
     mask = rasterize(region, 0.0, 0.0, wp.width_mm / nx, nx, ny)
     warnings: list[str] = []
     t = job.target

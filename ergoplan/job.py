@@ -11,7 +11,7 @@ import hashlib
 import json
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -20,6 +20,7 @@ import jsonschema
 import numpy as np
 import yaml
 from shapely.geometry import Point, Polygon, box
+from shapely.geometry.base import BaseGeometry
 from shapely.validation import explain_validity
 
 from . import safeyaml
@@ -119,12 +120,8 @@ class Job:
     dimpling: Dimpling
     plan: PlanSettings
     acceptance: Acceptance
+    effective_region: BaseGeometry = field(compare=False, repr=False)   # built once, at validation
     warnings: tuple[str, ...] = ()
-
-    def effective_region(self):
-        """The tool region every later stage uses (see ergoplan.region)."""
-        return _effective_region(self.safe_region, self.workpiece, self.robots.diameter_mm,
-                                 self.robots.tool_offset_mm)
 
     @property
     def min_dimple_spacing_mm(self) -> float:
@@ -134,7 +131,7 @@ class Job:
 
     def budget(self) -> "JobBudget":
         return job_budget(self.robots.count, self.dimpling.rate_hz, self.dimpling.duration_s,
-                          self.dimpling.dimple_diameter_mm, self.effective_region().area)
+                          self.dimpling.dimple_diameter_mm, self.effective_region.area)
 
 
 @dataclass(frozen=True)
@@ -159,11 +156,6 @@ def duration_for_coverage(coverage: float, robots: int, rate_hz: float, dimple_d
     """Robot time that gives the asked area coverage, rounded up to whole seconds."""
     dimples = coverage * safe_area_mm2 / (math.pi * dimple_diameter_mm ** 2 / 4)
     return float(math.ceil(dimples / (robots * rate_hz)))
-
-
-def _effective_region(safe: SafeRegion, workpiece: Workpiece, diameter_mm: float, offset):
-    return effective_tool_region(safe.polygon, safe.holes, safe.margin_mm, workpiece.width_mm,
-                                 workpiece.height_mm, diameter_mm, offset)
 
 
 # ---------------------------------------------------------------- YAML with positions
@@ -387,7 +379,8 @@ def _build(d: dict, located: _Located, path: Path, raw_bytes: bytes) -> tuple[Jo
     warnings: list[str] = []
     region = None
     if safe_ok:
-        region = _effective_region(safe, wp, diameter, offset)
+        region = effective_tool_region(safe.polygon, safe.holes, safe.margin_mm, wp.width_mm, wp.height_mm,
+                                       diameter, offset)
         if region.is_empty or region.area <= 0:
             problem(("safe_region",), "nothing is left of the safe region after the holes, the margin and "
                                       f"keeping the {diameter:g} mm robot body on the workpiece")
@@ -472,7 +465,7 @@ def _build(d: dict, located: _Located, path: Path, raw_bytes: bytes) -> tuple[Jo
     resolved["robots"] = {**r, "start": [[x, y, math.degrees(h)] for x, y, h in starts]}
     resolved["plan"], resolved["acceptance"] = p, a
     job = Job(str(d["name"]), path, digest.hexdigest(), json.dumps(resolved, sort_keys=True),
-              wp, target, safe, robots, dimpling, plan, acceptance, tuple(warnings))
+              wp, target, safe, robots, dimpling, plan, acceptance, region, tuple(warnings))
     return job, problems
 
 

@@ -331,3 +331,29 @@ def test_the_manifest_carries_every_solver_count(tmp_path, cli, monkeypatch):
     assert solver["solves"] == calls["solves"] >= 2 * 6          # two robots, six rounds
     assert solver["iterations"] == calls["iterations"] > solver["solves"]
     assert solver["failures"] == solver["fallbacks_shift"] + solver["fallbacks_stop"]
+
+
+def test_a_compile_builds_the_effective_region_once(tmp_path, cli, monkeypatch):
+    """The tool region is built while the job is validated and handed on (job -> density -> plan): a
+    counter around the builder, wherever a module holds it, sees one call in a whole compile and verify."""
+    import sys
+
+    import ergoplan.region
+
+    built = []
+    original = ergoplan.region.effective_tool_region
+
+    def counting(*args, **kwargs):
+        built.append(args)
+        return original(*args, **kwargs)
+
+    for name, module in list(sys.modules.items()):
+        if name.startswith("ergoplan") and getattr(module, "effective_tool_region", None) is original:
+            monkeypatch.setattr(module, "effective_tool_region", counting)
+    job = _job_with_acceptance(tmp_path, "lenient", max_ergodic_metric=1.0)     # verify runs and passes
+    result = cli("compile", job, "-o", tmp_path / "a.plan", "--quiet", "--json")
+    assert result.code == 0, result.err
+    assert result.json()["verify"]["passed"]
+    assert len(built) == 1
+    assert built[0][:3] == (((20.0, 20.0), (280.0, 20.0), (280.0, 280.0), (20.0, 280.0)),
+                            (((130.0, 130.0), (170.0, 130.0), (170.0, 170.0), (130.0, 170.0)),), 2.0)

@@ -178,7 +178,7 @@ def test_large_image_is_downsampled_with_a_warning(tmp_path):
 def test_area_coverage_gives_the_duration(tmp_path):
     data = mutate(dimpling__duration_s=DELETE, dimpling__area_coverage=0.054)
     job = load_job(write_job(tmp_path, data))
-    area = job.effective_region().area
+    area = job.effective_region.area
     dimples = 0.054 * area / (math.pi * 0.17 ** 2 / 4)
     assert job.dimpling.duration_s == math.ceil(dimples / (2 * 3.9))
     assert job.budget().area_coverage == pytest.approx(0.054, rel=1e-3)
@@ -201,7 +201,7 @@ def test_defaults_are_filled_and_start_poses_spread(tmp_path):
     assert len(starts) == 4
     gaps = [np.hypot(*(starts[i] - starts[j])) for i in range(4) for j in range(i)]
     assert min(gaps) >= 75
-    region = job.effective_region()
+    region = job.effective_region
     from shapely.geometry import Point
     assert all(region.contains(Point(*p)) for p in starts)
 
@@ -209,7 +209,7 @@ def test_defaults_are_filled_and_start_poses_spread(tmp_path):
 def test_body_on_workpiece_shrinks_the_tool_region_with_a_warning(tmp_path):
     data = mutate(safe_region__polygon=[[0, 0], [300, 0], [300, 300], [0, 300]])
     job = load_job(write_job(tmp_path, data))
-    assert job.effective_region().bounds == pytest.approx((37.5 + 2, 37.5 + 2, 262.5 - 2, 262.5 - 2))
+    assert job.effective_region.bounds == pytest.approx((37.5 + 2, 37.5 + 2, 262.5 - 2, 262.5 - 2))
     assert any("removes" in w for w in job.warnings)
 
 

@@ -301,6 +301,7 @@ def test_compile_reports_the_rows_the_raster_cannot_reach(tmp_path, cli):
     assert result.code == 0, result.err
     assert "not covered" not in result.err
     assert result.json()["unreached_rows"] == 0 and result.json()["unreached_mm"] == 0
+    assert result.json()["unreached_dimples"] == 0
 
 
 def test_the_manifest_carries_every_solver_count(tmp_path, cli, monkeypatch):

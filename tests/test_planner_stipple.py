@@ -11,8 +11,8 @@ import shapely
 import yaml
 
 from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
-from ergoplan.planners.base import PlanningError, problem_from_polygons, wheel_speeds
-from ergoplan.planners.stipple import plan
+from ergoplan.planners.base import UNREACHED_DIMPLE, PlanningError, problem_from_polygons, wheel_speeds
+from ergoplan.planners.stipple import NOT_PLANNED, StippleSettings, plan, target_grid
 from ergoplan.planners.stipple.bands import serpentine, turn_angles_rad
 from ergoplan.planners.stipple.drive import drive_robot
 from ergoplan.planners.stipple.placement import place
@@ -238,3 +238,46 @@ def test_smooth_drive_needs_fewer_periods_than_rest_to_rest(smooth_run):
     rest = drive_robot(problem, 0, points)
     assert rest.placed == len(points)
     assert drive.trajectory.dimples[-1, 0] < 0.8 * rest.trajectory.dimples[-1, 0]
+
+
+def test_placed_dimples_that_do_not_fit_are_reported_as_unreached(planned):
+    """One placement of the whole budget (no refits): what the drive cannot fit in the duration is in the
+    result's `unreached`, one dimple each, and the fired dimples plus those are the placement itself
+    (placed here again, independently of the planner)."""
+    problem = planned[0]
+    result = plan(problem, settings=StippleSettings(fit_rounds=1))
+    budget = int(problem.duration_s * problem.rate_hz) * problem.n_robots
+    placed = place(target_grid(problem), problem.region, 500, 500, budget, problem.min_dimple_spacing_mm,
+                   StippleSettings().clearance_mm).points_mm
+    fired = np.concatenate([tr.dimples[:, 1:3] for tr in result.trajectories])
+    left = np.array([u.start_mm for u in result.unreached])
+    assert result.unreached_dimples == len(result.unreached) == budget - len(fired) > 0
+    assert all(u.kind == UNREACHED_DIMPLE and u.start_mm == u.end_mm and u.length_mm == 0 and u.row is None
+               and u.reason == NOT_PLANNED for u in result.unreached)
+    assert result.unreached_rows == 0 and result.unreached_mm == 0
+    together = np.vstack([fired, left])
+    assert sorted(map(tuple, np.round(together, 6))) == sorted(map(tuple, np.round(placed, 6)))
+    assert f"{len(left)} placed dimples do not fit" in " ".join(result.stats.notes)
+
+
+def test_compile_json_counts_the_dimples_the_stipple_could_not_plan(tmp_path, cli, monkeypatch):
+    """compile --json reports the planner's own unreached dimples (the same job planned here directly),
+    in the same fields as the raster's rows; one placement, no refits, so some do not fit."""
+    import functools
+
+    import ergoplan.planners.stipple as stipple
+    from ergoplan.density import compile_density
+    from ergoplan.job import load_job
+    from ergoplan.pipeline import build_problem
+
+    one_placement = functools.partial(plan, settings=StippleSettings(fit_rounds=1))
+    monkeypatch.setattr(stipple, "plan", one_placement)
+    job_file = write_job(tmp_path)
+    result = cli("compile", job_file, "-o", tmp_path / "a.plan", "--quiet", "--json", "--no-verify")
+    assert result.code == 0, result.err
+    job = load_job(job_file)
+    planned = one_placement(build_problem(job, compile_density(job)))
+    summary = result.json()
+    assert summary["unreached_dimples"] == planned.unreached_dimples > 0
+    assert summary["unreached_rows"] == 0 and summary["unreached_mm"] == 0
+    assert summary["dimples"] == sum(len(tr.dimples) for tr in planned.trajectories)

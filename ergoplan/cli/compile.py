@@ -96,7 +96,7 @@ def compile_command(
 def _summary(compiled, folder: Path) -> dict:
     m = compiled.manifest
     metrics = m.metrics
-    unreached = getattr(compiled.result, "unreached", ())   # rows the raster planner could not cover
+    result = compiled.result            # what the planner could not reach or place, whichever planner
     return {"plan": str(folder), "plan_id": m.plan_id, "job": m.job.name, "method": m.method,
             "communication": m.communication,
             "robots": [{"id": r.id, "records": r.records, "dimples": r.dimples, "duration_ms": r.duration_ms}
@@ -106,8 +106,8 @@ def _summary(compiled, folder: Path) -> dict:
             "ergodic_metric_trajectory": metrics["ergodic_metric_trajectory"],
             "heterogeneity": metrics["heterogeneity"], "solves": m.solver["solves"],
             "solver_failures": m.solver["failures"],
-            "unreached_rows": len({u.row for u in unreached}),
-            "unreached_mm": round(sum(u.length_mm for u in unreached), 3), "wall_s": compiled.build_info["wall_s"]}
+            "unreached_rows": result.unreached_rows, "unreached_mm": round(result.unreached_mm, 3),
+            "unreached_dimples": result.unreached_dimples, "wall_s": compiled.build_info["wall_s"]}
 
 
 def _print_table(s: dict) -> None:

@@ -139,12 +139,35 @@ class RobotTrajectory:
     dimples: np.ndarray      # (D, 3) t_s, x_mm, y_mm
 
 
+UNREACHED_ROW, UNREACHED_DIMPLE = "row", "dimple"
+
+
+@dataclass(frozen=True)
+class Unreached:
+    """A piece of the job the planner could not reach or place, and why: a stretch of row `row` that no
+    robot covers (kind "row": tool positions start_mm -> end_mm, length_mm of it; the raster), or a
+    placed dimple it could not plan (kind "dimple": at start_mm == end_mm, length 0; the stipple)."""
+
+    kind: str
+    start_mm: tuple[float, float]
+    end_mm: tuple[float, float]
+    length_mm: float
+    reason: str
+    row: int | None = None
+
+    @classmethod
+    def dimple(cls, xy_mm, reason: str) -> "Unreached":
+        point = (float(xy_mm[0]), float(xy_mm[1]))
+        return cls(UNREACHED_DIMPLE, point, point, 0.0, reason)
+
+
 @dataclass(frozen=True)
 class PlanResult:
     """The planner's output. Coefficient arrays are per robot, (N, K, K): time-history coefficients
     (tool-on time average of F_k at the tool point, over `trajectory_steps` steps) and dimple
     coefficients (plain average over the robot's `dimple_counts` dimples). `trajectories` is empty
-    when the records went straight to files (planners.output)."""
+    when the records went straight to files (planners.output). `unreached`: what the planner could not
+    reach or place (empty when it planned all of the job; any planner may report it)."""
 
     trajectories: tuple
     stats: SolverStats
@@ -153,6 +176,19 @@ class PlanResult:
     dimple_coefficients: np.ndarray = field(repr=False)
     trajectory_steps: np.ndarray = field(repr=False)
     dimple_counts: np.ndarray = field(repr=False)
+    unreached: tuple[Unreached, ...] = ()
+
+    @property
+    def unreached_rows(self) -> int:
+        return len({u.row for u in self.unreached if u.kind == UNREACHED_ROW})
+
+    @property
+    def unreached_mm(self) -> float:
+        return sum(u.length_mm for u in self.unreached)
+
+    @property
+    def unreached_dimples(self) -> int:
+        return sum(u.kind == UNREACHED_DIMPLE for u in self.unreached)
 
 
 # ------------------------------------------------------------------------------------ motion helpers

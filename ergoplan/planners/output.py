@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..ergodic import sums_per_robot
-from .base import (PlanningProblem, PlanResult, RobotTrajectory, SolverStats, body_speeds, segment_dimples,
-                   tool_point)
+from .base import (PlanningProblem, PlanResult, RobotTrajectory, SolverStats, Unreached, body_speeds,
+                   segment_dimples, tool_point)
 
 
 class MemoryStore:
@@ -102,11 +102,12 @@ class PlanOutput:
         return (self.path_sums / np.maximum(self.path_steps, 1)[:, None, None],
                 self.dimple_sums / np.maximum(self.dimple_counts, 1)[:, None, None])
 
-    def result(self, method: str, stats: SolverStats) -> PlanResult:
+    def result(self, method: str, stats: SolverStats, unreached: tuple[Unreached, ...] = ()) -> PlanResult:
         traj_c, dimple_c = self.coefficients()
         return PlanResult(trajectories=self.trajectories(), stats=stats, method=method,
                           trajectory_coefficients=traj_c, dimple_coefficients=dimple_c,
-                          trajectory_steps=self.path_steps.copy(), dimple_counts=self.dimple_counts.copy())
+                          trajectory_steps=self.path_steps.copy(), dimple_counts=self.dimple_counts.copy(),
+                          unreached=unreached)
 
     def trajectories(self) -> tuple[RobotTrajectory, ...]:
         """The trajectories, when the store keeps them; () when they went to files."""
@@ -125,9 +126,9 @@ class PlanOutput:
 
 
 def trajectory_result(problem: PlanningProblem, trajectories, method: str, stats: SolverStats,
-                      output: PlanOutput | None = None) -> PlanResult:
+                      output: PlanOutput | None = None, unreached: tuple[Unreached, ...] = ()) -> PlanResult:
     """The result of a planner that built its trajectories in memory, passed through `output`."""
     output = output or PlanOutput(problem)
     for i, trajectory in enumerate(trajectories):
         output.add_trajectory(i, trajectory)
-    return output.result(method, stats)
+    return output.result(method, stats, unreached)

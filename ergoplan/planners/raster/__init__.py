@@ -16,7 +16,7 @@ run in the region eroded by 2|o| so the tool's circle about a turning centre sta
 
 What no robot covers (a part of the region no robot starts in, one that no clear path reaches, a
 stretch of row shorter than half the spacing) is not dropped silently: the result lists those stretches
-of row (`RasterResult.unreached`, each with its reason) and notes them.
+of row (the result's `unreached`, each with its reason) and notes them.
 
 Not handled: robots are not kept apart (bands are ~one body apart when the sweeps are in step, but
 a robot sweeping sparse rows catches up with its neighbour; the benchmark reports the separation).
@@ -30,7 +30,7 @@ planner (the solve).
 from .check import dense_tool_path
 from .planner import METHOD, plan
 from .result import RasterResult
-from .rows import Unreached, region_target
+from .rows import region_target
 from .settings import RasterSettings
 
-__all__ = ["METHOD", "RasterResult", "RasterSettings", "Unreached", "dense_tool_path", "plan", "region_target"]
+__all__ = ["METHOD", "RasterResult", "RasterSettings", "dense_tool_path", "plan", "region_target"]

@@ -20,7 +20,7 @@ from .bands import bands, components, split
 from .check import check_inside
 from .order import Router
 from .result import RasterResult, unreached_note
-from .rows import NO_PATH, NO_ROBOT, Segment, Unreached, choose_frame, region_target, row_mask
+from .rows import NO_PATH, NO_ROBOT, Segment, choose_frame, region_target, row_mask, unreached_segment
 from .run import Move, Run, execute
 from .settings import RasterSettings
 from .space import Space
@@ -85,13 +85,13 @@ class Planner:
             if progress is not None:
                 progress(p.duration_s * (i + 1) / p.n_robots, p.duration_s, float("nan"))
         check_inside(trajectories, p, self.space, self.settings.check_spacing_mm)
-        unreached = too_short + [Unreached.of(g, self.frame, NO_ROBOT) for g in orphans]
-        unreached += [Unreached.of(g, self.frame, NO_PATH) for plan_k in plans for g in plan_k.unreached]
+        unreached = too_short + [unreached_segment(g, self.frame, NO_ROBOT) for g in orphans]
+        unreached += [unreached_segment(g, self.frame, NO_PATH) for plan_k in plans for g in plan_k.unreached]
         unreached = tuple(sorted(unreached, key=lambda u: (u.row, u.start_mm)))
         stats = SolverStats(solves=evaluations, failures=0, wall_s=time.perf_counter() - started,
                             notes=unreached_note(unreached))
-        return RasterResult.extend(trajectory_result(p, trajectories, METHOD, stats, output), spacing_mm=s,
-                                   row_axis=self.frame.axis, density_scale=lam, unreached=unreached)
+        return RasterResult.extend(trajectory_result(p, trajectories, METHOD, stats, output, unreached),
+                                   spacing_mm=s, row_axis=self.frame.axis, density_scale=lam)
 
     def divide(self, parts, lam: float, s: float, starts_tool: np.ndarray, router: Router
                ) -> tuple[list[Group], list[BandPlan]]:

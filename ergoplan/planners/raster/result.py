@@ -1,37 +1,26 @@
-"""What the raster planner returns: the plan result, the row spacing and frame it chose, and every
-stretch of row it could not cover, with the reason."""
+"""What the raster planner returns: the plan result (whose `unreached` holds every stretch of row it
+could not cover, with the reason) and the row spacing and frame it chose."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
 
-from ..base import PlanResult
-from .rows import Unreached
+from ..base import PlanResult, Unreached
 
 
 @dataclass(frozen=True)
 class RasterResult(PlanResult):
-    """A PlanResult with the raster's own figures: rows `spacing_mm` apart along x (row_axis 0) or y (1),
-    `density_scale` dimples per unit of the relative target (lam), and the stretches of row no robot
-    covers (empty when every row is swept)."""
+    """A PlanResult with the raster's own figures: rows `spacing_mm` apart along x (row_axis 0) or y (1)
+    and `density_scale` dimples per unit of the relative target (lam)."""
 
     spacing_mm: float = math.nan
     row_axis: int = 0
     density_scale: float = math.nan
-    unreached: tuple[Unreached, ...] = ()
 
     @classmethod
     def extend(cls, result: PlanResult, **figures) -> "RasterResult":
         return cls(**{f.name: getattr(result, f.name) for f in fields(PlanResult)}, **figures)
-
-    @property
-    def unreached_mm(self) -> float:
-        return sum(u.length_mm for u in self.unreached)
-
-    @property
-    def unreached_rows(self) -> int:
-        return len({u.row for u in self.unreached})
 
 
 def unreached_note(unreached: tuple[Unreached, ...]) -> tuple[str, ...]:

@@ -15,7 +15,7 @@ from shapely.geometry import LineString
 
 from ...ergodic import axis_cosines
 from ...region import rasterize
-from ..base import PlanningError, PlanningProblem
+from ..base import UNREACHED_ROW, PlanningError, PlanningProblem, Unreached
 from .settings import RasterSettings
 from .space import Space
 
@@ -64,25 +64,15 @@ class Segment:
         return self.u_b - self.u_a
 
 
-@dataclass(frozen=True)
-class Unreached:
-    """A stretch of row `row` (tool positions start_mm -> end_mm) that no robot covers, and why."""
+def unreached_along(frame: Frame, row: int, r: float, u_a: float, u_b: float, reason: str) -> Unreached:
+    """The stretch u_a -> u_b of row `row` (at cross position r) that no robot covers."""
+    start, end = frame.xy(u_a, r), frame.xy(u_b, r)
+    return Unreached(UNREACHED_ROW, (float(start[0]), float(start[1])), (float(end[0]), float(end[1])),
+                     float(u_b - u_a), reason, row)
 
-    row: int
-    start_mm: tuple[float, float]
-    end_mm: tuple[float, float]
-    length_mm: float
-    reason: str
 
-    @classmethod
-    def along(cls, frame: Frame, row: int, r: float, u_a: float, u_b: float, reason: str) -> "Unreached":
-        start, end = frame.xy(u_a, r), frame.xy(u_b, r)
-        return cls(row, (float(start[0]), float(start[1])), (float(end[0]), float(end[1])), float(u_b - u_a),
-                   reason)
-
-    @classmethod
-    def of(cls, segment: Segment, frame: Frame, reason: str) -> "Unreached":
-        return cls.along(frame, segment.row, segment.r, segment.u_a, segment.u_b, reason)
+def unreached_segment(segment: Segment, frame: Frame, reason: str) -> Unreached:
+    return unreached_along(frame, segment.row, segment.r, segment.u_a, segment.u_b, reason)
 
 
 def region_bounds(problem: PlanningProblem, space: Space) -> tuple[float, float, float, float]:
@@ -214,7 +204,7 @@ def build_rows(problem: PlanningProblem, space: Space, frame: Frame, spacing: fl
         segs = []
         for a, b in row_intervals(space, problem, frame, r, 2 * space.reach, settings.clearance_mm):
             if b - a < min_len:
-                short.append(Unreached.along(frame, j, r, a, b, TOO_SHORT))
+                short.append(unreached_along(frame, j, r, a, b, TOO_SHORT))
                 continue
             n = max(2, int(math.ceil((b - a) / h)) + 1)
             u = np.linspace(a, b, n)

@@ -12,7 +12,8 @@ import math
 import numpy as np
 
 from ..base import PlanningError, PlanningProblem
-from .rows import Frame, Segment, Unreached, build_rows
+from ..base import Unreached
+from .rows import Frame, Segment, build_rows
 from .run import Run
 from .settings import RasterSettings
 from .space import Space

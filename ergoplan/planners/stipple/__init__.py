@@ -20,7 +20,8 @@ per period.
 The wheel limits, not the path length, set how many periods a hop takes: the heading must follow the
 tour's turns, and a zigzag through blue noise asks for several periods per dimple whatever the spacing.
 So the set is placed again with the count that fits (`fit_rounds` times, scaled by what fitted);
-dimples that still do not fit are reported in the result's notes, not dropped silently.
+dimples that still do not fit are reported (the result's `unreached`, and its notes), not dropped
+silently.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...ergodic import reconstruct
-from ..base import PlanningError, PlanningProblem, PlanResult, SolverStats, check_start, tool_point
+from ..base import PlanningError, PlanningProblem, PlanResult, SolverStats, Unreached, check_start, tool_point
 from ..output import PlanOutput, trajectory_result
 from .drive import drive_robot
 from .bands import serpentine
@@ -43,6 +44,7 @@ from .split import assign
 from .tour import nearest_neighbour, two_opt
 
 METHOD = "stipple"
+NOT_PLANNED = "placed, but no hop reaches it within the plan's duration"
 
 
 @dataclass(frozen=True)
@@ -163,4 +165,6 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     if len(errors):
         notes.append(f"stipple: fired dimples lie at most {errors.max():.2g} mm from their stipple points")
     stats = SolverStats(wall_s=time.perf_counter() - started, notes=tuple(notes))
-    return trajectory_result(p, [d.trajectory for d in drives], METHOD, stats, output)
+    unreached = tuple(Unreached.dimple(xy, NOT_PLANNED) for part, d in zip(parts, drives)
+                      for xy in np.delete(placement.points_mm[part], d.order, axis=0))
+    return trajectory_result(p, [d.trajectory for d in drives], METHOD, stats, output, unreached)

@@ -5,14 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
-from rich.table import Table
 
+from . import common
 from . import options as opt
-from .common import out_console, print_json, warn
+from .common import print_json, warn
 from .main import app
 
 if TYPE_CHECKING:
-    from ..job import Job
+    from ..job_model import Job
 
 
 def job_summary(job: Job) -> dict:
@@ -54,7 +54,7 @@ def check(job_file: opt.JobFile, json_output: opt.Json = False,
         return
     for message in job.warnings:
         warn(message, quiet)
-    table = Table(title=f"job {job.name}: valid", title_justify="left", show_header=False)
+    table = common.table(title=f"job {job.name}: valid", title_justify="left", show_header=False)
     table.add_column("field", style="bold")
     table.add_column("value")
     w, h = summary["workpiece_mm"]
@@ -72,4 +72,4 @@ def check(job_file: opt.JobFile, json_output: opt.Json = False,
     ]
     for name, value in rows:
         table.add_row(name, value)
-    out_console.print(table)
+    common.out_console.print(table)

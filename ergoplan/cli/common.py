@@ -1,4 +1,8 @@
-"""What several commands share: the consoles, JSON output, progress bars and atomic writes."""
+"""What several commands share: the consoles, tables, JSON output, progress bars and atomic writes.
+
+rich is imported when a console, table or bar is first used, not when the CLI starts, so a plain
+`ergoplan --help` (not on a terminal: see main.run) loads none of it.
+"""
 
 from __future__ import annotations
 
@@ -7,16 +11,34 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
 from ..errors import InputError
 from ..files import atomic_write_bytes  # noqa: F401  (re-exported: the commands write through it)
 
-err_console = Console(stderr=True, highlight=False)
-out_console = Console(highlight=False)
+CONSOLES = {"err_console": True, "out_console": False}   # name -> on stderr
 
 STATE = {"debug": False}
+
+
+def __getattr__(name: str):
+    """`err_console` (stderr) and `out_console` (stdout): rich consoles, made on first use and kept as
+    this module's attributes (a test may replace them)."""
+    if name not in CONSOLES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from rich.console import Console
+
+    console = globals()[name] = Console(stderr=CONSOLES[name], highlight=False)
+    return console
+
+
+def _console(name: str):
+    return globals()[name] if name in globals() else __getattr__(name)
+
+
+def table(*args, **kwargs):
+    """A rich Table (`rich.table.Table`'s arguments)."""
+    from rich.table import Table
+
+    return Table(*args, **kwargs)
 
 
 def print_json(document) -> None:
@@ -35,12 +57,12 @@ def _jsonable(value):
 
 def warn(message: str, quiet: bool = False) -> None:
     if not quiet:
-        err_console.print(f"[yellow]warning:[/] {message}", soft_wrap=True)
+        _console("err_console").print(f"[yellow]warning:[/] {message}", soft_wrap=True)
 
 
 def show_progress(quiet: bool) -> bool:
     """Bars only on a terminal and never with --quiet."""
-    return not quiet and err_console.is_terminal
+    return not quiet and _console("err_console").is_terminal
 
 
 @contextmanager
@@ -49,8 +71,10 @@ def progress_bar(description: str, total: float, quiet: bool):
     if not show_progress(quiet):
         yield lambda done, text="": None
         return
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
-                  TimeElapsedColumn(), TimeRemainingColumn(), console=err_console,
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=_console("err_console"),
                   transient=False) as progress:
         task = progress.add_task(description, total=total, info="")
         yield lambda done, text="": progress.update(task, completed=done, info=text)

@@ -6,12 +6,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.table import Table
 
 from ..errors import InputError, SolverError
 from . import common
 from . import options as opt
-from .common import out_console, print_json, progress_bar, warn
+from .common import print_json, progress_bar, warn
 from .main import app
 
 
@@ -111,15 +110,15 @@ def _summary(compiled, folder: Path) -> dict:
 
 
 def _print_table(s: dict) -> None:
-    table = Table(title=f"plan {s['plan']} ({s['plan_id']}): {s['method']}, communication {s['communication']}",
+    table = common.table(title=f"plan {s['plan']} ({s['plan_id']}): {s['method']}, communication {s['communication']}",
                   title_justify="left")
     for column in ("robot", "records", "dimples", "duration"):
         table.add_column(column, justify="right")
     for r in s["robots"]:
         table.add_row(str(r["id"]), f"{r['records']:,}", f"{r['dimples']:,}", f"{r['duration_ms'] / 1000:g} s")
-    out_console.print(table)
+    common.out_console.print(table)
     fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
-    out_console.print(f"dimples {s['dimples']:,}  area coverage {s['area_coverage']:.3%}  "
+    common.out_console.print(f"dimples {s['dimples']:,}  area coverage {s['area_coverage']:.3%}  "
                       f"ergodic metric: dimples {fmt(s['ergodic_metric_dimples'])}, trajectory "
                       f"{fmt(s['ergodic_metric_trajectory'])}  heterogeneity {fmt(s['heterogeneity'])}  "
                       f"solves {s['solves']:,} ({s['solver_failures']} failed)  wall {s['wall_s']:.1f} s")

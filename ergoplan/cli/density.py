@@ -9,8 +9,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
+from . import common
 from . import options as opt
-from .common import atomic_write_bytes, out_console, output_path, print_json, warn
+from .common import atomic_write_bytes, output_path, print_json, warn
 from .main import app
 
 if TYPE_CHECKING:
@@ -70,5 +71,5 @@ def density(job_file: opt.JobFile,
     if json_output:
         print_json(summary)
     elif not quiet:
-        out_console.print(f"wrote {output} ({summary['grid'][0]} x {summary['grid'][1]} cells of "
+        common.out_console.print(f"wrote {output} ({summary['grid'][0]} x {summary['grid'][1]} cells of "
                           f"{dens.cell_mm:.3g} mm)")

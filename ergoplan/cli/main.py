@@ -1,9 +1,11 @@
 """The `ergoplan` command: one module per subcommand; typed errors are caught once, here.
 
-Starting the CLI imports every command module, so they import only typer, rich and light modules at
-their top; a command imports the heavy ones (OpenCV, Shapely, SciPy, CasADi, the planners, verify,
-sim, hub, link) in its body, so `ergoplan --help` and `ergoplan COMMAND --help` load none of them
-(bench/cli_startup.py measures it, tests/test_cli_startup.py holds it).
+Starting the CLI imports every command module, so they import only typer and light modules at their
+top; a command imports the heavy ones (OpenCV, Shapely, SciPy, CasADi, the planners, verify, sim, hub,
+link) in its body, so `ergoplan --help` and `ergoplan COMMAND --help` load none of them
+(bench/cli_startup.py measures it, tests/test_cli_startup.py holds it). Help is typer's rich page on a
+terminal and click's plain text otherwise (piped, captured): rich's help machinery alone takes longer
+to import than the rest of the CLI, and a pipe gets no colours or boxes from it.
 """
 
 from __future__ import annotations
@@ -108,9 +110,17 @@ def _usage_error(exc: Exception) -> tuple[str, int] | None:
     return None
 
 
+def help_markup(stdout) -> str | None:
+    """typer's markup mode for the help pages: "rich" (boxes, colours) on a terminal, None (click's plain
+    text, without importing rich) elsewhere."""
+    isatty = getattr(stdout, "isatty", None)
+    return "rich" if isatty is not None and isatty() else None
+
+
 def run(argv: list[str] | None = None) -> int:
     """Console entry point: exit codes as documented in the README."""
     _register()
+    app.rich_markup_mode = help_markup(sys.stdout)
     argv = list(sys.argv[1:] if argv is None else argv)
     common.STATE["debug"] = "--debug" in argv
     if (problem := _nonfinite_flag(argv)) is not None:

@@ -19,13 +19,13 @@ from typing import Annotated
 
 import typer
 
-from ergofw import config as fw_config
-
-from ..link.client import DEFAULT_RETRIES, DEFAULT_TIMEOUT_S
-
+# Defaults whose homes are heavier than this module may be (they would load at every `ergoplan --help`);
+# tests/test_cli_startup.py holds each equal to its home.
 # The oldest localization fix a start accepts by default: the firmware's default loc_timeout_ms, past
-# which it would stop on its first step (ergoplan.link.fleet.MAX_FIX_AGE_MS; a test holds them equal).
-MAX_FIX_AGE_MS = fw_config.DEFAULTS["loc_timeout_ms"]
+# which it would stop on its first step (ergoplan.link.fleet.MAX_FIX_AGE_MS, ergofw.config's default).
+MAX_FIX_AGE_MS = 500
+DEFAULT_TIMEOUT_S = 2.0   # ergoplan.link.client.DEFAULT_TIMEOUT_S
+DEFAULT_RETRIES = 5       # ergoplan.link.client.DEFAULT_RETRIES
 MIN_BATTERY_V = 3.7  # ergoplan.link.fleet.MIN_BATTERY_MV / 1000 (a test holds them equal)
 CLUSTER_ENV = "ERGOPLAN_CLUSTER"   # ergoplan.planners.pool.CLUSTER_ENV (a test holds them equal)
 

@@ -8,11 +8,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.table import Table
 
 from ..errors import InputError
+from . import common
 from . import options as opt
-from .common import atomic_write_bytes, err_console, out_console, output_folder, print_json, progress_bar
+from .common import atomic_write_bytes, output_folder, print_json, progress_bar
 from .main import app
 
 experiment_app = typer.Typer(no_args_is_help=True, help="Reproduce the paper's studies in simulation.")
@@ -95,23 +95,23 @@ def simulate_command(
 
 def _print_run(doc: dict) -> None:
     m = doc["metrics"]
-    table = Table(title=f"simulated {doc['plan_id']} (seed {doc['seed']}, contact {doc['conditions']['contact']})",
+    table = common.table(title=f"simulated {doc['plan_id']} (seed {doc['seed']}, contact {doc['conditions']['contact']})",
                   title_justify="left")
     for column in ("robot", "dimples", "bumps", "faults", "finished"):
         table.add_column(column, justify="right")
     for r in doc["robots"]:
         table.add_row(str(r["id"]), f"{r['dimples']:,}", str(r["bumps"]), str(r["faults"]),
                       f"{r['finish_s']:.1f} s" if r["finished"] else "no")
-    out_console.print(table)
-    out_console.print(f"dimples {m['dimples_placed']:,} of {m['dimples_planned']:,} planned  ergodic metric placed "
+    common.out_console.print(table)
+    common.out_console.print(f"dimples {m['dimples_placed']:,} of {m['dimples_planned']:,} planned  ergodic metric placed "
                       f"{_fmt(m['ergodic_metric_placed'])} (planned {_fmt(m['ergodic_metric_planned'])})  performance "
                       f"{_fmt(m['performance'])}  heterogeneity {_fmt(m['heterogeneity'])}  tracking error p95 "
                       f"{_fmt(m['tracking_error_p95_mm'], '.2f')} mm  contacts {m['contacts']}")
-    err_console.print(f"logs in {doc['logs']} (ergoplan verify PLAN --as-built {doc['logs']})")
+    common.err_console.print(f"logs in {doc['logs']} (ergoplan verify PLAN --as-built {doc['logs']})")
 
 
 def _print_trials(doc: dict) -> None:
-    table = Table(title=f"{len(doc['seeds'])} trials of {doc['plan_id']} (contact {doc['conditions']['contact']})",
+    table = common.table(title=f"{len(doc['seeds'])} trials of {doc['plan_id']} (contact {doc['conditions']['contact']})",
                   title_justify="left")
     for column in ("figure", "median", "q1", "q3", "min", "max"):
         table.add_column(column, justify="right" if column != "figure" else "left")
@@ -120,7 +120,7 @@ def _print_trials(doc: dict) -> None:
             table.add_row(name, "-", "-", "-", "-", "-")
         else:
             table.add_row(name, *(_fmt(s[k]) for k in ("median", "q1", "q3", "min", "max")))
-    out_console.print(table)
+    common.out_console.print(table)
 
 
 @experiment_app.command("paper")
@@ -156,7 +156,7 @@ def experiment_paper(
         return
     if quiet:
         return
-    table = Table(title=f"paper experiment: {trials} trials x {duration:g} s, 4 robots (median [IQR])",
+    table = common.table(title=f"paper experiment: {trials} trials x {duration:g} s, 4 robots (median [IQR])",
                   title_justify="left")
     for column in ("objective", "communication", "heterogeneity", "performance", "placed-dimple metric", "bumps",
                    "finished"):
@@ -165,5 +165,5 @@ def experiment_paper(
         cell = lambda s: f"{_fmt(s['median'])} [{_fmt(s['iqr'])}]"  # noqa: E731
         table.add_row(c["objective"], c["communication"], cell(c["heterogeneity"]), cell(c["performance"]),
                       cell(c["ergodic_metric_placed"]), _fmt(c["bumps"]["median"], "g"), c["finished"])
-    out_console.print(table)
-    err_console.print(f"results in {paths['json']}, {paths['csv']}; box plots in {paths['figure']}")
+    common.out_console.print(table)
+    common.err_console.print(f"results in {paths['json']}, {paths['csv']}; box plots in {paths['figure']}")

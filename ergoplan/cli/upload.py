@@ -18,11 +18,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
 from ..errors import InputError, RobotError
-from ..link.client import MAX_CHUNK
 from . import common
 from . import options as opt
 from .common import atomic_write_bytes, output_folder, print_json, show_progress, warn
@@ -35,6 +32,7 @@ if TYPE_CHECKING:
 def client_options(link: opt.Link, chunk_size: int = 1024) -> fleet.ClientOptions:
     """The link settings checked (one line, exit 2, for a bad one), with the fleet key they name."""
     from ..link import fleet
+    from ..link.client import MAX_CHUNK
 
     if not link.timeout > 0:
         raise InputError(f"--timeout must be positive, got {link.timeout:g}")
@@ -72,6 +70,8 @@ def _bars(addresses: dict[int, str], verb: str, quiet: bool):
     if not show_progress(quiet):
         yield lambda rid: None
         return
+    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeElapsedColumn
+
     with Progress(TextColumn("{task.description}"), BarColumn(), DownloadColumn(), TimeElapsedColumn(),
                   console=common.err_console, transient=False) as progress:
         tasks = {rid: progress.add_task(f"{verb} robot {rid}", total=None) for rid in addresses}
@@ -89,7 +89,7 @@ def _finish(command: str, results: list[fleet.RobotResult], json_output: bool, q
     if json_output:
         print_json({"command": command, **(extra or {}), "ok": not failed, "robots": [r.to_json() for r in results]})
     elif not quiet or failed:
-        table = Table(title=title or None, title_justify="left")
+        table = common.table(title=title or None, title_justify="left")
         for column, justify in (("robot", "right"), ("address", "left"), ("plan id", "left"), ("result", "left"),
                                 ("bytes", "right"), ("seconds", "right"), ("error", "left")):
             table.add_column(column, justify=justify, overflow="fold")
@@ -188,7 +188,7 @@ def status(link: opt.Link,
         print_json({"command": "status", "plan": str(plan) if plan else None, "ok": not failed,
                     "robots": [r.to_json() for r in results]})
     elif not quiet or failed:
-        table = Table(title="status", title_justify="left")
+        table = common.table(title="status", title_justify="left")
         for column in ("robot", "state", "plan id", "firmware", "config hash", "fix age ms", "reset", "battery V",
                        "auth", "refused", "result", "error"):
             table.add_column(column, overflow="fold")

@@ -33,7 +33,8 @@ import time
 from pathlib import Path
 
 HEAVY = ("cv2", "shapely", "casadi", "scipy", "numpy", "matplotlib", "jsonschema", "ergoplan.planners",
-         "ergoplan.verify", "ergoplan.sim", "ergoplan.hub", "ergoplan.job", "ergoplan.plan", "ergoplan.pipeline")
+         "ergoplan.verify", "ergoplan.sim", "ergoplan.hub", "ergoplan.job", "ergoplan.job_model", "ergoplan.job_yaml",
+         "ergoplan.job_schema", "ergoplan.job_build", "ergoplan.plan", "ergoplan.plan_writer", "ergoplan.pipeline")
 
 COMMANDS = (("--help",), ("compile", "--help"), ("run", "--help"), ("hub", "--help"), ("--version",))
 TERMINAL = "ergoplan --help (terminal)"

@@ -15,7 +15,7 @@ import numpy as np
 from shapely.geometry.base import BaseGeometry
 
 from .errors import InputError
-from .job import MAX_IMAGE_SIDE, Job
+from .job_model import MAX_IMAGE_SIDE, Job
 from .region import rasterize
 
 GRID_CELLS = 400

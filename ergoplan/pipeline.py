@@ -18,9 +18,9 @@ from . import __version__
 from .density import Density, compile_density
 from .ergodic import FourierBasis, density_coefficients, ergodic_metric
 from .errors import InputError
-from .job import Job
+from .job_model import Job
 from .manifest import Dimpling, Domain, Fourier, JobRef, Manifest, RobotModelEntry
-from .plan import StreamingPlanWriter, check_plan_destination, move_into_place, region_geojson
+from .plan_writer import StreamingPlanWriter, check_plan_destination, move_into_place, region_geojson
 from .planners.base import PlanningError, PlanningProblem, PlanResult, RobotModel
 from .planners.base import plan_metrics as base_plan_metrics
 from .planners.output import PlanOutput

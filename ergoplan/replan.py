@@ -29,7 +29,8 @@ from .ergodic import FourierBasis, density_coefficients, point_coefficients
 from .errors import InputError
 from .manifest import Manifest
 from .pipeline import _rounded, move_into_place, partial_folder, plan_metrics, planner_for, sdf_cell_mm
-from .plan import StreamingPlanWriter, check_plan_destination, load_plan
+from .plan import load_plan
+from .plan_writer import StreamingPlanWriter, check_plan_destination
 from .planners.base import PlanningProblem, RobotModel
 from .planners.output import PlanOutput
 from .region import signed_distance_field

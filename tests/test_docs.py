@@ -132,7 +132,7 @@ def test_quoted_names_exist():
 
 @pytest.mark.parametrize("name, exists", [
     ("ergoplan.link.fleet.MIN_BATTERY_MV", True),
-    ("ergoplan.job.Robots.count", True),          # a dataclass field without a default
+    ("ergoplan.job_model.Robots.count", True),    # a dataclass field without a default
     ("ergofw.hardware.Hardware.battery_mv", True),  # needs `machine`: read from the source
     ("ergoplan.link.fleet.NO_SUCH_NAME", False),
     ("ergoplan.no_such_module", False),

@@ -9,8 +9,8 @@ from shapely.geometry import box
 
 from ergofw import planfile
 from ergoplan.errors import InputError
-from ergoplan.plan import (RobotPlan, build_plan_files, decode_binary, decode_csv, load_plan, make_records,
-                           write_plan_folder)
+from ergoplan.plan import RobotPlan, decode_binary, decode_csv, load_plan
+from ergoplan.plan_writer import build_plan_files, make_records, write_plan_folder
 from ergoplan.verify.synthetic import manifest_base
 
 

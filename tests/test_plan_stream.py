@@ -8,7 +8,8 @@ import pytest
 from shapely.geometry import box
 
 from ergoplan.errors import InputError
-from ergoplan.plan import RobotPlan, StreamingPlanWriter, build_plan_files, dimples_ms, make_records
+from ergoplan.plan import RobotPlan
+from ergoplan.plan_writer import StreamingPlanWriter, build_plan_files, dimples_ms, make_records
 from ergoplan.planners import ergodic, raster
 from ergoplan.planners.base import problem_from_polygons
 from ergoplan.planners.output import PlanOutput

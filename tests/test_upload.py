@@ -24,7 +24,8 @@ from ergofw import contract
 from ergofw import log as fwlog
 from ergofw import protocol as P
 from ergoplan.link.client import LinkError, RobotClient
-from ergoplan.plan import RobotPlan, build_plan_files, decode_binary, make_records, write_plan_folder
+from ergoplan.plan import RobotPlan, decode_binary
+from ergoplan.plan_writer import build_plan_files, make_records, write_plan_folder
 from ergoplan.verify.synthetic import manifest_base
 
 ROBOT_START_S = 10.0

@@ -432,7 +432,7 @@ def test_a_first_command_out_of_reach_from_rest_fails(tmp_path):
 
 def test_any_flipped_byte_in_any_plan_file_fails_and_names_the_file(tmp_path):
     """Property over 100 random trials: a bit flipped anywhere in manifest, robot files, target or build.json."""
-    from ergoplan.plan import build_json_text
+    from ergoplan.plan_writer import build_json_text
     source = tmp_path / "source.plan"
     scene_plan(source)
     (source / "build.json").write_text(build_json_text({"created_utc": "2026-12-17T00:00:00+00:00", "wall_s": 1.5}))

@@ -37,7 +37,7 @@ def compile_command(
     """Plan decentralized ergodic trajectories and write one timed waypoint file per robot plus a manifest."""
     from ..job import load_job
     from ..pipeline import checkpoint_path, compile_job
-    from ..plan import check_plan_destination
+    from ..plan_writer import check_plan_destination
     from ..planners.base import PlanningError
     from ..planners.pool import ClusterError
     from ..verify import verify_compiled, write_report

@@ -27,18 +27,15 @@ import hashlib
 import struct
 import time
 from collections import deque
-from dataclasses import dataclass
 from typing import Callable
 
 from ergofw import auth
 from ergofw import planfile
 from ergofw import protocol as P
 
-from ..errors import RobotError
+from .replies import Hello, LinkError, UploadResult, error_name
 from .transport import Transport, TransportClosed, TransportError, make_transport
 
-STATE_NAMES = {P.S_IDLE: "idle", P.S_ARMED: "armed", P.S_WAITING: "waiting", P.S_RUNNING: "running",
-               P.S_DONE: "done", P.S_FAULT: "fault", P.S_PAUSED: "paused", P.S_ABORTED: "aborted"}
 DEFAULT_TIMEOUT_S = 2.0
 DEFAULT_RETRIES = 5
 DEFAULT_RECONNECTS = 5
@@ -46,76 +43,6 @@ MAX_LOG_BYTES = 64 * 1024 * 1024  # the most log a robot may claim: hours of run
 MAX_CHUNK = P.MAX_PAYLOAD - 12 - P.AUTH_OVERHEAD  # CHUNK's head is seq, offset, crc32; AUTH's head and MAC
 
 Progress = Callable[[int, int], None]  # (done_bytes, total_bytes)
-
-
-class LinkError(RobotError):
-    """The robot refused a request or did not answer in time (exit 4); `code` is a protocol.E_* or 0."""
-
-    def __init__(self, message: str, code: int = 0):
-        super().__init__(message)
-        self.code = code
-
-
-@dataclass(frozen=True)
-class Hello:
-    """The robot's HELLO_REPLY, and the round trip it took. fix_age_ms, reset_cause and battery_mv are
-    None where the robot has none (no fix since boot, no machine.reset_cause(), no battery input)."""
-
-    fw_version: tuple[int, int, int]
-    protocol_version: int
-    robot_id: int
-    state: int
-    faults: int
-    plan_id: str
-    rtt_s: float
-    config_hash: int = 0
-    fix_age_ms: int | None = None
-    reset_cause: int | None = None
-    battery_mv: int | None = None
-    auth_mode: int | None = None   # auth.MODE_*, None from a robot before protocol 3
-    auth_refusals: int = 0         # requests the robot refused as unauthenticated since boot
-
-    @property
-    def auth_name(self) -> str | None:
-        return None if self.auth_mode is None else auth.MODE_NAMES.get(self.auth_mode, f"mode {self.auth_mode}")
-
-    @property
-    def state_name(self) -> str:
-        return STATE_NAMES.get(self.state, f"state {self.state}")
-
-    @property
-    def busy(self) -> bool:
-        return self.state in (P.S_WAITING, P.S_RUNNING, P.S_FAULT, P.S_PAUSED)
-
-    @property
-    def reset_name(self) -> str | None:
-        if self.reset_cause is None:
-            return None
-        return P.RESET_NAMES.get(self.reset_cause, f"cause {self.reset_cause}")
-
-    def to_json(self) -> dict:
-        return {"firmware": ".".join(map(str, self.fw_version)), "protocol": self.protocol_version,
-                "robot_id": self.robot_id, "state": self.state_name, "faults": self.faults,
-                "plan_id": self.plan_id, "rtt_ms": round(self.rtt_s * 1000, 2),
-                "config_hash": f"{self.config_hash:08x}", "fix_age_ms": self.fix_age_ms,
-                "reset_cause": self.reset_name,
-                "battery_v": None if self.battery_mv is None else self.battery_mv / 1000,
-                "auth": self.auth_name, "auth_refusals": self.auth_refusals}
-
-
-@dataclass(frozen=True)
-class UploadResult:
-    robot_id: int
-    plan_id: str
-    skipped: bool
-    size: int                # bytes in the plan file
-    bytes_sent: int          # chunk data bytes sent, retransmissions included (0 when skipped)
-    retries: int             # requests sent again after a timeout or a bad-CRC NAK
-    resumes: int             # reconnections after a dropped link
-
-
-def _error_name(code: int) -> str:
-    return P.ERROR_NAMES.get(code, f"error {code}")
 
 
 class RobotClient:
@@ -350,7 +277,7 @@ class RobotClient:
                                   lambda rid, b: rid == P.ERR or (rid == P.ACK and P.decode_ack(b)[0] == 0))
         if rid == P.ERR:
             code, message = P.decode_err(body)
-            raise LinkError(f"robot refused the upload: {_error_name(code)} ({message})", code)
+            raise LinkError(f"robot refused the upload: {error_name(code)} ({message})", code)
         offset = P.decode_ack(body)[1]
         if not 0 <= offset <= size:
             raise LinkError(f"robot asked to resume at {offset}, outside the {size}-byte file", P.E_BAD_OFFSET)
@@ -384,9 +311,9 @@ class RobotClient:
                     continue
                 if reason == P.E_BAD_OFFSET and 0 <= expected <= size:
                     return expected
-                raise LinkError(f"robot refused the chunk at {offset}: {_error_name(reason)}", reason)
+                raise LinkError(f"robot refused the chunk at {offset}: {error_name(reason)}", reason)
             code, message = P.decode_err(body)
-            raise LinkError(f"robot refused the chunk at {offset}: {_error_name(code)} ({message})", code)
+            raise LinkError(f"robot refused the chunk at {offset}: {error_name(code)} ({message})", code)
         raise LinkError(f"chunk at offset {offset} not acknowledged after {self.retries + 1} tries "
                         f"of {self.timeout_s:g} s")
 
@@ -408,7 +335,7 @@ class RobotClient:
                 # the first COMMIT got through and its OK was lost: ask what is armed
                 if self.hello().plan_id == plan_id:
                     return
-            raise LinkError(f"robot refused the plan, its previous plan stays armed: {_error_name(code)} "
+            raise LinkError(f"robot refused the plan, its previous plan stays armed: {error_name(code)} "
                             f"({message})", code)
         raise LinkError(f"no reply to COMMIT after {self.retries + 1} tries of {self.timeout_s:g} s")
 
@@ -432,7 +359,7 @@ class RobotClient:
                 code, message = P.decode_err(body)
                 if code == P.E_STATE and attempt and self.hello().state in (P.S_WAITING, P.S_RUNNING):
                     return  # an earlier START got through, its OK was lost
-                raise LinkError(f"robot refused START: {_error_name(code)} ({message})", code)
+                raise LinkError(f"robot refused START: {error_name(code)} ({message})", code)
             raise LinkError(f"no reply to START after {self.retries + 1} tries of {self.timeout_s:g} s")
 
         self._resilient(op)
@@ -444,7 +371,7 @@ class RobotClient:
             rid, body = self._request(P.STOP, P.encode_stop(), lambda rid, _b: rid in (P.OK, P.ERR))
             if rid == P.ERR:
                 code, message = P.decode_err(body)
-                raise LinkError(f"robot refused STOP: {_error_name(code)} ({message})", code)
+                raise LinkError(f"robot refused STOP: {error_name(code)} ({message})", code)
 
         self._resilient(op)
 
@@ -452,7 +379,7 @@ class RobotClient:
         rid, body = self._resilient(lambda: self._request(msg_id, b"", lambda rid, _b: rid in (P.OK, P.ERR)))
         if rid == P.ERR:
             code, message = P.decode_err(body)
-            raise LinkError(f"robot refused {P.NAMES[msg_id]}: {_error_name(code)} ({message})", code)
+            raise LinkError(f"robot refused {P.NAMES[msg_id]}: {error_name(code)} ({message})", code)
 
     def pause(self) -> None:
         """PAUSE: wheels and tool off, the plan clock held (refused unless running, waiting or paused)."""

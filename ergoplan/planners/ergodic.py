@@ -21,8 +21,8 @@ separation is soft); capping the history (`history_cap_s`, alpha < 1) is much wo
 (`scale_separation`, off: measured to slow the robots and raise the metric) the separation weight
 follows the ergodic term, sum Lambda P^2 (at least 1).
 
-Finishing window (`finish_s`, 20 s; `replan_window` below): a 2 s horizon leaves the metric at the
-run's end wherever the last strokes happen to take it (dog, 900 s: between 1.0e-5 and 1.9e-5 over
+Finishing window (`finish_s`, 20 s; `replan_window` in planners/_finish.py): a 2 s horizon leaves the
+metric at the run's end wherever the last strokes happen to take it (dog, 900 s: between 1.0e-5 and 1.9e-5 over
 the last 20 s). The last `finish_s` are planned by the receding horizon as usual, held back, and then
 re-planned on the exact final metric, every robot's whole window as one NLP, and only then written.
 Measured on the reference job and dog (900 s, three start variants each: bench/variants.py), the
@@ -47,132 +47,24 @@ retry and fallback are one robot's step (planners/_step.py), run by whichever so
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
-import pickle
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
-import shapely
 
 from ..ergodic import ergodic_metric, sums_per_robot
-from ..files import atomic_write_bytes
-from ._nlp import HorizonNlp, NlpJob, NlpSettings
-from ._separation import conflicts, min_pair_distances
-from ._step import ACCEPT_STATUS, FinishTask, RobotStepper, StepTask
+from ._checkpoint import RunState, load_checkpoint, run_fingerprint, save_checkpoint
+from ._finish import finishing_window, replan_window
+from ._nlp import HorizonNlp
+from ._separation import nearest_peers, repair_separation
+from ._step import RobotStepper, StepTask
 from .output import PlanOutput
 from .pool import make_pool
-from .base import (PlanningError, PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake,
-                   check_start, segment_dimples, tool_point, tool_step_length_mm)
+from .base import (PlanningProblem, PlanResult, Progress, SafetyChecker, SolverStats, brake, check_start, tool_point,
+                   tool_step_length_mm)
+from .ergodic_settings import ErgodicSettings
 
 METHOD = "ergodic"
-CHECKPOINT_FORMAT = "ergoplan-checkpoint/4"      # 4: the solver counts are a SolverStats (3: a dict)
-SEPARATION_LOOKAHEAD_STEPS = 3      # conflicts are looked for this far past the executed segment
-FINISH_GROUP = 2                    # robots whose finishing solves run side by side
-
-@dataclass(frozen=True)
-class ErgodicSettings:
-    """Planner options: the NLP's tuning, how many worker processes solve a round's robots, the
-    history gain (alpha) with an optional cap on the known time it scales, and whether the separation
-    weight follows the ergodic term (see the module docstring)."""
-
-    nlp: NlpSettings = field(default_factory=NlpSettings)
-    workers: int = 1
-    history_cap_s: float | None = None
-    history_gain: float = 20.0
-    scale_separation: bool = False
-    cluster: str | None = None
-    repair_separation: bool = True
-    checkpoint: str | None = None        # file the run's state is saved to between rounds
-    checkpoint_every_s: float = 60.0     # wall time between saves
-    resume: bool = False                 # start from `checkpoint` instead of the beginning
-    finish_s: float = 20.0               # the last finish_s are re-planned on the final metric (0: off)
-    finish_passes: int = 2               # ... in this many turns of every robot
-    finish_iter: int = 20                # ... each a solve capped at this many iterations
-
-
-@dataclass
-class _State:
-    """What a run carries from one round to the next; a checkpoint is this state, pickled, with the
-    output's (its sums and where its files end). A solve is a pure function of its inputs, so a run
-    resumed from it ends with the same files. Nothing here grows with the run's length."""
-
-    rnd: int
-    x_now: np.ndarray          # (N, 3) poses at the round's start
-    tool_last: np.ndarray      # (N,) tool flag of the last executed step
-    hist_sum: np.ndarray       # (N, K, K) time-weighted tool-on coefficient sums
-    hist_time: np.ndarray      # (N,)
-    u_prev: np.ndarray         # (N, 2)
-    plan_u: list               # current plan per robot: controls (n, 2) from the round's start
-    plan_x: list               # ... and the states (n, 3) after each step
-    warm: list
-    stats: SolverStats
-    output: dict | None = None
-
-    @classmethod
-    def initial(cls, problem: PlanningProblem) -> "_State":
-        """A fresh run; a continuation's history (problem.prior_coefficients over prior_time_s) is known
-        history from the start: shared out equally with full communication (the collective sum is the
-        whole prior), each robot's own without (each was told, offline, what had been placed)."""
-        N, K = problem.n_robots, problem.basis.K
-        hist_sum, hist_time = np.zeros((N, K, K)), np.zeros(N)
-        prior_s = float(problem.prior_time_s) if problem.prior_coefficients is not None else 0.0
-        if prior_s > 0:
-            share = prior_s / N if problem.communication == "full" else prior_s
-            hist_sum += share * np.asarray(problem.prior_coefficients, float)
-            hist_time += share
-        return cls(0, np.array(problem.start_poses, float), np.zeros(N, dtype=bool), hist_sum,
-                   hist_time, np.zeros((N, 2)), [None] * N, [None] * N, [None] * N, SolverStats())
-
-
-def run_fingerprint(problem: PlanningProblem, settings: ErgodicSettings) -> str:
-    """Hash of what the plan depends on (not where it is solved or how often it is saved), from the
-    values themselves: pickle's bytes also depend on which equal objects happen to be shared and on
-    state a geometry carries (a prepared region), so the same job could fingerprint differently."""
-    relevant = replace(settings, workers=1, cluster=None, checkpoint=None, resume=False, checkpoint_every_s=0.0)
-    return hashlib.sha256(repr(_canonical((problem, relevant))).encode()).hexdigest()
-
-
-def _canonical(value):
-    """A plain, deterministic description of a value: dataclasses field by field, arrays by their bytes."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return (type(value).__name__,) + tuple((f.name, _canonical(getattr(value, f.name)))
-                                               for f in dataclasses.fields(value))
-    if isinstance(value, np.ndarray):
-        data = np.ascontiguousarray(value)
-        return ("array", str(data.dtype), data.shape, hashlib.sha256(data.tobytes()).hexdigest())
-    if isinstance(value, shapely.Geometry):
-        return ("geometry", shapely.to_wkb(value, hex=True))
-    if isinstance(value, (list, tuple)):
-        return tuple(_canonical(v) for v in value)
-    if isinstance(value, dict):
-        return tuple(sorted((str(k), _canonical(v)) for k, v in value.items()))
-    if isinstance(value, (bool, int, float, str, type(None))):
-        return value
-    raise TypeError(f"run_fingerprint: no canonical form for {type(value).__name__}")
-
-
-def save_checkpoint(path: str, fingerprint: str, state: _State) -> None:
-    """Written to a temporary file and renamed: an interrupt never leaves half a checkpoint."""
-    atomic_write_bytes(path, pickle.dumps({"format": CHECKPOINT_FORMAT, "fingerprint": fingerprint,
-                                           "state": state}, protocol=4))
-
-
-def load_checkpoint(path: str, fingerprint: str) -> _State:
-    """The saved state, if it is a checkpoint of this very problem and these settings."""
-    try:
-        with open(path, "rb") as fh:
-            saved = pickle.load(fh)
-    except FileNotFoundError:
-        raise PlanningError(f"{path}: no checkpoint to resume from") from None
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError) as exc:
-        raise PlanningError(f"{path}: not a readable checkpoint ({exc})") from None
-    if not isinstance(saved, dict) or saved.get("format") != CHECKPOINT_FORMAT:
-        raise PlanningError(f"{path}: not an ergoplan checkpoint of this version")
-    if saved["fingerprint"] != fingerprint:
-        raise PlanningError(f"{path}: the checkpoint is of a different job or planner settings")
-    return saved["state"]
 
 
 def plan(problem: PlanningProblem, progress: Progress | None = None,
@@ -204,7 +96,7 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
 
     spline_all = nlp.spline.map(N)
     fingerprint = run_fingerprint(problem, settings) if settings.checkpoint else ""
-    state = load_checkpoint(settings.checkpoint, fingerprint) if settings.resume else _State.initial(problem)
+    state = load_checkpoint(settings.checkpoint, fingerprint) if settings.resume else RunState.initial(problem)
     if settings.resume:
         output.restore(state.output)
     hist_sum, hist_time, u_prev = state.hist_sum, state.hist_time, state.u_prev
@@ -277,7 +169,7 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
             decided.append((cmd, states, tool))
             state.stats += step_stats
         if settings.repair_separation and N > 1:
-            state.stats += _repair_separation(problem, stepper, x_now, u_prev, offsets, scales, jobs, decided,
+            state.stats += repair_separation(problem, stepper, x_now, u_prev, offsets, scales, jobs, decided,
                                               plan_u, plan_x, warm, steps, rnd)
         seg_wheels = np.stack([decided[i][0][:steps] for i in range(N)])
         seg_poses = np.concatenate([x_now[:, None], np.stack([decided[i][1][:steps] for i in range(N)])], axis=1)
@@ -317,183 +209,6 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
     tools_end = tool_point(state.x_now, robot.tool_offset_mm)
     output.finish(state.x_now, state.tool_last & (checker.distance(tools_end) >= 0))
     return state.stats
-
-
-def finishing_window(problem: PlanningProblem, settings: ErgodicSettings) -> int:
-    """Steps of the finishing window: `finish_s` rounded up to whole rounds (it starts at a round's
-    start); 0 (no window) when off, shorter than the horizon, or longer than a fifth of the run."""
-    E, total = problem.execute_steps, problem.steps
-    if settings.finish_s <= 0:
-        return 0
-    steps = E * -(-int(round(settings.finish_s / problem.timestep_s)) // E)
-    steps += (total - steps) % E
-    return steps if problem.horizon_steps <= steps and 5 * steps <= total else 0
-
-
-def replan_window(problem: PlanningProblem, stepper: RobotStepper, pool, settings: ErgodicSettings, start,
-                  dimples_before, poses: np.ndarray, wheels: np.ndarray, tools: np.ndarray):
-    """The window's plans (poses (N, m+1, 3), wheels (N, m, 2)) re-planned on the exact final metric, and
-    the solver counts of the re-planning.
-
-    The receding horizon sees 2 s ahead, so the metric at the run's end is the level its last strokes
-    happen to leave (on dog it swings 1.0-1.9e-5 over the last 20 s). Here the robots, two at a time
-    (the pair's solves run in parallel), `finish_passes` times over, each solve one NLP over the whole
-    window, warm-started from their current window plans, with alpha = 1 and P from the history before
-    the window plus the other robots' current window plans: the residual is then exactly the final
-    coefficients' error (times the run's tool-on time over the window's). A new plan is kept only if
-    the tool was on over the robot's whole window, the exact safety check passes on every step, the
-    final metric of the dimples (`dimples_before`: their sums and counts before the window, per robot;
-    with every plan kept so far) falls, and it comes no closer to any peer than the separation limit
-    or its previous plan did; otherwise the previous plan stays. The dimples decide, not the NLP's
-    0.2 s samples: on the one-robot gradient job, whose K = 24 modes over 200 mm are finer than a
-    step's 15 mm, a window better at its samples left the dimples worse (2.35e-6 -> 2.64e-6). The
-    pairs are fixed, so the plan does not depend on where the solves ran."""
-    x_start, u_start, hist_sum, hist_time = start
-    N, m = wheels.shape[:2]
-    dt, robot, basis = problem.timestep_s, problem.robot, problem.basis
-    phi = np.asarray(problem.phi_k, float)
-    T_w = m * dt
-    checker = stepper.checker
-    n_peers = min(N - 1, settings.nlp.max_peers)
-    poses, wheels = poses.copy(), wheels.copy()
-    sums = dt * sums_per_robot(tool_point(poses[:, 1:], robot.tool_offset_mm), basis, tools)
-    times = dt * tools.sum(axis=1)
-    t_s = (problem.steps - m + np.arange(m + 1)) * dt
-    dimple_sums_before, dimple_counts_before = dimples_before
-
-    def window_dimples(pose, wheel, tool):
-        """Sums (N', K, K) and counts (N',) of the window's dimples of plans (N', m + 1, 3), (N', m, 2)."""
-        _, xy, placed = segment_dimples(t_s, pose, wheel, tool, problem.rate_hz, robot)
-        return sums_per_robot(xy, basis, placed), placed.sum(axis=1)
-
-    d_sums, d_counts = window_dimples(poses, wheels, tools)
-
-    def dimple_metric(i, sum_i, count_i):
-        """The final dimple metric with robot i's window dimples replaced (collective with full
-        communication, its own without)."""
-        if problem.communication == "full":
-            S = dimple_sums_before.sum(0) + d_sums.sum(0) - d_sums[i] + sum_i
-            C = dimple_counts_before.sum() + d_counts.sum() - d_counts[i] + count_i
-        else:
-            S, C = dimple_sums_before[i] + sum_i, dimple_counts_before[i] + count_i
-        return ergodic_metric(S / max(C, 1), phi, basis)
-
-    def known(i):
-        if problem.communication == "full":
-            return hist_sum.sum(0) + sums.sum(0) - sums[i], hist_time.sum() + times.sum() - times[i]
-        return hist_sum[i], hist_time[i]
-
-    def task(i):
-        S, M = known(i)
-        peers = poses[nearest_peers(x_start, i, n_peers), 1:, :2]
-        return FinishTask(x_start[i], u_start[i], (S - phi * M) / T_w - phi, peers, wheels[i], poses[i, 1:],
-                          settings.finish_iter)
-
-    order = [int(i) for i in np.nonzero(np.all(tools, axis=1))[0]]
-    groups = [order[g:g + FINISH_GROUP] for g in range(0, len(order), FINISH_GROUP)]
-    stats = SolverStats()
-    for _ in range(settings.finish_passes):
-        for group in groups:
-            for i, (controls, status, iters) in zip(group, pool.solve_all([task(i) for i in group])):
-                stats += SolverStats(solves=1, iterations=iters)
-                if controls is None or status not in ACCEPT_STATUS:
-                    continue
-                cmd = checker.clip(u_start[i], controls)
-                states = checker.simulate(x_start[i], cmd)
-                if not checker.safe(x_start[i], cmd, states, True):
-                    continue
-                new_poses = np.vstack([x_start[i][None], states])[None]
-                new_d_sum, new_d_count = window_dimples(new_poses, cmd[None], tools[i][None])
-                if dimple_metric(i, new_d_sum[0], new_d_count[0]) >= dimple_metric(i, d_sums[i], d_counts[i]):
-                    continue
-                trial = poses[:, :, :2].copy()
-                trial[i, 1:] = states[:, :2]
-                before, after = min_pair_distances(poses[:, :, :2])[i], min_pair_distances(trial)[i]
-                if np.any(after < np.minimum(problem.separation_mm, before)):
-                    continue
-                wheels[i], poses[i, 1:] = cmd, states
-                sums[i] = dt * sums_per_robot(tool_point(states[None], robot.tool_offset_mm), basis)[0]
-                d_sums[i], d_counts[i] = new_d_sum[0], new_d_count[0]
-    return poses, wheels, stats
-
-
-def _repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, scales, jobs: list[NlpJob], decided, plan_u,
-                       plan_x, warm, steps, rnd) -> SolverStats:
-    """Robots replan at the same instant against each other's previous plans, so two may both head
-    into the same free space. For each pair whose new plans, over the executed segment and a few steps
-    beyond it, come closer than the separation (and closer than they already were), the robot of lower
-    priority this round (priorities rotate) solves again against every peer's *new* plan, warm-started
-    from its first answer; with full communication, if that still conflicts, it brakes. Without
-    communication the robots share one goal and braking makes them stand each other off for good
-    (measured on club, 120 s: dimple metric 0.15 against 0.0012), so there the re-plan is kept. The order is fixed, so the result does
-    not depend on where the round's solves ran. Measured on club, 900 s, K = 24: no contacts, dimple
-    metric 8.6e-6 (7.3e-6 without the repair, which left three body contacts of up to 3.8 mm).
-    Returns the repair's solver counts."""
-    nlp, checker = stepper.nlp, stepper.checker
-    N = len(decided)
-    limit = problem.separation_mm
-
-    def centres(i, upto):
-        cmd, states, _ = decided[i]
-        return np.vstack([x_now[i][None, :2], states[:upto, :2]])
-
-    start = min_pair_distances(np.stack([np.repeat(x_now[i][None, :2], 2, axis=0) for i in range(N)]))
-    reach = min(nlp.n, steps + SEPARATION_LOOKAHEAD_STEPS)
-    may_brake = problem.communication == "full"
-    braked: set[int] = set()
-    stats = SolverStats()
-    for _ in range(3 * N):
-        pending = conflicts(np.stack([centres(k, reach) for k in range(N)]), limit, start)
-        if not pending:
-            return stats
-        i, j = pending[0]
-        order = sorted((i, j), key=lambda r: (r - rnd) % N, reverse=True)
-        yielder = order[1] if order[0] in braked else order[0]
-        if yielder in braked:
-            return stats    # both already stopped: their remaining approach is braking distance only
-        stats += SolverStats(separation_repairs=1)
-        n = nlp.n
-        peers = np.stack([decided[k][1][:n, :2] for k in nearest_peers(x_now, yielder, nlp.n_peers)])
-        params = nlp.params(x_now[yielder], u_prev[yielder], offsets[yielder], peers, scales[yielder])
-        first_cmd, first_states, _ = decided[yielder]
-        job = replace(jobs[yielder], params=params, w0=nlp.pack(first_cmd, first_states),
-                      lam_x0=np.zeros(nlp.nw), lam_g0=np.zeros(nlp.ng))
-        sol = nlp.solve(job, max_iter=nlp.settings.repair_iter)
-        stats += SolverStats(solves=1, iterations=sol.iterations)
-        tool = decided[yielder][2]
-        accepted = stepper.checked(sol.w, sol.status, x_now[yielder], u_prev[yielder], steps, tool)
-        candidate = None if accepted is None else (*accepted, tool)
-        if candidate is not None:
-            saved = decided[yielder]
-            decided[yielder] = candidate
-            others = [k for k in range(N) if k != yielder]
-            segs = np.stack([centres(yielder, reach)] + [centres(k, reach) for k in others])
-            idx = [yielder] + others
-            if may_brake and any(0 in pair for pair in conflicts(segs, limit, start[np.ix_(idx, idx)])):
-                decided[yielder] = saved
-                candidate = None
-        if candidate is None:
-            cmd = brake(u_prev[yielder], nlp.n, checker.a_dt)
-            states = checker.simulate(x_now[yielder], cmd)
-            if not checker.safe(x_now[yielder], cmd[:steps], states[:steps], tool):
-                tool = False
-            candidate = (cmd, states, tool)
-            stats += SolverStats(separation_brakes=1)
-            decided[yielder] = candidate
-            braked.add(yielder)
-        cmd, states, _ = candidate
-        plan_u[yielder], plan_x[yielder] = cmd, states
-        warm[yielder] = None
-    return stats
-
-
-def nearest_peers(poses: np.ndarray, i: int, count: int) -> np.ndarray:
-    """Indices, ascending, of the `count` robots closest to robot i at the round's start (ties by
-    index): the peers its NLP keeps clear of. A robot's NLP thus has a fixed size however large the fleet; the
-    separation repair still checks every pair."""
-    d = np.hypot(*(poses[:, :2] - poses[i, :2]).T)
-    d[i] = np.inf
-    return np.sort(np.argsort(d, kind="stable")[:count])
 
 
 def known_offset(S: np.ndarray, known_s: float, phi: np.ndarray, horizon_s: float,

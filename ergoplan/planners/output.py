@@ -4,7 +4,7 @@ A planner hands each executed segment (a round of the ergodic planner, or a whol
 `PlanOutput`. The output turns it into the robots' records (pose, the command held until the next
 record, tool flag) and the dimples placed on it, adds both to running coefficient sums, and passes the
 rows to a store: `MemoryStore` keeps them for a `PlanResult` in memory; the plan folder's streaming
-writer (ergoplan.plan.StreamingPlanWriter) appends them to the robots' files, so a run of hours holds
+writer (ergoplan.plan_writer.StreamingPlanWriter) appends them to the robots' files, so a run of hours holds
 no more than one segment. The sums are all the figures need (time averages and dimple averages), and
 segments are fixed by the run (not by where or how often it is solved or saved), so every store sees
 the same numbers to the bit.

@@ -30,7 +30,8 @@ from ergofw import tracking
 
 from ..errors import InputError
 from ..files import atomic_write_bytes
-from ..plan import Plan, encode_binary, robot_model
+from ..plan import Plan, robot_model
+from ..plan_writer import encode_binary
 from ..robot_config import robot_settings
 from .conditions import Conditions
 from .robot import Actuators, Body, CamActuators, MemoryStore, ReflectRecovery

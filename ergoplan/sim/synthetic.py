@@ -3,7 +3,7 @@
 For tests, benchmarks and the de-correlation study: `wander_trajectory` is a smooth random walk
 kept inside a rectangle (robots planned this way ignore each other, so in a small arena they meet
 often); `plan_from_trajectories` builds the same files `compile` writes (through
-`ergoplan.plan.build_plan_files`), so the simulator and `verify` read them like any plan.
+`ergoplan.plan_writer.build_plan_files`), so the simulator and `verify` read them like any plan.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from shapely.geometry import box
 
 from .. import __version__
 from ..manifest import Dimpling, Domain, Fourier, JobRef, Manifest, RobotModelEntry
-from ..plan import Plan, RobotPlan, build_plan_files, dimples_ms, make_records, region_geojson, write_plan_folder
+from ..plan import Plan, RobotPlan
+from ..plan_writer import build_plan_files, dimples_ms, make_records, region_geojson, write_plan_folder
 from ..planners.base import RobotModel, dimples_on_path, tool_point
 
 PAPER_ROBOT = RobotModel(wheel_base_mm=29.6, max_wheel_speed_mm_s=75.0, max_accel_mm_s2=200.0, diameter_mm=75.0)

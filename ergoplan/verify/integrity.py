@@ -26,6 +26,7 @@ from ..errors import InputError
 from ..files import schema_text
 from ..manifest import FORMAT_NAME, FORMAT_VERSION, Manifest
 from ..plan import RobotPlan, content_plan_id, decode_binary, decode_csv, decode_dimples, sha256
+from ..plan_writer import ring_list
 from .model import Check, Where, failed, gate, skip
 
 KNOWN_FORMAT_VERSIONS = (FORMAT_VERSION,)
@@ -140,7 +141,7 @@ def open_plan(folder: Path, job=None) -> OpenedPlan:
     bin_problems: list[Where] = []
     csv_problems: list[Where] = []
     dimple_problems: list[Where] = []
-    region_rings = plan_mod._ring_list(manifest.region)
+    region_rings = ring_list(manifest.region)
     for e in entries:
         rid = e.id
         name = e.files["binary"].name

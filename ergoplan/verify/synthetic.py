@@ -16,7 +16,8 @@ from shapely.geometry.base import BaseGeometry
 
 from .. import __version__
 from ..manifest import Dimpling, Domain, Fourier, JobRef, Manifest, RobotModelEntry
-from ..plan import RobotPlan, build_plan_files, make_records, region_geojson, write_plan_folder
+from ..plan import RobotPlan
+from ..plan_writer import build_plan_files, make_records, region_geojson, write_plan_folder
 from ..region import effective_tool_region
 from .motion import Motion
 
@@ -82,7 +83,7 @@ def manifest_base(width_mm: float, height_mm: float, region: BaseGeometry, K: in
 def write_synthetic_plan(folder: Path, robots: list[RobotPlan], region: BaseGeometry, target: np.ndarray,
                          width_mm: float, height_mm: float, K: int = 8, step_ms: int = 100,
                          overwrite: bool = True, **manifest_fields) -> Manifest:
-    """Write a plan folder through plan.build_plan_files / write_plan_folder; returns the manifest."""
+    """Write a plan folder through plan_writer.build_plan_files / write_plan_folder; returns the manifest."""
     base = manifest_base(width_mm, height_mm, region, K, step_ms, **manifest_fields)
     base = base.with_fields(metrics={**base.metrics, "dimples": int(sum(len(r.dimples) for r in robots))})
     manifest, files = build_plan_files(base, robots, np.asarray(target, float), step_ms, region)

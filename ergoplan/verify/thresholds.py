@@ -4,7 +4,7 @@ then the command-line overrides, each validated."""
 from __future__ import annotations
 
 from ..errors import InputError
-from ..job import job_schema
+from ..job_schema import job_schema
 from .model import Thresholds
 
 AS_BUILT_GATES = ("min_placed_fraction", "max_as_built_ratio", "max_tracking_p95_mm")

@@ -6,12 +6,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.table import Table
 
 from ..errors import InputError, SolverError
 from . import common
 from . import options as opt
-from .common import out_console, print_json, progress_bar, warn
+from .common import print_json, progress_bar, warn
 from .main import app
 
 
@@ -38,7 +37,7 @@ def compile_command(
     """Plan decentralized ergodic trajectories and write one timed waypoint file per robot plus a manifest."""
     from ..job import load_job
     from ..pipeline import checkpoint_path, compile_job
-    from ..plan import check_plan_destination
+    from ..plan_writer import check_plan_destination
     from ..planners.base import PlanningError
     from ..planners.pool import ClusterError
     from ..verify import verify_compiled, write_report
@@ -96,7 +95,7 @@ def compile_command(
 def _summary(compiled, folder: Path) -> dict:
     m = compiled.manifest
     metrics = m.metrics
-    unreached = getattr(compiled.result, "unreached", ())   # rows the raster planner could not cover
+    result = compiled.result            # what the planner could not reach or place, whichever planner
     return {"plan": str(folder), "plan_id": m.plan_id, "job": m.job.name, "method": m.method,
             "communication": m.communication,
             "robots": [{"id": r.id, "records": r.records, "dimples": r.dimples, "duration_ms": r.duration_ms}
@@ -106,20 +105,20 @@ def _summary(compiled, folder: Path) -> dict:
             "ergodic_metric_trajectory": metrics["ergodic_metric_trajectory"],
             "heterogeneity": metrics["heterogeneity"], "solves": m.solver["solves"],
             "solver_failures": m.solver["failures"],
-            "unreached_rows": len({u.row for u in unreached}),
-            "unreached_mm": round(sum(u.length_mm for u in unreached), 3), "wall_s": compiled.build_info["wall_s"]}
+            "unreached_rows": result.unreached_rows, "unreached_mm": round(result.unreached_mm, 3),
+            "unreached_dimples": result.unreached_dimples, "wall_s": compiled.build_info["wall_s"]}
 
 
 def _print_table(s: dict) -> None:
-    table = Table(title=f"plan {s['plan']} ({s['plan_id']}): {s['method']}, communication {s['communication']}",
+    table = common.table(title=f"plan {s['plan']} ({s['plan_id']}): {s['method']}, communication {s['communication']}",
                   title_justify="left")
     for column in ("robot", "records", "dimples", "duration"):
         table.add_column(column, justify="right")
     for r in s["robots"]:
         table.add_row(str(r["id"]), f"{r['records']:,}", f"{r['dimples']:,}", f"{r['duration_ms'] / 1000:g} s")
-    out_console.print(table)
+    common.out_console.print(table)
     fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
-    out_console.print(f"dimples {s['dimples']:,}  area coverage {s['area_coverage']:.3%}  "
+    common.out_console.print(f"dimples {s['dimples']:,}  area coverage {s['area_coverage']:.3%}  "
                       f"ergodic metric: dimples {fmt(s['ergodic_metric_dimples'])}, trajectory "
                       f"{fmt(s['ergodic_metric_trajectory'])}  heterogeneity {fmt(s['heterogeneity'])}  "
                       f"solves {s['solves']:,} ({s['solver_failures']} failed)  wall {s['wall_s']:.1f} s")

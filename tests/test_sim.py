@@ -15,6 +15,10 @@ from ergoplan.sim.synthetic import plan_from_trajectories, segments_trajectory, 
 
 MAX_WHEEL = 75.0
 CONTROL_S = 0.02
+# the paper's collision protocol in full (back off, random heading in the half plane, escape, random wait)
+# with the schedule shifted; the firmware's default keeps the robots in step instead (tests/test_sim_nocomm.py)
+PAPER_PROTOCOL = {"bump_rejoin": "shift", "escape_from": 1, "backoff_ms": 400, "backoff_doublings": 0,
+                  "wait_max_ms": 2000, "wait_doublings": 2}
 
 
 @pytest.fixture(scope="module")
@@ -84,12 +88,13 @@ def test_trials_do_not_depend_on_the_worker_count(tmp_path, apart_plan):
 
 
 def test_a_collision_triggers_the_protocol_and_the_robot_rejoins():
-    """Two robots whose plans cross at 45 degrees at the same moment: bump, de-correlate, rejoin, finish."""
+    """Two robots whose plans cross at 45 degrees at the same moment: bump, de-correlate (the paper's
+    protocol), rejoin, finish."""
     a = line((100, 250), 0.0, 30.0, 20)
     th = math.radians(45)
     b = line((250 - 150 * math.cos(th), 250 - 150 * math.sin(th)), th, 30.0, 20)
     plan = plan_from_trajectories([a, b], 500, 500)
-    run = simulate(plan, Conditions(), seed=1)
+    run = simulate(plan, Conditions(firmware=PAPER_PROTOCOL), seed=1)
     assert run.contacts >= 1
     for r in run.robots:
         log = fwlog.decode_log(r.log_bytes)
@@ -124,7 +129,7 @@ def test_verify_compares_the_logs_at_the_plan_clock_after_bumps(cli, tmp_path):
     plan_from_trajectories([a, b], 500, 500, folder=folder)
     from ergoplan.plan import load_plan
 
-    run = simulate(load_plan(folder), Conditions(firmware={"bump_rejoin": "skip"}), seed=3)
+    run = simulate(load_plan(folder), Conditions(firmware={**PAPER_PROTOCOL, "bump_rejoin": "skip"}), seed=3)
     assert sum(r.bumps for r in run.robots) >= 2
     write_run(run, tmp_path / "logs")
     checks = _as_built_checks(cli, folder, tmp_path / "logs")
@@ -224,7 +229,7 @@ def _crossing_pair_metrics(modes_seeds):
     for mode, seeds in modes_seeds.items():
         values = []
         for seed in seeds:
-            run = simulate(plan, Conditions(contact=mode), seed=seed)
+            run = simulate(plan, Conditions(contact=mode, firmware=PAPER_PROTOCOL), seed=seed)
             placed = np.concatenate([r.placed[:, 1:] for r in run.robots])
             values.append(ergodic_metric(point_coefficients(placed, basis), phi, basis))
         out[mode] = float(np.median(values))

@@ -1,11 +1,14 @@
-"""Bumps: stop at once, then the paper's de-correlation protocol, then rejoin the plan.
+"""Bumps: stop at once, then a back-off and a random wait (the paper's full protocol, with the turn
+and escape, on request), then rejoin the plan.
 
 The interrupt handler (`BumpMonitor.hit`) only stops the wheels and sets a flag: no allocation;
 the control task debounces and confirms the contact (`BumpMonitor.take`).
-`Recovery` then runs from the control task: back off from the contact, turn to a new heading drawn
-uniformly from the half plane pointing away from the contact (for a frontal contact, away from the
-current heading, as in the paper), drive that way briefly, wait a random time, and hand back to the
-executive, which rejoins the plan. The wait is uniform on [0, wait_max_ms x 2^(attempt - 1)) (the
+`Recovery` then runs from the control task: back off from the contact (the back-off doubling with
+each bump in a row, `backoff_doublings` times at most); from the `escape_from`-th bump in a row on
+(1: always, the paper's protocol; 0: never, the default) turn to a new heading drawn uniformly from
+the half plane pointing away from the contact (for a frontal contact, away from the current heading,
+as in the paper) and drive that way briefly; wait a random time, and hand back to the executive,
+which rejoins the plan. The wait is uniform on [0, wait_max_ms x 2^(attempt - 1)) (the
 window doubling, up to `wait_doublings` times, with each bump in a row that did not get the robot
 back onto its plan: binary exponential back-off, as on a shared Ethernet). Heading and wait come
 from a per-robot seeded xorshift generator, so robots that collide together draw independent
@@ -181,8 +184,12 @@ class Recovery:
     """The de-correlation manoeuvre as a state machine stepped by the control task."""
 
     def __init__(self, rng, backoff_ms=400, backoff_mm_s=40.0, escape_ms=800, escape_mm_s=60.0,
-                 turn_rad_s=2.0, turn_tol_rad=0.08, turn_timeout_ms=3000, wait_max_ms=0, wait_doublings=0):
+                 turn_rad_s=2.0, turn_tol_rad=0.08, turn_timeout_ms=3000, wait_max_ms=0, wait_doublings=0,
+                 escape_from=1, backoff_doublings=0):
         self.rng = rng
+        self.backoff_doublings = backoff_doublings  # the back-off doubles with each bump in a row, this many times
+        self.escape_from = escape_from  # the turn and escape from this bump in a row on (0: never)
+        self._escape = True
         self.backoff_ms = backoff_ms
         self.backoff_mm_s = backoff_mm_s
         self.escape_ms = escape_ms
@@ -198,6 +205,7 @@ class Recovery:
         self.contact = 0.0
         self._backoff_dir = -1.0
         self._elapsed = 0
+        self._backoff_ms = backoff_ms
         self.count = 0
 
     def active(self):
@@ -219,6 +227,9 @@ class Recovery:
         self.heading = escape_heading(self.rng, self.contact)
         self.wait_ms = int(self.wait_window_ms(attempt) * self.rng.uniform())
         self._backoff_dir = -1.0 if math.cos(contact_robot_rad) >= 0.0 else 1.0
+        self._escape = 0 < self.escape_from <= attempt
+        n = attempt - 1 if attempt > 1 else 0
+        self._backoff_ms = self.backoff_ms << (n if n < self.backoff_doublings else self.backoff_doublings)
         self.phase = P_BACKOFF
         self._elapsed = 0
         self.count += 1
@@ -228,9 +239,9 @@ class Recovery:
         """-> (v, w) to apply for the next dt_ms; the phase returns to P_IDLE when done."""
         self._elapsed += dt_ms
         if self.phase == P_BACKOFF:
-            if self._elapsed < self.backoff_ms:
+            if self._elapsed < self._backoff_ms:
                 return self._backoff_dir * self.backoff_mm_s, 0.0
-            self.phase = P_TURN
+            self.phase = P_TURN if self._escape else P_WAIT
             self._elapsed = 0
         if self.phase == P_TURN:
             err = _wrap(self.heading - heading_rad)

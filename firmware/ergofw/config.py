@@ -73,15 +73,21 @@ DEFAULTS = {
     "tool_pulse_ms": 60,
     # bumps (de-correlation protocol)
     "bump_angles_deg": [35.0, -35.0],   # contact direction of each switch, robot frame
-    "backoff_ms": 400,
+    "backoff_ms": 150,            # straight back from the contact (the paper's protocol: 400, then the escape) ...
+    "backoff_doublings": 0,       # ... doubling with each bump in a row, this many times at most (paper: 0)
     "backoff_mm_s": 40.0,
     "escape_ms": 800,
     "escape_mm_s": 50.0,
     "turn_rad_s": 2.0,
-    "wait_max_ms": 2000,          # random wait after the escape, uniform on [0, this) ...
-    "wait_doublings": 2,          # ... the window doubling with each bump in a row, this many times at most
-    "bump_rejoin": "shift",       # after a bump: "shift" the plan clock (rejoin where it left, the plan's
-                                  # schedule delayed by the time away plus a random shift) or "skip" ahead
+    "escape_from": 0,             # from this bump in a row on, the back-off is followed by a turn to a random
+                                  # heading in the half plane away from the contact and an escape along it
+                                  # (the paper's protocol: 1, every bump; 0: never, back off and wait only)
+    "wait_max_ms": 300,           # random wait after the manoeuvre, uniform on [0, this) ... (paper: 2000)
+    "wait_doublings": 3,          # ... the window doubling with each bump in a row, this many times at most
+    "bump_rejoin": "schedule",    # after a bump: rejoin the plan at the "schedule" (in step with the other
+                                  # robots' plans); "shift" the plan clock (rejoin where it left, the plan's
+                                  # schedule delayed by the time away plus a random shift); "skip" ahead
+                                  # by at most max_skip_ms
     "shift_max_ms": 0,            # shift: an extra random delay on rejoining, uniform on [0, this) ...
     "shift_doublings": 2,         # ... the window doubling with each bump in a row, this many times at most
     "max_skip_ms": 4000,          # skip: rejoin up to this much plan time ahead of where it left
@@ -145,13 +151,13 @@ RANGES = (
     ("max_accel_mm_s2", 1.0, None), ("motor_tau_ms", 0.0, 10000.0), ("slip_integral_rad_s", 0.0, None),
     ("rejoin_done_mm", 0.0, None), ("position_tolerance_mm", 0.0, None), ("tool_min_interval_ms", 0, None),
     ("tool_lead_ms", 0, 10000), ("cam_timeout_ms", 1, None), ("makeup_slots", 0, 4096),
-    ("shift_max_ms", 0, None), ("shift_doublings", 0, 16), ("shift_skip_after", 1, None),
+    ("shift_max_ms", 0, None), ("escape_from", 0, None), ("backoff_doublings", 0, 16), ("shift_doublings", 0, 16), ("shift_skip_after", 1, None),
     ("shift_skip_ms", 0, None), ("shift_skip_max_ms", 0, None), ("cam_motor_duty", 0.01, 1.0),
     ("cam_index_pin", 0, 48),
 )
 LINKS = ("usb", "tcp")
 DIMPLE_TRIGGERS = ("position", "clock")
-BUMP_REJOINS = ("shift", "skip")
+BUMP_REJOINS = ("shift", "skip", "schedule")
 TOOL_DRIVERS = ("pulse", "cam")
 AUTH_MODES = ("key", "open")
 

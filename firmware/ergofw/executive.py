@@ -9,14 +9,24 @@ back to where the plan clock holds, tool off), RECOVER (bump de-correlation mano
 FAULT (wheels stopped, tool off, until the fault clears). The plan clock stops while the robot is
 away and catches up (bounded) afterwards. After a fault the robot rejoins where it stopped. After
 a bump (`bump_rejoin`):
-- "shift" (default): it rejoins where it left and its plan's schedule is delayed by the time it was
+- "shift": it rejoins where it left and its plan's schedule is delayed by the time it was
   away plus a random shift, uniform on [0, shift_max_ms x 2^min(attempt - 1, shift_doublings)):
   no catch-up, so two robots whose plans crossed at the same moment now reach the crossing at
   independent times (the paper's random-wait protocol applied to the plan clock), and no part of
   the plan is skipped;
 - "skip": it rejoins where its plan is now (the plan clock skips ahead to the schedule, at most
   `max_skip_ms`): the spot each robot left is on the other's way, and going back there
-  re-creates the collision, but the schedule stays correlated with the other robots'. More than
+  re-creates the collision, but the schedule stays correlated with the other robots';
+- "schedule" (default): it rejoins its plan where the schedule is now (the skip unbounded) and
+  catches up the drive back: the robots' plans keep clear of each other only on their common
+  schedule (without communication they share the whole sheet and pass within a few mm much of the
+  time), so a robot that falls out of step, or stands in a long manoeuvre, is in the others' way;
+  back in step, it is not. The part skipped goes to the make-up list. With the default manoeuvre
+  (`escape_from` 0) that is a short straight back-off and a short random wait, the window doubling
+  with each bump in a row (the tie-break when the contact persists), so the robot barely leaves
+  its path: the paper's random-heading escape, in a crowd, drives it into the next robot
+  (bench/results/nocomm.md). Two plans through one point at one moment are not resolved so (the
+  robots press against each other until a fault). More than
 `max_bump_retries` bumps without 2 s of tracking in between latch the jam fault (F_JAMMED).
 Every log entry carries the plan clock as well as the run time.
 
@@ -76,7 +86,8 @@ class Executive:
         self._int_w = 0.0
         self.recovery = bump.Recovery(self.rng, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms,
                                       cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms,
-                                      wait_doublings=cfg.wait_doublings)
+                                      wait_doublings=cfg.wait_doublings, escape_from=cfg.escape_from,
+                                      backoff_doublings=cfg.backoff_doublings)
         self.reader = None
         self.plan_error = ""      # why the armed plan was not loaded ("" if it was, or there is none)
         self.plan_error_code = 0  # its protocol.E_* code
@@ -406,6 +417,8 @@ class Executive:
                             if span > cfg.shift_skip_max_ms:
                                 span = cfg.shift_skip_max_ms
                             skipped = self._skip_by(span * self.rng.uniform())
+                    elif cfg.bump_rejoin == "schedule":
+                        skipped = self._skip_to_schedule()
                     else:
                         skipped = self._skip_ahead()
                     if skipped:
@@ -586,6 +599,13 @@ class Executive:
         if skip > self.cfg.max_skip_ms:
             skip = self.cfg.max_skip_ms
         return self._skip_by(skip)
+
+    def _skip_to_schedule(self):
+        """After a bump (schedule): move the plan clock to the schedule, however far that is (no
+        max_skip_ms): back in step with the other robots' plans, which keep clear of this one only
+        on that schedule. The drive back holds the plan clock and the clock catches up afterwards
+        (max_catchup). The part skipped goes to the make-up list (position trigger)."""
+        return self._skip_by(self.run_ms - self.schedule_offset_ms - self.plan_clock.t_ms)
 
     def _skip_by(self, skip):
         if self.plan_clock.t_ms + skip > self.end_ms:

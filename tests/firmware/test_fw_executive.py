@@ -106,8 +106,9 @@ def test_localization_loss_stops_tool_and_wheels_then_resumes():
 
 
 def test_bump_recovery_rejoins_the_plan(tmp_path):
+    """The paper's manoeuvre (back off, turn to a random heading, escape, wait), then the drive back."""
     recs = fwsim.line_records(150, 200, 30.0)
-    exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path))
+    exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path), escape_from=1, backoff_ms=400)
     plant = fwsim.Plant(recs[0][1], recs[0][2], 0.0, cfg.wheel_base_mm)
     exe.start(1000, 0)
     events = []
@@ -165,7 +166,8 @@ def test_after_a_bump_the_robot_rejoins_where_its_plan_is_now(tmp_path):
     which, when two plans cross at that moment, is on the other robot's way); the log records the
     plan clock of every entry and the skip."""
     recs = fwsim.line_records(220, 200, 30.0)
-    exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path), bump_rejoin="skip")
+    exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path), bump_rejoin="skip", escape_from=1,
+                                        backoff_ms=400, wait_max_ms=2000)
     plant = fwsim.Plant(recs[0][1], recs[0][2], 0.0, cfg.wheel_base_mm)
     exe.start(1000, 0)
     fwsim.run(exe, plant, act, 40000, on_step=_bump_at({6000}))
@@ -196,8 +198,7 @@ def test_shift_rejoins_where_it_left_and_delays_the_schedule(tmp_path):
     """bump_rejoin "shift": back where it left the plan (nothing skipped), the schedule delayed by the
     time away plus the random shift, no catch-up afterwards, every planned dimple placed."""
     recs = fwsim.line_records(220, 200, 30.0)
-    exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path), shift_max_ms=1000)
-    assert cfg.bump_rejoin == "shift"
+    exe, act, cfg = fwsim.new_executive(recs, log_dir=str(tmp_path), shift_max_ms=1000, bump_rejoin="shift")
     plant = fwsim.Plant(recs[0][1], recs[0][2], 0.0, cfg.wheel_base_mm)
     exe.start(1000, 0)
     fwsim.run(exe, plant, act, 60000, on_step=_bump_at({6000}))
@@ -223,7 +224,8 @@ def test_shift_rejoins_where_it_left_and_delays_the_schedule(tmp_path):
 
 def test_the_skip_is_bounded_and_the_rest_is_caught_up():
     recs = fwsim.line_records(200, 200, 30.0)
-    exe, act, cfg = fwsim.new_executive(recs, max_skip_ms=500, wait_max_ms=0, bump_rejoin="skip")
+    exe, act, cfg = fwsim.new_executive(recs, max_skip_ms=500, wait_max_ms=0, bump_rejoin="skip", escape_from=1,
+                                        backoff_ms=400)
     plant = fwsim.Plant(recs[0][1], recs[0][2], 0.0, cfg.wheel_base_mm)
     exe.start(1000, 0)
     lags = []

@@ -25,10 +25,12 @@ import mpy
 
 PORT_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "port")
 BENCH = os.path.join(mpy.FIRMWARE, "tools", "bench_device.py")
-# mean heap allocated per Executive.step by the device bench on the unix port: 4310 bytes, 134 GC blocks
-# of 32 bytes (floats boxed, as on the ESP32, whose 16-byte blocks make it 2144 bytes there). The bench
-# runs in simulated time, so the figure is the same on every run: the budget is that plus ~4 %
-ALLOC_BUDGET_BYTES = 4500
+# mean heap allocated per Executive.step by the device bench on the unix port: 4560 bytes, 142 GC blocks
+# of 32 bytes (floats boxed, as on the ESP32, whose 16-byte blocks make it about 2270 bytes there). The
+# bench runs in simulated time, so the figure is the same on every run: the budget is that plus ~4 %.
+# (4310 with the paper's bump manoeuvre: its bump kept the robot ~3 s in cheap manoeuvre steps; the
+# schedule rejoin's short back-off tracks again at once. A tracking step allocates what it did.)
+ALLOC_BUDGET_BYTES = 4750
 
 
 def _model(settings):

@@ -9,9 +9,9 @@ robot's /config.json as `ergoplan robot-config` writes it from the plan (robot i
 it may not set) and of the twin's localization latency and seed.
 
 Contact modes (what happens when two bodies touch):
-- `protocol`: the bump switches fire and the firmware's own de-correlation protocol reacts
-  (stop, back off, a random heading in the half plane facing away, a random wait, rejoin the plan
-  where it is now).
+- `protocol`: the bump switches fire and the firmware's own bump handling reacts (by default: stop,
+  a short back-off and a random wait, then rejoin the plan where the common schedule is; the
+  paper's random heading in the half plane facing away with `firmware: {escape_from: 1}`).
 - `reflect`: the firmware's manoeuvre with the random draws replaced by deterministic ones (the
   mirror reflection of the heading about the contact normal, half the wait window: an
   elastic-like response, robots that meet symmetrically leave symmetrically and in step), to

@@ -40,6 +40,10 @@ from .robot import Body
 from .world import World
 
 MODES = ("protocol", "reflect", "elastic", "ghost")
+# the paper's manoeuvre, which this study is about (the firmware's default after a bump in a planned
+# run is shorter and escapes nowhere: ergofw.executive, bump_rejoin "schedule")
+PAPER_MANOEUVRE = {"backoff_ms": 400, "backoff_doublings": 0, "escape_from": 1, "wait_max_ms": 2000,
+                   "wait_doublings": 2}
 
 
 @dataclass(frozen=True)
@@ -93,7 +97,7 @@ def run_study(study: Study, mode: str, seed: int, duration_s: float) -> StudyRun
     """The robots of `study` for duration_s in contact mode `mode`; deterministic for (study, mode, seed)."""
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {', '.join(MODES)}, found {mode!r}")
-    cfg = config.Config()
+    cfg = config.Config(PAPER_MANOEUVRE)
     rng = np.random.default_rng([int(seed), 0xDEC0])
     lo, hi = study.reach
     r = 0.5 * study.diameter_mm

@@ -11,7 +11,8 @@ ones the control. Variants are firmware settings applied to every robot (`Condit
 
 - `after`: the firmware's defaults;
 - `before`: the bump handling as it was before the schedule rejoin (rejoin where the robot left with its
-  schedule shifted, 400 ms back-off, the paper's random-heading escape, wait window 2 s doubling twice).
+  schedule shifted, 400 ms back-off, the paper's random-heading escape, wait window 2 s doubling twice,
+  the jam fault after 12 bumps in a row).
 
 Per trial: robots finished (of 4), bumps, placed fraction (dimples that landed / planned), as-built
 dimple metric over the planned one. Target (issue 17): without communication at least 20 of 25 trials
@@ -44,8 +45,8 @@ DEFAULT_PLANS = Path("/work/runs/paper-900-5/plans")
 MIN_PLACED = 0.95
 VARIANTS = {
     "after": {},
-    "before": {"bump_rejoin": "shift", "escape_from": 1, "backoff_ms": 400, "backoff_doublings": 0, "wait_max_ms": 2000,
-               "wait_doublings": 2},
+    "before": {"bump_rejoin": "shift", "escape_from": 1, "backoff_ms": 400, "backoff_doublings": 0,
+               "wait_max_ms": 2000, "wait_doublings": 2, "max_bump_retries": 12},
 }
 
 

@@ -14,9 +14,10 @@ from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric,
 from ergoplan.planners.base import PlanningError, problem_from_polygons, wheel_speeds
 from ergoplan.planners.stipple import plan
 from ergoplan.planners.stipple.bands import serpentine, turn_angles_rad
-from ergoplan.planners.stipple.drive import drive_robot
+from ergoplan.planners.stipple.drive import RestDriver, drive_robot
+from ergoplan.planners.stipple.fleet import drive_fleet
 from ergoplan.planners.stipple.placement import place
-from ergoplan.planners.stipple.smooth import SmoothSettings, WindowSolver, drive_smooth
+from ergoplan.planners.stipple.smooth import SmoothDriver, SmoothSettings, WindowSolver, drive_smooth
 from ergoplan.planners.stipple.split import assign
 from ergoplan.planners.stipple.tour import nearest_neighbour, path_length_mm, two_opt
 
@@ -238,3 +239,50 @@ def test_smooth_drive_needs_fewer_periods_than_rest_to_rest(smooth_run):
     rest = drive_robot(problem, 0, points)
     assert rest.placed == len(points)
     assert drive.trajectory.dimples[-1, 0] < 0.8 * rest.trajectory.dimples[-1, 0]
+
+
+def sampled_centres(problem, tr, per_step: int = 16) -> np.ndarray:
+    """Centres (steps * per_step + 1, 2) along the exact arcs of a trajectory's held commands."""
+    dt = problem.timestep_s
+    out = [tr.pose[0, :2]]
+    for k in range(len(tr.pose) - 1):
+        for s in range(1, per_step + 1):
+            out.append(exact_arc(tr.pose[k], tr.speed_mm_s[k], tr.turn_rad_s[k], dt * s / per_step)[:2])
+    return np.array(out)
+
+
+def least_centre_gap(problem, trajectories) -> float:
+    centres = [sampled_centres(problem, tr) for tr in trajectories]
+    return min(float(np.hypot(*(a - b).T).min()) for a, b in combinations(centres, 2))
+
+
+@pytest.fixture(scope="module")
+def crossing():
+    """Two robots whose tours cross: robot 1's ends at the crossing, robot 2's runs through it."""
+    problem = problem_from_polygons(500, 500, SQUARE, density=np.ones((50, 50)), K=6, n_robots=2, duration_s=60.0,
+                                    start_poses=[[100, 250, 0.0], [250, 100, math.pi / 2]])
+    tours = [np.column_stack([np.linspace(150, 250, 6), np.full(6, 250.0)]),
+             np.column_stack([np.full(13, 250.0), np.linspace(130, 370, 13)])]
+    return problem, tours
+
+
+def test_crossing_tours_collide_when_driven_alone(crossing):
+    problem, tours = crossing
+    alone = [drive_robot(problem, i, tour).trajectory for i, tour in enumerate(tours)]
+    assert least_centre_gap(problem, alone) < problem.robot.diameter_mm
+
+
+@pytest.mark.parametrize("drive", ["rest", "smooth"])
+def test_crossing_tours_keep_the_separation_when_driven_as_a_fleet(crossing, drive):
+    problem, tours = crossing
+    if drive == "rest":
+        drivers = [RestDriver(problem, i, tour) for i, tour in enumerate(tours)]
+    else:
+        solver = WindowSolver(problem, SmoothSettings())
+        drivers = [SmoothDriver(problem, i, tour, solver) for i, tour in enumerate(tours)]
+    drives = drive_fleet(problem, drivers)
+    trajectories = [d.trajectory for d in drives]
+    assert least_centre_gap(problem, trajectories) >= problem.separation_mm - 1e-6
+    assert min(d.placed for d in drives) >= 3         # each works until the other is in its way
+    for d, tour in zip(drives, tours):
+        assert np.abs(d.trajectory.dimples[:, 1:3] - tour[d.order]).max() < 1e-6

@@ -3,10 +3,11 @@
 1. placement: an equal-mass blue-noise dimple set for the budget (robots x rate x duration), kernel
    herding with a spacing guard, every dimple at least `clearance_mm` inside the tool region (exact);
 2. split: equal counts per robot in compact box cells (recursive bisection), parts to the nearest robot;
-   each tour runs from its robot's start or towards it, whichever keeps the bodies farther apart, and
-   robots planned later put off a hop that would bring them near one planned before;
+   each tour runs from its robot's start or towards it, whichever keeps the bodies farther apart;
 3. tour: each robot's dimples in an open path from its start (nearest neighbour, then 2-opt);
-4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py).
+4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py), the robots'
+   moves decided in time order (fleet.py), each only if it and the rest after it keep the separation
+   from every other robot's planned path, at the records and between (traffic.py).
 
 With `StippleSettings(drive="smooth")` (opt-in) steps 3-4 are serpentine bands (bands.py) driven
 without stopping by a receding window NLP that passes each dimple exactly at a firing instant
@@ -35,10 +36,11 @@ import numpy as np
 from ...ergodic import reconstruct
 from ..base import PlanningError, PlanningProblem, PlanResult, SolverStats, check_start, tool_point
 from ..output import PlanOutput, trajectory_result
-from .drive import drive_robot
+from .drive import RestDriver, drive_robot
+from .fleet import drive_fleet
 from .bands import serpentine
 from .placement import place
-from .smooth import SmoothSettings, WindowSolver, drive_smooth
+from .smooth import SmoothDriver, SmoothSettings, WindowSolver
 from .split import assign
 from .tour import nearest_neighbour, two_opt
 
@@ -106,10 +108,7 @@ def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts)
             options[-1].append((back, drive_robot(p, i, points_mm[back])))
     choice, _ = keep_apart(options)
     parts = [options[i][c][0] for i, c in enumerate(choice)]
-    drives = []
-    for i, order in enumerate(parts):
-        drives.append(drive_robot(p, i, points_mm[order], [d.trajectory.pose[:, :2] for d in drives]))
-    return parts, drives
+    return parts, drive_fleet(p, [RestDriver(p, i, points_mm[order]) for i, order in enumerate(parts)])
 
 
 def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = None,
@@ -139,7 +138,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         if window is not None:
             parts = [part[serpentine(placement.points_mm[part], starts[i], settings.band_width_fraction)]
                      for i, part in enumerate(parts)]
-            drives = [drive_smooth(p, i, placement.points_mm[part], window) for i, part in enumerate(parts)]
+            drives = drive_fleet(p, [SmoothDriver(p, i, placement.points_mm[part], window) for i, part in enumerate(parts)])
         else:
             parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts)
         separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
@@ -156,7 +155,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         notes.append(f"stipple: {dropped} placed dimples do not fit in {p.duration_s:g} s and are not planned")
     if separation_mm < p.separation_mm:
         notes.append(f"stipple: robot centres come within {separation_mm:.1f} mm at the records (the problem "
-                     f"asks {p.separation_mm:g} mm): a robot waited the most it may at a dimple")
+                     f"asks {p.separation_mm:g} mm): they start that close")
     fired = [d.trajectory.dimples[:, 1:3] for d in drives]
     planned = [placement.points_mm[part][d.order] for part, d in zip(parts, drives)]
     errors = np.concatenate([np.hypot(*(f - q).T) for f, q in zip(fired, planned)] + [np.zeros(0)])

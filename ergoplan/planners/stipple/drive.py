@@ -29,6 +29,7 @@ import shapely
 from ..arc_inside import arcs_inside
 from ..base import PlanningProblem, RobotTrajectory, exact_signed_distance, make_trajectory
 from ..kinematics import step_pose
+from .traffic import Traffic
 
 
 @dataclass(frozen=True)
@@ -78,110 +79,120 @@ def move(pose: np.ndarray, target_xy: np.ndarray, problem: PlanningProblem, acce
     return wheels, float(pose[2] + turn)
 
 
-def margin_mm(pose: np.ndarray, cmd: np.ndarray, j: int, others, problem: PlanningProblem, stay_steps: int = 6
-              ) -> float:
-    """Least distance from the others, less what the separation needs (the problem's separation plus two
-    steps' travel of both bodies at full speed, for the motion between records), of the centre driven
-    by `cmd` from step j and then staying `stay_steps` (a quarter turn and the wait for the next instant)."""
-    p = problem
-    dt, b = p.timestep_s, p.robot.wheel_base_mm
-    path = [pose[:2]]
-    x = pose
-    for c in cmd:
-        x = step_pose(x, c, dt, b)
-        path.append(x[:2])
-    path += [x[:2]] * stay_steps
-    path = np.array(path)
-    rows = np.arange(j, min(j + len(path), p.steps + 1))
-    need = p.separation_mm + 2 * p.robot.max_wheel_speed_mm_s * dt
-    if not len(rows) or not len(others):
-        return np.inf
-    gap = np.asarray(others)[:, rows] - path[None, :len(rows)]
-    return float(np.sqrt(np.min(np.einsum("nlk,nlk->nl", gap, gap)))) - need
+def centre_path(pose: np.ndarray, cmd: np.ndarray, problem: PlanningProblem) -> tuple[np.ndarray, np.ndarray]:
+    """Poses (m + 1, 3) from `pose` under wheel speeds (m, 2) held a step each, and the centre speeds (m,)."""
+    dt, b = problem.timestep_s, problem.robot.wheel_base_mm
+    poses = np.empty((len(cmd) + 1, 3))
+    poses[0] = pose
+    for k, c in enumerate(cmd):
+        poses[k + 1] = step_pose(poses[k], c, dt, b)
+    return poses, np.abs(0.5 * (cmd[:, 0] + cmd[:, 1]))
 
 
+class RestDriver:
+    """One robot through its ordered dimples (n, 2), rest to rest, a hop at a time (tool offset 0).
+
+    At each decision (record `j`, where the robot rests) it takes the first of the next `look_ahead`
+    dimples of its tour whose hop is clear (traffic.py: of the region by the straight chord, of every
+    other robot's planned path, then resting there), else of the `look_ahead` nearest remaining ones;
+    with none clear it stays (`decide` says so and the fleet tells it when to try again). A hop that
+    would end after the duration ends the robot's run; a dimple no chord reaches stays unplanned."""
+
+    def __init__(self, problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, look_ahead: int = 30):
+        p = self.problem = problem
+        self.index, self.points_mm, self.look_ahead = robot_index, np.asarray(points_mm, float), look_ahead
+        self.pose = np.array(p.start_poses[robot_index], float)
+        self.wheels = np.zeros((p.steps, 2))
+        self.tool_on = np.zeros(p.steps + 1, bool)
+        self.j, self.done = 0, False                 # j: the record the robot leaves its position at
+        self.remaining = list(range(len(self.points_mm)))
+        self.fired_at = None                         # the step that fires the dimple the robot is on
+        self.visited = []
+        shapely.prepare(p.region)
+        self.boundary = p.region.boundary
+        self.room = exact_signed_distance(p.region, self.points_mm, self.boundary)
+        self.here = float(exact_signed_distance(p.region, self.pose[None, :2], self.boundary)[0])
+
+    def candidates(self) -> list[int]:
+        """Positions in `remaining` to try, in order: the tour's next ones, then the nearest others."""
+        first = list(range(min(self.look_ahead, len(self.remaining))))
+        if len(self.remaining) <= self.look_ahead:
+            return first
+        rest = np.array(self.remaining[self.look_ahead:])
+        near = np.argsort(np.hypot(*(self.points_mm[rest] - self.pose[:2]).T), kind="stable")[:self.look_ahead]
+        return first + [self.look_ahead + int(i) for i in near]
+
+    def hop(self, pick: int) -> np.ndarray | None:
+        """Wheel speeds to the candidate, through the firing step of the dimple the robot is on; None
+        when its chord leaves the region."""
+        point = self.remaining[pick]
+        target = self.points_mm[point]
+        if not arcs_inside(self.boundary, self.pose[None, :2], target[None], [self.here], [self.room[point]],
+                           [np.hypot(*(target - self.pose[:2]))], 0.0)[0]:
+            return None
+        c, _ = move(self.pose, target, self.problem)
+        if self.fired_at is not None:
+            # turning in place the tool stays on this dimple, so the turn runs while it fires; the
+            # drive starts after the firing step
+            spin = int(np.count_nonzero(c[:, 0] != c[:, 1]))
+            c = np.vstack([c[:spin], np.zeros((max(0, self.fired_at + 1 - (self.j + spin)), 2)), c[spin:]])
+        return c
+
+    def firing_step(self, arrive: int) -> int | None:
+        """The step holding the first firing instant at or after record `arrive`, None past the run."""
+        p = self.problem
+        n = int(math.ceil(arrive * p.timestep_s * p.rate_hz - 1e-9))
+        fire = int(math.floor(n / p.rate_hz / p.timestep_s + 1e-9))
+        return None if fire >= p.steps or n / p.rate_hz >= p.duration_s - 1e-9 else fire
+
+    def decide(self, traffic: Traffic) -> bool:
+        """Plan the next hop from record j if one is clear (True), else leave the robot at rest (False;
+        `done` when no hop can ever be planned: none left, out of time, or none reachable)."""
+        if not self.remaining or self.j >= self.problem.steps:
+            self.done = True
+            return False
+        blocked = False
+        for pick in self.candidates():
+            cmd = self.hop(pick)
+            if cmd is None:
+                continue
+            arrive = self.j + len(cmd)
+            fire = self.firing_step(arrive)
+            if fire is None:
+                continue
+            poses, speeds = centre_path(self.pose, cmd, self.problem)
+            if not traffic.clear(self.index, self.j, poses[:, :2], speeds):
+                blocked = True
+                continue
+            traffic.commit(self.index, self.j, poses[:, :2], speeds)
+            point = self.remaining.pop(pick)
+            self.wheels[self.j:arrive] = cmd
+            self.pose = poses[-1]
+            self.tool_on[fire] = True
+            self.here = float(self.room[point])
+            self.visited.append(point)
+            # the next turn starts at once; the robot rests after it only for what is left of the wait
+            self.fired_at, self.j = fire, arrive
+            return True
+        self.done = not blocked
+        return False
+
+    def result(self) -> Drive:
+        p = self.problem
+        dt, b = p.timestep_s, p.robot.wheel_base_mm
+        poses = np.empty((p.steps + 1, 3))
+        poses[0] = p.start_poses[self.index]
+        for k in range(p.steps):
+            poses[k + 1] = step_pose(poses[k], self.wheels[k], dt, b)
+        traj = make_trajectory(dt, poses, self.wheels, self.tool_on, p.rate_hz, p.robot)
+        placed = len(self.visited)
+        return Drive(traj, placed, len(self.points_mm) - placed, np.array(self.visited, int))
 
 
-def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, others=(),
-                max_wait_steps: int = 150, look_ahead: int = 30) -> Drive:
-    """The robot's records through its ordered dimples (n, 2) within the job's duration (tool offset 0).
-
-    `others`: centre positions (steps + 1, 2) of robots planned before this one. A hop whose motion,
-    or the first steps at its dimple, comes closer to one of them than the problem's separation plus
-    the distance two bodies can close in two steps is put off: the robot takes the first of the next
-    `look_ahead` dimples of its tour that is clear, else of the `look_ahead` nearest remaining ones, or
-    waits a step where it is (up to `max_wait_steps`, then it goes anyway and verify reports the
-    contact). A hop whose straight chord leaves the region (a keep-out between) is put off the same way;
-    a dimple no chord reaches stays unplanned and is reported."""
-    p = problem
-    dt, rate, b = p.timestep_s, p.rate_hz, p.robot.wheel_base_mm
-    steps, T = p.steps, 1.0 / p.rate_hz
-    pose = np.array(p.start_poses[robot_index], float)
-    wheels = np.zeros((steps, 2))
-    tool_on = np.zeros(steps + 1, bool)
-    j, placed = 0, 0                                  # j: the step the robot leaves its position at
-    remaining = list(range(len(points_mm)))
-    others = np.asarray(others, float).reshape(-1, steps + 1, 2)
-    fired_at = None                                   # the step that fires the dimple the robot is on
-    visited = []
-    waited = 0
-    region = p.region
-    boundary = region.boundary
-    shapely.prepare(region)
-    room = exact_signed_distance(region, points_mm, boundary)
-    here = float(exact_signed_distance(region, pose[None, :2], boundary)[0])
-    while remaining:
-        cmd = None
-        candidates = range(min(look_ahead, len(remaining)))
-        if len(remaining) > look_ahead:
-            rest = np.array(remaining[look_ahead:])
-            near = np.argsort(np.hypot(*(points_mm[rest] - pose[:2]).T), kind="stable")[:look_ahead]
-            candidates = list(candidates) + [look_ahead + int(i) for i in near]
-        best = (-np.inf, None, None)
-        for pick in candidates:
-            target = points_mm[remaining[pick]]
-            if not arcs_inside(boundary, pose[None, :2], target[None], [here], [room[remaining[pick]]],
-                               [np.hypot(*(target - pose[:2]))], 0.0)[0]:
-                continue                              # the straight hop would leave the region
-            c, _ = move(pose, points_mm[remaining[pick]], p)
-            if fired_at is not None:
-                spin = int(np.count_nonzero(c[:, 0] != c[:, 1]))
-                c = np.vstack([c[:spin], np.zeros((max(0, fired_at + 1 - (j + spin)), 2)), c[spin:]])
-            m = margin_mm(pose, c, j, others, p) if len(others) else np.inf
-            if m >= 0 or waited >= max_wait_steps:
-                cmd = c
-                break
-            if m > best[0]:
-                best = (m, pick, c)
-        if cmd is None and margin_mm(pose, np.zeros((0, 2)), j, others, p) < 0 and best[1] is not None:
-            pick, cmd = best[1], best[2]              # staying is not safe either: the best way out
-        if cmd is None:                               # nothing near is clear: wait a step where it is
-            j += 1
-            waited += 1
-            if j >= steps:
-                break
-            continue
-        waited = 0
-        point = remaining.pop(pick)
-        arrive = j + len(cmd)
-        n = int(math.ceil(arrive * dt * rate - 1e-9))  # first instant at or after the arrival
-        fire = int(math.floor(n * T / dt + 1e-9))       # the step that holds it
-        if fire >= steps or n * T >= p.duration_s - 1e-9:
-            remaining.insert(0, point)
-            break
-        wheels[j:arrive] = cmd
-        for c in cmd:
-            pose = step_pose(pose, c, dt, b)
-        tool_on[fire] = True
-        here = float(room[point])
-        placed += 1
-        visited.append(point)
-        # the next turn starts at once: turning in place, the tool stays on this dimple, so it fires
-        # during the turn; the robot rests after the turn only for what is left of the wait
-        fired_at, j = fire, arrive
-    poses = np.empty((steps + 1, 3))
-    poses[0] = p.start_poses[robot_index]
-    for k in range(steps):
-        poses[k + 1] = step_pose(poses[k], wheels[k], dt, b)
-    traj = make_trajectory(dt, poses, wheels, tool_on, rate, p.robot)
-    return Drive(traj, placed, len(points_mm) - placed, np.array(visited, int))
+def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray) -> Drive:
+    """The robot's records through its ordered dimples (n, 2) as if it were alone (rest to rest)."""
+    driver = RestDriver(problem, robot_index, points_mm)
+    traffic = Traffic(problem, members=[robot_index])
+    while not driver.done:
+        driver.decide(traffic)                # alone, no hop is ever blocked: it plans one or is done
+    return driver.result()

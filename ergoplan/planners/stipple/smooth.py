@@ -12,7 +12,8 @@ accepted only if every kept step's exact arc stays in the region (`steps_inside`
 one arc-inside test, `arc_inside.arcs_inside`: room at both ends for half the arc, else the chord
 clearing the boundary by the arc's sagitta). A window that fails gives its hops one more period each (`attempts` times);
 then the robot brakes, turns in place and drives the chord to the next dimple (drive.py's rest-to-rest
-move) and fires it at rest.
+move) and fires it at rest. A window is kept only if it and braking after it keep the other robots'
+planned paths at the separation (traffic.py); the chord likewise, else the robot brakes and waits.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ import shapely
 from ..base import (PlanningProblem, brake, exact_signed_distance, make_trajectory, max_sagitta_mm,
                     step_pose)
 from ..arc_inside import arcs_inside
-from .drive import Drive, move
+from .drive import Drive, centre_path, move
+from .traffic import Traffic
 
 
 @dataclass(frozen=True)
@@ -123,36 +125,61 @@ class WindowSolver:
         return w[:, :2], w
 
 
+def brake_to_rest(u: np.ndarray, a_dt: float) -> np.ndarray:
+    """Wheel speeds (k, 2) braking from u to rest by a_dt per step (k the least that reaches it)."""
+    top = float(np.abs(u).max())
+    return brake(u, int(math.ceil(top / a_dt - 1e-9)) if top > 0 else 0, a_dt)
+
+
 def hop_periods(a_mm: np.ndarray, b_mm: np.ndarray, speed_mm_s: float, period_s: float) -> int:
     return max(1, int(math.ceil(float(np.hypot(*(b_mm - a_mm))) / (speed_mm_s * period_s) - 1e-9)))
 
 
-def drive_smooth(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, solver: WindowSolver,
-                 settings: SmoothSettings = SmoothSettings()) -> Drive:
-    """The robot's records through its ordered dimples (n, 2) within the job's duration (tool offset 0)."""
-    p, st = problem, settings
-    dt, rate, b = p.timestep_s, p.rate_hz, p.robot.wheel_base_mm
-    steps, T, S = p.steps, 1.0 / p.rate_hz, st.window_steps
-    region, boundary = p.region, p.region.boundary
-    shapely.prepare(region)
-    room = exact_signed_distance(region, points_mm, boundary)
-    pose = np.array(p.start_poses[robot_index], float)
-    u_prev = np.zeros(2)
-    wheels = np.zeros((steps, 2))
-    tool_on = np.zeros(steps + 1, bool)
-    speed = st.speed_fraction * p.robot.max_wheel_speed_mm_s
-    todo = list(range(len(points_mm)))
-    ks = [hop_periods(points_mm[a], points_mm[c], speed, T) for a, c in zip(todo[:-1], todo[1:])]
-    first_steps = len(move(pose, points_mm[0], p)[0]) if len(todo) else 0
-    ks = [int(math.ceil(first_steps * dt / T)) + 1] + ks
-    visited, j, n_ref = [], 0, -1
-    seen = 0                                          # dimples the last accepted window already hit
-    guess = None
-    while todo and j < steps:
+class SmoothDriver:
+    """One robot through its ordered dimples (n, 2) without stopping, a window at a time (tool offset 0).
+
+    Each decision keeps `commit_steps` of a window if they, and braking to rest after them, are clear
+    of the other robots' planned paths (traffic.py); else (or when no window is found) the robot brakes
+    (the braking already cleared), turns in place and drives the chord to the next dimple (drive.py's
+    rest-to-rest move) and fires it at rest, if that is clear; else it rests there and tries again
+    from rest (`decide` says False)."""
+
+    def __init__(self, problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, solver: WindowSolver,
+                 settings: SmoothSettings = SmoothSettings()):
+        p, st = self.problem, self.settings = problem, settings
+        self.index, self.points_mm, self.solver = robot_index, np.asarray(points_mm, float), solver
+        shapely.prepare(p.region)
+        self.room = exact_signed_distance(p.region, self.points_mm, p.region.boundary)
+        self.pose = np.array(p.start_poses[robot_index], float)
+        self.u_prev = np.zeros(2)
+        self.wheels = np.zeros((p.steps, 2))
+        self.tool_on = np.zeros(p.steps + 1, bool)
+        self.a_dt = st.limit_share * p.robot.max_accel_mm_s2 * p.timestep_s
+        speed, T = st.speed_fraction * p.robot.max_wheel_speed_mm_s, 1.0 / p.rate_hz
+        self.todo = list(range(len(self.points_mm)))
+        pts = self.points_mm
+        self.ks = [hop_periods(pts[a], pts[c], speed, T) for a, c in zip(self.todo[:-1], self.todo[1:])]
+        first_steps = len(move(self.pose, pts[0], p)[0]) if len(self.todo) else 0
+        self.ks = [int(math.ceil(first_steps * p.timestep_s / T)) + 1] + self.ks
+        self.visited, self.j, self.n_ref = [], 0, -1
+        self.seen = 0                                 # dimples the last accepted window already hit
+        self.guess = None
+        self.done = False
+        self.from_rest = False                        # the last move was refused: try the chord again
+
+    def tail(self) -> np.ndarray:
+        """Braking from the current wheel speeds to rest (k, 2)."""
+        return brake_to_rest(self.u_prev, self.a_dt)
+
+    def window(self):
+        """A window from the robot's state whose kept steps stay in the region, or None (`attempts`
+        windows, one period more per hop each time)."""
+        p, st, solver = self.problem, self.settings, self.solver
+        dt, rate, b = p.timestep_s, p.rate_hz, p.robot.wheel_base_mm
+        steps, T, S, j, ks = p.steps, 1.0 / p.rate_hz, st.window_steps, self.j, self.ks
         commit = min(st.commit_steps, steps - j)
-        result = None
         for attempt in range(st.attempts):
-            first = max(n_ref + ks[0], int(math.floor(j * dt * rate + 1e-9)) + 1)
+            first = max(self.n_ref + ks[0], int(math.floor(j * dt * rate + 1e-9)) + 1)
             instants = first + np.concatenate([[0], np.cumsum(ks[1:])]).astype(int)
             times = instants * T
             step_of = np.floor(times / dt + 1e-9).astype(int)
@@ -160,94 +187,132 @@ def drive_smooth(problem: PlanningProblem, robot_index: int, points_mm: np.ndarr
             use &= np.cumprod(use).astype(bool)
             targets, lags, targeted = np.zeros((S, 2)), np.zeros(S), np.zeros(S, bool)
             rows = step_of[use] - j
-            targets[rows] = points_mm[np.array(todo)[use]]
+            targets[rows] = self.points_mm[np.array(self.todo)[use]]
             lags[rows] = times[use] - step_of[use] * dt
             targeted[rows] = True
-            if guess is None:
+            if self.guess is None:
                 g = np.zeros((S, 5))
-                g[:, 2:] = pose
+                g[:, 2:] = self.pose
                 g = g.ravel()
             else:
-                g = guess
-            out = solver.solve(pose, u_prev, targets, lags, targeted, g, steps - j)
+                g = self.guess
+            out = solver.solve(self.pose, self.u_prev, targets, lags, targeted, g, steps - j)
             if out is not None:
                 u, w = out
-                poses = [pose]
+                poses = [self.pose]
                 for c in u[:commit]:
                     poses.append(step_pose(poses[-1], c, dt, b))
                 poses = np.array(poses)
-                if steps_inside(region, boundary, poses, u[:commit], dt, b).all():
-                    result = (u, w, poses, use, step_of, instants)
-                    break
+                if steps_inside(p.region, p.region.boundary, poses, u[:commit], dt, b).all():
+                    return u, w, use, step_of, instants
             new = np.flatnonzero(use)
-            new = new[new >= seen] if np.any(new >= seen) else new
+            new = new[new >= self.seen] if np.any(new >= self.seen) else new
             for t in new:
                 ks[t] += 1
-            guess = None
-        if result is None:
-            j, pose, u_prev, done = fallback(p, j, pose, u_prev, points_mm, todo, room, wheels, tool_on)
-            if done is None and j >= steps:
-                break
-            del ks[0]
-            seen = 0
-            if done is not None:
-                visited.append(done[0])
-                n_ref = done[1]
-            guess = None
-            continue
-        u, w, poses, use, step_of, instants = result
-        seen = int(np.count_nonzero(use))
-        wheels[j:j + commit] = u[:commit]
+            self.guess = None
+        return None
+
+    def decide(self, traffic: Traffic) -> bool:
+        """Plan the next move from record j (True), or stay at rest (False; `done` when no move can
+        ever be planned)."""
+        p = self.problem
+        if not self.todo or self.j >= p.steps:
+            stop = self.tail()[:p.steps - self.j]
+            self.wheels[self.j:self.j + len(stop)] = stop
+            self.done = True
+            return False
+        found = None if self.from_rest else self.window()
+        if found is not None:
+            u, w, use, step_of, instants = found
+            commit = min(self.settings.commit_steps, p.steps - self.j)
+            cmd = np.vstack([u[:commit], brake_to_rest(u[commit - 1], self.a_dt)])
+            poses, speeds = centre_path(self.pose, cmd, p)
+            if traffic.clear(self.index, self.j, poses[:, :2], speeds):
+                traffic.commit(self.index, self.j, poses[:, :2], speeds)
+                self.keep(u, w, use, step_of, instants, poses[commit], commit)
+                return True
+        return self.chord(traffic)
+
+    def keep(self, u, w, use, step_of, instants, pose, commit: int) -> None:
+        """Keep a window's first `commit` steps and the dimples they fire."""
+        j = self.j
+        self.seen = int(np.count_nonzero(use))
+        self.wheels[j:j + commit] = u[:commit]
         fired = np.flatnonzero(use & (step_of < j + commit))
         for t in fired:
-            tool_on[step_of[t]] = True
-            visited.append(todo[t])
+            self.tool_on[step_of[t]] = True
+            self.visited.append(self.todo[t])
         if len(fired):
-            n_ref = int(instants[fired[-1]])
-            del todo[:len(fired)]
-            del ks[:len(fired)]
-            seen -= len(fired)
-        pose, u_prev = poses[-1], u[commit - 1]
-        shifted = np.vstack([w[commit:], np.tile(w[-1], (commit, 1))])
-        guess = shifted.ravel()
-        j += commit
-    if j < steps:                                     # all placed: brake where the last window left off
-        a_dt = st.limit_share * p.robot.max_accel_mm_s2 * dt
-        stop = brake(u_prev, steps - j, a_dt)
-        wheels[j:] = stop
-    all_poses = np.empty((steps + 1, 3))
-    all_poses[0] = p.start_poses[robot_index]
-    for k in range(steps):
-        all_poses[k + 1] = step_pose(all_poses[k], wheels[k], dt, b)
-    traj = make_trajectory(dt, all_poses, wheels, tool_on, rate, p.robot)
-    return Drive(traj, len(visited), len(points_mm) - len(visited), np.array(visited, int))
+            self.n_ref = int(instants[fired[-1]])
+            del self.todo[:len(fired)]
+            del self.ks[:len(fired)]
+            self.seen -= len(fired)
+        self.pose, self.u_prev = pose, u[commit - 1]
+        self.guess = np.vstack([w[commit:], np.tile(w[-1], (commit, 1))]).ravel()
+        self.j += commit
+
+    def chord(self, traffic: Traffic) -> bool:
+        """Brake, then drive rest to rest to todo[0] and fire it at rest, if clear; a dimple no chord
+        reaches is dropped; when the move is not clear the robot only brakes (False if at rest)."""
+        p = self.problem
+        dt, rate = p.timestep_s, p.rate_hz
+        stop = self.tail()
+        x, _ = centre_path(self.pose, stop, p)
+        x = x[-1]
+        here = float(exact_signed_distance(p.region, x[None, :2])[0])
+        point = self.todo[0]
+        target = self.points_mm[point]
+        self.guess = None
+        if not arcs_inside(p.region.boundary, x[None, :2], target[None], [here], [self.room[point]],
+                           [np.hypot(*(target - x[:2]))], 0.0)[0]:
+            self.drop()
+            return True
+        cmd = np.vstack([stop, move(x, target, p)[0]])
+        arrive = self.j + len(cmd)
+        n = int(math.ceil(arrive * dt * rate - 1e-9))
+        fire = int(math.floor(n / rate / dt + 1e-9))
+        poses, speeds = centre_path(self.pose, cmd, p)
+        if fire >= p.steps or n / rate >= p.duration_s - 1e-9:
+            self.todo.clear()                          # nothing more fits: brake and rest
+            return True
+        if not traffic.clear(self.index, self.j, poses[:, :2], speeds):
+            self.from_rest = True
+            if not len(stop):
+                return False
+            self.wheels[self.j:self.j + len(stop)] = stop
+            self.pose, self.u_prev = x, np.zeros(2)
+            self.j += len(stop)
+            return True
+        traffic.commit(self.index, self.j, poses[:, :2], speeds)
+        self.wheels[self.j:arrive] = cmd
+        self.pose, self.u_prev = poses[-1], np.zeros(2)
+        self.tool_on[fire] = True
+        self.visited.append(point)
+        self.n_ref = n
+        self.drop()
+        self.from_rest = False
+        self.j = fire + 1
+        return True
+
+    def drop(self) -> None:
+        """todo[0] is done with (fired or unreachable): the next hop's periods count from here."""
+        self.todo.pop(0)
+        del self.ks[0]
+        self.seen = 0
+
+    def result(self) -> Drive:
+        p = self.problem
+        dt, b = p.timestep_s, p.robot.wheel_base_mm
+        poses, _ = centre_path(np.array(p.start_poses[self.index], float), self.wheels, p)
+        traj = make_trajectory(dt, poses, self.wheels, self.tool_on, p.rate_hz, p.robot)
+        return Drive(traj, len(self.visited), len(self.points_mm) - len(self.visited), np.array(self.visited, int))
 
 
-def fallback(p: PlanningProblem, j: int, pose, u_prev, points_mm, todo, room, wheels, tool_on):
-    """Brake, then drive rest to rest to todo[0] and fire it at rest: (next step, pose, wheel speeds,
-    (the dimple fired, its instant) or None: no chord reaches it (dropped) or it does not fit)."""
-    dt, rate, b, T = p.timestep_s, p.rate_hz, p.robot.wheel_base_mm, 1.0 / p.rate_hz
-    a_dt = p.robot.max_accel_mm_s2 * dt * 0.95
-    stop = brake(u_prev, int(math.ceil(np.abs(u_prev).max() / a_dt - 1e-9)) if np.abs(u_prev).max() > 0 else 0, a_dt)
-    x = pose
-    for c in stop:
-        x = step_pose(x, c, dt, b)
-    here = float(exact_signed_distance(p.region, x[None, :2])[0])
-    point = todo[0]
-    if not arcs_inside(p.region.boundary, x[None, :2], points_mm[point][None], [here], [room[point]],
-                       [np.hypot(*(points_mm[point] - x[:2]))], 0.0)[0]:
-        todo.pop(0)
-        return j, pose, u_prev, None
-    cmd, _ = move(x, points_mm[point], p)
-    cmd = np.vstack([stop, cmd])
-    arrive = j + len(cmd)
-    n = int(math.ceil(arrive * dt * rate - 1e-9))
-    fire = int(math.floor(n * T / dt + 1e-9))
-    if fire >= p.steps or n * T >= p.duration_s - 1e-9:
-        return p.steps, pose, u_prev, None
-    wheels[j:arrive] = cmd
-    for c in cmd:
-        pose = step_pose(pose, c, dt, b)
-    tool_on[fire] = True
-    todo.pop(0)
-    return fire + 1, pose, np.zeros(2), (point, n)
+def drive_smooth(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, solver: WindowSolver,
+                 settings: SmoothSettings = SmoothSettings()) -> Drive:
+    """The robot's records through its ordered dimples (n, 2) as if it were alone (no stops)."""
+    driver = SmoothDriver(problem, robot_index, points_mm, solver, settings)
+    traffic = Traffic(problem, members=[robot_index])
+    while not driver.done:
+        driver.decide(traffic)
+    return driver.result()

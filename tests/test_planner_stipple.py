@@ -14,12 +14,12 @@ from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric,
 from ergoplan.planners.base import PlanningError, problem_from_polygons, wheel_speeds
 from ergoplan.planners.stipple import plan
 from ergoplan.planners.stipple.bands import serpentine, turn_angles_rad
-from ergoplan.planners.stipple.drive import RestDriver, drive_robot
+from ergoplan.planners.stipple.drive import RestDriver, drive_robot, step_costs
 from ergoplan.planners.stipple.fleet import drive_fleet
 from ergoplan.planners.stipple.placement import place
 from ergoplan.planners.stipple.smooth import SmoothDriver, SmoothSettings, WindowSolver, drive_smooth
 from ergoplan.planners.stipple.split import assign
-from ergoplan.planners.stipple.tour import nearest_neighbour, path_length_mm, two_opt
+from ergoplan.planners.stipple.tour import nearest_neighbour, path_length_mm, two_opt, two_opt_turns
 
 SQUARE = [[40, 40], [460, 40], [460, 460], [40, 460]]
 
@@ -286,3 +286,26 @@ def test_crossing_tours_keep_the_separation_when_driven_as_a_fleet(crossing, dri
     assert min(d.placed for d in drives) >= 3         # each works until the other is in its way
     for d, tour in zip(drives, tours):
         assert np.abs(d.trajectory.dimples[:, 1:3] - tour[d.order]).max() < 1e-6
+
+
+def test_a_tour_that_counts_turns_drives_through_sooner():
+    problem = problem_from_polygons(500, 500, SQUARE, density=np.ones((50, 50)), K=6, n_robots=1, duration_s=120.0,
+                                    start_poses=[[50, 50, 0.0]])
+    rng = np.random.default_rng(1)
+    points, start = rng.uniform(50, 250, (75, 2)), np.array([50.0, 50.0])
+    tour = two_opt(points, nearest_neighbour(points, start))
+    turn_cost, length_cost = step_costs(problem)
+    turned = two_opt_turns(points, tour, start, turn_cost, length_cost)
+    assert sorted(turned.tolist()) == list(range(75)) and turned[0] == tour[0]
+
+    def cost(order):                                   # point by point: turns between lines, hops
+        path = [start] + [points[k] for k in order]
+        total = 0.0
+        for u, v, w in zip(path, path[1:], path[2:]):
+            angle = math.acos(np.clip(np.dot(v - u, w - v) / (np.linalg.norm(v - u) * np.linalg.norm(w - v)), -1, 1))
+            total += float(turn_cost(min(angle, math.pi - angle)))
+        return total + sum(float(length_cost(math.dist(v, w))) for v, w in zip(path[1:], path[2:]))
+    assert cost(turned) < 0.95 * cost(tour)
+    alone = [drive_robot(problem, 0, points[order]) for order in (tour, turned)]
+    assert all(d.placed == 75 for d in alone)
+    assert alone[1].trajectory.dimples[-1, 0] < 0.95 * alone[0].trajectory.dimples[-1, 0], [d.trajectory.dimples[-1, 0] for d in alone]

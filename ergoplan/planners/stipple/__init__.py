@@ -36,13 +36,13 @@ import numpy as np
 from ...ergodic import reconstruct
 from ..base import PlanningError, PlanningProblem, PlanResult, SolverStats, check_start, tool_point
 from ..output import PlanOutput, trajectory_result
-from .drive import RestDriver, drive_robot
+from .drive import RestDriver, drive_robot, step_costs
 from .fleet import drive_fleet
 from .bands import serpentine
 from .placement import place
 from .smooth import SmoothDriver, SmoothSettings, WindowSolver
 from .split import assign
-from .tour import nearest_neighbour, two_opt
+from .tour import nearest_neighbour, two_opt, two_opt_turns
 
 METHOD = "stipple"
 
@@ -99,9 +99,11 @@ def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts)
     """Each robot's part in a 2-opt tour, from its start or towards it (whichever keeps the bodies
     apart), driven rest to rest: (the parts in visiting order, the drives)."""
     options = []
+    turn_cost, length_cost = step_costs(p)
     for i, part in enumerate(parts):
         pts = points_mm[part]
-        order = part[two_opt(pts, nearest_neighbour(pts, starts[i]))]
+        tour = two_opt(pts, nearest_neighbour(pts, starts[i]))
+        order = part[two_opt_turns(pts, tour, starts[i], turn_cost, length_cost)]
         options.append([(order, drive_robot(p, i, points_mm[order]))])
         if p.n_robots > 1:
             back = order[::-1]

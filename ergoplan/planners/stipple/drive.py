@@ -54,6 +54,28 @@ def profile(amount: float, per_step: float, cap: float) -> np.ndarray:
         n += 1
 
 
+def ramp_steps(amount, per_step: float, cap: float):
+    """`len(profile(amount, per_step, cap))` made continuous (a triangle, past the cap a trapezoid): the
+    steps a rest-to-rest ramp takes, for costs that must change smoothly with the amount."""
+    amount = np.asarray(amount, float)
+    return np.where(amount <= cap * cap / per_step, 2.0 * np.sqrt(amount / per_step), amount / cap + cap / per_step)
+
+
+def step_costs(problem: PlanningProblem, accel_share: float = 0.95):
+    """(turn_cost(angle_rad), length_cost(mm)): the steps `move` takes to turn in place and to drive,
+    continuous; a turn costs at least the step that fires the dimple it is made on."""
+    b, dt = problem.robot.wheel_base_mm, problem.timestep_s
+    a_dt = accel_share * problem.robot.max_accel_mm_s2 * dt
+    cap = 0.95 * problem.robot.max_wheel_speed_mm_s
+
+    def turn_cost(angle_rad):
+        return np.maximum(ramp_steps(np.abs(angle_rad) * b / (2.0 * dt), a_dt, cap), 1.0)
+
+    def length_cost(length_mm):
+        return ramp_steps(length_mm / dt, a_dt, cap)
+    return turn_cost, length_cost
+
+
 def move(pose: np.ndarray, target_xy: np.ndarray, problem: PlanningProblem, accel_share: float = 0.95
          ) -> tuple[np.ndarray, float]:
     """Wheel speeds (n, 2) turning in place then driving straight from `pose` to `target_xy`, and

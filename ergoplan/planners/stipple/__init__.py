@@ -20,8 +20,10 @@ per period.
 
 The wheel limits, not the path length, set how many periods a hop takes: the heading must follow the
 tour's turns, and a zigzag through blue noise asks for several periods per dimple whatever the spacing.
-So the set is placed again with the count that fits (`fit_rounds` times, scaled by what fitted);
-dimples that still do not fit are reported in the result's notes, not dropped silently.
+So the set is placed again with the count that fits (scaled by what fitted, then bisected between the
+most that all fitted and the least that did not, `fit_rounds` placements at most); the largest set that
+fitted is planned, and dimples that still do not fit (no set fitted) are reported in the result's notes,
+not dropped silently.
 """
 
 from __future__ import annotations
@@ -52,8 +54,9 @@ class StippleSettings:
     """Tuning of the stipple planner (defaults are the measured ones)."""
 
     clearance_mm: float = 1.5      # dimples at least this far inside the region (the path bends between)
-    fit_rounds: int = 4            # placements with the count scaled to what fitted
+    fit_rounds: int = 5            # placements with the count scaled to what fitted, then bisected
     fit_margin: float = 0.95       # the scaled count, times this
+    fit_tolerance: float = 0.03    # bisection ends when what fits and what does not are this close
     first_fraction: float = 1.0    # of the budget: the first placement's count
     drive: str = "rest"            # "rest": 2-opt tour, rest to rest; "smooth": serpentine bands, no stops
     band_width_fraction: float = 0.6   # smooth: band width over the part's mean dimple spacing
@@ -113,6 +116,19 @@ def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts)
     return parts, drive_fleet(p, [RestDriver(p, i, points_mm[order]) for i, order in enumerate(parts)])
 
 
+def next_count(count: int, dropped: int, fitted: int | None, failed: int | None, n_robots: int,
+               settings: StippleSettings) -> int | None:
+    """The count to place next: until a set fits all, what fitted times `fit_margin`; then halfway
+    between the most that fitted and the least that did not, until they are `fit_tolerance` apart
+    (None: stop)."""
+    if fitted is None:
+        nxt = max(n_robots, int((count - dropped) * settings.fit_margin))
+        return None if nxt >= count else nxt
+    if failed is None or failed - fitted <= max(n_robots, settings.fit_tolerance * fitted):
+        return None
+    return (fitted + failed) // 2
+
+
 def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = None,
          settings: StippleSettings = StippleSettings()) -> PlanResult:
     p = problem
@@ -133,6 +149,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     if settings.drive not in ("rest", "smooth"):
         raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
     window = WindowSolver(p, SmoothSettings()) if settings.drive == "smooth" else None
+    best, failed, last = None, None, None          # the most that all fitted; the least that did not
     for round_ in range(settings.fit_rounds):
         placement = place(target, p.region, p.width_mm, p.height_mm, count, p.min_dimple_spacing_mm,
                           settings.clearance_mm)
@@ -140,17 +157,23 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         if window is not None:
             parts = [part[serpentine(placement.points_mm[part], starts[i], settings.band_width_fraction)]
                      for i, part in enumerate(parts)]
-            drives = drive_fleet(p, [SmoothDriver(p, i, placement.points_mm[part], window) for i, part in enumerate(parts)])
+            drives = drive_fleet(p, [SmoothDriver(p, i, placement.points_mm[part], window)
+                                     for i, part in enumerate(parts)])
         else:
             parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts)
-        separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
         dropped = sum(d.dropped for d in drives)
+        last = (count, placement, parts, drives, dropped)
+        if dropped == 0 and (best is None or count > best[0]):
+            best = last
+        elif dropped:
+            failed = count if failed is None else min(failed, count)
         if progress is not None:
             progress(p.duration_s * (round_ + 1) / settings.fit_rounds, p.duration_s, float("nan"))
-        if dropped == 0 or round_ == settings.fit_rounds - 1:
+        count = next_count(count, dropped, best and best[0], failed, p.n_robots, settings)
+        if count is None:
             break
-        placed = count - dropped
-        count = max(p.n_robots, int(placed * settings.fit_margin))
+    count, placement, parts, drives, dropped = best or last
+    separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
     notes = [f"stipple: {count} dimples placed of a budget of {budget} ({count / budget:.0%}: the wheel "
              f"limits set the periods per hop)"]
     if dropped:

@@ -111,6 +111,17 @@ def centre_path(pose: np.ndarray, cmd: np.ndarray, problem: PlanningProblem) -> 
     return poses, np.abs(0.5 * (cmd[:, 0] + cmd[:, 1]))
 
 
+def candidates(points_mm: np.ndarray, remaining: list[int], xy: np.ndarray, look_ahead: int) -> list[int]:
+    """Positions in `remaining` (indices into points_mm) to try, in order: the tour's next `look_ahead`,
+    then the `look_ahead` others nearest to xy."""
+    first = list(range(min(look_ahead, len(remaining))))
+    if len(remaining) <= look_ahead:
+        return first
+    rest = np.array(remaining[look_ahead:])
+    near = np.argsort(np.hypot(*(points_mm[rest] - xy).T), kind="stable")[:look_ahead]
+    return first + [look_ahead + int(i) for i in near]
+
+
 class RestDriver:
     """One robot through its ordered dimples (n, 2), rest to rest, a hop at a time (tool offset 0).
 
@@ -134,15 +145,6 @@ class RestDriver:
         self.boundary = p.region.boundary
         self.room = exact_signed_distance(p.region, self.points_mm, self.boundary)
         self.here = float(exact_signed_distance(p.region, self.pose[None, :2], self.boundary)[0])
-
-    def candidates(self) -> list[int]:
-        """Positions in `remaining` to try, in order: the tour's next ones, then the nearest others."""
-        first = list(range(min(self.look_ahead, len(self.remaining))))
-        if len(self.remaining) <= self.look_ahead:
-            return first
-        rest = np.array(self.remaining[self.look_ahead:])
-        near = np.argsort(np.hypot(*(self.points_mm[rest] - self.pose[:2]).T), kind="stable")[:self.look_ahead]
-        return first + [self.look_ahead + int(i) for i in near]
 
     def hop(self, pick: int) -> np.ndarray | None:
         """Wheel speeds to the candidate, through the firing step of the dimple the robot is on; None
@@ -174,7 +176,7 @@ class RestDriver:
             self.done = True
             return False
         blocked = False
-        for pick in self.candidates():
+        for pick in candidates(self.points_mm, self.remaining, self.pose[:2], self.look_ahead):
             cmd = self.hop(pick)
             if cmd is None:
                 continue

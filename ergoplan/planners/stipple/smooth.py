@@ -28,7 +28,7 @@ import shapely
 from ..base import (PlanningProblem, brake, exact_signed_distance, make_trajectory, max_sagitta_mm,
                     step_pose)
 from ..arc_inside import arcs_inside
-from .drive import Drive, centre_path, move
+from .drive import Drive, candidates, centre_path, move
 from .traffic import Traffic
 
 
@@ -39,6 +39,7 @@ class SmoothSettings:
     speed_fraction: float = 0.7    # of the wheel speed limit: the first estimate of each hop's periods
     limit_share: float = 0.97      # of the wheel speed and acceleration limits (IPOPT's tolerance)
     attempts: int = 4              # windows tried, one period more per hop each time, before the fallback
+    look_ahead: int = 30           # the fallback's chord: dimples tried when the next one is not clear
 
 
 def arc_points(pose: np.ndarray, wheels: np.ndarray, t_s: np.ndarray, wheel_base_mm: float) -> np.ndarray:
@@ -155,7 +156,8 @@ class SmoothDriver:
         self.wheels = np.zeros((p.steps, 2))
         self.tool_on = np.zeros(p.steps + 1, bool)
         self.a_dt = st.limit_share * p.robot.max_accel_mm_s2 * p.timestep_s
-        speed, T = st.speed_fraction * p.robot.max_wheel_speed_mm_s, 1.0 / p.rate_hz
+        self.speed_mm_s = speed = st.speed_fraction * p.robot.max_wheel_speed_mm_s
+        T = 1.0 / p.rate_hz
         self.todo = list(range(len(self.points_mm)))
         pts = self.points_mm
         self.ks = [hop_periods(pts[a], pts[c], speed, T) for a, c in zip(self.todo[:-1], self.todo[1:])]
@@ -252,46 +254,58 @@ class SmoothDriver:
         self.j += commit
 
     def chord(self, traffic: Traffic) -> bool:
-        """Brake, then drive rest to rest to todo[0] and fire it at rest, if clear; a dimple no chord
-        reaches is dropped; when the move is not clear the robot only brakes (False if at rest)."""
+        """Brake, then drive rest to rest to todo[0] and fire it at rest, if clear, else to the first
+        clear of the others `candidates` names (it moves to the front); todo[0] is dropped when no
+        chord reaches it; with none clear the robot only brakes (False if it was at rest)."""
         p = self.problem
         dt, rate = p.timestep_s, p.rate_hz
         stop = self.tail()
         x, _ = centre_path(self.pose, stop, p)
         x = x[-1]
         here = float(exact_signed_distance(p.region, x[None, :2])[0])
-        point = self.todo[0]
-        target = self.points_mm[point]
         self.guess = None
-        if not arcs_inside(p.region.boundary, x[None, :2], target[None], [here], [self.room[point]],
-                           [np.hypot(*(target - x[:2]))], 0.0)[0]:
+        blocked = False
+        for pick in candidates(self.points_mm, self.todo, x[:2], self.settings.look_ahead):
+            point = self.todo[pick]
+            target = self.points_mm[point]
+            if not arcs_inside(p.region.boundary, x[None, :2], target[None], [here], [self.room[point]],
+                               [np.hypot(*(target - x[:2]))], 0.0)[0]:
+                if pick == 0:
+                    self.drop()
+                    return True
+                continue
+            cmd = np.vstack([stop, move(x, target, p)[0]])
+            arrive = self.j + len(cmd)
+            n = int(math.ceil(arrive * dt * rate - 1e-9))
+            fire = int(math.floor(n / rate / dt + 1e-9))
+            if fire >= p.steps or n / rate >= p.duration_s - 1e-9:
+                continue
+            poses, speeds = centre_path(self.pose, cmd, p)
+            if not traffic.clear(self.index, self.j, poses[:, :2], speeds):
+                blocked = True
+                continue
+            traffic.commit(self.index, self.j, poses[:, :2], speeds)
+            self.wheels[self.j:arrive] = cmd
+            self.pose, self.u_prev = poses[-1], np.zeros(2)
+            self.tool_on[fire] = True
+            self.visited.append(point)
+            self.n_ref = n
+            self.todo.insert(0, self.todo.pop(pick))
             self.drop()
+            if pick and self.todo:                      # out of order: the next hop from here
+                self.ks[0] = hop_periods(target, self.points_mm[self.todo[0]], self.speed_mm_s, 1.0 / rate)
+            self.from_rest = False
+            self.j = fire + 1
             return True
-        cmd = np.vstack([stop, move(x, target, p)[0]])
-        arrive = self.j + len(cmd)
-        n = int(math.ceil(arrive * dt * rate - 1e-9))
-        fire = int(math.floor(n / rate / dt + 1e-9))
-        poses, speeds = centre_path(self.pose, cmd, p)
-        if fire >= p.steps or n / rate >= p.duration_s - 1e-9:
-            self.todo.clear()                          # nothing more fits: brake and rest
+        if not blocked:                                 # no chord in reach fits the run: brake and rest
+            self.todo.clear()
             return True
-        if not traffic.clear(self.index, self.j, poses[:, :2], speeds):
-            self.from_rest = True
-            if not len(stop):
-                return False
-            self.wheels[self.j:self.j + len(stop)] = stop
-            self.pose, self.u_prev = x, np.zeros(2)
-            self.j += len(stop)
-            return True
-        traffic.commit(self.index, self.j, poses[:, :2], speeds)
-        self.wheels[self.j:arrive] = cmd
-        self.pose, self.u_prev = poses[-1], np.zeros(2)
-        self.tool_on[fire] = True
-        self.visited.append(point)
-        self.n_ref = n
-        self.drop()
-        self.from_rest = False
-        self.j = fire + 1
+        self.from_rest = True
+        if not len(stop):
+            return False
+        self.wheels[self.j:self.j + len(stop)] = stop
+        self.pose, self.u_prev = x, np.zeros(2)
+        self.j += len(stop)
         return True
 
     def drop(self) -> None:

@@ -22,8 +22,8 @@ The wheel limits, not the path length, set how many periods a hop takes: the hea
 tour's turns, and a zigzag through blue noise asks for several periods per dimple whatever the spacing.
 So the set is placed again with the count that fits (scaled by what fitted, then bisected between the
 most that all fitted and the least that did not, `fit_rounds` placements at most); the largest set that
-fitted is planned, and dimples that still do not fit (no set fitted) are reported in the result's notes,
-not dropped silently.
+fitted is planned (if none did, the one that placed the most), and dimples that do not fit are
+reported in the result's notes, not dropped silently.
 """
 
 from __future__ import annotations
@@ -149,7 +149,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     if settings.drive not in ("rest", "smooth"):
         raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
     window = WindowSolver(p, SmoothSettings()) if settings.drive == "smooth" else None
-    best, failed, last = None, None, None          # the most that all fitted; the least that did not
+    best, failed, most = None, None, None          # the most that all fitted; the least that did not
     for round_ in range(settings.fit_rounds):
         placement = place(target, p.region, p.width_mm, p.height_mm, count, p.min_dimple_spacing_mm,
                           settings.clearance_mm)
@@ -162,9 +162,11 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         else:
             parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts)
         dropped = sum(d.dropped for d in drives)
-        last = (count, placement, parts, drives, dropped)
+        this = (count, placement, parts, drives, dropped)
+        if most is None or count - dropped > most[0] - most[4]:
+            most = this
         if dropped == 0 and (best is None or count > best[0]):
-            best = last
+            best = this
         elif dropped:
             failed = count if failed is None else min(failed, count)
         if progress is not None:
@@ -172,7 +174,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         count = next_count(count, dropped, best and best[0], failed, p.n_robots, settings)
         if count is None:
             break
-    count, placement, parts, drives, dropped = best or last
+    count, placement, parts, drives, dropped = best or most
     separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
     notes = [f"stipple: {count} dimples placed of a budget of {budget} ({count / budget:.0%}: the wheel "
              f"limits set the periods per hop)"]

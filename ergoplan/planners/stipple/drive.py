@@ -29,7 +29,7 @@ import shapely
 from ..arc_inside import arcs_inside
 from ..base import PlanningProblem, RobotTrajectory, exact_signed_distance, make_trajectory
 from ..kinematics import step_pose
-from .traffic import Traffic
+from .traffic import Traffic, stray_mm
 
 
 @dataclass(frozen=True)
@@ -102,24 +102,26 @@ def move(pose: np.ndarray, target_xy: np.ndarray, problem: PlanningProblem, acce
 
 
 def centre_path(pose: np.ndarray, cmd: np.ndarray, problem: PlanningProblem) -> tuple[np.ndarray, np.ndarray]:
-    """Poses (m + 1, 3) from `pose` under wheel speeds (m, 2) held a step each, and the centre speeds (m,)."""
+    """Poses (m + 1, 3) from `pose` under wheel speeds (m, 2) held a step each, and how far each step's
+    arc strays from its chord (m,; traffic.stray_mm)."""
     dt, b = problem.timestep_s, problem.robot.wheel_base_mm
     poses = np.empty((len(cmd) + 1, 3))
     poses[0] = pose
     for k, c in enumerate(cmd):
         poses[k + 1] = step_pose(poses[k], c, dt, b)
-    return poses, np.abs(0.5 * (cmd[:, 0] + cmd[:, 1]))
+    return poses, stray_mm(np.asarray(cmd, float).reshape(-1, 2), dt, b)
 
 
-def candidates(points_mm: np.ndarray, remaining: list[int], xy: np.ndarray, look_ahead: int) -> list[int]:
+def candidates(points_mm: np.ndarray, remaining: list[int], xy: np.ndarray, look_ahead: int, every: bool = False
+               ) -> list[int]:
     """Positions in `remaining` (indices into points_mm) to try, in order: the tour's next `look_ahead`,
-    then the `look_ahead` others nearest to xy."""
+    then the `look_ahead` others nearest to xy (`every`: all the others, nearest first)."""
     first = list(range(min(look_ahead, len(remaining))))
     if len(remaining) <= look_ahead:
         return first
     rest = np.array(remaining[look_ahead:])
-    near = np.argsort(np.hypot(*(points_mm[rest] - xy).T), kind="stable")[:look_ahead]
-    return first + [look_ahead + int(i) for i in near]
+    near = np.argsort(np.hypot(*(points_mm[rest] - xy).T), kind="stable")
+    return first + [look_ahead + int(i) for i in (near if every else near[:look_ahead])]
 
 
 class RestDriver:
@@ -141,6 +143,7 @@ class RestDriver:
         self.remaining = list(range(len(self.points_mm)))
         self.fired_at = None                         # the step that fires the dimple the robot is on
         self.visited = []
+        self.waiting = False                         # the last decision found every hop blocked
         shapely.prepare(p.region)
         self.boundary = p.region.boundary
         self.room = exact_signed_distance(p.region, self.points_mm, self.boundary)
@@ -176,7 +179,8 @@ class RestDriver:
             self.done = True
             return False
         blocked = False
-        for pick in candidates(self.points_mm, self.remaining, self.pose[:2], self.look_ahead):
+        # every other dimple once the first choices were blocked (two robots waiting on each other)
+        for pick in candidates(self.points_mm, self.remaining, self.pose[:2], self.look_ahead, self.waiting):
             cmd = self.hop(pick)
             if cmd is None:
                 continue
@@ -184,11 +188,11 @@ class RestDriver:
             fire = self.firing_step(arrive)
             if fire is None:
                 continue
-            poses, speeds = centre_path(self.pose, cmd, self.problem)
-            if not traffic.clear(self.index, self.j, poses[:, :2], speeds):
+            poses, stray = centre_path(self.pose, cmd, self.problem)
+            if not traffic.clear(self.index, self.j, poses[:, :2], stray):
                 blocked = True
                 continue
-            traffic.commit(self.index, self.j, poses[:, :2], speeds)
+            traffic.commit(self.index, self.j, poses[:, :2], stray)
             point = self.remaining.pop(pick)
             self.wheels[self.j:arrive] = cmd
             self.pose = poses[-1]
@@ -197,8 +201,10 @@ class RestDriver:
             self.visited.append(point)
             # the next turn starts at once; the robot rests after it only for what is left of the wait
             self.fired_at, self.j = fire, arrive
+            self.waiting = False
             return True
         self.done = not blocked
+        self.waiting = blocked
         return False
 
     def result(self) -> Drive:

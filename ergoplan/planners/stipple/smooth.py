@@ -228,9 +228,9 @@ class SmoothDriver:
             u, w, use, step_of, instants = found
             commit = min(self.settings.commit_steps, p.steps - self.j)
             cmd = np.vstack([u[:commit], brake_to_rest(u[commit - 1], self.a_dt)])
-            poses, speeds = centre_path(self.pose, cmd, p)
-            if traffic.clear(self.index, self.j, poses[:, :2], speeds):
-                traffic.commit(self.index, self.j, poses[:, :2], speeds)
+            poses, stray = centre_path(self.pose, cmd, p)
+            if traffic.clear(self.index, self.j, poses[:, :2], stray):
+                traffic.commit(self.index, self.j, poses[:, :2], stray)
                 self.keep(u, w, use, step_of, instants, poses[commit], commit)
                 return True
         return self.chord(traffic)
@@ -265,7 +265,7 @@ class SmoothDriver:
         here = float(exact_signed_distance(p.region, x[None, :2])[0])
         self.guess = None
         blocked = False
-        for pick in candidates(self.points_mm, self.todo, x[:2], self.settings.look_ahead):
+        for pick in candidates(self.points_mm, self.todo, x[:2], self.settings.look_ahead, self.from_rest):
             point = self.todo[pick]
             target = self.points_mm[point]
             if not arcs_inside(p.region.boundary, x[None, :2], target[None], [here], [self.room[point]],
@@ -280,11 +280,11 @@ class SmoothDriver:
             fire = int(math.floor(n / rate / dt + 1e-9))
             if fire >= p.steps or n / rate >= p.duration_s - 1e-9:
                 continue
-            poses, speeds = centre_path(self.pose, cmd, p)
-            if not traffic.clear(self.index, self.j, poses[:, :2], speeds):
+            poses, stray = centre_path(self.pose, cmd, p)
+            if not traffic.clear(self.index, self.j, poses[:, :2], stray):
                 blocked = True
                 continue
-            traffic.commit(self.index, self.j, poses[:, :2], speeds)
+            traffic.commit(self.index, self.j, poses[:, :2], stray)
             self.wheels[self.j:arrive] = cmd
             self.pose, self.u_prev = poses[-1], np.zeros(2)
             self.tool_on[fire] = True

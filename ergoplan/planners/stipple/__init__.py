@@ -4,7 +4,8 @@
    herding with a spacing guard, every dimple at least `clearance_mm` inside the tool region (exact);
 2. split: equal counts per robot in compact box cells (recursive bisection), parts to the nearest robot;
    each tour runs from its robot's start or towards it, whichever keeps the bodies farther apart;
-3. tour: each robot's dimples in an open path from its start (nearest neighbour, then 2-opt);
+3. tour: each robot's dimples in an open path from its start (nearest neighbour, 2-opt, then 2-opt on
+   the steps the drive takes: turns between lines, at least a firing step each, and hops; tour.py);
 4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py), the robots'
    moves decided in time order (fleet.py), each only if it and the rest after it keep the separation
    from every other robot's planned path, at the records and between (traffic.py).
@@ -22,7 +23,7 @@ The wheel limits, not the path length, set how many periods a hop takes: the hea
 tour's turns, and a zigzag through blue noise asks for several periods per dimple whatever the spacing.
 So the set is placed again with the count that fits (scaled by what fitted, then bisected between the
 most that all fitted and the least that did not, `fit_rounds` placements at most); the largest set that
-fitted is planned (if none did, the one that placed the most), and dimples that do not fit are
+fitted is planned (if none did, the one that dropped the least share), and dimples that do not fit are
 reported in the result's notes, not dropped silently.
 """
 
@@ -149,7 +150,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     if settings.drive not in ("rest", "smooth"):
         raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
     window = WindowSolver(p, SmoothSettings()) if settings.drive == "smooth" else None
-    best, failed, most = None, None, None          # the most that all fitted; the least that did not
+    best, failed, closest = None, None, None       # the most that all fitted; the least that did not
     for round_ in range(settings.fit_rounds):
         placement = place(target, p.region, p.width_mm, p.height_mm, count, p.min_dimple_spacing_mm,
                           settings.clearance_mm)
@@ -163,8 +164,8 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
             parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts)
         dropped = sum(d.dropped for d in drives)
         this = (count, placement, parts, drives, dropped)
-        if most is None or count - dropped > most[0] - most[4]:
-            most = this
+        if closest is None or dropped / count < closest[4] / closest[0]:
+            closest = this
         if dropped == 0 and (best is None or count > best[0]):
             best = this
         elif dropped:
@@ -174,7 +175,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         count = next_count(count, dropped, best and best[0], failed, p.n_robots, settings)
         if count is None:
             break
-    count, placement, parts, drives, dropped = best or most
+    count, placement, parts, drives, dropped = best or closest
     separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
     notes = [f"stipple: {count} dimples placed of a budget of {budget} ({count / budget:.0%}: the wheel "
              f"limits set the periods per hop)"]

@@ -16,6 +16,10 @@ blue noise), and the wheel acceleration limit (200 mm/s^2 on a 29.6 mm base: 13.
 not the distance, the cost. A C^2 spline through the dimples in whole periods, tracked on the step grid,
 was measured first: 8.6 periods per dimple on club (120 s); rest to rest with a rest step after each
 turn 6.0; firing during the turn 4.8 (388 of 1,872 dimples fit in 120 s).
+
+`RestDriver` plans a hop at a time, when its last one ends, so the fleet (fleet.py) can decide the
+robots' hops in time order against each other's planned paths (traffic.py); `drive_robot` drives one
+robot as if alone. `step_costs` gives the tour (tour.two_opt_turns) the steps `move` takes.
 """
 
 from __future__ import annotations
@@ -131,7 +135,8 @@ class RestDriver:
     dimples of its tour whose hop is clear (traffic.py: of the region by the straight chord, of every
     other robot's planned path, then resting there), else of the `look_ahead` nearest remaining ones;
     with none clear it stays (`decide` says so and the fleet tells it when to try again). A hop that
-    would end after the duration ends the robot's run; a dimple no chord reaches stays unplanned."""
+    would end after the duration is not planned, nor a dimple no chord reaches; with none left that can
+    be, the robot parks at its start (`park`)."""
 
     def __init__(self, problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, look_ahead: int = 30):
         p = self.problem = problem
@@ -147,14 +152,12 @@ class RestDriver:
         shapely.prepare(p.region)
         self.boundary = p.region.boundary
         self.room = exact_signed_distance(p.region, self.points_mm, self.boundary)
-        self.here = float(exact_signed_distance(p.region, self.pose[None, :2], self.boundary)[0])
+        self.here = self.home_room = float(exact_signed_distance(p.region, self.pose[None, :2], self.boundary)[0])
 
-    def hop(self, pick: int) -> np.ndarray | None:
-        """Wheel speeds to the candidate, through the firing step of the dimple the robot is on; None
-        when its chord leaves the region."""
-        point = self.remaining[pick]
-        target = self.points_mm[point]
-        if not arcs_inside(self.boundary, self.pose[None, :2], target[None], [self.here], [self.room[point]],
+    def hop(self, target: np.ndarray, room_mm: float) -> np.ndarray | None:
+        """Wheel speeds to `target` (room_mm inside the region), through the firing step of the dimple
+        the robot is on; None when the chord leaves the region."""
+        if not arcs_inside(self.boundary, self.pose[None, :2], target[None], [self.here], [room_mm],
                            [np.hypot(*(target - self.pose[:2]))], 0.0)[0]:
             return None
         c, _ = move(self.pose, target, self.problem)
@@ -175,13 +178,15 @@ class RestDriver:
     def decide(self, traffic: Traffic) -> bool:
         """Plan the next hop from record j if one is clear (True), else leave the robot at rest (False;
         `done` when no hop can ever be planned: none left, out of time, or none reachable)."""
-        if not self.remaining or self.j >= self.problem.steps:
+        if self.j >= self.problem.steps:
             self.done = True
             return False
+        if not self.remaining:
+            return self.park(traffic)
         blocked = False
         # every other dimple once the first choices were blocked (two robots waiting on each other)
         for pick in candidates(self.points_mm, self.remaining, self.pose[:2], self.look_ahead, self.waiting):
-            cmd = self.hop(pick)
+            cmd = self.hop(self.points_mm[self.remaining[pick]], self.room[self.remaining[pick]])
             if cmd is None:
                 continue
             arrive = self.j + len(cmd)
@@ -203,9 +208,28 @@ class RestDriver:
             self.fired_at, self.j = fire, arrive
             self.waiting = False
             return True
-        self.done = not blocked
-        self.waiting = blocked
+        if not blocked:                     # nothing left that fits or is reachable
+            self.remaining.clear()
+            return self.park(traffic)
+        self.waiting = True
         return False
+
+    def park(self, traffic: Traffic) -> bool:
+        """Done with its dimples, the robot drives back to its start, out of the others' way, when that
+        is clear and fits (else it tries again later: False), then it is `done`."""
+        p = self.problem
+        home = np.asarray(p.start_poses[self.index][:2], float)
+        cmd = None if np.hypot(*(home - self.pose[:2])) < 1e-6 else self.hop(home, self.home_room)
+        if cmd is None or self.j + len(cmd) > p.steps:
+            self.done = True
+            return False
+        poses, stray = centre_path(self.pose, cmd, p)
+        if not traffic.clear(self.index, self.j, poses[:, :2], stray):
+            return False
+        traffic.commit(self.index, self.j, poses[:, :2], stray)
+        self.wheels[self.j:self.j + len(cmd)] = cmd
+        self.pose, self.j, self.done = poses[-1], self.j + len(cmd), True
+        return True
 
     def result(self) -> Drive:
         p = self.problem

@@ -55,7 +55,7 @@ class StippleSettings:
     """Tuning of the stipple planner (defaults are the measured ones)."""
 
     clearance_mm: float = 1.5      # dimples at least this far inside the region (the path bends between)
-    fit_rounds: int = 5            # placements with the count scaled to what fitted, then bisected
+    fit_rounds: int = 7            # placements with the count scaled to what fitted, then bisected
     fit_margin: float = 0.95       # the scaled count, times this
     fit_tolerance: float = 0.03    # bisection ends when what fits and what does not are this close
     first_fraction: float = 1.0    # of the budget: the first placement's count

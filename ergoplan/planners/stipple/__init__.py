@@ -12,12 +12,13 @@
 
 With `StippleSettings(drive="smooth")` (opt-in) steps 3-4 are serpentine bands (bands.py) driven
 without stopping by a receding window NLP that passes each dimple exactly at a firing instant
-(smooth.py). Measured on club (120 s, 4 robots, first_fraction 0.3, 2 fit rounds): 516 of 1,872
-dimples (3.6 periods per dimple; rest to rest 283, 6.6), metric 2.3e-5 at K = 24 and 5.0e-5 at K = 64
-(rest to rest 7.8e-5, 1.6e-4), TV 0.037 (0.059), least spacing 7.1 mm; but it does not keep robots
-apart yet (17 contacts), so rest to rest stays the default. The band's zigzag still limits it: at one
-dimple per period a robot's cell asks ~38 mm/s, where the wheel speed limit leaves ~24 degrees of turn
-per period.
+(smooth.py). Measured on club (120 s, 4 robots, first_fraction 0.3, 2 fit rounds), before the fleet
+kept robots apart: 516 of 1,872 dimples (3.6 periods per dimple; rest to rest 283, 6.6), metric 2.3e-5
+at K = 24 and 5.0e-5 at K = 64, TV 0.037, but 17 contacts. Kept apart (a window is refused when it or
+braking after it comes near another robot's path, and the robot falls back to rest to rest), with the
+defaults: 241 placed of a set of 260 that did not all fit, no contact, metric 2.6e-3 at K = 24, 1,095 s
+of wall time; so rest to rest stays the default. The band's zigzag still limits it: at one dimple per
+period a robot's cell asks ~38 mm/s, where the wheel speed limit leaves ~24 degrees of turn per period.
 
 The wheel limits, not the path length, set how many periods a hop takes: the heading must follow the
 tour's turns, and a zigzag through blue noise asks for several periods per dimple whatever the spacing.

@@ -3,25 +3,29 @@
 1. placement: an equal-mass blue-noise dimple set for the budget (robots x rate x duration), kernel
    herding with a spacing guard, every dimple at least `clearance_mm` inside the tool region (exact);
 2. split: equal counts per robot in compact box cells (recursive bisection), parts to the nearest robot;
-   each tour runs from its robot's start or towards it, whichever keeps the bodies farther apart, and
-   robots planned later put off a hop that would bring them near one planned before;
-3. tour: each robot's dimples in an open path from its start (nearest neighbour, then 2-opt);
-4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py).
+   each tour runs from its robot's start or towards it, whichever keeps the bodies farther apart;
+3. tour: each robot's dimples in an open path from its start (nearest neighbour, 2-opt, then 2-opt on
+   the steps the drive takes: turns between lines, at least a firing step each, and hops; tour.py);
+4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py), the robots'
+   moves decided in time order (fleet.py), each only if it and the rest after it keep the separation
+   from every other robot's planned path, at the records and between (traffic.py).
 
 With `StippleSettings(drive="smooth")` (opt-in) steps 3-4 are serpentine bands (bands.py) driven
 without stopping by a receding window NLP that passes each dimple exactly at a firing instant
-(smooth.py). Measured on club (120 s, 4 robots, first_fraction 0.3, 2 fit rounds): 516 of 1,872
-dimples (3.6 periods per dimple; rest to rest 283, 6.6), metric 2.3e-5 at K = 24 and 5.0e-5 at K = 64
-(rest to rest 7.8e-5, 1.6e-4), TV 0.037 (0.059), least spacing 7.1 mm; but it does not keep robots
-apart yet (17 contacts), so rest to rest stays the default. The band's zigzag still limits it: at one
-dimple per period a robot's cell asks ~38 mm/s, where the wheel speed limit leaves ~24 degrees of turn
-per period.
+(smooth.py). Measured on club (120 s, 4 robots, first_fraction 0.3, 2 fit rounds), before the fleet
+kept robots apart: 516 of 1,872 dimples (3.6 periods per dimple; rest to rest 283, 6.6), metric 2.3e-5
+at K = 24 and 5.0e-5 at K = 64, TV 0.037, but 17 contacts. Kept apart (a window is refused when it or
+braking after it comes near another robot's path, and the robot falls back to rest to rest), with the
+defaults: 241 placed of a set of 260 that did not all fit, no contact, metric 2.6e-3 at K = 24, 1,095 s
+of wall time; so rest to rest stays the default. The band's zigzag still limits it: at one dimple per
+period a robot's cell asks ~38 mm/s, where the wheel speed limit leaves ~24 degrees of turn per period.
 
 The wheel limits, not the path length, set how many periods a hop takes: the heading must follow the
 tour's turns, and a zigzag through blue noise asks for several periods per dimple whatever the spacing.
-So the set is placed again with the count that fits (`fit_rounds` times, scaled by what fitted);
-dimples that still do not fit are reported (the result's `unreached`, and its notes), not dropped
-silently.
+So the set is placed again with the count that fits (scaled by what fitted, then bisected between the
+most that all fitted and the least that did not, `fit_rounds` placements at most); the largest set that
+fitted is planned (if none did, the one that dropped the least share), and dimples that do not fit are
+reported (the result's `unreached`, and its notes), not dropped silently.
 """
 
 from __future__ import annotations
@@ -36,12 +40,13 @@ import numpy as np
 from ...ergodic import reconstruct
 from ..base import PlanningError, PlanningProblem, PlanResult, SolverStats, Unreached, check_start, tool_point
 from ..output import PlanOutput, trajectory_result
-from .drive import drive_robot
+from .drive import RestDriver, drive_robot, step_costs
+from .fleet import drive_fleet
 from .bands import serpentine
 from .placement import place
-from .smooth import SmoothSettings, WindowSolver, drive_smooth
+from .smooth import SmoothDriver, SmoothSettings, WindowSolver
 from .split import assign
-from .tour import nearest_neighbour, two_opt
+from .tour import nearest_neighbour, two_opt, two_opt_turns
 
 METHOD = "stipple"
 NOT_PLANNED = "placed, but no hop reaches it within the plan's duration"
@@ -52,8 +57,9 @@ class StippleSettings:
     """Tuning of the stipple planner (defaults are the measured ones)."""
 
     clearance_mm: float = 1.5      # dimples at least this far inside the region (the path bends between)
-    fit_rounds: int = 4            # placements with the count scaled to what fitted
+    fit_rounds: int = 7            # placements with the count scaled to what fitted, then bisected
     fit_margin: float = 0.95       # the scaled count, times this
+    fit_tolerance: float = 0.03    # bisection ends when what fits and what does not are this close
     first_fraction: float = 1.0    # of the budget: the first placement's count
     drive: str = "rest"            # "rest": 2-opt tour, rest to rest; "smooth": serpentine bands, no stops
     band_width_fraction: float = 0.6   # smooth: band width over the part's mean dimple spacing
@@ -99,19 +105,31 @@ def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts)
     """Each robot's part in a 2-opt tour, from its start or towards it (whichever keeps the bodies
     apart), driven rest to rest: (the parts in visiting order, the drives)."""
     options = []
+    turn_cost, length_cost = step_costs(p)
     for i, part in enumerate(parts):
         pts = points_mm[part]
-        order = part[two_opt(pts, nearest_neighbour(pts, starts[i]))]
+        tour = two_opt(pts, nearest_neighbour(pts, starts[i]))
+        order = part[two_opt_turns(pts, tour, starts[i], turn_cost, length_cost)]
         options.append([(order, drive_robot(p, i, points_mm[order]))])
         if p.n_robots > 1:
             back = order[::-1]
             options[-1].append((back, drive_robot(p, i, points_mm[back])))
     choice, _ = keep_apart(options)
     parts = [options[i][c][0] for i, c in enumerate(choice)]
-    drives = []
-    for i, order in enumerate(parts):
-        drives.append(drive_robot(p, i, points_mm[order], [d.trajectory.pose[:, :2] for d in drives]))
-    return parts, drives
+    return parts, drive_fleet(p, [RestDriver(p, i, points_mm[order]) for i, order in enumerate(parts)])
+
+
+def next_count(count: int, dropped: int, fitted: int | None, failed: int | None, n_robots: int,
+               settings: StippleSettings) -> int | None:
+    """The count to place next: until a set fits all, what fitted times `fit_margin`; then halfway
+    between the most that fitted and the least that did not, until they are `fit_tolerance` apart
+    (None: stop)."""
+    if fitted is None:
+        nxt = max(n_robots, int((count - dropped) * settings.fit_margin))
+        return None if nxt >= count else nxt
+    if failed is None or failed - fitted <= max(n_robots, settings.fit_tolerance * fitted):
+        return None
+    return (fitted + failed) // 2
 
 
 def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = None,
@@ -134,6 +152,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     if settings.drive not in ("rest", "smooth"):
         raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
     window = WindowSolver(p, SmoothSettings()) if settings.drive == "smooth" else None
+    best, failed, closest = None, None, None       # the most that all fitted; the least that did not
     for round_ in range(settings.fit_rounds):
         placement = place(target, p.region, p.width_mm, p.height_mm, count, p.min_dimple_spacing_mm,
                           settings.clearance_mm)
@@ -141,24 +160,32 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         if window is not None:
             parts = [part[serpentine(placement.points_mm[part], starts[i], settings.band_width_fraction)]
                      for i, part in enumerate(parts)]
-            drives = [drive_smooth(p, i, placement.points_mm[part], window) for i, part in enumerate(parts)]
+            drives = drive_fleet(p, [SmoothDriver(p, i, placement.points_mm[part], window)
+                                     for i, part in enumerate(parts)])
         else:
             parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts)
-        separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
         dropped = sum(d.dropped for d in drives)
+        this = (count, placement, parts, drives, dropped)
+        if closest is None or dropped / count < closest[4] / closest[0]:
+            closest = this
+        if dropped == 0 and (best is None or count > best[0]):
+            best = this
+        elif dropped:
+            failed = count if failed is None else min(failed, count)
         if progress is not None:
             progress(p.duration_s * (round_ + 1) / settings.fit_rounds, p.duration_s, float("nan"))
-        if dropped == 0 or round_ == settings.fit_rounds - 1:
+        count = next_count(count, dropped, best and best[0], failed, p.n_robots, settings)
+        if count is None:
             break
-        placed = count - dropped
-        count = max(p.n_robots, int(placed * settings.fit_margin))
+    count, placement, parts, drives, dropped = best or closest
+    separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
     notes = [f"stipple: {count} dimples placed of a budget of {budget} ({count / budget:.0%}: the wheel "
              f"limits set the periods per hop)"]
     if dropped:
         notes.append(f"stipple: {dropped} placed dimples do not fit in {p.duration_s:g} s and are not planned")
     if separation_mm < p.separation_mm:
         notes.append(f"stipple: robot centres come within {separation_mm:.1f} mm at the records (the problem "
-                     f"asks {p.separation_mm:g} mm): a robot waited the most it may at a dimple")
+                     f"asks {p.separation_mm:g} mm): they start that close")
     fired = [d.trajectory.dimples[:, 1:3] for d in drives]
     planned = [placement.points_mm[part][d.order] for part, d in zip(parts, drives)]
     errors = np.concatenate([np.hypot(*(f - q).T) for f, q in zip(fired, planned)] + [np.zeros(0)])

@@ -16,6 +16,10 @@ blue noise), and the wheel acceleration limit (200 mm/s^2 on a 29.6 mm base: 13.
 not the distance, the cost. A C^2 spline through the dimples in whole periods, tracked on the step grid,
 was measured first: 8.6 periods per dimple on club (120 s); rest to rest with a rest step after each
 turn 6.0; firing during the turn 4.8 (388 of 1,872 dimples fit in 120 s).
+
+`RestDriver` plans a hop at a time, when its last one ends, so the fleet (fleet.py) can decide the
+robots' hops in time order against each other's planned paths (traffic.py); `drive_robot` drives one
+robot as if alone. `step_costs` gives the tour (tour.two_opt_turns) the steps `move` takes.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import shapely
 from ..arc_inside import arcs_inside
 from ..base import PlanningProblem, RobotTrajectory, exact_signed_distance, make_trajectory
 from ..kinematics import step_pose
+from .traffic import Traffic, stray_mm
 
 
 @dataclass(frozen=True)
@@ -51,6 +56,28 @@ def profile(amount: float, per_step: float, cap: float) -> np.ndarray:
         if shape.sum() >= amount:
             return shape * (amount / shape.sum())
         n += 1
+
+
+def ramp_steps(amount, per_step: float, cap: float):
+    """`len(profile(amount, per_step, cap))` made continuous (a triangle, past the cap a trapezoid): the
+    steps a rest-to-rest ramp takes, for costs that must change smoothly with the amount."""
+    amount = np.asarray(amount, float)
+    return np.where(amount <= cap * cap / per_step, 2.0 * np.sqrt(amount / per_step), amount / cap + cap / per_step)
+
+
+def step_costs(problem: PlanningProblem, accel_share: float = 0.95):
+    """(turn_cost(angle_rad), length_cost(mm)): the steps `move` takes to turn in place and to drive,
+    continuous; a turn costs at least the step that fires the dimple it is made on."""
+    b, dt = problem.robot.wheel_base_mm, problem.timestep_s
+    a_dt = accel_share * problem.robot.max_accel_mm_s2 * dt
+    cap = 0.95 * problem.robot.max_wheel_speed_mm_s
+
+    def turn_cost(angle_rad):
+        return np.maximum(ramp_steps(np.abs(angle_rad) * b / (2.0 * dt), a_dt, cap), 1.0)
+
+    def length_cost(length_mm):
+        return ramp_steps(length_mm / dt, a_dt, cap)
+    return turn_cost, length_cost
 
 
 def move(pose: np.ndarray, target_xy: np.ndarray, problem: PlanningProblem, accel_share: float = 0.95
@@ -78,110 +105,148 @@ def move(pose: np.ndarray, target_xy: np.ndarray, problem: PlanningProblem, acce
     return wheels, float(pose[2] + turn)
 
 
-def margin_mm(pose: np.ndarray, cmd: np.ndarray, j: int, others, problem: PlanningProblem, stay_steps: int = 6
-              ) -> float:
-    """Least distance from the others, less what the separation needs (the problem's separation plus two
-    steps' travel of both bodies at full speed, for the motion between records), of the centre driven
-    by `cmd` from step j and then staying `stay_steps` (a quarter turn and the wait for the next instant)."""
-    p = problem
-    dt, b = p.timestep_s, p.robot.wheel_base_mm
-    path = [pose[:2]]
-    x = pose
-    for c in cmd:
-        x = step_pose(x, c, dt, b)
-        path.append(x[:2])
-    path += [x[:2]] * stay_steps
-    path = np.array(path)
-    rows = np.arange(j, min(j + len(path), p.steps + 1))
-    need = p.separation_mm + 2 * p.robot.max_wheel_speed_mm_s * dt
-    if not len(rows) or not len(others):
-        return np.inf
-    gap = np.asarray(others)[:, rows] - path[None, :len(rows)]
-    return float(np.sqrt(np.min(np.einsum("nlk,nlk->nl", gap, gap)))) - need
+def centre_path(pose: np.ndarray, cmd: np.ndarray, problem: PlanningProblem) -> tuple[np.ndarray, np.ndarray]:
+    """Poses (m + 1, 3) from `pose` under wheel speeds (m, 2) held a step each, and how far each step's
+    arc strays from its chord (m,; traffic.stray_mm)."""
+    dt, b = problem.timestep_s, problem.robot.wheel_base_mm
+    poses = np.empty((len(cmd) + 1, 3))
+    poses[0] = pose
+    for k, c in enumerate(cmd):
+        poses[k + 1] = step_pose(poses[k], c, dt, b)
+    return poses, stray_mm(np.asarray(cmd, float).reshape(-1, 2), dt, b)
 
 
+def candidates(points_mm: np.ndarray, remaining: list[int], xy: np.ndarray, look_ahead: int, every: bool = False
+               ) -> list[int]:
+    """Positions in `remaining` (indices into points_mm) to try, in order: the tour's next `look_ahead`,
+    then the `look_ahead` others nearest to xy (`every`: all the others, nearest first)."""
+    first = list(range(min(look_ahead, len(remaining))))
+    if len(remaining) <= look_ahead:
+        return first
+    rest = np.array(remaining[look_ahead:])
+    near = np.argsort(np.hypot(*(points_mm[rest] - xy).T), kind="stable")
+    return first + [look_ahead + int(i) for i in (near if every else near[:look_ahead])]
 
 
-def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, others=(),
-                max_wait_steps: int = 150, look_ahead: int = 30) -> Drive:
-    """The robot's records through its ordered dimples (n, 2) within the job's duration (tool offset 0).
+class RestDriver:
+    """One robot through its ordered dimples (n, 2), rest to rest, a hop at a time (tool offset 0).
 
-    `others`: centre positions (steps + 1, 2) of robots planned before this one. A hop whose motion,
-    or the first steps at its dimple, comes closer to one of them than the problem's separation plus
-    the distance two bodies can close in two steps is put off: the robot takes the first of the next
-    `look_ahead` dimples of its tour that is clear, else of the `look_ahead` nearest remaining ones, or
-    waits a step where it is (up to `max_wait_steps`, then it goes anyway and verify reports the
-    contact). A hop whose straight chord leaves the region (a keep-out between) is put off the same way;
-    a dimple no chord reaches stays unplanned and is reported."""
-    p = problem
-    dt, rate, b = p.timestep_s, p.rate_hz, p.robot.wheel_base_mm
-    steps, T = p.steps, 1.0 / p.rate_hz
-    pose = np.array(p.start_poses[robot_index], float)
-    wheels = np.zeros((steps, 2))
-    tool_on = np.zeros(steps + 1, bool)
-    j, placed = 0, 0                                  # j: the step the robot leaves its position at
-    remaining = list(range(len(points_mm)))
-    others = np.asarray(others, float).reshape(-1, steps + 1, 2)
-    fired_at = None                                   # the step that fires the dimple the robot is on
-    visited = []
-    waited = 0
-    region = p.region
-    boundary = region.boundary
-    shapely.prepare(region)
-    room = exact_signed_distance(region, points_mm, boundary)
-    here = float(exact_signed_distance(region, pose[None, :2], boundary)[0])
-    while remaining:
-        cmd = None
-        candidates = range(min(look_ahead, len(remaining)))
-        if len(remaining) > look_ahead:
-            rest = np.array(remaining[look_ahead:])
-            near = np.argsort(np.hypot(*(points_mm[rest] - pose[:2]).T), kind="stable")[:look_ahead]
-            candidates = list(candidates) + [look_ahead + int(i) for i in near]
-        best = (-np.inf, None, None)
-        for pick in candidates:
-            target = points_mm[remaining[pick]]
-            if not arcs_inside(boundary, pose[None, :2], target[None], [here], [room[remaining[pick]]],
-                               [np.hypot(*(target - pose[:2]))], 0.0)[0]:
-                continue                              # the straight hop would leave the region
-            c, _ = move(pose, points_mm[remaining[pick]], p)
-            if fired_at is not None:
-                spin = int(np.count_nonzero(c[:, 0] != c[:, 1]))
-                c = np.vstack([c[:spin], np.zeros((max(0, fired_at + 1 - (j + spin)), 2)), c[spin:]])
-            m = margin_mm(pose, c, j, others, p) if len(others) else np.inf
-            if m >= 0 or waited >= max_wait_steps:
-                cmd = c
-                break
-            if m > best[0]:
-                best = (m, pick, c)
-        if cmd is None and margin_mm(pose, np.zeros((0, 2)), j, others, p) < 0 and best[1] is not None:
-            pick, cmd = best[1], best[2]              # staying is not safe either: the best way out
-        if cmd is None:                               # nothing near is clear: wait a step where it is
-            j += 1
-            waited += 1
-            if j >= steps:
-                break
-            continue
-        waited = 0
-        point = remaining.pop(pick)
-        arrive = j + len(cmd)
-        n = int(math.ceil(arrive * dt * rate - 1e-9))  # first instant at or after the arrival
-        fire = int(math.floor(n * T / dt + 1e-9))       # the step that holds it
-        if fire >= steps or n * T >= p.duration_s - 1e-9:
-            remaining.insert(0, point)
-            break
-        wheels[j:arrive] = cmd
-        for c in cmd:
-            pose = step_pose(pose, c, dt, b)
-        tool_on[fire] = True
-        here = float(room[point])
-        placed += 1
-        visited.append(point)
-        # the next turn starts at once: turning in place, the tool stays on this dimple, so it fires
-        # during the turn; the robot rests after the turn only for what is left of the wait
-        fired_at, j = fire, arrive
-    poses = np.empty((steps + 1, 3))
-    poses[0] = p.start_poses[robot_index]
-    for k in range(steps):
-        poses[k + 1] = step_pose(poses[k], wheels[k], dt, b)
-    traj = make_trajectory(dt, poses, wheels, tool_on, rate, p.robot)
-    return Drive(traj, placed, len(points_mm) - placed, np.array(visited, int))
+    At each decision (record `j`, where the robot rests) it takes the first of the next `look_ahead`
+    dimples of its tour whose hop is clear (traffic.py: of the region by the straight chord, of every
+    other robot's planned path, then resting there), else of the `look_ahead` nearest remaining ones;
+    with none clear it stays (`decide` says so and the fleet tells it when to try again). A hop that
+    would end after the duration is not planned, nor a dimple no chord reaches; with none left that can
+    be, the robot parks at its start (`park`)."""
+
+    def __init__(self, problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, look_ahead: int = 30):
+        p = self.problem = problem
+        self.index, self.points_mm, self.look_ahead = robot_index, np.asarray(points_mm, float), look_ahead
+        self.pose = np.array(p.start_poses[robot_index], float)
+        self.wheels = np.zeros((p.steps, 2))
+        self.tool_on = np.zeros(p.steps + 1, bool)
+        self.j, self.done = 0, False                 # j: the record the robot leaves its position at
+        self.remaining = list(range(len(self.points_mm)))
+        self.fired_at = None                         # the step that fires the dimple the robot is on
+        self.visited = []
+        self.waiting = False                         # the last decision found every hop blocked
+        shapely.prepare(p.region)
+        self.boundary = p.region.boundary
+        self.room = exact_signed_distance(p.region, self.points_mm, self.boundary)
+        self.here = self.home_room = float(exact_signed_distance(p.region, self.pose[None, :2], self.boundary)[0])
+
+    def hop(self, target: np.ndarray, room_mm: float) -> np.ndarray | None:
+        """Wheel speeds to `target` (room_mm inside the region), through the firing step of the dimple
+        the robot is on; None when the chord leaves the region."""
+        if not arcs_inside(self.boundary, self.pose[None, :2], target[None], [self.here], [room_mm],
+                           [np.hypot(*(target - self.pose[:2]))], 0.0)[0]:
+            return None
+        c, _ = move(self.pose, target, self.problem)
+        if self.fired_at is not None:
+            # turning in place the tool stays on this dimple, so the turn runs while it fires; the
+            # drive starts after the firing step
+            spin = int(np.count_nonzero(c[:, 0] != c[:, 1]))
+            c = np.vstack([c[:spin], np.zeros((max(0, self.fired_at + 1 - (self.j + spin)), 2)), c[spin:]])
+        return c
+
+    def firing_step(self, arrive: int) -> int | None:
+        """The step holding the first firing instant at or after record `arrive`, None past the run."""
+        p = self.problem
+        n = int(math.ceil(arrive * p.timestep_s * p.rate_hz - 1e-9))
+        fire = int(math.floor(n / p.rate_hz / p.timestep_s + 1e-9))
+        return None if fire >= p.steps or n / p.rate_hz >= p.duration_s - 1e-9 else fire
+
+    def decide(self, traffic: Traffic) -> bool:
+        """Plan the next hop from record j if one is clear (True), else leave the robot at rest (False;
+        `done` when no hop can ever be planned: none left, out of time, or none reachable)."""
+        if self.j >= self.problem.steps:
+            self.done = True
+            return False
+        if not self.remaining:
+            return self.park(traffic)
+        blocked = False
+        # every other dimple once the first choices were blocked (two robots waiting on each other)
+        for pick in candidates(self.points_mm, self.remaining, self.pose[:2], self.look_ahead, self.waiting):
+            cmd = self.hop(self.points_mm[self.remaining[pick]], self.room[self.remaining[pick]])
+            if cmd is None:
+                continue
+            arrive = self.j + len(cmd)
+            fire = self.firing_step(arrive)
+            if fire is None:
+                continue
+            poses, stray = centre_path(self.pose, cmd, self.problem)
+            if not traffic.clear(self.index, self.j, poses[:, :2], stray):
+                blocked = True
+                continue
+            traffic.commit(self.index, self.j, poses[:, :2], stray)
+            point = self.remaining.pop(pick)
+            self.wheels[self.j:arrive] = cmd
+            self.pose = poses[-1]
+            self.tool_on[fire] = True
+            self.here = float(self.room[point])
+            self.visited.append(point)
+            # the next turn starts at once; the robot rests after it only for what is left of the wait
+            self.fired_at, self.j = fire, arrive
+            self.waiting = False
+            return True
+        if not blocked:                     # nothing left that fits or is reachable
+            self.remaining.clear()
+            return self.park(traffic)
+        self.waiting = True
+        return False
+
+    def park(self, traffic: Traffic) -> bool:
+        """Done with its dimples, the robot drives back to its start, out of the others' way, when that
+        is clear and fits (else it tries again later: False), then it is `done`."""
+        p = self.problem
+        home = np.asarray(p.start_poses[self.index][:2], float)
+        cmd = None if np.hypot(*(home - self.pose[:2])) < 1e-6 else self.hop(home, self.home_room)
+        if cmd is None or self.j + len(cmd) > p.steps:
+            self.done = True
+            return False
+        poses, stray = centre_path(self.pose, cmd, p)
+        if not traffic.clear(self.index, self.j, poses[:, :2], stray):
+            return False
+        traffic.commit(self.index, self.j, poses[:, :2], stray)
+        self.wheels[self.j:self.j + len(cmd)] = cmd
+        self.pose, self.j, self.done = poses[-1], self.j + len(cmd), True
+        return True
+
+    def result(self) -> Drive:
+        p = self.problem
+        dt, b = p.timestep_s, p.robot.wheel_base_mm
+        poses = np.empty((p.steps + 1, 3))
+        poses[0] = p.start_poses[self.index]
+        for k in range(p.steps):
+            poses[k + 1] = step_pose(poses[k], self.wheels[k], dt, b)
+        traj = make_trajectory(dt, poses, self.wheels, self.tool_on, p.rate_hz, p.robot)
+        placed = len(self.visited)
+        return Drive(traj, placed, len(self.points_mm) - placed, np.array(self.visited, int))
+
+
+def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray) -> Drive:
+    """The robot's records through its ordered dimples (n, 2) as if it were alone (rest to rest)."""
+    driver = RestDriver(problem, robot_index, points_mm)
+    traffic = Traffic(problem, members=[robot_index])
+    while not driver.done:
+        driver.decide(traffic)                # alone, no hop is ever blocked: it plans one or is done
+    return driver.result()

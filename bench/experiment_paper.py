@@ -47,6 +47,8 @@ def paper(args) -> None:
                   key=lambda c: (c.seed, c.objective, c.communication))
     from ergoplan.sim.trials import default_workers, ordered_map
 
+    if args.summary_only:
+        todo = []
     t0 = time.perf_counter()
     workers = args.workers or default_workers()
     for i in range(0, len(todo), workers):
@@ -149,6 +151,7 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("-o", "--output", default="bench-experiment-paper")
     p.add_argument("--cases", default=None, help="comma-separated, e.g. club-full,dog-none (default: all four)")
+    p.add_argument("--summary-only", action="store_true", help="run nothing: the figures of the rows recorded")
     c = sub.add_parser("contacts")
     c.add_argument("--seeds", type=int, default=20)
     b = sub.add_parser("bounce")

@@ -180,3 +180,22 @@ def test_a_missing_or_mismatched_link_is_one_line_exit_2(cli, chain, tmp_path):
     log.write_bytes(log.read_bytes()[:-1])
     err = refused(chain / "rest.plan", "--link", elsewhere / "scene.plan", "--link", elsewhere / "kept" / "logs")
     assert f"{log}: not the log" in err and "changed since the replan" in err
+
+
+def test_a_continuation_is_verified_as_a_chain_by_default_and_alone_with_no_chain(cli, chain, tmp_path):
+    """Without a flag, verify of a continuation checks its chain (what a shop verifies is the workpiece);
+    --no-chain checks the plan alone; moved away from its parent, the default is a one-line error (exit 2)
+    naming the missing plan, and --no-chain still verifies it."""
+    by_default = figures(cli("verify", chain / "rest.plan", "--json").json())
+    assert "chain.coverage.dimple-metric" in by_default
+    alone = cli("verify", chain / "rest.plan", "--no-chain", "--json")
+    assert alone.code in (0, 1) and not any(name.startswith("chain.") for name in figures(alone.json()))
+    root = figures(cli("verify", chain / "scene.plan", "--json").json())
+    assert not any(name.startswith("chain.") for name in root)          # not a continuation: no chain
+    moved = tmp_path / "elsewhere" / "rest.plan"
+    moved.parent.mkdir()
+    shutil.copytree(chain / "rest.plan", moved)
+    lost = cli("verify", moved)
+    assert lost.code == 2 and "the plan it continues" in lost.err and "--link" in lost.err
+    assert len(lost.err.strip().splitlines()) == 1
+    assert cli("verify", moved, "--no-chain").code in (0, 1)

@@ -50,10 +50,12 @@ def verify(plan: Annotated[Path, opt.plan_folder("The plan folder (manifest.json
            min_dimple_spacing_mm: float = typer.Option(None, "--min-dimple-spacing-mm",
                                                        help="Gate the least dimple spacing at this (mm; "
                                                             "overrides acceptance.min_dimple_spacing_mm)."),
-           chain: bool = typer.Option(False, "--chain",
+           chain: bool = typer.Option(None, "--chain/--no-chain",
                                       help="PLAN is a continuation (`ergoplan replan`): also check the whole "
                                            "chain of plans and logs it continues, against the job (--as-built: "
-                                           "PLAN's own logs; without it, its planned dimples)."),
+                                           "PLAN's own logs; without it, its planned dimples). Default: on "
+                                           "for a continuation plan; --no-chain checks PLAN alone.",
+                                      show_default=False),
            links: list[Path] = typer.Option(None, "--link", metavar="DIR",
                                             help="With --chain: a plan or log folder of the chain that is not "
                                                  "beside PLAN (repeatable; implies --chain)."),
@@ -68,8 +70,11 @@ def verify(plan: Annotated[Path, opt.plan_folder("The plan folder (manifest.json
                  "feature_mm": feature_mm, "on_plan_mm": on_plan_mm, "min_placed_fraction": min_placed_fraction,
                  "max_as_built_ratio": max_as_built_ratio, "max_tracking_p95_mm": max_tracking_p95_mm,
                  "min_dimple_spacing_mm": min_dimple_spacing_mm}
-    report = run_checks(plan, job=job, overrides=overrides, as_built=as_built, chain=chain or bool(links),
-                        links=links or ())
+    from ..verify.chain import is_continuation
+
+    if chain is None:
+        chain = bool(links) or is_continuation(plan)
+    report = run_checks(plan, job=job, overrides=overrides, as_built=as_built, chain=chain, links=links or ())
     html_path = write_report(report, report_dir) if report_dir is not None else None
     if json_output:
         document = report.to_dict()

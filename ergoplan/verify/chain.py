@@ -76,6 +76,16 @@ def _plan_id_of(folder: Path) -> str | None:
     return document.get("plan_id") if isinstance(document, dict) else None
 
 
+def is_continuation(folder: Path) -> bool:
+    """Whether the plan folder's manifest names a parent plan (a continuation, `ergoplan replan`); False for
+    a folder without a readable manifest (verify's integrity checks say what is wrong with it)."""
+    try:
+        document = json.loads((Path(folder) / "manifest.json").read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return False
+    return isinstance(document, dict) and bool(document.get("parent_plan_id"))
+
+
 def _beside(folder: Path) -> list[Path]:
     """The folders beside `folder` and, for a plan inside a run folder, the run's plan beside that."""
     folder = folder.resolve()

@@ -24,6 +24,7 @@ import numpy as np
 
 from ergofw import config as fw_config
 from ergofw import executive as fw_executive
+from ergofw import runlog as fw_runlog
 from ergofw import log as fw_log
 from ergofw import protocol as fw_protocol
 from ergofw import tracking
@@ -292,7 +293,7 @@ class _Robot:
             self.aimed.append(aim)
 
     def result(self, start_ms: int) -> RobotRun:
-        path = Path(self.log_dir) / fw_executive.LOG_FILE
+        path = Path(self.log_dir) / fw_runlog.LOG_FILE
         data = path.read_bytes() if path.is_file() else b""
         log = fw_log.decode_log(data) if data else None
         s = np.array(self.samples, dtype=float).reshape(-1, 12)

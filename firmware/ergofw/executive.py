@@ -31,12 +31,11 @@ a bump (`bump_rejoin`):
 Every log entry carries the plan clock as well as the run time.
 
 No flash in the control path: START reads the plan's records into RAM, and the run is logged to
-a RAM buffer written to flash only while the robot is halted (a stopping fault, STOP, DONE).
+a RAM buffer written to flash only while the robot is halted (runlog.py).
 `guarded_step` contains any exception of a step: wheels and tool off, F_INTERNAL latched (HELLO
 reports FAULT) until the next START, and the caller (the control task) carries on.
 """
 import math
-import os
 
 from ergofw import contract
 from ergofw import planfile
@@ -47,17 +46,17 @@ from ergofw import dimpler as dimpler_mod
 from ergofw import bump
 from ergofw import faults as faults_mod
 from ergofw import log as log_mod
+from ergofw import runlog as runlog_mod
 from ergofw import clock
 from ergofw import motor as motor_mod
 
-LOG_FILE = "run.log"
-PREV_LOG_FILE = "run.prev"
 REJOIN_FLAG_MS = 2000  # dimples this soon after a rejoin are flagged DIMPLE_REJOINING
 
 
 class Executive:
     """actuators: object with set_wheels(left_mm_s, right_mm_s), stop_wheels(), fire_tool(now_ms),
-    tool_off(). store: a store.PlanStore. log_dir: folder for run.log (None: no log)."""
+    tool_off(). store: a store.PlanStore. log_dir: folder for run.log (None: no log). `log` is the
+    run's log being written (runlog.RunLog.current) or None."""
 
     def __init__(self, cfg, store, actuators, log_dir=None, ticks_diff=clock.ticks_diff):
         self.cfg = cfg
@@ -71,6 +70,7 @@ class Executive:
                                              cfg.hold_mm, cfg.wheel_base_mm, cfg.max_wheel_mm_s)
         self.faults = faults_mod.FaultMonitor(cfg.loc_timeout_ms, cfg.track_limit_mm, cfg.fault_retry_ms,
                                               cfg.max_retries, cfg.require_localization)
+        self.runlog = runlog_mod.RunLog(cfg, self.faults, log_dir)
         angles = [a * math.pi / 180.0 for a in cfg.bump_angles_deg]
         self.bumps = bump.BumpMonitor(angles, actuators.stop_wheels, cfg.bump_debounce_ms)
         self.rng = bump.robot_rng(cfg.robot_id, cfg.seed)
@@ -113,7 +113,6 @@ class Executive:
         self.bumps_in_row = 0     # bumps since the robot last tracked its plan for REJOIN_FLAG_MS
         self.skipped_ms = 0       # plan time skipped after bumps in this run
         self.last_error = None    # what the last contained exception said
-        self._ram_log = None      # log.RamLog, kept between runs (allocated once)
         self.shifted_ms = 0       # schedule delay after bumps in this run (shift)
         self.schedule_offset_ms = 0  # the plan's schedule: run time minus this
         self._shift_pending = 0   # shift: random delay to add when the robot is back on its plan
@@ -223,7 +222,7 @@ class Executive:
                 self.state = protocol.S_IDLE
                 self.refusal = "armed plan does not read: %s" % (e,)
                 return protocol.E_FORMAT
-        self._prepare_log()
+        self.runlog.prepare(self.end_ms, self.position_trigger)
         self.faults.set(faults_mod.F_INTERNAL, False)  # a new START clears the latch
         self.start_at = clock.ticks_add(now_ms, delay_ms) if delay_ms else now_ms
         self.state = protocol.S_WAITING
@@ -258,7 +257,7 @@ class Executive:
         self._paused_at = now_ms
         self.state = protocol.S_PAUSED
         self._event(log_mod.EV_PAUSE)
-        self._save_log()  # halted: flash may be written (a long pause is a battery swap)
+        self.runlog.save()  # halted: flash may be written (a long pause is a battery swap)
         return 0
 
     def resume(self, now_ms):
@@ -331,7 +330,7 @@ class Executive:
         if self.cam is not None:
             self.cam.reset()
         self._cam_plan_ms = 0
-        self._new_log()
+        self.log = self.runlog.open(self.store.armed_sha256())
         if self.log is not None:
             self.log.plan_ms = 0
         self._event(log_mod.EV_START)
@@ -654,7 +653,7 @@ class Executive:
                 self.act.stop_wheels()
                 self.act.tool_off()
                 self._event(log_mod.EV_FAULT, stop_bits)
-                self._save_log()  # halted: the one time in a run that flash may be written
+                self.runlog.save()  # halted: the one time in a run that flash may be written
             else:
                 self._event(log_mod.EV_FAULT_CLEAR)
             self._fault_bits_logged = stop_bits
@@ -688,100 +687,27 @@ class Executive:
         try:
             self.last_error = "%s: %s" % (type(error).__name__, error)
             self._event(log_mod.EV_FAULT, faults_mod.F_INTERNAL)
-            self._save_log()
+            self.runlog.save()
         except Exception:
             pass
 
-    # --- log file
+    # --- log file (runlog.RunLog)
     def log_path(self):
-        if self.log_dir is None:
-            return None
-        return self.log_dir.rstrip("/") + "/" + LOG_FILE
-
-    def _log_capacity(self):
-        """Entries for this plan: poses and dimples (and, with the position trigger, every planned
-        dimple's fate) over 1.5 times its duration, plus events."""
-        cfg = self.cfg
-        if cfg.log_ram_entries:
-            return cfg.log_ram_entries
-        per_s = 1000.0 / cfg.pose_log_ms + cfg.dimple_rate_hz * (2 if self.position_trigger else 1)
-        return int(1.5 * self.end_ms * 0.001 * per_s) + 256
-
-    def _prepare_log(self):
-        """At START, before the run: a RAM log big enough for the plan (allocated once, reused)."""
-        if self.log_dir is None:
-            return
-        need = self._log_capacity()
-        if self._ram_log is not None and self._ram_log.capacity >= need:
-            return
-        self._ram_log = None
-        while True:
-            try:
-                self._ram_log = log_mod.RamLog(need)
-                return
-            except MemoryError:
-                if need < 512:
-                    return  # no log this run: F_LOG_LOST at its start
-                need //= 2
-
-    def _new_log(self):
-        self._close_log()
-        if self._ram_log is None:
-            if self.log_dir is not None:
-                self.faults.set(faults_mod.F_LOG_LOST)  # no RAM for a log
-            return
-        self._ram_log.reset(self.cfg.robot_id, self.store.armed_sha256())
-        self.log = self._ram_log
-
-    def _save_log(self):
-        """Write the RAM log's new bytes to log_dir/run.log (the first save of a run moves the
-        previous run.log to run.prev). Only while halted. An OSError (ENOSPC) sets F_LOG_LOST and
-        leaves the bytes in RAM; the robot stays as it is."""
-        lg = self.log
-        if lg is None:
-            return
-        if lg.dropped:
-            self.faults.set(faults_mod.F_LOG_LOST)
-        if not lg.unsaved():
-            return
-        path = self.log_path()
-        try:
-            if lg.saved() == 0:
-                prev = self.log_dir.rstrip("/") + "/" + PREV_LOG_FILE
-                try:
-                    os.remove(prev)
-                except OSError:
-                    pass
-                try:
-                    os.rename(path, prev)
-                except OSError:
-                    pass
-            f = open(path, "wb" if lg.saved() == 0 else "ab")
-            try:
-                lg.save(f)
-            finally:
-                f.close()
-        except OSError:
-            self.faults.set(faults_mod.F_LOG_LOST)
+        return self.runlog.path()
 
     def _close_log(self):
-        if self.log is not None:
-            self._save_log()
-            self.log = None
+        self.runlog.close()
+        self.log = None
 
     def log_bytes(self):
         """The run's log from RAM (a memoryview) while it is being written or could not be
         saved; None when the file holds it all."""
-        if self.log is not None:
-            return self.log.data()
-        if self._ram_log is not None and self._ram_log.unsaved():
-            return self._ram_log.data()
-        return None
+        return self.runlog.data()
 
     def flush_log(self):
         """Write the log to flash, unless a run is in progress (flash stalls the control path)."""
         if self.log is not None and not self.busy():
-            self._save_log()
+            self.runlog.save()
 
     def _event(self, code, arg=0):
         if self.log is not None:

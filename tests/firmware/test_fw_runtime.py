@@ -15,6 +15,7 @@ from ergofw import executive as executive_mod
 from ergofw import faults as F
 from ergofw import log as LOG
 from ergofw import protocol as P
+from ergofw import runlog as runlog_mod
 
 import fwsim
 
@@ -300,7 +301,7 @@ def _flash_run(tmp_path, monkeypatch, fail_write=None, faults_at=None):
         files[path] = f
         return f
 
-    monkeypatch.setattr(executive_mod, "open", fake_open, raising=False)
+    monkeypatch.setattr(runlog_mod, "open", fake_open, raising=False)  # the run log's flash writes
     act = fwsim.Actuators()
     exe = executive_mod.Executive(cfg, Store(data), act, str(tmp_path))
     exe_ref[0] = exe

@@ -307,7 +307,7 @@ class _Robot:
             placed=np.array(self.placed, float).reshape(-1, 3), aimed=np.array(self.aimed, float).reshape(-1, 2),
             logged=logged, bumps=bumps, faults=faults, finished=finished,
             finish_s=((self.finish_ms - start_ms) / 1000.0) if finished else math.nan, log_bytes=data,
-            skipped_s=self.exe.skipped_ms / 1000.0)
+            skipped_s=self.exe.rejoin.skipped_ms / 1000.0)
 
 
 def write_run(run: SimRun, folder: Path) -> list[Path]:

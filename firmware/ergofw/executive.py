@@ -7,26 +7,8 @@ period returns the wheel speeds to apply.
 Modes while running: TRACK (the tracking law, dimpling allowed), REJOIN (far from the plan: drive
 back to where the plan clock holds, tool off), RECOVER (bump de-correlation manoeuvre, tool off),
 FAULT (wheels stopped, tool off, until the fault clears). The plan clock stops while the robot is
-away and catches up (bounded) afterwards. After a fault the robot rejoins where it stopped. After
-a bump (`bump_rejoin`):
-- "shift": it rejoins where it left and its plan's schedule is delayed by the time it was
-  away plus a random shift, uniform on [0, shift_max_ms x 2^min(attempt - 1, shift_doublings)):
-  no catch-up, so two robots whose plans crossed at the same moment now reach the crossing at
-  independent times (the paper's random-wait protocol applied to the plan clock), and no part of
-  the plan is skipped;
-- "skip": it rejoins where its plan is now (the plan clock skips ahead to the schedule, at most
-  `max_skip_ms`): the spot each robot left is on the other's way, and going back there
-  re-creates the collision, but the schedule stays correlated with the other robots';
-- "schedule" (default): it rejoins its plan where the schedule is now (the skip unbounded) and
-  catches up the drive back: the robots' plans keep clear of each other only on their common
-  schedule (without communication they share the whole sheet and pass within a few mm much of the
-  time), so a robot that falls out of step, or stands in a long manoeuvre, is in the others' way;
-  back in step, it is not. The part skipped goes to the make-up list. With the default manoeuvre
-  (`escape_from` 0) that is a short straight back-off and a short random wait, the window doubling
-  with each bump in a row (the tie-break when the contact persists), so the robot barely leaves
-  its path: the paper's random-heading escape, in a crowd, drives it into the next robot
-  (bench/results/nocomm.md). Two plans through one point at one moment are not resolved so (the
-  robots press against each other until a fault). More than
+away and catches up (bounded) afterwards. After a fault the robot rejoins where it stopped; after
+a bump, where `bump_rejoin` says (rejoin.py: shift, skip, or the default schedule). More than
 `max_bump_retries` bumps without 2 s of tracking in between latch the jam fault (F_JAMMED).
 Every log entry carries the plan clock as well as the run time.
 
@@ -41,6 +23,7 @@ from ergofw import contract
 from ergofw import planfile
 from ergofw import protocol
 from ergofw import region as region_mod
+from ergofw import rejoin as rejoin_mod
 from ergofw import tracking
 from ergofw import dimpler as dimpler_mod
 from ergofw import bump
@@ -74,6 +57,7 @@ class Executive:
         angles = [a * math.pi / 180.0 for a in cfg.bump_angles_deg]
         self.bumps = bump.BumpMonitor(angles, actuators.stop_wheels, cfg.bump_debounce_ms)
         self.rng = bump.robot_rng(cfg.robot_id, cfg.seed)
+        self.rejoin = rejoin_mod.Rejoin(cfg, self.rng, self.plan_clock)  # the schedule after bumps
         self.motor = motor_mod.MotorModel(cfg.motor_tau_ms)
         self.control_ms = 1000 // cfg.control_hz
         self._half_track_limit = 0.5 * cfg.track_limit_mm
@@ -111,11 +95,7 @@ class Executive:
         self._rejoined_at = None
         self._fault_bits_logged = 0
         self.bumps_in_row = 0     # bumps since the robot last tracked its plan for REJOIN_FLAG_MS
-        self.skipped_ms = 0       # plan time skipped after bumps in this run
         self.last_error = None    # what the last contained exception said
-        self.shifted_ms = 0       # schedule delay after bumps in this run (shift)
-        self.schedule_offset_ms = 0  # the plan's schedule: run time minus this
-        self._shift_pending = 0   # shift: random delay to add when the robot is back on its plan
         self.load_plan()
 
     # --- plan
@@ -313,10 +293,7 @@ class Executive:
         self._rejoined_at = None
         self._fault_bits_logged = 0
         self.bumps_in_row = 0
-        self.skipped_ms = 0
-        self.shifted_ms = 0
-        self.schedule_offset_ms = 0
-        self._shift_pending = 0
+        self.rejoin.reset()
         self.ref = None
         self.error_mm = 0.0
         self.bumps.take(now_ms)
@@ -373,7 +350,7 @@ class Executive:
 
         if self.mode == log_mod.MODE_TRACK and self.ref is not None:
             # the plan time moves only while tracking: it waits while the robot rejoins
-            self.plan_clock.update(self.run_ms - self.schedule_offset_ms, self.error_mm, dt, self.ref[3], self.ref[4],
+            self.plan_clock.update(self.run_ms - self.rejoin.schedule_offset_ms, self.error_mm, dt, self.ref[3], self.ref[4],
                                    self._rate_cap if cfg.time_scaling else None)
         else:
             self.plan_clock.rate = 0.0
@@ -405,22 +382,9 @@ class Executive:
                     self.faults.set(faults_mod.F_BUMP, False)
                     self._event(log_mod.EV_RECOVERED)
                     self._enter_rejoin(now_ms)
-                    skipped = False
-                    if cfg.bump_rejoin == "shift":
-                        n = self.bumps_in_row - 1
-                        n = 0 if n < 0 else (cfg.shift_doublings if n > cfg.shift_doublings else n)
-                        self._shift_pending = 1 + int(cfg.shift_max_ms * (1 << n) * self.rng.uniform())
-                        k = self.bumps_in_row - cfg.shift_skip_after
-                        if cfg.shift_skip_after > 0 and k >= 0:
-                            span = cfg.shift_skip_ms * (1 << (k if k < 8 else 8))
-                            if span > cfg.shift_skip_max_ms:
-                                span = cfg.shift_skip_max_ms
-                            skipped = self._skip_by(span * self.rng.uniform())
-                    elif cfg.bump_rejoin == "schedule":
-                        skipped = self._skip_to_schedule()
-                    else:
-                        skipped = self._skip_ahead()
-                    if skipped:
+                    skip = self.rejoin.recovered(self.run_ms, self.end_ms, self.bumps_in_row)
+                    if skip:
+                        self._skipped(skip)
                         if self.plan_clock.t_ms >= self.end_ms:
                             self._finish(now_ms)
                             return 0.0, 0.0
@@ -429,8 +393,8 @@ class Executive:
                 if err < cfg.rejoin_done_mm:
                     self.mode = log_mod.MODE_TRACK
                     self._rejoined_at = now_ms
-                    if self._shift_pending:
-                        self._shift_schedule()
+                    if self.rejoin.shift_pending_ms:
+                        self._event(log_mod.EV_SHIFT, self.rejoin.shift(self.run_ms) // 100)
                 else:
                     v, w = tracking.go_to(pose, ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
             if self.mode == log_mod.MODE_TRACK:
@@ -580,46 +544,16 @@ class Executive:
         self.error_mm = err
         return ref, err
 
-    def _shift_schedule(self):
-        """Back on the plan after a bump (shift): the schedule is delayed so that it is the plan
-        clock plus the random delay drawn (the plan clock holds for that long, then runs on)."""
-        old = self.schedule_offset_ms
-        self.schedule_offset_ms = int(self.run_ms - self.plan_clock.t_ms) + self._shift_pending
-        self.shifted_ms += self.schedule_offset_ms - old
-        self._event(log_mod.EV_SHIFT, (self.schedule_offset_ms - old) // 100)
-        self._shift_pending = 0
-
-    def _skip_ahead(self):
-        """After a bump: move the plan clock to the schedule, at most max_skip_ms ahead. The part
-        skipped is not dimpled (position trigger: its dimples wait on the make-up list); the log
-        records it (EV_SKIP). A skip that reaches the plan's end ends the run (the schedule is over:
-        there is nothing left to rejoin)."""
-        skip = self.run_ms - self.schedule_offset_ms - self.plan_clock.t_ms
-        if skip > self.cfg.max_skip_ms:
-            skip = self.cfg.max_skip_ms
-        return self._skip_by(skip)
-
-    def _skip_to_schedule(self):
-        """After a bump (schedule): move the plan clock to the schedule, however far that is (no
-        max_skip_ms): back in step with the other robots' plans, which keep clear of this one only
-        on that schedule. The drive back holds the plan clock and the clock catches up afterwards
-        (max_catchup). The part skipped goes to the make-up list (position trigger)."""
-        return self._skip_by(self.run_ms - self.schedule_offset_ms - self.plan_clock.t_ms)
-
-    def _skip_by(self, skip):
-        if self.plan_clock.t_ms + skip > self.end_ms:
-            skip = self.end_ms - self.plan_clock.t_ms
-        if skip < 1.0:
-            return False
-        self.plan_clock.t_ms += skip
-        self.skipped_ms += int(skip)
+    def _skipped(self, skip_ms):
+        """The plan clock skipped skip_ms ahead after a bump (rejoin.Rejoin): the part skipped is not
+        dimpled (position trigger: its dimples wait on the make-up list); the log records it
+        (EV_SKIP). A skip that reaches the plan's end ends the run (nothing left to rejoin)."""
         if self.position_trigger:
             self.dimpler.log = self.log
             self.dimpler.skip_to(self.run_ms, self.plan_clock.t_ms)
         if self.log is not None:
             self.log.plan_ms = int(self.plan_clock.t_ms)
-        self._event(log_mod.EV_SKIP, int(skip / 100))
-        return True
+        self._event(log_mod.EV_SKIP, int(skip_ms / 100))
 
     def _finish(self, now_ms):
         self.act.stop_wheels()

@@ -191,7 +191,7 @@ def test_after_a_bump_the_robot_rejoins_where_its_plan_is_now(tmp_path):
     assert len(after) > 10
     for d in after:                                            # on the planned line at its plan time
         assert abs(d[1] - (recs[0][1] + 30.0 * d[4] / 1000.0)) < 3.5 and abs(d[2] - recs[0][2]) < 3.5
-    assert exe.skipped_ms == skip[2] * 100 + (exe.skipped_ms % 100)
+    assert exe.rejoin.skipped_ms == skip[2] * 100 + (exe.rejoin.skipped_ms % 100)
 
 
 def test_shift_rejoins_where_it_left_and_delays_the_schedule(tmp_path):
@@ -204,16 +204,16 @@ def test_shift_rejoins_where_it_left_and_delays_the_schedule(tmp_path):
     fwsim.run(exe, plant, act, 60000, on_step=_bump_at({6000}))
     lg = LOG.read_log(str(tmp_path / "run.log"))
     ev = {e[1]: e for e in lg.events}
-    assert LOG.EV_SKIP not in ev and exe.skipped_ms == 0
+    assert LOG.EV_SKIP not in ev and exe.rejoin.skipped_ms == 0
     bump_t, bump_plan = ev[LOG.EV_BUMP][0], ev[LOG.EV_BUMP][5]
     shift = ev[LOG.EV_SHIFT]
     back_t = shift[0]
     assert abs(shift[5] - bump_plan) <= 40                     # rejoined where it left
-    assert abs(exe.schedule_offset_ms - exe.shifted_ms) <= 1
-    assert back_t - bump_t <= exe.shifted_ms <= back_t - bump_t + 1000 + 40   # time away + the random shift
+    assert abs(exe.rejoin.schedule_offset_ms - exe.rejoin.shifted_ms) <= 1
+    assert back_t - bump_t <= exe.rejoin.shifted_ms <= back_t - bump_t + 1000 + 40   # time away + the random shift
     # after it: the plan clock runs at the wall clock's rate, the schedule's delay kept
     late = [p for p in lg.poses if p[0] > back_t + 3000 and p[4] == LOG.MODE_TRACK]
-    assert late and all(abs((p[0] - p[5]) - exe.shifted_ms) <= 40 for p in late)
+    assert late and all(abs((p[0] - p[5]) - exe.rejoin.shifted_ms) <= 40 for p in late)
     assert exe.state == P.S_DONE
     # every planned dimple on the sheet placed (the line leaves the 500 mm square: those are outside)
     placed = [f for f in lg.fates if f[2] in (1, 2)]
@@ -237,7 +237,7 @@ def test_the_skip_is_bounded_and_the_rest_is_caught_up():
             lags.append(exe.run_ms - exe.plan_clock.t_ms)
 
     fwsim.run(exe, plant, act, 30000, on_step=on_step)
-    assert exe.skipped_ms == 500
+    assert exe.rejoin.skipped_ms == 500
     assert max(lags) > 800                                     # more than the skip was left to catch up
     assert exe.plan_clock.t_ms == exe.run_ms and exe.mode == LOG.MODE_TRACK
 

@@ -54,11 +54,11 @@ def test_a_bump_rejoins_the_plan_in_step_with_the_schedule(tmp_path):
     assert exe.state == P.S_DONE
     lg = LOG.read_log(str(tmp_path / "run.log"))
     ev = {e[1]: e for e in lg.events}
-    assert LOG.EV_SHIFT not in ev and exe.shifted_ms == 0 and exe.schedule_offset_ms == 0
+    assert LOG.EV_SHIFT not in ev and exe.rejoin.shifted_ms == 0 and exe.rejoin.schedule_offset_ms == 0
     bump_t, back_t, skip = ev[LOG.EV_BUMP][0], ev[LOG.EV_RECOVERED][0], ev[LOG.EV_SKIP]
     assert back_t - bump_t >= 1480                            # the back-off (and the wait drawn)
     assert abs(skip[5] - back_t) <= 20                        # plan clock after the skip: the schedule then
-    assert abs(exe.skipped_ms - (back_t - bump_t)) <= 40      # the whole time away (max_skip_ms is skip's)
+    assert abs(exe.rejoin.skipped_ms - (back_t - bump_t)) <= 40      # the whole time away (max_skip_ms is skip's)
     # back in step (the drive back caught up), and done when the plan ends
     late = [p for p in lg.poses if p[0] > back_t + 20000]
     assert late and all(abs(p[0] - p[5]) <= 40 for p in late)

@@ -26,6 +26,7 @@ from ergofw import region as region_mod
 from ergofw import rejoin as rejoin_mod
 from ergofw import tracking
 from ergofw import dimpler as dimpler_mod
+from ergofw import drive as drive_mod
 from ergofw import bump
 from ergofw import faults as faults_mod
 from ergofw import log as log_mod
@@ -59,15 +60,9 @@ class Executive:
         self.rng = bump.robot_rng(cfg.robot_id, cfg.seed)
         self.rejoin = rejoin_mod.Rejoin(cfg, self.rng, self.plan_clock)  # the schedule after bumps
         self.motor = motor_mod.MotorModel(cfg.motor_tau_ms)
-        self.control_ms = 1000 // cfg.control_hz
+        self.drive = drive_mod.Drive(cfg, self.gains, self.motor)  # body command -> wheels
+        self.control_ms = self.drive.control_ms
         self._half_track_limit = 0.5 * cfg.track_limit_mm
-        # the slew limit's step: how far a command may be from the modelled wheel speed (constant)
-        self._slew_step = self.motor.command_step(cfg.max_accel_mm_s2 * self.control_ms * 0.001, self.control_ms)
-        self._cmd_l = 0.0         # wheel commands applied last step (the slew limit's origin)
-        self._cmd_r = 0.0
-        self._rate_cap = 2.0      # time scaling: the plan clock's rate cap while the wheels saturate
-        self._int_v = 0.0         # slip integrals (speed mm/s, turn rad/s)
-        self._int_w = 0.0
         self.recovery = bump.Recovery(self.rng, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms,
                                       cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms,
                                       wait_doublings=cfg.wait_doublings, escape_from=cfg.escape_from,
@@ -297,10 +292,7 @@ class Executive:
         self.ref = None
         self.error_mm = 0.0
         self.bumps.take(now_ms)
-        self.motor.reset()
-        self._cmd_l = self._cmd_r = 0.0
-        self._rate_cap = 2.0
-        self._int_v = self._int_w = 0.0
+        self.drive.reset()
         if self.estimator.fixes == 0:
             r = self.reader.record(0)  # no localization yet: assume the planned start pose
             self.estimator.reset(r[1], r[2], r[3], now_ms)
@@ -351,7 +343,7 @@ class Executive:
         if self.mode == log_mod.MODE_TRACK and self.ref is not None:
             # the plan time moves only while tracking: it waits while the robot rejoins
             self.plan_clock.update(self.run_ms - self.rejoin.schedule_offset_ms, self.error_mm, dt, self.ref[3], self.ref[4],
-                                   self._rate_cap if cfg.time_scaling else None)
+                                   self.drive.rate_cap if cfg.time_scaling else None)
         else:
             self.plan_clock.rate = 0.0
         if self.plan_clock.t_ms >= self.end_ms:
@@ -415,35 +407,14 @@ class Executive:
                     rf = (ref[0], ref[1], ref[2], fv, fw)
                     v, w = tracking.track(pose, rf, self.gains)
                     if cfg.slip_integral_rad_s > 0.0:
-                        v, w = self._slip_integral(pose, rf, v, w, dt)
+                        v, w = self.drive.slip_integral(pose, rf, v, w, dt)
                     scale_rate = rate
-        gl, gr = cfg.wheel_gain
-        unit_gains = gl == 1.0 and gr == 1.0
-        vl, vr = tracking.wheel_speeds(v, w, cfg.wheel_base_mm)
-        if scale_rate is not None:
-            self._time_scale(vl, vr, scale_rate, dt)
-        if not unit_gains:  # ground speeds -> wheel commands
-            vl = vl / gl
-            vr = vr / gr
-        m = abs(vl) if abs(vl) > abs(vr) else abs(vr)
-        if m > cfg.max_wheel_mm_s:  # saturate: both scaled by one factor (curvature kept)
-            m = cfg.max_wheel_mm_s / m
-            vl *= m
-            vr *= m
-        if self.bumps.pending or self.faults.stopped():
-            vl = vr = 0.0  # a bump arrived during this step, or a fault: the wheels stop at once
-        elif cfg.slew_limit and cfg.max_accel_mm_s2 > 0.0:
-            # the wheels (as modelled) change by at most a_max dt over the step
-            a = self._slew_step
-            vl = motor_mod.slew(self.motor.left, vl, a)
-            vr = motor_mod.slew(self.motor.right, vr, a)
-        self._cmd_l = vl
-        self._cmd_r = vr
-        ml, mr = self.motor.advance(vl, vr, self.control_ms)  # what the wheels will do: dead-reckoned
-        if not unit_gains:
-            ml *= gl
-            mr *= gr
-        v, w = tracking.body_speeds(ml, mr, cfg.wheel_base_mm)
+        d = self.drive
+        d.command(v, w, scale_rate, dt, self.bumps.pending or self.faults.stopped())
+        vl = d.cmd_l
+        vr = d.cmd_r
+        v = d.v
+        w = d.w
         self.estimator.set_command(now_ms, v, w)
         self.act.set_wheels(vl, vr)
 
@@ -486,33 +457,6 @@ class Executive:
             self.log.pose(self.run_ms, x, y, th, self.mode)
         return vl, vr
 
-    def _slip_integral(self, pose, ref, v, w, dt):
-        """Integral action against slip: the tracking law's own corrections (k e1 on the speed,
-        b v_d e2 + k e3 on the turn) integrated at slip_integral_rad_s and added, each bounded to
-        what a 10 % slip needs, so the steady lag that a constant slip leaves goes to zero."""
-        e1, e2, e3 = tracking.errors(pose, ref)
-        k = self.gains.k13(ref[3], ref[4])
-        ki = self.cfg.slip_integral_rad_s * dt * 0.001
-        lim_v = 0.1 * self.cfg.max_wheel_mm_s
-        lim_w = 2.0 * lim_v / self.cfg.wheel_base_mm
-        iv = self._int_v + ki * k * e1
-        iw = self._int_w + ki * (self.gains.b * ref[3] * e2 + k * e3)
-        self._int_v = lim_v if iv > lim_v else (-lim_v if iv < -lim_v else iv)
-        self._int_w = lim_w if iw > lim_w else (-lim_w if iw < -lim_w else iw)
-        return v + self._int_v, w + self._int_w
-
-    def _time_scale(self, vl, vr, rate, dt):
-        """Time scaling: when the command (wheel speeds vl, vr) saturates a wheel, cap the plan
-        clock's rate for the next step at the share of it the wheels can deliver (the path is kept,
-        its time lags and is caught up later); the cap relaxes within 250 ms once they no longer
-        saturate."""
-        m = abs(vl) if abs(vl) > abs(vr) else abs(vr)
-        lim = self.cfg.max_wheel_mm_s
-        if m > lim:
-            self._rate_cap = rate * lim / m
-        elif self._rate_cap < 2.0:
-            self._rate_cap += dt / 250.0
-
     def _cam_step(self, now_ms, tx, ty, tvx, tvy):
         """The cam tool: a jam latches F_TOOL_JAMMED; an impact is logged where the tool point was at
         its index edge (the estimate now, moved back by the time since)."""
@@ -531,7 +475,7 @@ class Executive:
 
     def _enter_rejoin(self, now_ms):
         self.mode = log_mod.MODE_REJOIN
-        self._int_v = self._int_w = 0.0
+        self.drive.reset_integral()
         self._rejoin_since = now_ms
 
     def _reference(self, x, y):
@@ -559,8 +503,7 @@ class Executive:
         self.act.stop_wheels()
         self.act.tool_off()
         self.estimator.set_command(now_ms, 0.0, 0.0)
-        self._cmd_l = self._cmd_r = 0.0
-        self.motor.reset()
+        self.drive.reset()
         self.mode = log_mod.MODE_DONE
         self._close_dimples()
         self._event(log_mod.EV_DONE)

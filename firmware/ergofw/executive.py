@@ -20,11 +20,11 @@ reports FAULT) until the next START, and the caller (the control task) carries o
 import math
 
 from ergofw import contract
-from ergofw import planfile
 from ergofw import protocol
 from ergofw import region as region_mod
 from ergofw import rejoin as rejoin_mod
 from ergofw import tracking
+from ergofw import toolpoint as toolpoint_mod
 from ergofw import dimpler as dimpler_mod
 from ergofw import drive as drive_mod
 from ergofw import bump
@@ -62,6 +62,7 @@ class Executive:
         self.motor = motor_mod.MotorModel(cfg.motor_tau_ms)
         self.drive = drive_mod.Drive(cfg, self.gains, self.motor)  # body command -> wheels
         self.control_ms = self.drive.control_ms
+        self.tool = toolpoint_mod.ToolPoint(cfg, self.faults, ticks_diff, self.control_ms)  # dimpling
         self._half_track_limit = 0.5 * cfg.track_limit_mm
         self.recovery = bump.Recovery(self.rng, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms,
                                       cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms,
@@ -75,7 +76,6 @@ class Executive:
         self.dimpler = None
         self.position_trigger = cfg.dimple_trigger != "clock"
         self.cam = None
-        self._cam_plan_ms = 0
         self.log = None
         self.state = protocol.S_IDLE
         self.mode = log_mod.MODE_IDLE
@@ -147,6 +147,7 @@ class Executive:
         self.cam = getattr(self.act, "cam", None)
         if self.position_trigger:
             self.dimpler.log_dimples = self.cam is None
+        self.tool.attach(self.dimpler, self.cam, self.position_trigger)
         self.end_ms = self.reader.end_ms()
         self.state = protocol.S_ARMED
         return True
@@ -296,9 +297,7 @@ class Executive:
         if self.estimator.fixes == 0:
             r = self.reader.record(0)  # no localization yet: assume the planned start pose
             self.estimator.reset(r[1], r[2], r[3], now_ms)
-        if self.cam is not None:
-            self.cam.reset()
-        self._cam_plan_ms = 0
+        self.tool.reset()
         self.log = self.runlog.open(self.store.armed_sha256())
         if self.log is not None:
             self.log.plan_ms = 0
@@ -419,59 +418,15 @@ class Executive:
         self.act.set_wheels(vl, vr)
 
         # dimpling, on the estimated and the planned tool points
-        ox, oy = cfg.tool_offset_mm
-        c = math.cos(th)
-        sn = math.sin(th)
-        ofx = ox * c - oy * sn  # the tool's offset in the world frame (tracking.tool_point, inlined:
-        ofy = ox * sn + oy * c  # the cos and sin serve the tool point's velocity too)
-        tx = x + ofx
-        ty = y + ofy
         flags = 0
         if self._rejoined_at is not None and td(now_ms, self._rejoined_at) < REJOIN_FLAG_MS:
             flags = log_mod.DIMPLE_REJOINING
-        self.dimpler.log = self.log
         inhibit = self.mode != log_mod.MODE_TRACK or self.faults.stopped() or self.bumps.pending
-        if self.position_trigger:
-            # the tool point's velocity over the coming step, from the modelled wheels
-            tvx = v * c - w * ofy
-            tvy = v * sn + w * ofx
-            if cfg.tool_lead_ms:  # a tool that strikes later: judge where it will strike
-                lead = cfg.tool_lead_ms * 0.001
-                aim = (tx + tvx * lead, ty + tvy * lead)
-            else:
-                aim = (tx, ty)
-            if self.dimpler.update(now_ms, self.run_ms, self.plan_clock.t_ms, aim,
-                                   (tvx, tvy), dt if dt > self.control_ms else self.control_ms, inhibit):
-                self._cam_plan_ms = self.dimpler.fired_plan_ms
-            if self.cam is not None:
-                self._cam_step(now_ms, tx, ty, tvx, tvy)
-        else:
-            rx, ry = tracking.tool_point(ref[0], ref[1], ref[2], ox, oy)
-            terr = math.sqrt((tx - rx) ** 2 + (ty - ry) ** 2)
-            self.dimpler.update(now_ms, self.run_ms, dt, bool(ref[5] & planfile.REC_TOOL_ON), terr, (tx, ty),
-                                self.plan_clock.rate, inhibit, flags)
-            if self.cam is not None:
-                self._cam_watch(now_ms)  # (the clock trigger logs each dimple when it fires)
+        self.tool.step(now_ms, self.run_ms, x, y, th, v, w, dt, ref, self.plan_clock, inhibit, flags, self.log)
         if self.log is not None and self.run_ms - self._last_pose_log >= cfg.pose_log_ms:
             self._last_pose_log = self.run_ms
             self.log.pose(self.run_ms, x, y, th, self.mode)
         return vl, vr
-
-    def _cam_step(self, now_ms, tx, ty, tvx, tvy):
-        """The cam tool: a jam latches F_TOOL_JAMMED; an impact is logged where the tool point was at
-        its index edge (the estimate now, moved back by the time since)."""
-        self._cam_watch(now_ms)
-        t = self.cam.take_impact()
-        if t is not None and self.log is not None:
-            back_ms = self.ticks_diff(now_ms, t)
-            back = back_ms * 0.001
-            self.log.dimple(self.run_ms - back_ms, tx - tvx * back, ty - tvy * back, 0, self._cam_plan_ms)
-
-    def _cam_watch(self, now_ms):
-        """A cam revolution past cam_timeout_ms is a jam: F_TOOL_JAMMED, latched until START."""
-        self.cam.service(now_ms)
-        if self.cam.jammed and not self.faults.bits & faults_mod.F_TOOL_JAMMED:
-            self.faults.set(faults_mod.F_TOOL_JAMMED)
 
     def _enter_rejoin(self, now_ms):
         self.mode = log_mod.MODE_REJOIN

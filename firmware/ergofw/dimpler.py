@@ -326,3 +326,12 @@ class PositionDimpler:
             self._log_fate(t_ms, n, MISS_NOT_REACHED, self._closest, x, y)
             self._closest = 1e9
             self._target = self.plan.next_from(n + 1)
+
+
+def for_config(cfg, reader, region, fire):
+    """The dimpler cfg.dimple_trigger asks for, on the plan that reader holds (loaded)."""
+    if cfg.dimple_trigger == "clock":
+        return Dimpler(cfg.dimple_rate_hz, cfg.tolerance_mm, region, fire)
+    dplan = DimplePlan(reader, cfg.dimple_rate_hz, cfg.tool_offset_mm)
+    return PositionDimpler(dplan, cfg.position_tolerance_mm, cfg.tool_min_interval_ms, region, fire,
+                           cfg.makeup_slots)

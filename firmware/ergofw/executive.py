@@ -112,36 +112,15 @@ class Executive:
         except MemoryError:
             pass  # START tries again
         except Exception as e:
-            self.close_plan()
-            self.plan_error = "armed plan does not read: %s" % (e,)
-            self.plan_error_code = protocol.E_FORMAT
-            self.faults.set(faults_mod.F_PLAN_READ)
-            self.state = protocol.S_IDLE
-            return False
+            return self._plan_refused("armed plan does not read: %s" % (e,), protocol.E_FORMAT)
         if self.reader is None:  # no RAM to open it: START tries again
-            self.plan_error = "no RAM to open the armed plan"
-            self.plan_error_code = protocol.E_STORAGE
-            self.faults.set(faults_mod.F_PLAN_READ)
-            self.state = protocol.S_IDLE
-            return False
+            return self._plan_refused("no RAM to open the armed plan", protocol.E_STORAGE)
         cfg = self.cfg
         problem = contract.mismatch(self.reader.model, contract.from_config(cfg))
         if problem is not None:
-            self.close_plan()
-            self.plan_error = "armed plan made for another robot: " + problem
-            self.plan_error_code = protocol.E_MODEL
-            self.faults.set(faults_mod.F_PLAN_READ)
-            self.state = protocol.S_IDLE
-            return False
+            return self._plan_refused("armed plan made for another robot: " + problem, protocol.E_MODEL)
         self.region = region_mod.Region(self.reader.rings, cfg.region_margin_mm)
-        if cfg.dimple_trigger == "clock":
-            self.dimpler = dimpler_mod.Dimpler(cfg.dimple_rate_hz, cfg.tolerance_mm, self.region,
-                                               self.act.fire_tool)
-        else:
-            dplan = dimpler_mod.DimplePlan(self.reader, cfg.dimple_rate_hz, cfg.tool_offset_mm)
-            self.dimpler = dimpler_mod.PositionDimpler(dplan, cfg.position_tolerance_mm,
-                                                       cfg.tool_min_interval_ms, self.region,
-                                                       self.act.fire_tool, cfg.makeup_slots)
+        self.dimpler = dimpler_mod.for_config(cfg, self.reader, self.region, self.act.fire_tool)
         self.position_trigger = cfg.dimple_trigger != "clock"
         # a tool that reports its impacts (tool.CamTool behind the actuators): log each at its index edge
         self.cam = getattr(self.act, "cam", None)
@@ -151,6 +130,15 @@ class Executive:
         self.end_ms = self.reader.end_ms()
         self.state = protocol.S_ARMED
         return True
+
+    def _plan_refused(self, why, code):
+        """The armed plan cannot run: closed, F_PLAN_READ, state IDLE, plan_error says why."""
+        self.close_plan()
+        self.plan_error = why
+        self.plan_error_code = code
+        self.faults.set(faults_mod.F_PLAN_READ)
+        self.state = protocol.S_IDLE
+        return False
 
     def close_plan(self):
         if self.reader is not None:

@@ -16,6 +16,7 @@ No flash in the control path: START reads the plan's records into RAM, and the r
 a RAM buffer written to flash only while the robot is halted (runlog.py).
 `guarded_step` contains any exception of a step: wheels and tool off, F_INTERNAL latched (HELLO
 reports FAULT) until the next START, and the caller (the control task) carries on.
+PAUSE, RESUME and ABORT come from pause.py (`PauseCommands`, mixed in).
 """
 import math
 
@@ -33,11 +34,12 @@ from ergofw import log as log_mod
 from ergofw import runlog as runlog_mod
 from ergofw import clock
 from ergofw import motor as motor_mod
+from ergofw import pause as pause_mod
 
 REJOIN_FLAG_MS = 2000  # dimples this soon after a rejoin are flagged DIMPLE_REJOINING
 
 
-class Executive:
+class Executive(pause_mod.PauseCommands):
     """actuators: object with set_wheels(left_mm_s, right_mm_s), stop_wheels(), fire_tool(now_ms),
     tool_off(). store: a store.PlanStore. log_dir: folder for run.log (None: no log). `log` is the
     run's log being written (runlog.RunLog.current) or None."""
@@ -204,56 +206,6 @@ class Executive:
         self.mode = log_mod.MODE_IDLE
         self.state = protocol.S_ARMED if self.reader is not None else protocol.S_IDLE
         self.estimator.set_command(now_ms, 0.0, 0.0)
-
-    # --- pause, resume, abort (the one block of this file that knows PAUSED and ABORTED)
-    def pause(self, now_ms):
-        """Wheels and tool off, the plan clock held, the robot stays put; 0 or protocol.E_STATE."""
-        self.refusal = ""
-        if self.state == protocol.S_PAUSED:
-            return 0
-        if self.state != protocol.S_RUNNING and self.state != protocol.S_WAITING:
-            self.refusal = "not running: nothing to pause"
-            return protocol.E_STATE
-        self.act.stop_wheels()
-        self.act.tool_off()
-        self.estimator.set_command(now_ms, 0.0, 0.0)
-        self._paused_from = self.state
-        self._paused_at = now_ms
-        self.state = protocol.S_PAUSED
-        self._event(log_mod.EV_PAUSE)
-        self.runlog.save()  # halted: flash may be written (a long pause is a battery swap)
-        return 0
-
-    def resume(self, now_ms):
-        """Go on from the plan time the pause held: the run's start moves by the time paused, so the
-        plan clock does not catch up over it; 0 or protocol.E_STATE."""
-        self.refusal = ""
-        if self.state == protocol.S_RUNNING or self.state == protocol.S_WAITING:
-            return 0
-        if self.state != protocol.S_PAUSED:
-            self.refusal = "not paused"
-            return protocol.E_STATE
-        held = self.ticks_diff(now_ms, self._paused_at)
-        if held < 0:
-            held = 0
-        self.start_at = clock.ticks_add(self.start_at, held)
-        self._last_step = now_ms
-        self.state = self._paused_from
-        self._event(log_mod.EV_RESUME, min(held // 100, 32767))
-        return 0
-
-    def abort(self, now_ms):
-        """End a run (running, waiting or paused) for good: state ABORTED. Always 0."""
-        self.refusal = ""
-        self.act.stop_wheels()
-        self.act.tool_off()
-        if self.busy():
-            self._event(log_mod.EV_ABORT)
-            self._close_log()
-            self.mode = log_mod.MODE_IDLE
-            self.state = protocol.S_ABORTED
-        self.estimator.set_command(now_ms, 0.0, 0.0)
-        return 0
 
     def on_fix(self, now_ms, x_mm, y_mm, heading_rad, age_ms=0):
         """A localization fix of the robot centre as it was age_ms ago."""

@@ -24,6 +24,7 @@ import numpy as np
 
 from ergofw import config as fw_config
 from ergofw import executive as fw_executive
+from ergofw import runlog as fw_runlog
 from ergofw import log as fw_log
 from ergofw import protocol as fw_protocol
 from ergofw import tracking
@@ -292,7 +293,7 @@ class _Robot:
             self.aimed.append(aim)
 
     def result(self, start_ms: int) -> RobotRun:
-        path = Path(self.log_dir) / fw_executive.LOG_FILE
+        path = Path(self.log_dir) / fw_runlog.LOG_FILE
         data = path.read_bytes() if path.is_file() else b""
         log = fw_log.decode_log(data) if data else None
         s = np.array(self.samples, dtype=float).reshape(-1, 12)
@@ -306,7 +307,7 @@ class _Robot:
             placed=np.array(self.placed, float).reshape(-1, 3), aimed=np.array(self.aimed, float).reshape(-1, 2),
             logged=logged, bumps=bumps, faults=faults, finished=finished,
             finish_s=((self.finish_ms - start_ms) / 1000.0) if finished else math.nan, log_bytes=data,
-            skipped_s=self.exe.skipped_ms / 1000.0)
+            skipped_s=self.exe.rejoin.skipped_ms / 1000.0)
 
 
 def write_run(run: SimRun, folder: Path) -> list[Path]:

@@ -7,57 +7,42 @@ period returns the wheel speeds to apply.
 Modes while running: TRACK (the tracking law, dimpling allowed), REJOIN (far from the plan: drive
 back to where the plan clock holds, tool off), RECOVER (bump de-correlation manoeuvre, tool off),
 FAULT (wheels stopped, tool off, until the fault clears). The plan clock stops while the robot is
-away and catches up (bounded) afterwards. After a fault the robot rejoins where it stopped. After
-a bump (`bump_rejoin`):
-- "shift": it rejoins where it left and its plan's schedule is delayed by the time it was
-  away plus a random shift, uniform on [0, shift_max_ms x 2^min(attempt - 1, shift_doublings)):
-  no catch-up, so two robots whose plans crossed at the same moment now reach the crossing at
-  independent times (the paper's random-wait protocol applied to the plan clock), and no part of
-  the plan is skipped;
-- "skip": it rejoins where its plan is now (the plan clock skips ahead to the schedule, at most
-  `max_skip_ms`): the spot each robot left is on the other's way, and going back there
-  re-creates the collision, but the schedule stays correlated with the other robots';
-- "schedule" (default): it rejoins its plan where the schedule is now (the skip unbounded) and
-  catches up the drive back: the robots' plans keep clear of each other only on their common
-  schedule (without communication they share the whole sheet and pass within a few mm much of the
-  time), so a robot that falls out of step, or stands in a long manoeuvre, is in the others' way;
-  back in step, it is not. The part skipped goes to the make-up list. With the default manoeuvre
-  (`escape_from` 0) that is a short straight back-off and a short random wait, the window doubling
-  with each bump in a row (the tie-break when the contact persists), so the robot barely leaves
-  its path: the paper's random-heading escape, in a crowd, drives it into the next robot
-  (bench/results/nocomm.md). Two plans through one point at one moment are not resolved so (the
-  robots press against each other until a fault). More than
+away and catches up (bounded) afterwards. After a fault the robot rejoins where it stopped; after
+a bump, where `bump_rejoin` says (rejoin.py: shift, skip, or the default schedule). More than
 `max_bump_retries` bumps without 2 s of tracking in between latch the jam fault (F_JAMMED).
 Every log entry carries the plan clock as well as the run time.
 
 No flash in the control path: START reads the plan's records into RAM, and the run is logged to
-a RAM buffer written to flash only while the robot is halted (a stopping fault, STOP, DONE).
+a RAM buffer written to flash only while the robot is halted (runlog.py).
 `guarded_step` contains any exception of a step: wheels and tool off, F_INTERNAL latched (HELLO
 reports FAULT) until the next START, and the caller (the control task) carries on.
+PAUSE, RESUME and ABORT come from pause.py (`PauseCommands`, mixed in).
 """
 import math
-import os
 
 from ergofw import contract
-from ergofw import planfile
 from ergofw import protocol
 from ergofw import region as region_mod
+from ergofw import rejoin as rejoin_mod
 from ergofw import tracking
+from ergofw import toolpoint as toolpoint_mod
 from ergofw import dimpler as dimpler_mod
+from ergofw import drive as drive_mod
 from ergofw import bump
 from ergofw import faults as faults_mod
 from ergofw import log as log_mod
+from ergofw import runlog as runlog_mod
 from ergofw import clock
 from ergofw import motor as motor_mod
+from ergofw import pause as pause_mod
 
-LOG_FILE = "run.log"
-PREV_LOG_FILE = "run.prev"
 REJOIN_FLAG_MS = 2000  # dimples this soon after a rejoin are flagged DIMPLE_REJOINING
 
 
-class Executive:
+class Executive(pause_mod.PauseCommands):
     """actuators: object with set_wheels(left_mm_s, right_mm_s), stop_wheels(), fire_tool(now_ms),
-    tool_off(). store: a store.PlanStore. log_dir: folder for run.log (None: no log)."""
+    tool_off(). store: a store.PlanStore. log_dir: folder for run.log (None: no log). `log` is the
+    run's log being written (runlog.RunLog.current) or None."""
 
     def __init__(self, cfg, store, actuators, log_dir=None, ticks_diff=clock.ticks_diff):
         self.cfg = cfg
@@ -71,19 +56,16 @@ class Executive:
                                              cfg.hold_mm, cfg.wheel_base_mm, cfg.max_wheel_mm_s)
         self.faults = faults_mod.FaultMonitor(cfg.loc_timeout_ms, cfg.track_limit_mm, cfg.fault_retry_ms,
                                               cfg.max_retries, cfg.require_localization)
+        self.runlog = runlog_mod.RunLog(cfg, self.faults, log_dir)
         angles = [a * math.pi / 180.0 for a in cfg.bump_angles_deg]
         self.bumps = bump.BumpMonitor(angles, actuators.stop_wheels, cfg.bump_debounce_ms)
         self.rng = bump.robot_rng(cfg.robot_id, cfg.seed)
+        self.rejoin = rejoin_mod.Rejoin(cfg, self.rng, self.plan_clock)  # the schedule after bumps
         self.motor = motor_mod.MotorModel(cfg.motor_tau_ms)
-        self.control_ms = 1000 // cfg.control_hz
+        self.drive = drive_mod.Drive(cfg, self.gains, self.motor)  # body command -> wheels
+        self.control_ms = self.drive.control_ms
+        self.tool = toolpoint_mod.ToolPoint(cfg, self.faults, ticks_diff, self.control_ms)  # dimpling
         self._half_track_limit = 0.5 * cfg.track_limit_mm
-        # the slew limit's step: how far a command may be from the modelled wheel speed (constant)
-        self._slew_step = self.motor.command_step(cfg.max_accel_mm_s2 * self.control_ms * 0.001, self.control_ms)
-        self._cmd_l = 0.0         # wheel commands applied last step (the slew limit's origin)
-        self._cmd_r = 0.0
-        self._rate_cap = 2.0      # time scaling: the plan clock's rate cap while the wheels saturate
-        self._int_v = 0.0         # slip integrals (speed mm/s, turn rad/s)
-        self._int_w = 0.0
         self.recovery = bump.Recovery(self.rng, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms,
                                       cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms,
                                       wait_doublings=cfg.wait_doublings, escape_from=cfg.escape_from,
@@ -96,7 +78,6 @@ class Executive:
         self.dimpler = None
         self.position_trigger = cfg.dimple_trigger != "clock"
         self.cam = None
-        self._cam_plan_ms = 0
         self.log = None
         self.state = protocol.S_IDLE
         self.mode = log_mod.MODE_IDLE
@@ -111,12 +92,7 @@ class Executive:
         self._rejoined_at = None
         self._fault_bits_logged = 0
         self.bumps_in_row = 0     # bumps since the robot last tracked its plan for REJOIN_FLAG_MS
-        self.skipped_ms = 0       # plan time skipped after bumps in this run
         self.last_error = None    # what the last contained exception said
-        self._ram_log = None      # log.RamLog, kept between runs (allocated once)
-        self.shifted_ms = 0       # schedule delay after bumps in this run (shift)
-        self.schedule_offset_ms = 0  # the plan's schedule: run time minus this
-        self._shift_pending = 0   # shift: random delay to add when the robot is back on its plan
         self.load_plan()
 
     # --- plan
@@ -138,44 +114,33 @@ class Executive:
         except MemoryError:
             pass  # START tries again
         except Exception as e:
-            self.close_plan()
-            self.plan_error = "armed plan does not read: %s" % (e,)
-            self.plan_error_code = protocol.E_FORMAT
-            self.faults.set(faults_mod.F_PLAN_READ)
-            self.state = protocol.S_IDLE
-            return False
+            return self._plan_refused("armed plan does not read: %s" % (e,), protocol.E_FORMAT)
         if self.reader is None:  # no RAM to open it: START tries again
-            self.plan_error = "no RAM to open the armed plan"
-            self.plan_error_code = protocol.E_STORAGE
-            self.faults.set(faults_mod.F_PLAN_READ)
-            self.state = protocol.S_IDLE
-            return False
+            return self._plan_refused("no RAM to open the armed plan", protocol.E_STORAGE)
         cfg = self.cfg
         problem = contract.mismatch(self.reader.model, contract.from_config(cfg))
         if problem is not None:
-            self.close_plan()
-            self.plan_error = "armed plan made for another robot: " + problem
-            self.plan_error_code = protocol.E_MODEL
-            self.faults.set(faults_mod.F_PLAN_READ)
-            self.state = protocol.S_IDLE
-            return False
+            return self._plan_refused("armed plan made for another robot: " + problem, protocol.E_MODEL)
         self.region = region_mod.Region(self.reader.rings, cfg.region_margin_mm)
-        if cfg.dimple_trigger == "clock":
-            self.dimpler = dimpler_mod.Dimpler(cfg.dimple_rate_hz, cfg.tolerance_mm, self.region,
-                                               self.act.fire_tool)
-        else:
-            dplan = dimpler_mod.DimplePlan(self.reader, cfg.dimple_rate_hz, cfg.tool_offset_mm)
-            self.dimpler = dimpler_mod.PositionDimpler(dplan, cfg.position_tolerance_mm,
-                                                       cfg.tool_min_interval_ms, self.region,
-                                                       self.act.fire_tool, cfg.makeup_slots)
+        self.dimpler = dimpler_mod.for_config(cfg, self.reader, self.region, self.act.fire_tool)
         self.position_trigger = cfg.dimple_trigger != "clock"
         # a tool that reports its impacts (tool.CamTool behind the actuators): log each at its index edge
         self.cam = getattr(self.act, "cam", None)
         if self.position_trigger:
             self.dimpler.log_dimples = self.cam is None
+        self.tool.attach(self.dimpler, self.cam, self.position_trigger)
         self.end_ms = self.reader.end_ms()
         self.state = protocol.S_ARMED
         return True
+
+    def _plan_refused(self, why, code):
+        """The armed plan cannot run: closed, F_PLAN_READ, state IDLE, plan_error says why."""
+        self.close_plan()
+        self.plan_error = why
+        self.plan_error_code = code
+        self.faults.set(faults_mod.F_PLAN_READ)
+        self.state = protocol.S_IDLE
+        return False
 
     def close_plan(self):
         if self.reader is not None:
@@ -223,7 +188,7 @@ class Executive:
                 self.state = protocol.S_IDLE
                 self.refusal = "armed plan does not read: %s" % (e,)
                 return protocol.E_FORMAT
-        self._prepare_log()
+        self.runlog.prepare(self.end_ms, self.position_trigger)
         self.faults.set(faults_mod.F_INTERNAL, False)  # a new START clears the latch
         self.start_at = clock.ticks_add(now_ms, delay_ms) if delay_ms else now_ms
         self.state = protocol.S_WAITING
@@ -241,56 +206,6 @@ class Executive:
         self.mode = log_mod.MODE_IDLE
         self.state = protocol.S_ARMED if self.reader is not None else protocol.S_IDLE
         self.estimator.set_command(now_ms, 0.0, 0.0)
-
-    # --- pause, resume, abort (the one block of this file that knows PAUSED and ABORTED)
-    def pause(self, now_ms):
-        """Wheels and tool off, the plan clock held, the robot stays put; 0 or protocol.E_STATE."""
-        self.refusal = ""
-        if self.state == protocol.S_PAUSED:
-            return 0
-        if self.state != protocol.S_RUNNING and self.state != protocol.S_WAITING:
-            self.refusal = "not running: nothing to pause"
-            return protocol.E_STATE
-        self.act.stop_wheels()
-        self.act.tool_off()
-        self.estimator.set_command(now_ms, 0.0, 0.0)
-        self._paused_from = self.state
-        self._paused_at = now_ms
-        self.state = protocol.S_PAUSED
-        self._event(log_mod.EV_PAUSE)
-        self._save_log()  # halted: flash may be written (a long pause is a battery swap)
-        return 0
-
-    def resume(self, now_ms):
-        """Go on from the plan time the pause held: the run's start moves by the time paused, so the
-        plan clock does not catch up over it; 0 or protocol.E_STATE."""
-        self.refusal = ""
-        if self.state == protocol.S_RUNNING or self.state == protocol.S_WAITING:
-            return 0
-        if self.state != protocol.S_PAUSED:
-            self.refusal = "not paused"
-            return protocol.E_STATE
-        held = self.ticks_diff(now_ms, self._paused_at)
-        if held < 0:
-            held = 0
-        self.start_at = clock.ticks_add(self.start_at, held)
-        self._last_step = now_ms
-        self.state = self._paused_from
-        self._event(log_mod.EV_RESUME, min(held // 100, 32767))
-        return 0
-
-    def abort(self, now_ms):
-        """End a run (running, waiting or paused) for good: state ABORTED. Always 0."""
-        self.refusal = ""
-        self.act.stop_wheels()
-        self.act.tool_off()
-        if self.busy():
-            self._event(log_mod.EV_ABORT)
-            self._close_log()
-            self.mode = log_mod.MODE_IDLE
-            self.state = protocol.S_ABORTED
-        self.estimator.set_command(now_ms, 0.0, 0.0)
-        return 0
 
     def on_fix(self, now_ms, x_mm, y_mm, heading_rad, age_ms=0):
         """A localization fix of the robot centre as it was age_ms ago."""
@@ -314,24 +229,16 @@ class Executive:
         self._rejoined_at = None
         self._fault_bits_logged = 0
         self.bumps_in_row = 0
-        self.skipped_ms = 0
-        self.shifted_ms = 0
-        self.schedule_offset_ms = 0
-        self._shift_pending = 0
+        self.rejoin.reset()
         self.ref = None
         self.error_mm = 0.0
         self.bumps.take(now_ms)
-        self.motor.reset()
-        self._cmd_l = self._cmd_r = 0.0
-        self._rate_cap = 2.0
-        self._int_v = self._int_w = 0.0
+        self.drive.reset()
         if self.estimator.fixes == 0:
             r = self.reader.record(0)  # no localization yet: assume the planned start pose
             self.estimator.reset(r[1], r[2], r[3], now_ms)
-        if self.cam is not None:
-            self.cam.reset()
-        self._cam_plan_ms = 0
-        self._new_log()
+        self.tool.reset()
+        self.log = self.runlog.open(self.store.armed_sha256())
         if self.log is not None:
             self.log.plan_ms = 0
         self._event(log_mod.EV_START)
@@ -374,8 +281,8 @@ class Executive:
 
         if self.mode == log_mod.MODE_TRACK and self.ref is not None:
             # the plan time moves only while tracking: it waits while the robot rejoins
-            self.plan_clock.update(self.run_ms - self.schedule_offset_ms, self.error_mm, dt, self.ref[3], self.ref[4],
-                                   self._rate_cap if cfg.time_scaling else None)
+            self.plan_clock.update(self.run_ms - self.rejoin.schedule_offset_ms, self.error_mm, dt, self.ref[3], self.ref[4],
+                                   self.drive.rate_cap if cfg.time_scaling else None)
         else:
             self.plan_clock.rate = 0.0
         if self.plan_clock.t_ms >= self.end_ms:
@@ -406,22 +313,9 @@ class Executive:
                     self.faults.set(faults_mod.F_BUMP, False)
                     self._event(log_mod.EV_RECOVERED)
                     self._enter_rejoin(now_ms)
-                    skipped = False
-                    if cfg.bump_rejoin == "shift":
-                        n = self.bumps_in_row - 1
-                        n = 0 if n < 0 else (cfg.shift_doublings if n > cfg.shift_doublings else n)
-                        self._shift_pending = 1 + int(cfg.shift_max_ms * (1 << n) * self.rng.uniform())
-                        k = self.bumps_in_row - cfg.shift_skip_after
-                        if cfg.shift_skip_after > 0 and k >= 0:
-                            span = cfg.shift_skip_ms * (1 << (k if k < 8 else 8))
-                            if span > cfg.shift_skip_max_ms:
-                                span = cfg.shift_skip_max_ms
-                            skipped = self._skip_by(span * self.rng.uniform())
-                    elif cfg.bump_rejoin == "schedule":
-                        skipped = self._skip_to_schedule()
-                    else:
-                        skipped = self._skip_ahead()
-                    if skipped:
+                    skip = self.rejoin.recovered(self.run_ms, self.end_ms, self.bumps_in_row)
+                    if skip:
+                        self._skipped(skip)
                         if self.plan_clock.t_ms >= self.end_ms:
                             self._finish(now_ms)
                             return 0.0, 0.0
@@ -430,8 +324,8 @@ class Executive:
                 if err < cfg.rejoin_done_mm:
                     self.mode = log_mod.MODE_TRACK
                     self._rejoined_at = now_ms
-                    if self._shift_pending:
-                        self._shift_schedule()
+                    if self.rejoin.shift_pending_ms:
+                        self._event(log_mod.EV_SHIFT, self.rejoin.shift(self.run_ms) // 100)
                 else:
                     v, w = tracking.go_to(pose, ref, cfg.rejoin_speed_mm_s, cfg.rejoin_turn_gain, 2.0)
             if self.mode == log_mod.MODE_TRACK:
@@ -452,123 +346,31 @@ class Executive:
                     rf = (ref[0], ref[1], ref[2], fv, fw)
                     v, w = tracking.track(pose, rf, self.gains)
                     if cfg.slip_integral_rad_s > 0.0:
-                        v, w = self._slip_integral(pose, rf, v, w, dt)
+                        v, w = self.drive.slip_integral(pose, rf, v, w, dt)
                     scale_rate = rate
-        gl, gr = cfg.wheel_gain
-        unit_gains = gl == 1.0 and gr == 1.0
-        vl, vr = tracking.wheel_speeds(v, w, cfg.wheel_base_mm)
-        if scale_rate is not None:
-            self._time_scale(vl, vr, scale_rate, dt)
-        if not unit_gains:  # ground speeds -> wheel commands
-            vl = vl / gl
-            vr = vr / gr
-        m = abs(vl) if abs(vl) > abs(vr) else abs(vr)
-        if m > cfg.max_wheel_mm_s:  # saturate: both scaled by one factor (curvature kept)
-            m = cfg.max_wheel_mm_s / m
-            vl *= m
-            vr *= m
-        if self.bumps.pending or self.faults.stopped():
-            vl = vr = 0.0  # a bump arrived during this step, or a fault: the wheels stop at once
-        elif cfg.slew_limit and cfg.max_accel_mm_s2 > 0.0:
-            # the wheels (as modelled) change by at most a_max dt over the step
-            a = self._slew_step
-            vl = motor_mod.slew(self.motor.left, vl, a)
-            vr = motor_mod.slew(self.motor.right, vr, a)
-        self._cmd_l = vl
-        self._cmd_r = vr
-        ml, mr = self.motor.advance(vl, vr, self.control_ms)  # what the wheels will do: dead-reckoned
-        if not unit_gains:
-            ml *= gl
-            mr *= gr
-        v, w = tracking.body_speeds(ml, mr, cfg.wheel_base_mm)
+        d = self.drive
+        d.command(v, w, scale_rate, dt, self.bumps.pending or self.faults.stopped())
+        vl = d.cmd_l
+        vr = d.cmd_r
+        v = d.v
+        w = d.w
         self.estimator.set_command(now_ms, v, w)
         self.act.set_wheels(vl, vr)
 
         # dimpling, on the estimated and the planned tool points
-        ox, oy = cfg.tool_offset_mm
-        c = math.cos(th)
-        sn = math.sin(th)
-        ofx = ox * c - oy * sn  # the tool's offset in the world frame (tracking.tool_point, inlined:
-        ofy = ox * sn + oy * c  # the cos and sin serve the tool point's velocity too)
-        tx = x + ofx
-        ty = y + ofy
         flags = 0
         if self._rejoined_at is not None and td(now_ms, self._rejoined_at) < REJOIN_FLAG_MS:
             flags = log_mod.DIMPLE_REJOINING
-        self.dimpler.log = self.log
         inhibit = self.mode != log_mod.MODE_TRACK or self.faults.stopped() or self.bumps.pending
-        if self.position_trigger:
-            # the tool point's velocity over the coming step, from the modelled wheels
-            tvx = v * c - w * ofy
-            tvy = v * sn + w * ofx
-            if cfg.tool_lead_ms:  # a tool that strikes later: judge where it will strike
-                lead = cfg.tool_lead_ms * 0.001
-                aim = (tx + tvx * lead, ty + tvy * lead)
-            else:
-                aim = (tx, ty)
-            if self.dimpler.update(now_ms, self.run_ms, self.plan_clock.t_ms, aim,
-                                   (tvx, tvy), dt if dt > self.control_ms else self.control_ms, inhibit):
-                self._cam_plan_ms = self.dimpler.fired_plan_ms
-            if self.cam is not None:
-                self._cam_step(now_ms, tx, ty, tvx, tvy)
-        else:
-            rx, ry = tracking.tool_point(ref[0], ref[1], ref[2], ox, oy)
-            terr = math.sqrt((tx - rx) ** 2 + (ty - ry) ** 2)
-            self.dimpler.update(now_ms, self.run_ms, dt, bool(ref[5] & planfile.REC_TOOL_ON), terr, (tx, ty),
-                                self.plan_clock.rate, inhibit, flags)
-            if self.cam is not None:
-                self._cam_watch(now_ms)  # (the clock trigger logs each dimple when it fires)
+        self.tool.step(now_ms, self.run_ms, x, y, th, v, w, dt, ref, self.plan_clock, inhibit, flags, self.log)
         if self.log is not None and self.run_ms - self._last_pose_log >= cfg.pose_log_ms:
             self._last_pose_log = self.run_ms
             self.log.pose(self.run_ms, x, y, th, self.mode)
         return vl, vr
 
-    def _slip_integral(self, pose, ref, v, w, dt):
-        """Integral action against slip: the tracking law's own corrections (k e1 on the speed,
-        b v_d e2 + k e3 on the turn) integrated at slip_integral_rad_s and added, each bounded to
-        what a 10 % slip needs, so the steady lag that a constant slip leaves goes to zero."""
-        e1, e2, e3 = tracking.errors(pose, ref)
-        k = self.gains.k13(ref[3], ref[4])
-        ki = self.cfg.slip_integral_rad_s * dt * 0.001
-        lim_v = 0.1 * self.cfg.max_wheel_mm_s
-        lim_w = 2.0 * lim_v / self.cfg.wheel_base_mm
-        iv = self._int_v + ki * k * e1
-        iw = self._int_w + ki * (self.gains.b * ref[3] * e2 + k * e3)
-        self._int_v = lim_v if iv > lim_v else (-lim_v if iv < -lim_v else iv)
-        self._int_w = lim_w if iw > lim_w else (-lim_w if iw < -lim_w else iw)
-        return v + self._int_v, w + self._int_w
-
-    def _time_scale(self, vl, vr, rate, dt):
-        """Time scaling: when the command (wheel speeds vl, vr) saturates a wheel, cap the plan
-        clock's rate for the next step at the share of it the wheels can deliver (the path is kept,
-        its time lags and is caught up later); the cap relaxes within 250 ms once they no longer
-        saturate."""
-        m = abs(vl) if abs(vl) > abs(vr) else abs(vr)
-        lim = self.cfg.max_wheel_mm_s
-        if m > lim:
-            self._rate_cap = rate * lim / m
-        elif self._rate_cap < 2.0:
-            self._rate_cap += dt / 250.0
-
-    def _cam_step(self, now_ms, tx, ty, tvx, tvy):
-        """The cam tool: a jam latches F_TOOL_JAMMED; an impact is logged where the tool point was at
-        its index edge (the estimate now, moved back by the time since)."""
-        self._cam_watch(now_ms)
-        t = self.cam.take_impact()
-        if t is not None and self.log is not None:
-            back_ms = self.ticks_diff(now_ms, t)
-            back = back_ms * 0.001
-            self.log.dimple(self.run_ms - back_ms, tx - tvx * back, ty - tvy * back, 0, self._cam_plan_ms)
-
-    def _cam_watch(self, now_ms):
-        """A cam revolution past cam_timeout_ms is a jam: F_TOOL_JAMMED, latched until START."""
-        self.cam.service(now_ms)
-        if self.cam.jammed and not self.faults.bits & faults_mod.F_TOOL_JAMMED:
-            self.faults.set(faults_mod.F_TOOL_JAMMED)
-
     def _enter_rejoin(self, now_ms):
         self.mode = log_mod.MODE_REJOIN
-        self._int_v = self._int_w = 0.0
+        self.drive.reset_integral()
         self._rejoin_since = now_ms
 
     def _reference(self, x, y):
@@ -581,53 +383,22 @@ class Executive:
         self.error_mm = err
         return ref, err
 
-    def _shift_schedule(self):
-        """Back on the plan after a bump (shift): the schedule is delayed so that it is the plan
-        clock plus the random delay drawn (the plan clock holds for that long, then runs on)."""
-        old = self.schedule_offset_ms
-        self.schedule_offset_ms = int(self.run_ms - self.plan_clock.t_ms) + self._shift_pending
-        self.shifted_ms += self.schedule_offset_ms - old
-        self._event(log_mod.EV_SHIFT, (self.schedule_offset_ms - old) // 100)
-        self._shift_pending = 0
-
-    def _skip_ahead(self):
-        """After a bump: move the plan clock to the schedule, at most max_skip_ms ahead. The part
-        skipped is not dimpled (position trigger: its dimples wait on the make-up list); the log
-        records it (EV_SKIP). A skip that reaches the plan's end ends the run (the schedule is over:
-        there is nothing left to rejoin)."""
-        skip = self.run_ms - self.schedule_offset_ms - self.plan_clock.t_ms
-        if skip > self.cfg.max_skip_ms:
-            skip = self.cfg.max_skip_ms
-        return self._skip_by(skip)
-
-    def _skip_to_schedule(self):
-        """After a bump (schedule): move the plan clock to the schedule, however far that is (no
-        max_skip_ms): back in step with the other robots' plans, which keep clear of this one only
-        on that schedule. The drive back holds the plan clock and the clock catches up afterwards
-        (max_catchup). The part skipped goes to the make-up list (position trigger)."""
-        return self._skip_by(self.run_ms - self.schedule_offset_ms - self.plan_clock.t_ms)
-
-    def _skip_by(self, skip):
-        if self.plan_clock.t_ms + skip > self.end_ms:
-            skip = self.end_ms - self.plan_clock.t_ms
-        if skip < 1.0:
-            return False
-        self.plan_clock.t_ms += skip
-        self.skipped_ms += int(skip)
+    def _skipped(self, skip_ms):
+        """The plan clock skipped skip_ms ahead after a bump (rejoin.Rejoin): the part skipped is not
+        dimpled (position trigger: its dimples wait on the make-up list); the log records it
+        (EV_SKIP). A skip that reaches the plan's end ends the run (nothing left to rejoin)."""
         if self.position_trigger:
             self.dimpler.log = self.log
             self.dimpler.skip_to(self.run_ms, self.plan_clock.t_ms)
         if self.log is not None:
             self.log.plan_ms = int(self.plan_clock.t_ms)
-        self._event(log_mod.EV_SKIP, int(skip / 100))
-        return True
+        self._event(log_mod.EV_SKIP, int(skip_ms / 100))
 
     def _finish(self, now_ms):
         self.act.stop_wheels()
         self.act.tool_off()
         self.estimator.set_command(now_ms, 0.0, 0.0)
-        self._cmd_l = self._cmd_r = 0.0
-        self.motor.reset()
+        self.drive.reset()
         self.mode = log_mod.MODE_DONE
         self._close_dimples()
         self._event(log_mod.EV_DONE)
@@ -654,7 +425,7 @@ class Executive:
                 self.act.stop_wheels()
                 self.act.tool_off()
                 self._event(log_mod.EV_FAULT, stop_bits)
-                self._save_log()  # halted: the one time in a run that flash may be written
+                self.runlog.save()  # halted: the one time in a run that flash may be written
             else:
                 self._event(log_mod.EV_FAULT_CLEAR)
             self._fault_bits_logged = stop_bits
@@ -688,100 +459,27 @@ class Executive:
         try:
             self.last_error = "%s: %s" % (type(error).__name__, error)
             self._event(log_mod.EV_FAULT, faults_mod.F_INTERNAL)
-            self._save_log()
+            self.runlog.save()
         except Exception:
             pass
 
-    # --- log file
+    # --- log file (runlog.RunLog)
     def log_path(self):
-        if self.log_dir is None:
-            return None
-        return self.log_dir.rstrip("/") + "/" + LOG_FILE
-
-    def _log_capacity(self):
-        """Entries for this plan: poses and dimples (and, with the position trigger, every planned
-        dimple's fate) over 1.5 times its duration, plus events."""
-        cfg = self.cfg
-        if cfg.log_ram_entries:
-            return cfg.log_ram_entries
-        per_s = 1000.0 / cfg.pose_log_ms + cfg.dimple_rate_hz * (2 if self.position_trigger else 1)
-        return int(1.5 * self.end_ms * 0.001 * per_s) + 256
-
-    def _prepare_log(self):
-        """At START, before the run: a RAM log big enough for the plan (allocated once, reused)."""
-        if self.log_dir is None:
-            return
-        need = self._log_capacity()
-        if self._ram_log is not None and self._ram_log.capacity >= need:
-            return
-        self._ram_log = None
-        while True:
-            try:
-                self._ram_log = log_mod.RamLog(need)
-                return
-            except MemoryError:
-                if need < 512:
-                    return  # no log this run: F_LOG_LOST at its start
-                need //= 2
-
-    def _new_log(self):
-        self._close_log()
-        if self._ram_log is None:
-            if self.log_dir is not None:
-                self.faults.set(faults_mod.F_LOG_LOST)  # no RAM for a log
-            return
-        self._ram_log.reset(self.cfg.robot_id, self.store.armed_sha256())
-        self.log = self._ram_log
-
-    def _save_log(self):
-        """Write the RAM log's new bytes to log_dir/run.log (the first save of a run moves the
-        previous run.log to run.prev). Only while halted. An OSError (ENOSPC) sets F_LOG_LOST and
-        leaves the bytes in RAM; the robot stays as it is."""
-        lg = self.log
-        if lg is None:
-            return
-        if lg.dropped:
-            self.faults.set(faults_mod.F_LOG_LOST)
-        if not lg.unsaved():
-            return
-        path = self.log_path()
-        try:
-            if lg.saved() == 0:
-                prev = self.log_dir.rstrip("/") + "/" + PREV_LOG_FILE
-                try:
-                    os.remove(prev)
-                except OSError:
-                    pass
-                try:
-                    os.rename(path, prev)
-                except OSError:
-                    pass
-            f = open(path, "wb" if lg.saved() == 0 else "ab")
-            try:
-                lg.save(f)
-            finally:
-                f.close()
-        except OSError:
-            self.faults.set(faults_mod.F_LOG_LOST)
+        return self.runlog.path()
 
     def _close_log(self):
-        if self.log is not None:
-            self._save_log()
-            self.log = None
+        self.runlog.close()
+        self.log = None
 
     def log_bytes(self):
         """The run's log from RAM (a memoryview) while it is being written or could not be
         saved; None when the file holds it all."""
-        if self.log is not None:
-            return self.log.data()
-        if self._ram_log is not None and self._ram_log.unsaved():
-            return self._ram_log.data()
-        return None
+        return self.runlog.data()
 
     def flush_log(self):
         """Write the log to flash, unless a run is in progress (flash stalls the control path)."""
         if self.log is not None and not self.busy():
-            self._save_log()
+            self.runlog.save()
 
     def _event(self, code, arg=0):
         if self.log is not None:

@@ -34,7 +34,8 @@ from pathlib import Path
 
 HEAVY = ("cv2", "shapely", "casadi", "scipy", "numpy", "matplotlib", "jsonschema", "ergoplan.planners",
          "ergoplan.verify", "ergoplan.sim", "ergoplan.hub", "ergoplan.job", "ergoplan.job_model", "ergoplan.job_yaml",
-         "ergoplan.job_schema", "ergoplan.job_build", "ergoplan.plan", "ergoplan.plan_writer", "ergoplan.pipeline")
+         "ergoplan.job_schema", "ergoplan.job_build", "ergoplan.plan", "ergoplan.plan_writer", "ergoplan.pipeline",
+         "ergofw.contract")
 
 COMMANDS = (("--help",), ("compile", "--help"), ("run", "--help"), ("hub", "--help"), ("--version",))
 TERMINAL = "ergoplan --help (terminal)"

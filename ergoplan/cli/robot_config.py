@@ -12,8 +12,6 @@ from typing import Annotated
 
 import typer
 
-from ergofw import contract
-
 from ..errors import InputError
 from . import common
 from . import options as opt
@@ -52,6 +50,8 @@ def robot_config(plan: opt.PlanFolder,
     documents = {rid: robot_settings(manifest, rid, base_settings) for rid in targets}
     for rid, path in targets.items():
         atomic_write_bytes(path, config_json(documents[rid]))
+    from ergofw import contract
+
     model_hash = contract.model_hash(robot_model(manifest))
     if json_output:
         print_json({"command": "robot-config", "plan": str(plan), "plan_id": manifest["plan_id"],

@@ -1,10 +1,11 @@
 """Robots without communication in the digital twin: do they finish their plans? Prints a table.
 
     python3 bench/nocomm.py                                    # every complete plan in the paper bench's folder
-    python3 bench/nocomm.py --plans /work/runs/paper-900-5/plans --seeds 1,2 --variants before,after
+    python3 bench/nocomm.py --plans bench-experiment-paper/plans --seeds 1,2 --variants before,after
     python3 bench/nocomm.py --only club-none --seeds 1 --variants after
 
-Each complete plan folder (its manifest.json written) under `--plans` is simulated in the twin at its
+The plans are those `python3 bench/experiment_paper.py paper --duration 900` writes (default folder
+bench-experiment-paper/plans). Each complete plan folder (its manifest.json written) under `--plans` is simulated in the twin at its
 default conditions (`ergoplan.sim.runner.simulate`, the firmware's own code, `Conditions()`) once per
 twin seed and per firmware variant; the no-communication plans are the subject, the full-communication
 ones the control. Variants are firmware settings applied to every robot (`Conditions.firmware`):
@@ -41,7 +42,7 @@ from ergoplan.sim.conditions import Conditions  # noqa: E402
 from ergoplan.sim.metrics import run_metrics  # noqa: E402
 from ergoplan.sim.runner import simulate  # noqa: E402
 
-DEFAULT_PLANS = Path("/work/runs/paper-900-5/plans")
+DEFAULT_PLANS = Path("bench-experiment-paper/plans")
 MIN_PLACED = 0.95
 VARIANTS = {
     "after": {},

@@ -67,23 +67,23 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _plan_id_of(folder: Path) -> str | None:
-    """The plan id a folder's manifest.json states (None: no readable manifest)."""
-    try:
-        document = json.loads((folder / "manifest.json").read_text())
-    except (OSError, ValueError, UnicodeDecodeError):
-        return None
-    return document.get("plan_id") if isinstance(document, dict) else None
-
-
-def is_continuation(folder: Path) -> bool:
-    """Whether the plan folder's manifest names a parent plan (a continuation, `ergoplan replan`); False for
-    a folder without a readable manifest (verify's integrity checks say what is wrong with it)."""
+def _manifest_document(folder: Path) -> dict:
+    """A folder's manifest.json as a dict ({} without a readable one: verify's integrity checks say why)."""
     try:
         document = json.loads((Path(folder) / "manifest.json").read_text())
     except (OSError, ValueError, UnicodeDecodeError):
-        return False
-    return isinstance(document, dict) and bool(document.get("parent_plan_id"))
+        return {}
+    return document if isinstance(document, dict) else {}
+
+
+def _plan_id_of(folder: Path) -> str | None:
+    """The plan id a folder's manifest.json states (None: no readable manifest)."""
+    return _manifest_document(folder).get("plan_id")
+
+
+def is_continuation(folder: Path) -> bool:
+    """Whether the plan folder's manifest names a parent plan (a continuation, `ergoplan replan`)."""
+    return bool(_manifest_document(folder).get("parent_plan_id"))
 
 
 def _beside(folder: Path) -> list[Path]:

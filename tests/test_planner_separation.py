@@ -26,12 +26,25 @@ def test_conflicts_ignore_pairs_that_do_not_close_in():
     assert conflicts(holding, 77.0, start) == []
 
 
+def closest_approach_mm(result) -> float:
+    """Least centre distance of any two robots over the whole plan, between the records too."""
+    centres = np.stack([t.pose[:, :2] for t in result.trajectories])
+    n = len(centres)
+    return min(float(segment_pair_distance(centres[i, :-1], centres[i, 1:], centres[j, :-1],
+                                           centres[j, 1:]).min())
+               for i in range(n) for j in range(i))
+
+
 def test_four_robots_in_a_small_arena_never_touch():
     problem = problem_from_polygons(300.0, 300.0, [[20, 20], [280, 20], [280, 280], [20, 280]], K=6,
                                     n_robots=4, duration_s=30.0, seed=2)
-    result = plan(problem)
-    centres = np.stack([t.pose[:, :2] for t in result.trajectories])
-    closest = min(float(segment_pair_distance(centres[i, :-1], centres[i, 1:], centres[j, :-1],
-                                              centres[j, 1:]).min())
-                  for i in range(4) for j in range(i))
-    assert closest >= problem.robot.diameter_mm
+    assert closest_approach_mm(plan(problem)) >= problem.robot.diameter_mm
+
+
+def test_robots_without_communication_keep_the_separation():
+    """Without communication every robot pursues the whole target, so their plans keep crossing; the
+    planner still knows every plan, and keeps the bodies the separation apart (brute force over the
+    segments), which the robots' tracking error then cannot close into a bump."""
+    problem = problem_from_polygons(300.0, 300.0, [[20, 20], [280, 20], [280, 280], [20, 280]], K=6,
+                                    n_robots=4, duration_s=30.0, communication="none", seed=2)
+    assert closest_approach_mm(plan(problem)) >= problem.separation_mm - 0.5

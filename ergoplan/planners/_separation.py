@@ -72,13 +72,19 @@ def repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, sc
                       plan_u, plan_x, warm, steps, rnd) -> SolverStats:
     """Robots replan at the same instant against each other's previous plans, so two may both head
     into the same free space. For each pair whose new plans, over the executed segment and a few steps
-    beyond it, come closer than the separation (and closer than they already were), the robot of lower
-    priority this round (priorities rotate) solves again against every peer's *new* plan, warm-started
-    from its first answer; with full communication, if that still conflicts, it brakes. Without
-    communication the robots share one goal and braking makes them stand each other off for good
-    (measured on club, 120 s: dimple metric 0.15 against 0.0012), so there the re-plan is kept. The order is fixed, so the result does
-    not depend on where the round's solves ran. Measured on club, 900 s, K = 24: no contacts, dimple
-    metric 8.6e-6 (7.3e-6 without the repair, which left three body contacts of up to 3.8 mm).
+    beyond it, come closer than the separation (and closer than they already were), the robot that
+    yields solves again against every peer's *new* plan, warm-started from its first answer; if that
+    still conflicts, it brakes. With full communication the robot that yields is the one of lower
+    priority this round (priorities rotate). Without communication every robot pursues the whole
+    target, so two robots often want the same spot: with rotating priorities they take turns to brake
+    and stand each other off (dog, 300 s: planned dimple metric 0.016), and without braking their
+    plans cross (0.0021, 7 records of overlapping bodies; in the twin 143 bumps and 2 of 4 robots
+    faulted). So there the higher robot index always yields (fixed priorities), and the robot with
+    priority goes on while the other waits or goes around: 0.0015, no record under the separation, in
+    the twin no bump and 4 of 4 finished (club, 300 s: 0.00051 against 0.00070 unbraked). The order is
+    fixed, so the result does not depend on where the round's solves ran. Measured on club (full
+    communication), 900 s, K = 24: no contacts, dimple metric 8.6e-6 (7.3e-6 without the repair, which
+    left three body contacts of up to 3.8 mm).
     Returns the repair's solver counts."""
     nlp, checker = stepper.nlp, stepper.checker
     N = len(decided)
@@ -90,7 +96,7 @@ def repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, sc
 
     start = min_pair_distances(np.stack([np.repeat(x_now[i][None, :2], 2, axis=0) for i in range(N)]))
     reach = min(nlp.n, steps + SEPARATION_LOOKAHEAD_STEPS)
-    may_brake = problem.communication == "full"
+    rotate = problem.communication == "full"
     braked: set[int] = set()
     stats = SolverStats()
     for _ in range(3 * N):
@@ -98,7 +104,7 @@ def repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, sc
         if not pending:
             return stats
         i, j = pending[0]
-        order = sorted((i, j), key=lambda r: (r - rnd) % N, reverse=True)
+        order = sorted((i, j), key=(lambda r: (r - rnd) % N) if rotate else None, reverse=True)
         yielder = order[1] if order[0] in braked else order[0]
         if yielder in braked:
             return stats    # both already stopped: their remaining approach is braking distance only
@@ -120,7 +126,7 @@ def repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, sc
             others = [k for k in range(N) if k != yielder]
             segs = np.stack([centres(yielder, reach)] + [centres(k, reach) for k in others])
             idx = [yielder] + others
-            if may_brake and any(0 in pair for pair in conflicts(segs, limit, start[np.ix_(idx, idx)])):
+            if any(0 in pair for pair in conflicts(segs, limit, start[np.ix_(idx, idx)])):
                 decided[yielder] = saved
                 candidate = None
         if candidate is None:

@@ -289,18 +289,17 @@ def test_a_halted_robot_stops_there_and_the_other_goes_on(apart_plan):
 
 def test_a_robot_left_standing_is_an_obstacle_the_plans_robot_bumps_into():
     """One robot whose line runs through where a lost robot stands: with the body there, the twin counts the
-    contact and the firmware's bump protocol runs; without it, the line is clear. With the paper's protocol
-    (back off, turn to a random heading) the robot never drives through the standing body. With the
-    default schedule rejoin (issue 17's no-communication fix) it backs off 150 ms and drives on along its
-    plan, pushing the standing body, seen by no camera and never driven, ahead of it: a known gap of the
-    default (a contact held after the recovery closes no new switch edge; taking a held contact as a bump
-    again stopped that but jammed 3 of 4 no-communication club trials, so it is not in)."""
+    contact and the firmware's bump protocol runs; without it, the line is clear. Neither the default
+    (back off, wait, rejoin at the schedule) nor the paper's protocol (back off, turn to a random heading)
+    drives through the standing body. Before the back-off went on while the switch read closed (and
+    before the twin gave the firmware its switches to read), the default's 150 ms back-off ended before
+    the wheels had reversed, the contact never opened, and the robot pushed the body along its line to
+    x = 450 mm with a single bump."""
     plan = plan_from_trajectories([line((100, 250), 0.0, 30.0, 12)], 500, 500)
     clear = simulate(plan, Conditions(), seed=1)
     assert clear.contacts == 0 and clear.robots[0].bumps == 0 and clear.robots[0].pose[:, 0].max() > 450.0
-    blocked = simulate(plan, Conditions(), seed=1, standing=[(300.0, 250.0, 0.0)])
-    assert blocked.contacts >= 1 and blocked.robots[0].bumps >= 1
-    paper = simulate(plan, Conditions(firmware=PAPER_PROTOCOL), seed=1, standing=[(300.0, 250.0, 0.0)])
-    assert paper.contacts >= 1 and paper.robots[0].bumps >= 1
-    # the robot never drove through the standing body: its centre stayed about a body diameter short of it
-    assert paper.robots[0].pose[:, 0].max() < 300.0 - 75.0 + 15.0
+    for firmware in ({}, PAPER_PROTOCOL):
+        blocked = simulate(plan, Conditions(firmware=firmware), seed=1, standing=[(300.0, 250.0, 0.0)])
+        assert blocked.contacts >= 2 and blocked.robots[0].bumps >= 2
+        # it never drove through the standing body: its centre stayed about a body diameter short of it
+        assert blocked.robots[0].pose[:, 0].max() < 300.0 - 75.0 + 15.0, firmware

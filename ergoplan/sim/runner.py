@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ergofw import clock as fw_clock
 from ergofw import config as fw_config
 from ergofw import executive as fw_executive
 from ergofw import runlog as fw_runlog
@@ -128,6 +129,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
     cam_seq, *robot_seqs = root.spawn(1 + len(plan.robots))
     with tempfile.TemporaryDirectory(prefix="ergoplan-sim-") as tmp:
         robots = []
+        switch_clock = fw_clock.ManualClock()   # the bump switches' edges, in simulated time
         for index, robot in enumerate(plan.robots):
             cfg = robot_config(plan, robot.robot_id, conditions, seed)
             control_ms = 1000 // cfg.control_hz
@@ -156,6 +158,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                 exe.recovery = ReflectRecovery(old.rng, old.backoff_ms, old.backoff_mm_s, old.escape_ms,
                                                old.escape_mm_s, old.turn_rad_s, old.turn_tol_rad,
                                                old.turn_timeout_ms, old.wait_max_ms, old.wait_doublings)
+            exe.bumps.attach(switch_reader(body), switch_clock)
             robots.append(_Robot(robot.robot_id, cfg, body, act, exe, log_dir, rng))
             robots[-1].tool_latency_ms = int(round(conditions.tool_latency_ms))
         control_ms = 1000 // robots[0].cfg.control_hz
@@ -198,6 +201,7 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                     r.land(t + dt, start_ms, conditions.tool_jitter_mm)
             for body in still:
                 body.step(0.0, 0.0, dt, conditions.kick_decay_ms)
+            switch_clock.advance(dt)
             for index, switch in world.resolve(t + dt):
                 if index < len(robots):
                     robots[index].exe.bumps.hit(switch)
@@ -210,6 +214,12 @@ def simulate(plan: Plan, conditions: Conditions | None = None, seed: int = 0, pr
                 r.exe.stop(t)
         runs = tuple(r.result(start_ms) for r in robots)
     return SimRun(int(seed), conditions, plan.plan_id, runs, world.contacts, (t - start_ms) / 1000.0, camera.frames)
+
+
+def switch_reader(body: Body):
+    """pressed(index) -> bool for the firmware's BumpMonitor: the body's switches as the world left
+    them (the monitor reads a pin back to confirm a contact, and holds it until it reads open)."""
+    return lambda index: bool((body.pressed >> index) & 1)
 
 
 def _send_start(waiting: list, t: int, start_ms: int) -> list:

@@ -4,11 +4,15 @@ and escape, on request), then rejoin the plan.
 The interrupt handler (`BumpMonitor.hit`) only stops the wheels and sets a flag: no allocation;
 the control task debounces and confirms the contact (`BumpMonitor.take`).
 `Recovery` then runs from the control task: back off from the contact (the back-off doubling with
-each bump in a row, `backoff_doublings` times at most); from the `escape_from`-th bump in a row on
-(1: always, the paper's protocol; 0: never, the default) turn to a new heading drawn uniformly from
-the half plane pointing away from the contact (for a frontal contact, away from the current heading,
-as in the paper) and drive that way briefly; wait a random time, and hand back to the executive,
-which rejoins the plan. The wait is uniform on [0, wait_max_ms x 2^(attempt - 1)) (the
+each bump in a row, `backoff_doublings` times at most, and going on while a switch still reads
+closed, up to `backoff_max_ms`: the wheels, slewed at the acceleration limit behind the motors' lag,
+may not have reversed when the time is up, and a contact that never opened closes no new switch
+edge, so the robot would drive on into what it hit without another bump); from the
+`escape_from`-th bump in a row on (1: always, the paper's protocol; 0: never, the default: in a
+crowd the escape drives the robot into the next one, bench/results/nocomm.md) turn to a new
+heading drawn uniformly from the half plane pointing away from the contact (for a frontal contact,
+away from the current heading, as in the paper) and drive that way briefly; wait a random time, and
+hand back to the executive, which rejoins the plan. The wait is uniform on [0, wait_max_ms x 2^(attempt - 1)) (the
 window doubling, up to `wait_doublings` times, with each bump in a row that did not get the robot
 back onto its plan: binary exponential back-off, as on a shared Ethernet). Heading and wait come
 from a per-robot seeded xorshift generator, so robots that collide together draw independent
@@ -93,7 +97,7 @@ class BumpMonitor:
     only if the switch still reads closed when `take` runs after that settle time (else it was
     noise and the wheels resume); and a switch that made a contact is ignored until it has read
     open for `debounce_ms` (its release bounce, while the robot backs away, is not a new bump).
-    Without pins (the simulator) every hit is a contact, as before.
+    Without pins every hit is a contact (unit tests); the simulator attaches its bodies' switches.
     """
 
     def __init__(self, switch_angles_rad, stop_wheels, debounce_ms=40, ticks_ms=clock.ticks_ms,
@@ -112,9 +116,12 @@ class BumpMonitor:
         self.hits = 0      # edges seen
         self.ignored = 0   # edges taken as bounce
 
-    def attach(self, pressed):
-        """pressed(index) -> bool: read switch index now (from the control task, not the IRQ)."""
+    def attach(self, pressed, ticks_ms=None):
+        """pressed(index) -> bool: read switch index now (from the control task, not the IRQ).
+        ticks_ms: the clock of the edges, if not the board's (the simulator's)."""
         self._pressed = pressed
+        if ticks_ms is not None:
+            self._ticks_ms = ticks_ms
 
     def hit(self, index):
         """Interrupt context: stop the wheels, note the switch. No allocation."""
@@ -185,8 +192,9 @@ class Recovery:
 
     def __init__(self, rng, backoff_ms=400, backoff_mm_s=40.0, escape_ms=800, escape_mm_s=60.0,
                  turn_rad_s=2.0, turn_tol_rad=0.08, turn_timeout_ms=3000, wait_max_ms=0, wait_doublings=0,
-                 escape_from=1, backoff_doublings=0):
+                 escape_from=1, backoff_doublings=0, backoff_max_ms=0):
         self.rng = rng
+        self.backoff_max_ms = backoff_max_ms  # the back-off goes on while in contact, up to this long
         self.backoff_doublings = backoff_doublings  # the back-off doubles with each bump in a row, this many times
         self.escape_from = escape_from  # the turn and escape from this bump in a row on (0: never)
         self._escape = True
@@ -235,11 +243,12 @@ class Recovery:
         self.count += 1
         return self.heading
 
-    def step(self, dt_ms, heading_rad):
-        """-> (v, w) to apply for the next dt_ms; the phase returns to P_IDLE when done."""
+    def step(self, dt_ms, heading_rad, in_contact=False):
+        """-> (v, w) to apply for the next dt_ms; the phase returns to P_IDLE when done. in_contact:
+        a bump switch still reads closed (the back-off goes on, up to backoff_max_ms)."""
         self._elapsed += dt_ms
         if self.phase == P_BACKOFF:
-            if self._elapsed < self._backoff_ms:
+            if self._elapsed < self._backoff_ms or (in_contact and self._elapsed < self.backoff_max_ms):
                 return self._backoff_dir * self.backoff_mm_s, 0.0
             self.phase = P_TURN if self._escape else P_WAIT
             self._elapsed = 0

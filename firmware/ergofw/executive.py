@@ -69,7 +69,8 @@ class Executive(pause_mod.PauseCommands):
         self.recovery = bump.Recovery(self.rng, cfg.backoff_ms, cfg.backoff_mm_s, cfg.escape_ms,
                                       cfg.escape_mm_s, cfg.turn_rad_s, wait_max_ms=cfg.wait_max_ms,
                                       wait_doublings=cfg.wait_doublings, escape_from=cfg.escape_from,
-                                      backoff_doublings=cfg.backoff_doublings)
+                                      backoff_doublings=cfg.backoff_doublings,
+                                      backoff_max_ms=cfg.backoff_max_ms)
         self.reader = None
         self.plan_error = ""      # why the armed plan was not loaded ("" if it was, or there is none)
         self.plan_error_code = 0  # its protocol.E_* code
@@ -308,7 +309,7 @@ class Executive(pause_mod.PauseCommands):
             if self.mode == log_mod.MODE_FAULT:
                 self._enter_rejoin(now_ms)
             if self.mode == log_mod.MODE_RECOVER:
-                v, w = self.recovery.step(dt, th)
+                v, w = self.recovery.step(dt, th, self.bumps.held != 0)
                 if not self.recovery.active():
                     self.faults.set(faults_mod.F_BUMP, False)
                     self._event(log_mod.EV_RECOVERED)

@@ -78,3 +78,26 @@ def test_a_robot_that_keeps_being_bumped_still_latches_the_jam_fault():
     exe.start(1000, 0)
     fwsim.run(exe, plant, act, 14000, on_step=lambda now, exe, plant, act: now % 300 == 0 and exe.bumps.hit(1))
     assert exe.bumps_in_row > 4 and exe.reported_state() == P.S_FAULT
+
+
+def test_the_back_off_goes_on_while_the_switch_reads_closed():
+    """The wheels may not have reversed when backoff_ms is up (slewed, behind the motors' lag): while a
+    switch still reads closed the back-off goes on, up to backoff_max_ms, then the wait follows."""
+    def backing_ms(contact_until_ms, backoff_max_ms):
+        rec = bump.Recovery(bump.robot_rng(2, 5), backoff_ms=150, backoff_mm_s=40.0, wait_max_ms=0,
+                            escape_from=0, backoff_max_ms=backoff_max_ms)
+        rec.start(0.0, 0.0, attempt=1)
+        t = 0
+        back = 0
+        while rec.active() and t < 10000:
+            v, _ = rec.step(20, 0.0, t < contact_until_ms)
+            back += 20 if v < 0.0 else 0
+            t += 20
+        return back
+
+    def near(ms, expected_ms):
+        return abs(ms - expected_ms) <= 20             # one control step
+    assert near(backing_ms(0, 1500), 150)              # clear at once: the time alone
+    assert near(backing_ms(600, 1500), 600)            # held: until the switch reads open
+    assert near(backing_ms(5000, 1500), 1500)          # held for good: at most backoff_max_ms
+    assert near(backing_ms(600, 0), 150)               # backoff_max_ms 0: the time alone

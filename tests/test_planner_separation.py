@@ -1,6 +1,7 @@
 """Robot bodies stay apart: the per-round separation repair, and its distance helper against brute force."""
 
 import numpy as np
+import pytest
 
 from ergoplan.planners._separation import conflicts, segment_pair_distance
 from ergoplan.planners.base import problem_from_polygons
@@ -48,3 +49,20 @@ def test_robots_without_communication_keep_the_separation():
     problem = problem_from_polygons(300.0, 300.0, [[20, 20], [280, 20], [280, 280], [20, 280]], K=6,
                                     n_robots=4, duration_s=30.0, communication="none", seed=2)
     assert closest_approach_mm(plan(problem)) >= problem.separation_mm - 0.5
+
+
+@pytest.mark.slow
+def test_robots_without_communication_make_way_rather_than_gridlock():
+    """Four robots without communication, a target concentrated in one disc: each robot wants the
+    middle. The robot that yields re-solves with the separation weighed more, so it makes way; with the
+    plain weight the four closed in and stood braked 33-51 % of the time (mean 0.44, measured), now
+    14-27 % (mean 0.19). The separation holds either way (brute force over the segments)."""
+    n = 100
+    yy, xx = (np.mgrid[0:n, 0:n] + 0.5) * (400.0 / n)
+    density = np.exp(-((xx - 200.0) ** 2 + (yy - 200.0) ** 2) / (2 * 45.0 ** 2))
+    problem = problem_from_polygons(400.0, 400.0, [[10, 10], [390, 10], [390, 390], [10, 390]], density=density,
+                                    K=10, n_robots=4, duration_s=120.0, communication="none", seed=2)
+    result = plan(problem)
+    assert closest_approach_mm(result) >= problem.separation_mm - 0.5
+    standing = [float(np.mean(np.abs(t.speed_mm_s) < 1.0)) for t in result.trajectories]
+    assert np.mean(standing) < 0.3, standing

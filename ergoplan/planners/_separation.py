@@ -18,6 +18,7 @@ from .base import brake
 from .stats import SolverStats
 
 SEPARATION_LOOKAHEAD_STEPS = 3      # conflicts are looked for this far past the executed segment
+YIELD_SEPARATION_GAIN = 30.0        # without communication, a yielding robot's re-solve weighs the separation this much more
 
 
 def segment_pair_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:
@@ -76,12 +77,17 @@ def repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, sc
     yields solves again against every peer's *new* plan, warm-started from its first answer; if that
     still conflicts, it brakes. With full communication the robot that yields is the one of lower
     priority this round (priorities rotate). Without communication every robot pursues the whole
-    target, so two robots often want the same spot: with rotating priorities they take turns to brake
-    and stand each other off (dog, 300 s: planned dimple metric 0.016), and without braking their
-    plans cross (0.0021, 7 records of overlapping bodies; in the twin 143 bumps and 2 of 4 robots
-    faulted). So there the higher robot index always yields (fixed priorities), and the robot with
-    priority goes on while the other waits or goes around: 0.0015, no record under the separation, in
-    the twin no bump and 4 of 4 finished (club, 300 s: 0.00051 against 0.00070 unbraked). The order is
+    target, so robots often want the same spot. Not braking there let their plans cross (dog, 900 s:
+    bodies overlapping, the twin's robots bumping and jamming). With rotating priorities they take
+    turns to brake and stand each other off (dog, 300 s: planned dimple metric 0.016 against 0.0021).
+    So there the higher robot index always yields (fixed priorities), and its re-solve weighs the
+    separation YIELD_SEPARATION_GAIN times more, so that it makes way rather than brakes: with the
+    plain weight the robots closed into a gridlock (dog, 900 s: all four standing from 300 s to 870 s,
+    metric 0.048). Measured on dog, 900 s, planner seed 1: metric 2.8e-4 (3.2e-4 with crossing plans),
+    no record under the separation, robots standing 5-7 % of the time; in the twin no bump, 4 of 4
+    finished, 99.7 % placed. A 400 x 400 mm sheet with a target in one disc (4 robots, 120 s): gains
+    1, 10, 30, 100 give metrics 0.023, 0.015, 0.013, 0.012 and robots standing 33-51 %, 14-22 %,
+    14-27 %, 18-27 % of the time (crossing plans: 0.013, bodies 63.6 mm apart). The order is
     fixed, so the result does not depend on where the round's solves ran. Measured on club (full
     communication), 900 s, K = 24: no contacts, dimple metric 8.6e-6 (7.3e-6 without the repair, which
     left three body contacts of up to 3.8 mm).
@@ -111,7 +117,8 @@ def repair_separation(problem, stepper: RobotStepper, x_now, u_prev, offsets, sc
         stats += SolverStats(separation_repairs=1)
         n = nlp.n
         peers = np.stack([decided[k][1][:n, :2] for k in nearest_peers(x_now, yielder, nlp.n_peers)])
-        params = nlp.params(x_now[yielder], u_prev[yielder], offsets[yielder], peers, scales[yielder])
+        gain = 1.0 if rotate else YIELD_SEPARATION_GAIN
+        params = nlp.params(x_now[yielder], u_prev[yielder], offsets[yielder], peers, scales[yielder] * gain)
         first_cmd, first_states, _ = decided[yielder]
         job = replace(jobs[yielder], params=params, w0=nlp.pack(first_cmd, first_states),
                       lam_x0=np.zeros(nlp.nw), lam_g0=np.zeros(nlp.ng))

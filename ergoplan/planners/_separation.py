@@ -18,7 +18,7 @@ from .base import brake
 from .stats import SolverStats
 
 SEPARATION_LOOKAHEAD_STEPS = 3      # conflicts are looked for this far past the executed segment
-YIELD_SEPARATION_GAIN = 30.0        # without communication, a yielding robot's re-solve weighs the separation this much more
+YIELD_SEPARATION_GAIN = 30.0        # without communication: the separation's weight in a yielding robot's re-solve
 
 
 def segment_pair_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray) -> np.ndarray:

@@ -152,7 +152,8 @@ RANGES = (
     ("max_accel_mm_s2", 1.0, None), ("motor_tau_ms", 0.0, 10000.0), ("slip_integral_rad_s", 0.0, None),
     ("rejoin_done_mm", 0.0, None), ("position_tolerance_mm", 0.0, None), ("tool_min_interval_ms", 0, None),
     ("tool_lead_ms", 0, 10000), ("cam_timeout_ms", 1, None), ("makeup_slots", 0, 4096),
-    ("shift_max_ms", 0, None), ("escape_from", 0, None), ("backoff_doublings", 0, 16), ("backoff_max_ms", 0, None), ("shift_doublings", 0, 16), ("shift_skip_after", 1, None),
+    ("shift_max_ms", 0, None), ("escape_from", 0, None), ("backoff_doublings", 0, 16),
+    ("backoff_max_ms", 0, None), ("shift_doublings", 0, 16), ("shift_skip_after", 1, None),
     ("shift_skip_ms", 0, None), ("shift_skip_max_ms", 0, None), ("cam_motor_duty", 0.01, 1.0),
     ("cam_index_pin", 0, 48),
 )

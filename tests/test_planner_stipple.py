@@ -331,6 +331,25 @@ def test_crossing_tours_keep_the_separation_when_driven_as_a_fleet(crossing, dri
         assert np.abs(d.trajectory.dimples[:, 1:3] - tour[d.order]).max() < 1e-6
 
 
+def test_a_standoff_is_broken_by_one_robot_making_way(crossing):
+    """Robots 1 and 2 each stop short of the crossing, blocked by the other standing there (before: 3 of 6
+    and 4 of 13 planned, both stuck till the end); the first to find itself blocked twice while the robot
+    in its way stands still drives back to its start, so both tours are planned whole, apart at every
+    1/16 of a step along the exact arcs."""
+    problem, tours = crossing
+    drives = drive_fleet(problem, [RestDriver(problem, i, tour) for i, tour in enumerate(tours)])
+    assert [d.placed for d in drives] == [6, 13] and all(d.dropped == 0 for d in drives)
+    for d, tour in zip(drives, tours):
+        assert sorted(d.order.tolist()) == list(range(len(tour)))
+        assert np.abs(d.trajectory.dimples[:, 1:3] - tour[d.order]).max() < 1e-6
+    assert least_centre_gap(problem, [d.trajectory for d in drives]) >= problem.separation_mm - 1e-6
+    starts = np.array(problem.start_poses)[:, :2]
+    def made_way(gap_mm):                             # away, home again, then away once more
+        home = np.flatnonzero(gap_mm < 1e-6)
+        return any((gap_mm[:k] > 50).any() and (gap_mm[k:] > 50).any() for k in home)
+    assert any(made_way(np.hypot(*(d.trajectory.pose[:, :2] - s).T)) for d, s in zip(drives, starts))
+
+
 def test_a_tour_that_counts_turns_drives_through_sooner():
     problem = problem_from_polygons(500, 500, SQUARE, density=np.ones((50, 50)), K=6, n_robots=1, duration_s=120.0,
                                     start_poses=[[50, 50, 0.0]])

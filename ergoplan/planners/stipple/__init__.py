@@ -8,7 +8,8 @@
    the steps the drive takes: turns between lines, at least a firing step each, and hops; tour.py);
 4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py), the robots'
    moves decided in time order (fleet.py), each only if it and the rest after it keep the separation
-   from every other robot's planned path, at the records and between (traffic.py).
+   from every other robot's planned path, at the records and between (traffic.py); a robot blocked
+   twice while the robots in its way stand still (a standoff) drives back to its start to make way.
 
 With `StippleSettings(drive="smooth")` (opt-in) steps 3-4 are serpentine bands (bands.py) driven
 without stopping by a receding window NLP that passes each dimple exactly at a firing instant

@@ -134,9 +134,11 @@ class RestDriver:
     At each decision (record `j`, where the robot rests) it takes the first of the next `look_ahead`
     dimples of its tour whose hop is clear (traffic.py: of the region by the straight chord, of every
     other robot's planned path, then resting there), else of the `look_ahead` nearest remaining ones;
-    with none clear it stays (`decide` says so and the fleet tells it when to try again). A hop that
-    would end after the duration is not planned, nor a dimple no chord reaches; with none left that can
-    be, the robot parks at its start (`park`)."""
+    with none clear it stays (`decide` says so and the fleet tells it when to try again), and when none
+    is clear a second time while the robots in its way stand still (a standoff: robots blocking each
+    other's last dimples) it drives back to its start, out of the way, and comes back later. A hop that would end
+    after the duration is not planned, nor a dimple no chord reaches; with none left that can be, the
+    robot parks at its start (`park`)."""
 
     def __init__(self, problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, look_ahead: int = 30):
         p = self.problem = problem
@@ -183,7 +185,7 @@ class RestDriver:
             return False
         if not self.remaining:
             return self.park(traffic)
-        blocked = False
+        blockers = set()
         # every other dimple once the first choices were blocked (two robots waiting on each other)
         for pick in candidates(self.points_mm, self.remaining, self.pose[:2], self.look_ahead, self.waiting):
             cmd = self.hop(self.points_mm[self.remaining[pick]], self.room[self.remaining[pick]])
@@ -194,8 +196,9 @@ class RestDriver:
             if fire is None:
                 continue
             poses, stray = centre_path(self.pose, cmd, self.problem)
-            if not traffic.clear(self.index, self.j, poses[:, :2], stray):
-                blocked = True
+            in_way = traffic.blockers(self.index, self.j, poses[:, :2], stray)
+            if len(in_way):
+                blockers.update(in_way.tolist())
                 continue
             traffic.commit(self.index, self.j, poses[:, :2], stray)
             point = self.remaining.pop(pick)
@@ -208,28 +211,45 @@ class RestDriver:
             self.fired_at, self.j = fire, arrive
             self.waiting = False
             return True
-        if not blocked:                     # nothing left that fits or is reachable
+        if not blockers:                    # nothing left that fits or is reachable
             self.remaining.clear()
             return self.park(traffic)
+        if self.waiting and not traffic.moving_after(sorted(blockers), self.j) and self.go_home(traffic):
+            return True                     # a standoff: the robots in the way stand still, so it makes way
         self.waiting = True
         return False
 
-    def park(self, traffic: Traffic) -> bool:
-        """Done with its dimples, the robot drives back to its start, out of the others' way, when that
-        is clear and fits (else it tries again later: False), then it is `done`."""
+    def go_home(self, traffic: Traffic) -> bool:
+        """Drive back to the start, out of the others' way, if that is clear and fits (True); the robot
+        rests there and is on no dimple."""
         p = self.problem
         home = np.asarray(p.start_poses[self.index][:2], float)
         cmd = None if np.hypot(*(home - self.pose[:2])) < 1e-6 else self.hop(home, self.home_room)
         if cmd is None or self.j + len(cmd) > p.steps:
-            self.done = True
             return False
         poses, stray = centre_path(self.pose, cmd, p)
         if not traffic.clear(self.index, self.j, poses[:, :2], stray):
             return False
         traffic.commit(self.index, self.j, poses[:, :2], stray)
         self.wheels[self.j:self.j + len(cmd)] = cmd
-        self.pose, self.j, self.done = poses[-1], self.j + len(cmd), True
+        self.pose, self.j = poses[-1], self.j + len(cmd)
+        self.here, self.fired_at, self.waiting = self.home_room, None, False
         return True
+
+    def park(self, traffic: Traffic) -> bool:
+        """Done with its dimples, the robot drives back to its start (`go_home`), else it tries again
+        later (False); it is `done` once home, or when the way home never fits."""
+        p = self.problem
+        home = np.asarray(p.start_poses[self.index][:2], float)
+        if np.hypot(*(home - self.pose[:2])) < 1e-6:
+            self.done = True
+            return False
+        if self.go_home(traffic):
+            self.done = True
+            return True
+        cmd = self.hop(home, self.home_room)
+        self.done = cmd is None or self.j + len(cmd) > p.steps
+        return False
 
     def result(self) -> Drive:
         p = self.problem

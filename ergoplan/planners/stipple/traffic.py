@@ -69,15 +69,24 @@ class Traffic:
     def clear(self, robot: int, j: int, path: np.ndarray, stray: np.ndarray) -> bool:
         """Whether robot `robot`, at path[0] at record j, may move along path (m + 1, 2) with strays
         (m,) and then rest: apart from every other robot from record j to the end."""
+        return not len(self.blockers(robot, j, path, stray))
+
+    def blockers(self, robot: int, j: int, path: np.ndarray, stray: np.ndarray) -> np.ndarray:
+        """The other robots (indices, ascending) that the move (as in `clear`) would come too close to."""
         others = np.array([k for k in self.members if k != robot], int)
         if not len(others):
-            return True
+            return others
         end = min(j + len(stray), self.steps)
         until = max(end, int(self.moving_until[others].max()), j)
         own, own_stray = self.extended(j, path, stray, until)
         gap = least_gap_mm(own[None], self.centres[others, j:until + 1], own_stray[None],
                            self.stray[others, j:until])
-        return bool(np.all(gap >= self.need_mm[robot, others]))
+        return others[gap < self.need_mm[robot, others]]
+
+    def moving_after(self, robots, j: int) -> bool:
+        """Whether any of `robots` still moves after record j by its planned path (else they rest there
+        until they plan a new move)."""
+        return any(self.moving_until[k] > j for k in robots)
 
     def commit(self, robot: int, j: int, path: np.ndarray, stray: np.ndarray) -> None:
         """Make the move the robot's plan from record j on (then a rest to the end)."""

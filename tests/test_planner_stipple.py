@@ -3,6 +3,7 @@ firing grid, determinism and the input error when the budget does not fit the sp
 
 import json
 import math
+from types import SimpleNamespace
 from itertools import combinations
 
 import numpy as np
@@ -12,7 +13,7 @@ import yaml
 
 from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
 from ergoplan.planners.base import UNREACHED_DIMPLE, PlanningError, problem_from_polygons, wheel_speeds
-from ergoplan.planners.stipple import NOT_PLANNED, StippleSettings, plan, target_grid
+from ergoplan.planners.stipple import NOT_PLANNED, StippleSettings, keep_apart, plan, target_grid
 from ergoplan.planners.stipple.bands import serpentine, turn_angles_rad
 from ergoplan.planners.stipple.drive import RestDriver, drive_robot, step_costs
 from ergoplan.planners.stipple.fleet import drive_fleet
@@ -348,6 +349,30 @@ def test_a_standoff_is_broken_by_one_robot_making_way(crossing):
         home = np.flatnonzero(gap_mm < 1e-6)
         return any((gap_mm[:k] > 50).any() and (gap_mm[k:] > 50).any() for k in home)
     assert any(made_way(np.hypot(*(d.trajectory.pose[:, :2] - s).T)) for d, s in zip(drives, starts))
+
+
+def test_tour_directions_are_chosen_for_the_fewest_close_records():
+    """Three robots, two directions each: the choice is the combination with the fewest records at which
+    two robots come within near_mm, counted here point by point over every combination, not the one
+    whose single closest record is farthest (robot 1's direction 1 stays 90 mm from robot 0 throughout,
+    direction 0 passes it once at 50 mm)."""
+    rng = np.random.default_rng(3)
+
+    def option(centres):
+        return (None, SimpleNamespace(trajectory=SimpleNamespace(pose=np.column_stack([centres, np.zeros(len(centres))]))))
+    still = np.zeros((12, 2))
+    once = np.tile([500.0, 0.0], (12, 1))
+    once[5] = [50.0, 0.0]
+    options = [[option(still)], [option(once), option(np.tile([90.0, 0.0], (12, 1)))],
+               [option(rng.uniform(-200, 200, (12, 2))), option(rng.uniform(-200, 200, (12, 2)))]]
+
+    def close(choice):
+        paths = [options[i][c][1].trajectory.pose[:, :2] for i, c in enumerate(choice)]
+        return sum(math.dist(a[k], b[k]) < 100.0 for a, b in combinations(paths, 2) for k in range(12))
+    everything = {(0, c1, c2): close((0, c1, c2)) for c1 in (0, 1) for c2 in (0, 1)}
+    choice, count = keep_apart(options, 100.0)
+    assert count == min(everything.values()) == everything[choice]
+    assert choice[1] == 0
 
 
 def test_a_tour_that_counts_turns_drives_through_sooner():

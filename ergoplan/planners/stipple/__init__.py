@@ -3,7 +3,8 @@
 1. placement: an equal-mass blue-noise dimple set for the budget (robots x rate x duration), kernel
    herding with a spacing guard, every dimple at least `clearance_mm` inside the tool region (exact);
 2. split: equal counts per robot in compact box cells (recursive bisection), parts to the nearest robot;
-   each tour runs from its robot's start or towards it, whichever keeps the bodies farther apart;
+   each tour runs from its robot's start or towards it, whichever brings the robots' lone drives near
+   each other (within the separation + `apart_margin_mm`) at the fewest records;
 3. tour: each robot's dimples in an open path from its start (nearest neighbour, 2-opt, then 2-opt on
    the steps the drive takes: turns between lines, at least a firing step each, and hops; tour.py);
 4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py), the robots'
@@ -64,6 +65,7 @@ class StippleSettings:
     first_fraction: float = 1.0    # of the budget: the first placement's count
     drive: str = "rest"            # "rest": 2-opt tour, rest to rest; "smooth": serpentine bands, no stops
     band_width_fraction: float = 0.6   # smooth: band width over the part's mean dimple spacing
+    apart_margin_mm: float = 30.0  # tours' directions: fewest records of two lone drives within separation + this
 
 
 def target_grid(problem: PlanningProblem) -> np.ndarray:
@@ -83,28 +85,41 @@ def least_separation(centres) -> float:
     return best
 
 
-def keep_apart(options) -> tuple[tuple[int, ...], float]:
-    """Which direction of each robot's tour (from its start, or ending there) keeps the bodies'
-    centres farthest apart at the records: every combination (2^N; greedy, robot by robot, past 8)."""
+def close_records(a: np.ndarray, b: np.ndarray, near_mm: float) -> int:
+    """Records (of centres a, b (M, 2)) at which two robots are closer than near_mm."""
+    return int(np.count_nonzero(np.hypot(*(a - b).T) < near_mm))
+
+
+def keep_apart(options, near_mm: float) -> tuple[tuple[int, ...], int]:
+    """Which direction of each robot's tour (from its start, or ending there) has the fewest records at
+    which two robots' drives, each driven alone, come within near_mm (ties: the bodies' centres farthest
+    apart at the records): every combination (2^N; greedy, robot by robot, past 8). Few such records,
+    not the single closest one, is what leaves the fleet little to wait for."""
     poses = [[d.trajectory.pose[:, :2] for _, d in robot] for robot in options]
     n = len(options)
+    pairs = {(a, b, ca, cb): close_records(poses[a][ca], poses[b][cb], near_mm)
+             for a, b in itertools.combinations(range(n), 2)
+             for ca in range(len(options[a])) for cb in range(len(options[b]))}
 
-    def least(choice):
-        return least_separation([poses[i][c] for i, c in enumerate(choice)])
+    def cost(choice):
+        close = sum(pairs[a, b, choice[a], choice[b]] for a, b in itertools.combinations(range(len(choice)), 2))
+        return close, -least_separation([poses[i][c] for i, c in enumerate(choice)])
     if n < 2:
-        return (0,) * n, math.inf
+        return (0,) * n, 0
     if n <= 8:
-        combos = itertools.product(*[range(len(o)) for o in options])
-        return max(((c, least(c)) for c in combos), key=lambda cs: cs[1])
-    choice = [0] * n
-    for i in range(n):
-        choice[i] = max(range(len(options[i])), key=lambda c: least(choice[:i] + [c] + choice[i + 1:]))
-    return tuple(choice), least(choice)
+        choice = min(itertools.product(*[range(len(o)) for o in options]), key=cost)
+    else:
+        choice = []
+        for i in range(n):
+            choice.append(min(range(len(options[i])), key=lambda c: cost(choice + [c])))
+        choice = tuple(choice)
+    return choice, cost(choice)[0]
 
 
-def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts):
-    """Each robot's part in a 2-opt tour, from its start or towards it (whichever keeps the bodies
-    apart), driven rest to rest: (the parts in visiting order, the drives)."""
+def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts, near_mm: float):
+    """Each robot's part in a 2-opt tour, from its start or towards it (whichever brings the lone drives
+    within near_mm at the fewest records: `keep_apart`), driven rest to rest: (the parts in visiting
+    order, the drives)."""
     options = []
     turn_cost, length_cost = step_costs(p)
     for i, part in enumerate(parts):
@@ -115,7 +130,7 @@ def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts)
         if p.n_robots > 1:
             back = order[::-1]
             options[-1].append((back, drive_robot(p, i, points_mm[back])))
-    choice, _ = keep_apart(options)
+    choice, _ = keep_apart(options, near_mm)
     parts = [options[i][c][0] for i, c in enumerate(choice)]
     return parts, drive_fleet(p, [RestDriver(p, i, points_mm[order]) for i, order in enumerate(parts)])
 
@@ -164,7 +179,8 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
             drives = drive_fleet(p, [SmoothDriver(p, i, placement.points_mm[part], window)
                                      for i, part in enumerate(parts)])
         else:
-            parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts)
+            parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts,
+                                               p.separation_mm + settings.apart_margin_mm)
         dropped = sum(d.dropped for d in drives)
         this = (count, placement, parts, drives, dropped)
         if closest is None or dropped / count < closest[4] / closest[0]:

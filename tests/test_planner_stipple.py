@@ -13,7 +13,7 @@ import yaml
 
 from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
 from ergoplan.planners.base import UNREACHED_DIMPLE, PlanningError, problem_from_polygons, wheel_speeds
-from ergoplan.planners.stipple import NOT_PLANNED, StippleSettings, keep_apart, plan, target_grid
+from ergoplan.planners.stipple import NOT_PLANNED, StippleSettings, keep_apart, paced_shares, plan, target_grid
 from ergoplan.planners.stipple.bands import serpentine, turn_angles_rad
 from ergoplan.planners.stipple.drive import RestDriver, drive_robot, step_costs
 from ergoplan.planners.stipple.fleet import drive_fleet
@@ -93,6 +93,36 @@ def test_split_gives_equal_counts_and_tours_beat_nearest_neighbour():
     opt = two_opt(pts, nn)
     assert sorted(opt.tolist()) == list(range(len(pts))) and opt[0] == nn[0]
     assert path_length_mm(pts, opt) < 0.95 * path_length_mm(pts, nn)
+
+
+def test_parts_in_shares_keep_their_robots_and_follow_the_shares():
+    rng = np.random.default_rng(2)
+    points = rng.uniform(50, 450, (800, 2))
+    starts = np.array([[60, 60], [440, 60], [440, 440], [60, 440.0]])
+    equal = assign(points, starts)
+    shares = [1.0, 2.0, 3.0, 2.0]
+    parts = assign(points, starts, shares)
+    assert np.array_equal(np.sort(np.concatenate(parts)), np.arange(800))
+    for part, share in zip(parts, shares):
+        assert abs(len(part) - 800 * share / sum(shares)) <= 2
+    for i, (a, b) in enumerate(zip(equal, parts)):         # each robot keeps the cell nearest its start
+        nearest = np.argmin(np.hypot(*(starts - points[b].mean(0)).T))
+        assert nearest == i and len(np.intersect1d(a, b)) > 0.4 * len(a)
+
+
+def test_paced_shares_would_have_the_robots_finish_together():
+    """Robot 0 fired its 40 dimples by 50 s, robot 1 30 of its 40 by 60 s (so 80 s for all): 0.8 and
+    0.5 dimples a second; parts in those shares take 2 x 40 / 1.3 dimples / their rates: the same time."""
+    def drive(last_s, placed):
+        dimples = np.zeros((placed, 3))
+        dimples[-1, 0] = last_s
+        return SimpleNamespace(trajectory=SimpleNamespace(dimples=dimples), placed=placed)
+    parts = [np.arange(40), np.arange(40)]
+    shares = paced_shares(parts, [drive(50.0, 40), drive(60.0, 30)], 120.0)
+    assert np.allclose(shares, [0.8 / 0.65, 0.5 / 0.65])
+    rates = np.array([0.8, 0.5])
+    finish = 80 * shares / shares.sum() / rates
+    assert finish[0] == pytest.approx(finish[1])
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,9 @@
 
 1. placement: an equal-mass blue-noise dimple set for the budget (robots x rate x duration), kernel
    herding with a spacing guard, every dimple at least `clearance_mm` inside the tool region (exact);
-2. split: equal counts per robot in compact box cells (recursive bisection), parts to the nearest robot;
+2. split: compact box cells (recursive bisection), parts to the nearest robot, equal counts in the first
+   round, then sized by how fast each robot got through its part in the last one (`paced_shares`,
+   damped by the geometric mean with the shares before), so they would finish together;
    each tour runs from its robot's start or towards it, whichever brings the robots' lone drives near
    each other (within the separation + `apart_margin_mm`) at the fewest records;
 3. tour: each robot's dimples in an open path from its start (nearest neighbour, 2-opt, then 2-opt on
@@ -65,6 +67,7 @@ class StippleSettings:
     first_fraction: float = 1.0    # of the budget: the first placement's count
     drive: str = "rest"            # "rest": 2-opt tour, rest to rest; "smooth": serpentine bands, no stops
     band_width_fraction: float = 0.6   # smooth: band width over the part's mean dimple spacing
+    pace_parts: bool = True        # after a round, parts sized so the robots would finish together
     apart_margin_mm: float = 30.0  # tours' directions: fewest records of two lone drives within separation + this
 
 
@@ -135,6 +138,18 @@ def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts,
     return parts, drive_fleet(p, [RestDriver(p, i, points_mm[order]) for i, order in enumerate(parts)])
 
 
+def paced_shares(parts, drives, duration_s: float) -> np.ndarray:
+    """Per robot, the dimples a second it got through its part at (its count over the time its last
+    dimple fired, stretched by the share it did not place; its count over the whole run if it placed
+    none), over the fleet's mean: the shares that would have all robots finish together."""
+    rates = []
+    for part, d in zip(parts, drives):
+        finish_s = d.trajectory.dimples[-1, 0] * len(part) / d.placed if d.placed else duration_s * max(len(part), 1)
+        rates.append(len(part) / max(finish_s, 1e-9))
+    rates = np.array(rates, float)
+    return rates / rates.mean() if rates.mean() > 0 else np.ones(len(rates))
+
+
 def next_count(count: int, dropped: int, fitted: int | None, failed: int | None, n_robots: int,
                settings: StippleSettings) -> int | None:
     """The count to place next: until a set fits all, what fitted times `fit_margin`; then halfway
@@ -169,10 +184,11 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
     window = WindowSolver(p, SmoothSettings()) if settings.drive == "smooth" else None
     best, failed, closest = None, None, None       # the most that all fitted; the least that did not
+    shares = None                                  # per robot: equal parts, then paced by the last round
     for round_ in range(settings.fit_rounds):
         placement = place(target, p.region, p.width_mm, p.height_mm, count, p.min_dimple_spacing_mm,
                           settings.clearance_mm)
-        parts = assign(placement.points_mm, starts)
+        parts = assign(placement.points_mm, starts, shares)
         if window is not None:
             parts = [part[serpentine(placement.points_mm[part], starts[i], settings.band_width_fraction)]
                      for i, part in enumerate(parts)]
@@ -182,6 +198,9 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
             parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts,
                                                p.separation_mm + settings.apart_margin_mm)
         dropped = sum(d.dropped for d in drives)
+        if settings.pace_parts:
+            paced = paced_shares(parts, drives, p.duration_s)
+            shares = paced if shares is None else np.sqrt(shares * paced)
         this = (count, placement, parts, drives, dropped)
         if closest is None or dropped / count < closest[4] / closest[0]:
             closest = this

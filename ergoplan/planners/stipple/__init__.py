@@ -30,6 +30,12 @@ So the set is placed again with the count that fits (scaled by what fitted, then
 most that all fitted and the least that did not, `fit_rounds` placements at most); the largest set that
 fitted is planned (if none did, the one that dropped the least share), and dimples that do not fit are
 reported (the result's `unreached`, and its notes), not dropped silently.
+
+Where the time goes (bench/stipple_pace.py, club, 120 s, 4 robots, rest to rest): 349 of 1,872 dimples;
+of the robots' firing periods 61 % drive hops, 33 % turn in place, 1 % hold for a firing instant, 5 % idle
+at the end. Each robot driven alone through the same parts takes 88-96 % of the fleet's time (dog 84-100 %): the wheel
+limits, not the traffic, bound the count (about 4.5 periods per dimple). Before the standoff, the
+tours' directions by close records and the paced parts: 275 (63 % drive, 29 % turn, 7 % idle).
 """
 
 from __future__ import annotations

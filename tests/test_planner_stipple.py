@@ -3,6 +3,7 @@ firing grid, determinism and the input error when the budget does not fit the sp
 
 import json
 import math
+from types import SimpleNamespace
 from itertools import combinations
 
 import numpy as np
@@ -12,7 +13,7 @@ import yaml
 
 from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
 from ergoplan.planners.base import UNREACHED_DIMPLE, PlanningError, problem_from_polygons, wheel_speeds
-from ergoplan.planners.stipple import NOT_PLANNED, StippleSettings, plan, target_grid
+from ergoplan.planners.stipple import NOT_PLANNED, StippleSettings, keep_apart, paced_shares, plan, target_grid
 from ergoplan.planners.stipple.bands import serpentine, turn_angles_rad
 from ergoplan.planners.stipple.drive import RestDriver, drive_robot, step_costs
 from ergoplan.planners.stipple.fleet import drive_fleet
@@ -92,6 +93,36 @@ def test_split_gives_equal_counts_and_tours_beat_nearest_neighbour():
     opt = two_opt(pts, nn)
     assert sorted(opt.tolist()) == list(range(len(pts))) and opt[0] == nn[0]
     assert path_length_mm(pts, opt) < 0.95 * path_length_mm(pts, nn)
+
+
+def test_parts_in_shares_keep_their_robots_and_follow_the_shares():
+    rng = np.random.default_rng(2)
+    points = rng.uniform(50, 450, (800, 2))
+    starts = np.array([[60, 60], [440, 60], [440, 440], [60, 440.0]])
+    equal = assign(points, starts)
+    shares = [1.0, 2.0, 3.0, 2.0]
+    parts = assign(points, starts, shares)
+    assert np.array_equal(np.sort(np.concatenate(parts)), np.arange(800))
+    for part, share in zip(parts, shares):
+        assert abs(len(part) - 800 * share / sum(shares)) <= 2
+    for i, (a, b) in enumerate(zip(equal, parts)):         # each robot keeps the cell nearest its start
+        nearest = np.argmin(np.hypot(*(starts - points[b].mean(0)).T))
+        assert nearest == i and len(np.intersect1d(a, b)) > 0.4 * len(a)
+
+
+def test_paced_shares_would_have_the_robots_finish_together():
+    """Robot 0 fired its 40 dimples by 50 s, robot 1 30 of its 40 by 60 s (so 80 s for all): 0.8 and
+    0.5 dimples a second; parts in those shares take 2 x 40 / 1.3 dimples / their rates: the same time."""
+    def drive(last_s, placed):
+        dimples = np.zeros((placed, 3))
+        dimples[-1, 0] = last_s
+        return SimpleNamespace(trajectory=SimpleNamespace(dimples=dimples), placed=placed)
+    parts = [np.arange(40), np.arange(40)]
+    shares = paced_shares(parts, [drive(50.0, 40), drive(60.0, 30)], 120.0)
+    assert np.allclose(shares, [0.8 / 0.65, 0.5 / 0.65])
+    rates = np.array([0.8, 0.5])
+    finish = 80 * shares / shares.sum() / rates
+    assert finish[0] == pytest.approx(finish[1])
 
 
 @pytest.fixture(scope="module")
@@ -329,6 +360,49 @@ def test_crossing_tours_keep_the_separation_when_driven_as_a_fleet(crossing, dri
     assert min(d.placed for d in drives) >= 3         # each works until the other is in its way
     for d, tour in zip(drives, tours):
         assert np.abs(d.trajectory.dimples[:, 1:3] - tour[d.order]).max() < 1e-6
+
+
+def test_a_standoff_is_broken_by_one_robot_making_way(crossing):
+    """Robots 1 and 2 each stop short of the crossing, blocked by the other standing there (before: 3 of 6
+    and 4 of 13 planned, both stuck till the end); the first to find itself blocked twice while the robot
+    in its way stands still drives back to its start, so both tours are planned whole, apart at every
+    1/16 of a step along the exact arcs."""
+    problem, tours = crossing
+    drives = drive_fleet(problem, [RestDriver(problem, i, tour) for i, tour in enumerate(tours)])
+    assert [d.placed for d in drives] == [6, 13] and all(d.dropped == 0 for d in drives)
+    for d, tour in zip(drives, tours):
+        assert sorted(d.order.tolist()) == list(range(len(tour)))
+        assert np.abs(d.trajectory.dimples[:, 1:3] - tour[d.order]).max() < 1e-6
+    assert least_centre_gap(problem, [d.trajectory for d in drives]) >= problem.separation_mm - 1e-6
+    starts = np.array(problem.start_poses)[:, :2]
+    def made_way(gap_mm):                             # away, home again, then away once more
+        home = np.flatnonzero(gap_mm < 1e-6)
+        return any((gap_mm[:k] > 50).any() and (gap_mm[k:] > 50).any() for k in home)
+    assert any(made_way(np.hypot(*(d.trajectory.pose[:, :2] - s).T)) for d, s in zip(drives, starts))
+
+
+def test_tour_directions_are_chosen_for_the_fewest_close_records():
+    """Three robots, two directions each: the choice is the combination with the fewest records at which
+    two robots come within near_mm, counted here point by point over every combination, not the one
+    whose single closest record is farthest (robot 1's direction 1 stays 90 mm from robot 0 throughout,
+    direction 0 passes it once at 50 mm)."""
+    rng = np.random.default_rng(3)
+
+    def option(centres):
+        return (None, SimpleNamespace(trajectory=SimpleNamespace(pose=np.column_stack([centres, np.zeros(len(centres))]))))
+    still = np.zeros((12, 2))
+    once = np.tile([500.0, 0.0], (12, 1))
+    once[5] = [50.0, 0.0]
+    options = [[option(still)], [option(once), option(np.tile([90.0, 0.0], (12, 1)))],
+               [option(rng.uniform(-200, 200, (12, 2))), option(rng.uniform(-200, 200, (12, 2)))]]
+
+    def close(choice):
+        paths = [options[i][c][1].trajectory.pose[:, :2] for i, c in enumerate(choice)]
+        return sum(math.dist(a[k], b[k]) < 100.0 for a, b in combinations(paths, 2) for k in range(12))
+    everything = {(0, c1, c2): close((0, c1, c2)) for c1 in (0, 1) for c2 in (0, 1)}
+    choice, count = keep_apart(options, 100.0)
+    assert count == min(everything.values()) == everything[choice]
+    assert choice[1] == 0
 
 
 def test_a_tour_that_counts_turns_drives_through_sooner():

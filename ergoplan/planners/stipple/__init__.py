@@ -2,13 +2,17 @@
 
 1. placement: an equal-mass blue-noise dimple set for the budget (robots x rate x duration), kernel
    herding with a spacing guard, every dimple at least `clearance_mm` inside the tool region (exact);
-2. split: equal counts per robot in compact box cells (recursive bisection), parts to the nearest robot;
-   each tour runs from its robot's start or towards it, whichever keeps the bodies farther apart;
+2. split: compact box cells (recursive bisection), parts to the nearest robot, equal counts in the first
+   round, then sized by how fast each robot got through its part in the last one (`paced_shares`,
+   damped by the geometric mean with the shares before), so they would finish together;
+   each tour runs from its robot's start or towards it, whichever brings the robots' lone drives near
+   each other (within the separation + `apart_margin_mm`) at the fewest records;
 3. tour: each robot's dimples in an open path from its start (nearest neighbour, 2-opt, then 2-opt on
    the steps the drive takes: turns between lines, at least a firing step each, and hops; tour.py);
 4. drive: rest to rest, whole firing periods per hop under the wheel limits (drive.py), the robots'
    moves decided in time order (fleet.py), each only if it and the rest after it keep the separation
-   from every other robot's planned path, at the records and between (traffic.py).
+   from every other robot's planned path, at the records and between (traffic.py); a robot blocked
+   twice while the robots in its way stand still (a standoff) drives back to its start to make way.
 
 With `StippleSettings(drive="smooth")` (opt-in) steps 3-4 are serpentine bands (bands.py) driven
 without stopping by a receding window NLP that passes each dimple exactly at a firing instant
@@ -26,6 +30,12 @@ So the set is placed again with the count that fits (scaled by what fitted, then
 most that all fitted and the least that did not, `fit_rounds` placements at most); the largest set that
 fitted is planned (if none did, the one that dropped the least share), and dimples that do not fit are
 reported (the result's `unreached`, and its notes), not dropped silently.
+
+Where the time goes (bench/stipple_pace.py, club, 120 s, 4 robots, rest to rest): 349 of 1,872 dimples;
+of the robots' firing periods 61 % drive hops, 33 % turn in place, 1 % hold for a firing instant, 5 % idle
+at the end. Each robot driven alone through the same parts takes 88-96 % of the fleet's time (dog 84-100 %): the wheel
+limits, not the traffic, bound the count (about 4.5 periods per dimple). Before the standoff, the
+tours' directions by close records and the paced parts: 275 (63 % drive, 29 % turn, 7 % idle).
 """
 
 from __future__ import annotations
@@ -63,6 +73,8 @@ class StippleSettings:
     first_fraction: float = 1.0    # of the budget: the first placement's count
     drive: str = "rest"            # "rest": 2-opt tour, rest to rest; "smooth": serpentine bands, no stops
     band_width_fraction: float = 0.6   # smooth: band width over the part's mean dimple spacing
+    pace_parts: bool = True        # after a round, parts sized so the robots would finish together
+    apart_margin_mm: float = 30.0  # tours' directions: fewest records of two lone drives within separation + this
 
 
 def target_grid(problem: PlanningProblem) -> np.ndarray:
@@ -82,28 +94,41 @@ def least_separation(centres) -> float:
     return best
 
 
-def keep_apart(options) -> tuple[tuple[int, ...], float]:
-    """Which direction of each robot's tour (from its start, or ending there) keeps the bodies'
-    centres farthest apart at the records: every combination (2^N; greedy, robot by robot, past 8)."""
+def close_records(a: np.ndarray, b: np.ndarray, near_mm: float) -> int:
+    """Records (of centres a, b (M, 2)) at which two robots are closer than near_mm."""
+    return int(np.count_nonzero(np.hypot(*(a - b).T) < near_mm))
+
+
+def keep_apart(options, near_mm: float) -> tuple[tuple[int, ...], int]:
+    """Which direction of each robot's tour (from its start, or ending there) has the fewest records at
+    which two robots' drives, each driven alone, come within near_mm (ties: the bodies' centres farthest
+    apart at the records): every combination (2^N; greedy, robot by robot, past 8). Few such records,
+    not the single closest one, is what leaves the fleet little to wait for."""
     poses = [[d.trajectory.pose[:, :2] for _, d in robot] for robot in options]
     n = len(options)
+    pairs = {(a, b, ca, cb): close_records(poses[a][ca], poses[b][cb], near_mm)
+             for a, b in itertools.combinations(range(n), 2)
+             for ca in range(len(options[a])) for cb in range(len(options[b]))}
 
-    def least(choice):
-        return least_separation([poses[i][c] for i, c in enumerate(choice)])
+    def cost(choice):
+        close = sum(pairs[a, b, choice[a], choice[b]] for a, b in itertools.combinations(range(len(choice)), 2))
+        return close, -least_separation([poses[i][c] for i, c in enumerate(choice)])
     if n < 2:
-        return (0,) * n, math.inf
+        return (0,) * n, 0
     if n <= 8:
-        combos = itertools.product(*[range(len(o)) for o in options])
-        return max(((c, least(c)) for c in combos), key=lambda cs: cs[1])
-    choice = [0] * n
-    for i in range(n):
-        choice[i] = max(range(len(options[i])), key=lambda c: least(choice[:i] + [c] + choice[i + 1:]))
-    return tuple(choice), least(choice)
+        choice = min(itertools.product(*[range(len(o)) for o in options]), key=cost)
+    else:
+        choice = []
+        for i in range(n):
+            choice.append(min(range(len(options[i])), key=lambda c: cost(choice + [c])))
+        choice = tuple(choice)
+    return choice, cost(choice)[0]
 
 
-def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts):
-    """Each robot's part in a 2-opt tour, from its start or towards it (whichever keeps the bodies
-    apart), driven rest to rest: (the parts in visiting order, the drives)."""
+def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts, near_mm: float):
+    """Each robot's part in a 2-opt tour, from its start or towards it (whichever brings the lone drives
+    within near_mm at the fewest records: `keep_apart`), driven rest to rest: (the parts in visiting
+    order, the drives)."""
     options = []
     turn_cost, length_cost = step_costs(p)
     for i, part in enumerate(parts):
@@ -114,9 +139,21 @@ def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts)
         if p.n_robots > 1:
             back = order[::-1]
             options[-1].append((back, drive_robot(p, i, points_mm[back])))
-    choice, _ = keep_apart(options)
+    choice, _ = keep_apart(options, near_mm)
     parts = [options[i][c][0] for i, c in enumerate(choice)]
     return parts, drive_fleet(p, [RestDriver(p, i, points_mm[order]) for i, order in enumerate(parts)])
+
+
+def paced_shares(parts, drives, duration_s: float) -> np.ndarray:
+    """Per robot, the dimples a second it got through its part at (its count over the time its last
+    dimple fired, stretched by the share it did not place; its count over the whole run if it placed
+    none), over the fleet's mean: the shares that would have all robots finish together."""
+    rates = []
+    for part, d in zip(parts, drives):
+        finish_s = d.trajectory.dimples[-1, 0] * len(part) / d.placed if d.placed else duration_s * max(len(part), 1)
+        rates.append(len(part) / max(finish_s, 1e-9))
+    rates = np.array(rates, float)
+    return rates / rates.mean() if rates.mean() > 0 else np.ones(len(rates))
 
 
 def next_count(count: int, dropped: int, fitted: int | None, failed: int | None, n_robots: int,
@@ -153,18 +190,23 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
     window = WindowSolver(p, SmoothSettings()) if settings.drive == "smooth" else None
     best, failed, closest = None, None, None       # the most that all fitted; the least that did not
+    shares = None                                  # per robot: equal parts, then paced by the last round
     for round_ in range(settings.fit_rounds):
         placement = place(target, p.region, p.width_mm, p.height_mm, count, p.min_dimple_spacing_mm,
                           settings.clearance_mm)
-        parts = assign(placement.points_mm, starts)
+        parts = assign(placement.points_mm, starts, shares)
         if window is not None:
             parts = [part[serpentine(placement.points_mm[part], starts[i], settings.band_width_fraction)]
                      for i, part in enumerate(parts)]
             drives = drive_fleet(p, [SmoothDriver(p, i, placement.points_mm[part], window)
                                      for i, part in enumerate(parts)])
         else:
-            parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts)
+            parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts,
+                                               p.separation_mm + settings.apart_margin_mm)
         dropped = sum(d.dropped for d in drives)
+        if settings.pace_parts:
+            paced = paced_shares(parts, drives, p.duration_s)
+            shares = paced if shares is None else np.sqrt(shares * paced)
         this = (count, placement, parts, drives, dropped)
         if closest is None or dropped / count < closest[4] / closest[0]:
             closest = this

@@ -219,14 +219,15 @@ class RestDriver:
         self.waiting = True
         return False
 
-    def go_home(self, traffic: Traffic) -> bool:
-        """Drive back to the start, out of the others' way, if that is clear and fits (True); the robot
-        rests there and is on no dimple."""
+    def go_home(self, traffic: Traffic) -> bool | None:
+        """Drive back to the start, out of the others' way: True when it did (the robot rests there
+        and is on no dimple), False when the way is not clear now, None when there is no way home
+        to drive (already there, or it does not fit in the run)."""
         p = self.problem
         home = np.asarray(p.start_poses[self.index][:2], float)
         cmd = None if np.hypot(*(home - self.pose[:2])) < 1e-6 else self.hop(home, self.home_room)
         if cmd is None or self.j + len(cmd) > p.steps:
-            return False
+            return None
         poses, stray = centre_path(self.pose, cmd, p)
         if not traffic.clear(self.index, self.j, poses[:, :2], stray):
             return False
@@ -238,18 +239,10 @@ class RestDriver:
 
     def park(self, traffic: Traffic) -> bool:
         """Done with its dimples, the robot drives back to its start (`go_home`), else it tries again
-        later (False); it is `done` once home, or when the way home never fits."""
-        p = self.problem
-        home = np.asarray(p.start_poses[self.index][:2], float)
-        if np.hypot(*(home - self.pose[:2])) < 1e-6:
-            self.done = True
-            return False
-        if self.go_home(traffic):
-            self.done = True
-            return True
-        cmd = self.hop(home, self.home_room)
-        self.done = cmd is None or self.j + len(cmd) > p.steps
-        return False
+        later (False); it is `done` once home, or when there is no way home to drive."""
+        went = self.go_home(traffic)
+        self.done = went is not False
+        return bool(went)
 
     def result(self) -> Drive:
         p = self.problem

@@ -16,7 +16,6 @@ SHA-256 of every log it continues from.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import shutil
 from pathlib import Path
@@ -29,7 +28,7 @@ from .ergodic import FourierBasis, density_coefficients, point_coefficients
 from .errors import InputError
 from .manifest import Manifest
 from .pipeline import _rounded, move_into_place, partial_folder, plan_metrics, planner_for, sdf_cell_mm
-from .plan import load_plan
+from .plan import load_plan, sha256
 from .plan_writer import StreamingPlanWriter, check_plan_destination
 from .planners.base import PlanningProblem, RobotModel
 from .planners.output import PlanOutput
@@ -67,7 +66,7 @@ def standing_obstacles(region, lost_poses: list[np.ndarray], kept_starts: np.nda
 
 def log_hashes(folder: Path, logs: dict) -> list[dict]:
     return [{"robot": rid, "file": Path(log.source).name,
-             "sha256": hashlib.sha256(Path(log.source).read_bytes()).hexdigest()} for rid, log in sorted(logs.items())]
+             "sha256": sha256(Path(log.source).read_bytes())} for rid, log in sorted(logs.items())]
 
 
 def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[int] | None = None,
@@ -82,11 +81,11 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
     logs = read_logs(log_folder)
     m = plan.manifest
     planned_ids = m.robot_ids
+    binaries = {e.id: e.files["binary"].sha256 for e in m.robots}     # load_plan checked the files against them
     for rid, log in logs.items():
         if rid not in planned_ids:
             raise InputError(f"{log.source}: robot {rid} is not in the plan (robots {planned_ids})")
-        sha = hashlib.sha256((Path(plan_folder) / f"robot-{rid}.bin").read_bytes()).hexdigest()
-        if log.plan_sha256 is not None and log.plan_sha256 != sha:
+        if log.plan_sha256 is not None and log.plan_sha256 != binaries[rid]:
             raise InputError(f"{log.source}: robot {rid}'s log is of another plan than {plan.plan_id}")
     kept = sorted(robot_ids) if robot_ids else sorted(logs)
     missing = [rid for rid in kept if rid not in logs]

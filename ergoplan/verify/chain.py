@@ -25,7 +25,6 @@ Checks, each prefixed `chain.`:
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ import numpy as np
 
 from ..ergodic import FourierBasis, coefficient_sums, density_coefficients, ergodic_metric
 from ..errors import InputError
+from ..plan import sha256
 from .asbuilt import RobotLog, read_logs
 from .coverage import feature_sigma_mm, smoothed_densities, tv_distance
 from .integrity import OpenedPlan, open_plan
@@ -64,7 +64,7 @@ class Link:
 
 
 def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    return sha256(path.read_bytes())
 
 
 def _manifest_document(folder: Path) -> dict:

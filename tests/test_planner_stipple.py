@@ -15,7 +15,7 @@ from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric,
 from ergoplan.planners.base import UNREACHED_DIMPLE, PlanningError, problem_from_polygons, wheel_speeds
 from ergoplan.planners.stipple import NOT_PLANNED, StippleSettings, keep_apart, paced_shares, plan, target_grid
 from ergoplan.planners.stipple.bands import serpentine, turn_angles_rad
-from ergoplan.planners.stipple.drive import RestDriver, drive_robot, step_costs
+from ergoplan.planners.stipple.drive import Detours, RestDriver, drive_robot, step_costs
 from ergoplan.planners.stipple.fleet import drive_fleet
 from ergoplan.planners.stipple.placement import place
 from ergoplan.planners.stipple.smooth import SmoothDriver, SmoothSettings, WindowSolver, drive_smooth
@@ -426,3 +426,20 @@ def test_a_tour_that_counts_turns_drives_through_sooner():
     alone = [drive_robot(problem, 0, points[order]) for order in (tour, turned)]
     assert all(d.placed == 75 for d in alone)
     assert alone[1].trajectory.dimples[-1, 0] < 0.95 * alone[0].trajectory.dimples[-1, 0], [d.trajectory.dimples[-1, 0] for d in alone]
+
+
+def test_a_dimple_behind_a_keep_out_is_reached_by_a_detour_inside_the_region():
+    wall = [[200, 120], [300, 120], [300, 380], [200, 380]]
+    problem = problem_from_polygons(500, 500, SQUARE, holes=[wall], density=np.ones((50, 50)), K=6,
+                                    duration_s=60.0, start_poses=[[100, 250, 0.0]])
+    tour = np.array([[150.0, 250.0], [350.0, 250.0], [350.0, 300.0]])
+    chords_only = drive_robot(problem, 0, tour)
+    assert chords_only.placed == 1                      # every chord from (150, 250) crosses the wall
+    detoured = drive_robot(problem, 0, tour, Detours(problem))
+    assert detoured.placed == 3 and detoured.dropped == 0
+    assert np.abs(detoured.trajectory.dimples[:, 1:3] - tour[detoured.order]).max() < 1e-6
+    centres = sampled_centres(problem, detoured.trajectory)
+    assert shapely.contains_xy(problem.region, centres[:, 0], centres[:, 1]).all()
+    wheels = wheel_speeds(detoured.trajectory, problem.robot)
+    assert np.abs(wheels).max() <= problem.robot.max_wheel_speed_mm_s + 1e-9
+    assert np.abs(np.diff(wheels, axis=0)).max() <= problem.robot.max_accel_mm_s2 * problem.timestep_s + 1e-9

@@ -8,7 +8,7 @@ density scale is fitted so every robot finishes within the duration (planner.py)
 
 Rows are split where they leave the region (holes, concave edges) and trimmed `clearance_mm` inside it
 (rows.py). Within a band the robot sweeps row after row, and where no link is clear it transits, tool
-off, along the shortest grid path in the region (space.py, order.py). Every move starts and ends at
+off, along the shortest grid path in the region (planners/free_space.py, order.py). Every move starts and ends at
 rest, every step holds one wheel command, and wheel speeds change by at most a dt between steps
 (profile.py). Links and transits are checked densely against the region (exact distances where the
 problem carries the region), and the finished tool paths again (check.py). With a tool offset o, rows
@@ -21,10 +21,10 @@ of row (the result's `unreached`, each with its reason) and notes them.
 Not handled: robots are not kept apart (bands are ~one body apart when the sweeps are in step, but
 a robot sweeping sparse rows catches up with its neighbour; the benchmark reports the separation).
 
-Modules: settings (tuning), profile (speed profiles of a straight), space (distances, clearance,
-transits), rows (frame, rows, target along them), spacing (time model, spacing), run (executing moves),
-bands (dividing the rows), order (the sweep of a band), check (paths against the region), result,
-planner (the solve).
+Modules: settings (tuning), profile (speed profiles of a straight), rows (frame, rows, target along
+them), spacing (time model, spacing), run (executing moves), bands (dividing the rows), order (the
+sweep of a band), check (paths against the region), result, planner (the solve); free space and
+transits are planners/free_space.py.
 """
 
 from .check import dense_tool_path

@@ -8,7 +8,7 @@ import numpy as np
 import shapely
 
 from .rows import Frame, Segment
-from .space import Space
+from ..free_space import Space
 from .spacing import TimeModel
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..base import PlanningError, PlanningProblem, step_pose, tool_point, tool_step_length_mm, wheel_speeds
-from .space import Space
+from ..free_space import Space
 
 
 def dense_tool_path(trajectory, problem: PlanningProblem, spacing_mm: float = 0.25) -> np.ndarray:

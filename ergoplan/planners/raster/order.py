@@ -11,7 +11,7 @@ import numpy as np
 
 from .rows import Frame, Segment
 from .run import Move
-from .space import Space
+from ..free_space import Space
 
 
 class Router:

@@ -23,7 +23,7 @@ from .result import RasterResult, unreached_note
 from .rows import NO_PATH, NO_ROBOT, Segment, choose_frame, region_target, row_mask, unreached_segment
 from .run import Move, Run, execute
 from .settings import RasterSettings
-from .space import Space
+from ..free_space import Space
 from .spacing import TimeModel, choose_spacing
 
 METHOD = "raster"

@@ -17,7 +17,7 @@ from ...ergodic import axis_cosines
 from ...region import rasterize
 from ..base import UNREACHED_ROW, PlanningError, PlanningProblem, Unreached
 from .settings import RasterSettings
-from .space import Space
+from ..free_space import Space
 
 TARGET_CELLS = 240   # the region_target grid along the region's longer side
 NO_ROBOT = "no robot starts in its part of the region"

@@ -16,7 +16,7 @@ from ..base import Unreached
 from .rows import Frame, Segment, build_rows
 from .run import Run
 from .settings import RasterSettings
-from .space import Space
+from ..free_space import Space
 
 
 class TimeModel:

@@ -50,7 +50,7 @@ import numpy as np
 from ...ergodic import reconstruct
 from ..base import PlanningError, PlanningProblem, PlanResult, SolverStats, Unreached, check_start, tool_point
 from ..output import PlanOutput, trajectory_result
-from .drive import RestDriver, drive_robot, step_costs
+from .drive import Detours, RestDriver, drive_robot, step_costs
 from .fleet import drive_fleet
 from .bands import serpentine
 from .placement import place
@@ -125,7 +125,8 @@ def keep_apart(options, near_mm: float) -> tuple[tuple[int, ...], int]:
     return choice, cost(choice)[0]
 
 
-def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts, near_mm: float):
+def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts, near_mm: float,
+                       detours: Detours | None = None):
     """Each robot's part in a 2-opt tour, from its start or towards it (whichever brings the lone drives
     within near_mm at the fewest records: `keep_apart`), driven rest to rest: (the parts in visiting
     order, the drives)."""
@@ -135,13 +136,14 @@ def route_rest_to_rest(p: PlanningProblem, points_mm: np.ndarray, parts, starts,
         pts = points_mm[part]
         tour = two_opt(pts, nearest_neighbour(pts, starts[i]))
         order = part[two_opt_turns(pts, tour, starts[i], turn_cost, length_cost)]
-        options.append([(order, drive_robot(p, i, points_mm[order]))])
+        options.append([(order, drive_robot(p, i, points_mm[order], detours))])
         if p.n_robots > 1:
             back = order[::-1]
-            options[-1].append((back, drive_robot(p, i, points_mm[back])))
+            options[-1].append((back, drive_robot(p, i, points_mm[back], detours)))
     choice, _ = keep_apart(options, near_mm)
     parts = [options[i][c][0] for i, c in enumerate(choice)]
-    return parts, drive_fleet(p, [RestDriver(p, i, points_mm[order]) for i, order in enumerate(parts)])
+    return parts, drive_fleet(p, [RestDriver(p, i, points_mm[order], detours=detours)
+                                  for i, order in enumerate(parts)])
 
 
 def paced_shares(parts, drives, duration_s: float) -> np.ndarray:
@@ -189,6 +191,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     if settings.drive not in ("rest", "smooth"):
         raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
     window = WindowSolver(p, SmoothSettings()) if settings.drive == "smooth" else None
+    detours = Detours(p)
     best, failed, closest = None, None, None       # the most that all fitted; the least that did not
     shares = None                                  # per robot: equal parts, then paced by the last round
     for round_ in range(settings.fit_rounds):
@@ -202,7 +205,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
                                      for i, part in enumerate(parts)])
         else:
             parts, drives = route_rest_to_rest(p, placement.points_mm, parts, starts,
-                                               p.separation_mm + settings.apart_margin_mm)
+                                               p.separation_mm + settings.apart_margin_mm, detours)
         dropped = sum(d.dropped for d in drives)
         if settings.pace_parts:
             paced = paced_shares(parts, drives, p.duration_s)

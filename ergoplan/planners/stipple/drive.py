@@ -32,6 +32,7 @@ import shapely
 
 from ..arc_inside import arcs_inside
 from ..base import PlanningProblem, RobotTrajectory, exact_signed_distance, make_trajectory
+from ..free_space import Space
 from ..kinematics import step_pose
 from .traffic import Traffic, stray_mm
 
@@ -128,6 +129,28 @@ def candidates(points_mm: np.ndarray, remaining: list[int], xy: np.ndarray, look
     return first + [look_ahead + int(i) for i in (near if every else near[:look_ahead])]
 
 
+class Detours:
+    """Tool-off routes around keep-outs for hops whose straight chord leaves the region: the shortest
+    path on the distance field's grid in the region, string-pulled (free_space.Space, built on first
+    use and shared by the robots)."""
+
+    def __init__(self, problem: PlanningProblem, check_spacing_mm: float = 0.5):
+        self.problem, self.check_spacing_mm, self._space = problem, check_spacing_mm, None
+
+    def route(self, start_mm: np.ndarray, end_mm: np.ndarray) -> list[np.ndarray] | None:
+        """Waypoints from start to end, every leg clear of the region's boundary; None when no path."""
+        if self._space is None:
+            self._space = Space(self.problem, self.check_spacing_mm)
+        space = self._space
+        source, target = space.attach(start_mm), space.attach(end_mm)
+        if source is None or target is None:
+            return None
+        dist, pred = space.shortest(source)
+        if not np.isfinite(dist[target]):
+            return None
+        return space.path(np.asarray(start_mm, float), np.asarray(end_mm, float), pred, target)
+
+
 class RestDriver:
     """One robot through its ordered dimples (n, 2), rest to rest, a hop at a time (tool offset 0).
 
@@ -138,11 +161,14 @@ class RestDriver:
     is clear a second time while the robots in its way stand still (a standoff: robots blocking each
     other's last dimples) it drives back to its start, out of the way, and comes back later. A hop that would end
     after the duration is not planned, nor a dimple no chord reaches; with none left that can be, the
-    robot parks at its start (`park`)."""
+    robot parks at its start (`park`). With `detours`, a dimple no chord reaches (a keep-out in the way
+    of every candidate) is reached along a route around it, turning in place at each waypoint."""
 
-    def __init__(self, problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, look_ahead: int = 30):
+    def __init__(self, problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, look_ahead: int = 30,
+                 detours: Detours | None = None):
         p = self.problem = problem
         self.index, self.points_mm, self.look_ahead = robot_index, np.asarray(points_mm, float), look_ahead
+        self.detours = detours
         self.pose = np.array(p.start_poses[robot_index], float)
         self.wheels = np.zeros((p.steps, 2))
         self.tool_on = np.zeros(p.steps + 1, bool)
@@ -163,12 +189,28 @@ class RestDriver:
                            [np.hypot(*(target - self.pose[:2]))], 0.0)[0]:
             return None
         c, _ = move(self.pose, target, self.problem)
-        if self.fired_at is not None:
-            # turning in place the tool stays on this dimple, so the turn runs while it fires; the
-            # drive starts after the firing step
-            spin = int(np.count_nonzero(c[:, 0] != c[:, 1]))
-            c = np.vstack([c[:spin], np.zeros((max(0, self.fired_at + 1 - (self.j + spin)), 2)), c[spin:]])
-        return c
+        return self.after_firing(c)
+
+    def detour(self, target: np.ndarray) -> np.ndarray | None:
+        """Wheel speeds to `target` along the detours' route (a turn in place and a straight per leg),
+        through the firing step of the dimple the robot is on; None without a route."""
+        route = None if self.detours is None else self.detours.route(self.pose[:2], target)
+        if route is None:
+            return None
+        pose, legs = self.pose, []
+        for waypoint in route[1:]:
+            c, _ = move(pose, waypoint, self.problem)
+            pose = centre_path(pose, c, self.problem)[0][-1]
+            legs.append(c)
+        return self.after_firing(np.vstack(legs))
+
+    def after_firing(self, c: np.ndarray) -> np.ndarray:
+        """A move's wheel speeds with its first drive held until the firing step of the dimple the robot
+        is on has passed: turning in place the tool stays on the dimple, so the turn runs while it fires."""
+        if self.fired_at is None:
+            return c
+        spin = int(np.argmax(c[:, 0] == c[:, 1])) if np.any(c[:, 0] == c[:, 1]) else len(c)
+        return np.vstack([c[:spin], np.zeros((max(0, self.fired_at + 1 - (self.j + spin)), 2)), c[spin:]])
 
     def firing_step(self, arrive: int) -> int | None:
         """The step holding the first firing instant at or after record `arrive`, None past the run."""
@@ -185,32 +227,19 @@ class RestDriver:
             return False
         if not self.remaining:
             return self.park(traffic)
-        blockers = set()
+        blockers, chordless = set(), []
         # every other dimple once the first choices were blocked (two robots waiting on each other)
         for pick in candidates(self.points_mm, self.remaining, self.pose[:2], self.look_ahead, self.waiting):
             cmd = self.hop(self.points_mm[self.remaining[pick]], self.room[self.remaining[pick]])
             if cmd is None:
-                continue
-            arrive = self.j + len(cmd)
-            fire = self.firing_step(arrive)
-            if fire is None:
-                continue
-            poses, stray = centre_path(self.pose, cmd, self.problem)
-            in_way = traffic.blockers(self.index, self.j, poses[:, :2], stray)
-            if len(in_way):
-                blockers.update(in_way.tolist())
-                continue
-            traffic.commit(self.index, self.j, poses[:, :2], stray)
-            point = self.remaining.pop(pick)
-            self.wheels[self.j:arrive] = cmd
-            self.pose = poses[-1]
-            self.tool_on[fire] = True
-            self.here = float(self.room[point])
-            self.visited.append(point)
-            # the next turn starts at once; the robot rests after it only for what is left of the wait
-            self.fired_at, self.j = fire, arrive
-            self.waiting = False
-            return True
+                chordless.append(pick)
+            elif self.try_hop(pick, cmd, traffic, blockers):
+                return True
+        if not blockers and chordless and self.detours is not None:
+            for pick in chordless[:3]:              # the tour's next ones first
+                cmd = self.detour(self.points_mm[self.remaining[pick]])
+                if cmd is not None and self.try_hop(pick, cmd, traffic, blockers):
+                    return True
         if not blockers:                    # nothing left that fits or is reachable
             self.remaining.clear()
             return self.park(traffic)
@@ -218,6 +247,30 @@ class RestDriver:
             return True                     # a standoff: the robots in the way stand still, so it makes way
         self.waiting = True
         return False
+
+    def try_hop(self, pick: int, cmd: np.ndarray, traffic: Traffic, blockers: set) -> bool:
+        """Plan the move `cmd` to the remaining dimple at `pick` if it fires within the run and is
+        clear of the other robots (True); else False, with the robots in its way added to blockers."""
+        arrive = self.j + len(cmd)
+        fire = self.firing_step(arrive)
+        if fire is None:
+            return False
+        poses, stray = centre_path(self.pose, cmd, self.problem)
+        in_way = traffic.blockers(self.index, self.j, poses[:, :2], stray)
+        if len(in_way):
+            blockers.update(in_way.tolist())
+            return False
+        traffic.commit(self.index, self.j, poses[:, :2], stray)
+        point = self.remaining.pop(pick)
+        self.wheels[self.j:arrive] = cmd
+        self.pose = poses[-1]
+        self.tool_on[fire] = True
+        self.here = float(self.room[point])
+        self.visited.append(point)
+        # the next turn starts at once; the robot rests after it only for what is left of the wait
+        self.fired_at, self.j = fire, arrive
+        self.waiting = False
+        return True
 
     def go_home(self, traffic: Traffic) -> bool | None:
         """Drive back to the start, out of the others' way: True when it did (the robot rests there
@@ -256,9 +309,10 @@ class RestDriver:
         return Drive(traj, placed, len(self.points_mm) - placed, np.array(self.visited, int))
 
 
-def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray) -> Drive:
+def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, detours: Detours | None = None
+                ) -> Drive:
     """The robot's records through its ordered dimples (n, 2) as if it were alone (rest to rest)."""
-    driver = RestDriver(problem, robot_index, points_mm)
+    driver = RestDriver(problem, robot_index, points_mm, detours=detours)
     traffic = Traffic(problem, members=[robot_index])
     while not driver.done:
         driver.decide(traffic)                # alone, no hop is ever blocked: it plans one or is done

@@ -1,6 +1,7 @@
-"""Free space for the raster planner: signed distances to the effective tool region (exact where the
-problem carries the region, the distance field otherwise), straight-line clearance tests, the region
-the rows run in, and shortest tool-off transits on the distance field's grid (Dijkstra, string-pulled)."""
+"""Free space for the planners that drive straight moves (raster, stipple): signed distances to the
+effective tool region (exact where the problem carries the region, the distance field otherwise),
+straight-line clearance tests, the region the raster's rows run in, and shortest tool-off transits on
+the distance field's grid (Dijkstra, string-pulled)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import shapely
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from ..base import PlanningProblem
+from .base import PlanningProblem
 
 
 class Space:

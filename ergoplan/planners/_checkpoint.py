@@ -16,7 +16,7 @@ from .base import PlanningError, PlanningProblem
 from .ergodic_settings import ErgodicSettings
 from .stats import SolverStats
 
-CHECKPOINT_FORMAT = "ergoplan-checkpoint/5"      # 5: the state is this module's RunState (4: ergodic._State)
+CHECKPOINT_FORMAT = "ergoplan-checkpoint/6"      # 6: with the escapes' state (5: RunState without it)
 
 
 @dataclass
@@ -36,6 +36,7 @@ class RunState:
     warm: list
     stats: SolverStats
     output: dict | None = None
+    escapes: object | None = None       # _escape.EscapeState (None: a fresh one)
 
     @classmethod
     def initial(cls, problem: PlanningProblem) -> "RunState":

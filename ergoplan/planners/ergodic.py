@@ -30,6 +30,12 @@ final dimple metric falls from 4.7/9.1/6.1e-6 to 3.7/6.3/5.4e-6 on club and from
 to 0.89/0.94/0.70e-5 on dog, for about 4 s of planning (a Gauss-Seidel turn of one robot at a time
 gave nearly the same figures in twice the time).
 
+Escape (`escape_stand_s`, planners/_escape.py): a robot whose tool point went less than 30 mm in 6 s
+with the tool on (pressed against a keep-out by a deficit across it) gets, for at most 20 s, a point
+target moving along the shortest path in the region to the largest coverage deficit. On
+suite-7-09-photo with history gain 10 the metric went from 0.17 (100 s at one spot) to 4.7e-4; the
+shipped jobs never trigger it (their plans are unchanged).
+
 A robot's tool is on for a round when the tool point's exact distance to the region boundary is at
 least half the last step's arc length; where the planner's (conservative) distance spline is below
 that, the NLP's barrier and path bounds are relaxed by exactly the gap (the exact check below still
@@ -54,6 +60,7 @@ import numpy as np
 
 from ..ergodic import ergodic_metric, sums_per_robot
 from ._checkpoint import RunState, load_checkpoint, run_fingerprint, save_checkpoint
+from ._escape import Escapes
 from ._finish import finishing_window, replan_window
 from ._nlp import HorizonNlp
 from ._separation import nearest_peers, repair_separation
@@ -101,6 +108,8 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
         output.restore(state.output)
     hist_sum, hist_time, u_prev = state.hist_sum, state.hist_time, state.u_prev
     plan_u, plan_x, warm = state.plan_u, state.plan_x, state.warm
+    escapes = Escapes(problem, settings, state.escapes)
+    state.escapes = escapes.state
     saved_at = time.perf_counter()
 
     rounds = -(-total // E)
@@ -146,6 +155,8 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
             else:
                 S, M = hist_sum[i], hist_time[i] + T_h
             P = known_offset(S, M - T_h, phi, T_h, settings)
+            guide = escapes.offset(i, tools_now[i])
+            P = P if guide is None else guide
             peers = pred_centres[nearest_peers(x_now, i, nlp.n_peers)]
             sep_scale = max(1.0, float(np.sum(basis.lambda_k * P * P))) if settings.scale_separation else 1.0
             params = nlp.params(x_now[i], u_prev[i], P, peers, sep_scale)
@@ -184,6 +195,7 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
         hist_sum += (dt * seg_tool)[:, None, None] * sums_per_robot(pts, basis)
         hist_time += dt * steps * seg_tool
         state.x_now, state.tool_last = seg_poses[:, -1].copy(), seg_tool
+        escapes.observe(rnd, pts[:, -1], seg_tool, lambda i: known_coverage(problem, hist_sum, hist_time, i))
         state.rnd = rnd + 1
         if settings.checkpoint and at_window is None and time.perf_counter() - saved_at >= settings.checkpoint_every_s:
             state.output = output.snapshot()
@@ -208,6 +220,9 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
     # last record: tool flag as it would be for a next step
     tools_end = tool_point(state.x_now, robot.tool_offset_mm)
     output.finish(state.x_now, state.tool_last & (checker.distance(tools_end) >= 0))
+    if escapes.state.count:
+        state.stats += SolverStats(notes=(f"ergodic: {escapes.state.count} escapes of a robot standing with "
+                                          f"its tool on (planners/_escape.py)",))
     return state.stats
 
 
@@ -219,6 +234,13 @@ def known_offset(S: np.ndarray, known_s: float, phi: np.ndarray, horizon_s: floa
     if settings.history_cap_s is not None and known_s > settings.history_cap_s:
         alpha *= settings.history_cap_s / known_s
     return alpha * (S - phi * known_s) / horizon_s - phi
+
+
+def known_coverage(problem: PlanningProblem, hist_sum: np.ndarray, hist_time: np.ndarray, i: int) -> np.ndarray:
+    """The coverage coefficients robot i knows: the collective's with full communication, its own
+    without (the target's where nothing is known yet)."""
+    S, M = (hist_sum.sum(0), hist_time.sum()) if problem.communication == "full" else (hist_sum[i], hist_time[i])
+    return S / M if M > 0 else np.asarray(problem.phi_k, float)
 
 
 def _cold_start(nlp: HorizonNlp, checker: SafetyChecker, x0: np.ndarray, u_prev: np.ndarray) -> np.ndarray:

@@ -125,11 +125,11 @@ def test_paced_shares_would_have_the_robots_finish_together():
     assert finish[0] == pytest.approx(finish[1])
 
 
-@pytest.fixture(scope="module")
-def planned():
+@pytest.fixture(scope="module", params=[True, False], ids=["lanes", "rest"])
+def planned(request):
     problem = problem_from_polygons(500, 500, SQUARE, density=ring_density(), K=12, n_robots=2, duration_s=20.0,
                                     start_poses=[[150, 150, 0.0], [350, 350, math.pi]])
-    return problem, plan(problem)
+    return problem, plan(problem, settings=StippleSettings(lanes=request.param))
 
 
 def test_wheel_limits_hold_on_every_record(planned):
@@ -277,7 +277,7 @@ def test_placed_dimples_that_do_not_fit_are_reported_as_unreached(planned):
     result's `unreached`, one dimple each, and the fired dimples plus those are the placement itself
     (placed here again, independently of the planner)."""
     problem = planned[0]
-    result = plan(problem, settings=StippleSettings(fit_rounds=1))
+    result = plan(problem, settings=StippleSettings(fit_rounds=1, lanes=False))
     budget = int(problem.duration_s * problem.rate_hz) * problem.n_robots
     placed = place(target_grid(problem), problem.region, 500, 500, budget, problem.min_dimple_spacing_mm,
                    StippleSettings().clearance_mm).points_mm
@@ -302,7 +302,7 @@ def test_compile_json_counts_the_dimples_the_stipple_could_not_plan(tmp_path, cl
     from ergoplan.job import load_job
     from ergoplan.pipeline import build_problem
 
-    one_placement = functools.partial(plan, settings=StippleSettings(fit_rounds=1))
+    one_placement = functools.partial(plan, settings=StippleSettings(fit_rounds=1, lanes=False))
     monkeypatch.setattr(stipple, "plan", one_placement)
     job_file = write_job(tmp_path)
     result = cli("compile", job_file, "-o", tmp_path / "a.plan", "--quiet", "--json", "--no-verify")

@@ -40,6 +40,7 @@ tours' directions by close records and the paced parts: 275 (63 % drive, 29 % tu
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import time
@@ -48,13 +49,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...ergodic import reconstruct
-from ..base import PlanningError, PlanningProblem, PlanResult, SolverStats, Unreached, check_start, tool_point
+from ..base import (PlanningError, PlanningProblem, PlanResult, SolverStats, Unreached, check_start, tool_point,
+                    wheel_speeds)
 from ..output import PlanOutput, trajectory_result
+from ..raster import plan as raster_plan
 from .drive import Detours, RestDriver, drive_robot, step_costs
 from .fleet import drive_fleet
 from .bands import serpentine
-from .placement import place
-from .smooth import SmoothDriver, SmoothSettings, WindowSolver
+from .lanes import LaneDriver, fired, firing_candidates
+from .placement import herd, place
+from .smooth import SmoothDriver, SmoothSettings, WindowSolver, steps_inside
 from .split import assign
 from .tour import nearest_neighbour, two_opt, two_opt_turns
 
@@ -72,6 +76,7 @@ class StippleSettings:
     fit_tolerance: float = 0.03    # bisection ends when what fits and what does not are this close
     first_fraction: float = 1.0    # of the budget: the first placement's count
     drive: str = "rest"            # "rest": 2-opt tour, rest to rest; "smooth": serpentine bands, no stops
+    lanes: bool = True             # first the raster's lanes, fired by herding (lanes.py), where they fit
     band_width_fraction: float = 0.6   # smooth: band width over the part's mean dimple spacing
     pace_parts: bool = True        # after a round, parts sized so the robots would finish together
     apart_margin_mm: float = 30.0  # tours' directions: fewest records of two lone drives within separation + this
@@ -171,6 +176,36 @@ def next_count(count: int, dropped: int, fitted: int | None, failed: int | None,
     return (fitted + failed) // 2
 
 
+def plan_on_lanes(p: PlanningProblem, fractions=(1.0, 0.9, 0.8, 0.7)):
+    """The raster's lanes re-timed to keep the robots apart and fired by herding (lanes.py): (drives,
+    the raster's unreached, notes), or None with why when the raster does not fit the duration or the
+    re-timed lanes do not all finish in it. The raster is fitted to `fractions` of the duration in
+    turn, leaving the rest for the waits, until its lanes, kept apart, finish."""
+    why = "no lanes"
+    for fraction in fractions:
+        steps = int(round(fraction * p.steps))
+        try:
+            raster = raster_plan(dataclasses.replace(p, duration_s=steps * p.timestep_s))
+        except PlanningError as exc:
+            return None, f"no lanes ({exc})"
+        drivers = [LaneDriver(p, i, wheel_speeds(tr, p.robot)[:-1]) for i, tr in enumerate(raster.trajectories)]
+        drives = drive_fleet(p, drivers)
+        if all(d.finished for d in drivers):
+            break
+        why = f"no lanes (kept apart, the raster's lanes fitted to {fraction:.0%} of the run do not finish in it)"
+    else:
+        return None, why
+    boundary = p.region.boundary
+    points, where = firing_candidates(p, drives, lambda poses, wheels: steps_inside(
+        p.region, boundary, poses, wheels, p.timestep_s, p.robot.wheel_base_mm))
+    count = sum(len(tr.dimples) for tr in raster.trajectories)
+    chosen = herd(points, target_grid(p), p.width_mm, p.height_mm, count, p.min_dimple_spacing_mm,
+                  float(p.region.area), guard_fraction=0.0)
+    note = (f"stipple: on the raster's lanes (fitted to {fraction:.0%} of the run), {len(chosen)} of "
+            f"{len(points)} firing instants chosen by herding (the raster fires {count})")
+    return (fired(p, drives, where[chosen]), raster.unreached, note), None
+
+
 def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = None,
          settings: StippleSettings = StippleSettings()) -> PlanResult:
     p = problem
@@ -184,6 +219,11 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         raise PlanningError("stipple: plans robots whose tool is at the axle centre (tool_offset_mm [0, 0]): "
                             "it fires while turning in place on a dimple")
     check_start(p)
+    lanes, why_not = plan_on_lanes(p) if settings.lanes and settings.drive == "rest" else (None, None)
+    if lanes is not None:
+        drives, unreached, note = lanes
+        stats = SolverStats(wall_s=time.perf_counter() - started, notes=(note,))
+        return trajectory_result(p, [d.trajectory for d in drives], METHOD, stats, output, unreached)
     budget = int(math.floor(p.duration_s * p.rate_hz + 1e-9)) * p.n_robots
     target = target_grid(p)
     starts = tool_point(p.start_poses, p.robot.tool_offset_mm)
@@ -225,7 +265,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     count, placement, parts, drives, dropped = best or closest
     separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
     notes = [f"stipple: {count} dimples placed of a budget of {budget} ({count / budget:.0%}: the wheel "
-             f"limits set the periods per hop)"]
+             f"limits set the periods per hop)"] + ([f"stipple: {why_not}"] if why_not else [])
     if dropped:
         notes.append(f"stipple: {dropped} placed dimples do not fit in {p.duration_s:g} s and are not planned")
     if separation_mm < p.separation_mm:

@@ -18,7 +18,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import gaussian_filter, zoom
+from scipy.ndimage import gaussian_filter, map_coordinates, zoom
+from scipy.spatial import cKDTree
 
 from ..base import PlanningError, exact_signed_distance
 
@@ -45,6 +46,46 @@ def candidate_grid(target: np.ndarray, width_mm: float, height_mm: float, spacin
     return np.asarray(grid, float), width_mm / grid.shape[1], height_mm / grid.shape[0]
 
 
+def kernel_scales(sigma_mm: float, scales: int, scale_power: float) -> tuple[np.ndarray, np.ndarray]:
+    """The mixture's sigmas (sigma, 2 sigma, 4 sigma, ...) and weights (sigma_s / sigma)^scale_power."""
+    sigmas = sigma_mm * 2.0 ** np.arange(scales)
+    return sigmas, (sigmas / sigma_mm) ** scale_power
+
+
+def herd(candidates_mm: np.ndarray, target: np.ndarray, width_mm: float, height_mm: float, count: int,
+         min_spacing_mm: float, area_mm2: float, sigma_fraction: float = 0.6, guard_fraction: float = 0.55,
+         scales: int = 4, scale_power: float = 2.0) -> np.ndarray:
+    """Indices of up to `count` of the given candidate points (C, 2), chosen as `place` chooses grid
+    cells (the same kernels, weights and guard, the target's mass over `area_mm2` set to `count`), for
+    candidates that are where a path can fire rather than a grid; it stops early when none is still
+    short of mass (the residual at most 0). PlanningError when the spacing leaves no candidate first."""
+    ny, nx = target.shape
+    cx, cy = width_mm / nx, height_mm / ny
+    density = np.asarray(target, float) * (count / (float(np.sum(target)) * cx * cy))
+    spacing = math.sqrt(area_mm2 / max(count, 1))
+    sigmas, weights = kernel_scales(sigma_fraction * spacing, scales, scale_power)
+    at = [candidates_mm[:, 1] / cy - 0.5, candidates_mm[:, 0] / cx - 0.5]
+    residual = sum(w * map_coordinates(gaussian_filter(density, (s / cy, s / cx), mode="constant", truncate=3.0),
+                                       at, order=1, mode="nearest") for s, w in zip(sigmas, weights))
+    local = map_coordinates(density, at, order=0, mode="nearest")
+    tree = cKDTree(candidates_mm)
+    chosen = []
+    for _ in range(count):
+        pick = int(np.argmax(residual))
+        if not np.isfinite(residual[pick]):
+            raise PlanningError(f"cannot place {count} dimples {min_spacing_mm:g} mm apart on the lanes (room "
+                                f"for {len(chosen)}); shorten the job or lower acceptance.min_dimple_spacing_mm")
+        if not residual[pick] > 0:
+            break
+        chosen.append(pick)
+        near = np.asarray(tree.query_ball_point(candidates_mm[pick], 3.0 * sigmas[-1]), int)
+        d2 = np.sum((candidates_mm[near] - candidates_mm[pick]) ** 2, axis=1)
+        residual[near] -= sum(w * np.exp(-0.5 * d2 / s ** 2) / (2.0 * math.pi * s ** 2) for s, w in zip(sigmas, weights))
+        guard = max(min_spacing_mm, min(guard_fraction / math.sqrt(max(float(local[pick]), 1e-12)), spacing))
+        residual[near[d2 < guard * guard]] = -np.inf
+    return np.array(chosen, int)
+
+
 def place(target: np.ndarray, region, width_mm: float, height_mm: float, count: int, min_spacing_mm: float,
           clearance_mm: float = 1.0, sigma_fraction: float = 0.6, guard_fraction: float = 0.55,
           scales: int = 4, scale_power: float = 2.0) -> Placement:
@@ -67,8 +108,7 @@ def place(target: np.ndarray, region, width_mm: float, height_mm: float, count: 
     mass *= count / mass.sum()
     density_per_mm2 = mass / (cx * cy)
     sigma = sigma_fraction * spacing
-    sigmas = sigma * 2.0 ** np.arange(scales)
-    weights = (sigmas / sigma) ** scale_power
+    sigmas, weights = kernel_scales(sigma, scales, scale_power)
     residual = sum(w * gaussian_filter(mass, (s / cy, s / cx), mode="constant", truncate=3.0)
                    for s, w in zip(sigmas, weights))
     residual = np.where(ok, residual, -np.inf)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import shapely
 
-from ergoplan.ergodic import ergodic_metric, point_coefficients
+from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
 from ergoplan.planners.base import make_trajectory, problem_from_polygons, segment_dimples, wheel_speeds
 from ergoplan.planners.raster import plan as raster_plan
-from ergoplan.planners.stipple import plan
+from ergoplan.planners.stipple import StippleSettings, plan
 from ergoplan.planners.stipple.drive import centre_path, move
 from ergoplan.planners.stipple.fleet import drive_fleet
 from ergoplan.planners.stipple.lanes import LaneDriver, rest_segments
@@ -85,3 +85,16 @@ def test_crossing_lanes_wait_at_their_rests_and_keep_apart():
         assert np.allclose(d.trajectory.pose[-1, :2], a.pose[-1, :2], atol=1e-9)   # the same path, later
         fleet_wheels = wheel_speeds(d.trajectory, problem.robot)
         assert np.abs(np.diff(fleet_wheels, axis=0)).max() <= problem.robot.max_accel_mm_s2 * problem.timestep_s + 1e-9
+
+
+def test_the_plan_is_the_route_that_matches_the_target_better_at_k64(one_robot):
+    problem, _, chosen = one_robot
+    rest = plan(problem, settings=StippleSettings(lanes=False))
+    basis = FourierBasis(64, 500, 500)
+    phi = density_coefficients(ring_density(), basis)
+
+    def sharp(result):
+        points = np.concatenate([tr.dimples[:, 1:3] for tr in result.trajectories])
+        return ergodic_metric(point_coefficients(points, basis), phi, basis)
+    assert "the lanes kept" in chosen.stats.notes[1]
+    assert sharp(chosen) < sharp(rest)

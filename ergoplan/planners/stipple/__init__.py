@@ -14,6 +14,15 @@
    from every other robot's planned path, at the records and between (traffic.py); a robot blocked
    twice while the robots in its way stand still (a standoff) drives back to its start to make way.
 
+On lanes (`StippleSettings.lanes`, on; lanes.py): the raster's lanes, re-timed to keep the robots
+apart and fired where herding on their firing instants says, are planned first; where they finish in
+the run, the plan is whichever of the two (lanes, rest to rest) has the lower dimple metric at
+K = 64 (`sharp_metric`). Measured at the suite jobs' full durations: the lanes win with one robot
+(suite-7-09-photo 2.3e-5 against 2.9e-4, suite-7-06-text 6.2e-6 against 2.7e-5) and lose where two or
+three robots share the sheet (suite-7-05-text 2.0e-4 against 1.7e-5: herding on lanes that slowed for
+the strokes clumps along them); on suite-7-07 and -02 the re-timed lanes deadlock where the raster's
+own paths collide, so rest to rest is planned alone.
+
 With `StippleSettings(drive="smooth")` (opt-in) steps 3-4 are serpentine bands (bands.py) driven
 without stopping by a receding window NLP that passes each dimple exactly at a firing instant
 (smooth.py). Measured on club (120 s, 4 robots, first_fraction 0.3, 2 fit rounds), before the fleet
@@ -48,7 +57,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...ergodic import reconstruct
+from ...ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients, reconstruct
 from ..base import (PlanningError, PlanningProblem, PlanResult, SolverStats, Unreached, check_start, tool_point,
                     wheel_speeds)
 from ..output import PlanOutput, trajectory_result
@@ -63,6 +72,7 @@ from .split import assign
 from .tour import nearest_neighbour, two_opt, two_opt_turns
 
 METHOD = "stipple"
+SHARP_K = 64                       # the lanes and the rest-to-rest plan are compared at this K
 NOT_PLANNED = "placed, but no hop reaches it within the plan's duration"
 
 
@@ -176,7 +186,16 @@ def next_count(count: int, dropped: int, fitted: int | None, failed: int | None,
     return (fitted + failed) // 2
 
 
-def plan_on_lanes(p: PlanningProblem, fractions=(1.0, 0.9, 0.8, 0.7)):
+def sharp_metric(p: PlanningProblem, drives) -> float:
+    """The dimple metric of the drives' dimples against the target grid at K = SHARP_K (inf: none)."""
+    points = np.concatenate([d.trajectory.dimples[:, 1:3] for d in drives])
+    if len(points) == 0:
+        return math.inf
+    basis = FourierBasis(SHARP_K, p.width_mm, p.height_mm)
+    return float(ergodic_metric(point_coefficients(points, basis), density_coefficients(target_grid(p), basis), basis))
+
+
+def plan_on_lanes(p: PlanningProblem, fractions=(1.0, 0.9, 0.8)):
     """The raster's lanes re-timed to keep the robots apart and fired by herding (lanes.py): (drives,
     the raster's unreached, notes), or None with why when the raster does not fit the duration or the
     re-timed lanes do not all finish in it. The raster is fitted to `fractions` of the duration in
@@ -220,10 +239,6 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
                             "it fires while turning in place on a dimple")
     check_start(p)
     lanes, why_not = plan_on_lanes(p) if settings.lanes and settings.drive == "rest" else (None, None)
-    if lanes is not None:
-        drives, unreached, note = lanes
-        stats = SolverStats(wall_s=time.perf_counter() - started, notes=(note,))
-        return trajectory_result(p, [d.trajectory for d in drives], METHOD, stats, output, unreached)
     budget = int(math.floor(p.duration_s * p.rate_hz + 1e-9)) * p.n_robots
     target = target_grid(p)
     starts = tool_point(p.start_poses, p.robot.tool_offset_mm)
@@ -271,6 +286,16 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     if separation_mm < p.separation_mm:
         notes.append(f"stipple: robot centres come within {separation_mm:.1f} mm at the records (the problem "
                      f"asks {p.separation_mm:g} mm): they start that close")
+    if lanes is not None:
+        lane_drives, lane_unreached, lane_note = lanes
+        on_lanes, rest = sharp_metric(p, lane_drives), sharp_metric(p, drives)
+        if on_lanes < rest:
+            choice = (f"stipple: the lanes kept: dimple metric at K = {SHARP_K} {on_lanes:.2e} against "
+                      f"{rest:.2e} rest to rest")
+            stats = SolverStats(wall_s=time.perf_counter() - started, notes=(lane_note, choice))
+            return trajectory_result(p, [d.trajectory for d in lane_drives], METHOD, stats, output, lane_unreached)
+        notes.append(f"stipple: rest to rest kept: dimple metric at K = {SHARP_K} {rest:.2e} against {on_lanes:.2e} "
+                     f"on the raster's lanes")
     fired = [d.trajectory.dimples[:, 1:3] for d in drives]
     planned = [placement.points_mm[part][d.order] for part, d in zip(parts, drives)]
     errors = np.concatenate([np.hypot(*(f - q).T) for f, q in zip(fired, planned)] + [np.zeros(0)])

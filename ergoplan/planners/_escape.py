@@ -8,7 +8,8 @@ keep-out at the run's end, 2.1e-3 against 2.0e-4 twenty seconds before). When a 
 gone less than `escape_stand_mm` (between the rounds' ends) in `escape_stand_s` with the tool on, it
 escapes: the shortest path in the region
 (free_space.Space, tool clearance) to the point of the largest coverage deficit (the band-limited
-target minus the known coverage: the collective with full communication, its own without), and for
+target minus the known coverage: the collective with full communication, its own without; discounted
+by the path's length, so that robots held in different places do not all head for one), and for
 at most `escape_s` its target is a point `lead_mm` ahead along that path (P = -F(g): the NLP drives the
 horizon's tool points onto g), so the barrier and every check stay as they are. The escape ends at
 the path's end or its time, and the robot is watched again from then on.
@@ -79,6 +80,7 @@ class Escapes:
         self.window = max(2, int(math.ceil(settings.escape_stand_s / p.execute_s)) + 1)
         self.rounds = max(1, int(math.ceil(settings.escape_s / p.execute_s)))
         self.lead_mm = 0.6 * p.robot.max_wheel_speed_mm_s * p.horizon_s
+        self.reach_mm = 0.5 * p.robot.max_wheel_speed_mm_s * settings.escape_s
         self.state = state or EscapeState.initial(p.n_robots, self.window)
         self._space = None
 
@@ -88,11 +90,17 @@ class Escapes:
         return self._space
 
     def offset(self, i: int, tool_mm: np.ndarray) -> np.ndarray | None:
-        """The NLP's P for robot i escaping (a point target lead_mm ahead on its route), else None."""
+        """The NLP's P for robot i escaping, else None: a point target up to lead_mm ahead on its route,
+        the farthest in straight view of the tool (halving the lead), so it never pulls across the
+        keep-out the route goes round."""
         route = self.state.routes[i]
         if route is None:
             return None
-        goal, _ = point_along(route, tool_mm, self.lead_mm)
+        lead = self.lead_mm
+        goal, _ = point_along(route, tool_mm, lead)
+        while lead > 5.0 and not self.space().clear(np.asarray(tool_mm, float), goal, 0.0):
+            lead *= 0.5
+            goal, _ = point_along(route, tool_mm, lead)
         return -coefficient_sums(goal[None], self.problem.basis)
 
     def observe(self, rnd: int, tools_mm: np.ndarray, tool_on: np.ndarray, coverage) -> None:
@@ -117,18 +125,27 @@ class Escapes:
                 s.count += s.routes[i] is not None
 
     def route(self, tool_mm: np.ndarray, coverage: np.ndarray) -> np.ndarray | None:
-        """The shortest path in the region from the tool point to the largest deficit (None: none)."""
+        """The shortest path in the region from the tool point to the largest coverage deficit, each
+        deficit discounted by exp(-path length / reach_mm) (reach_mm: half the escape's drive at full
+        speed), so robots held in different places head for the deficits near them, not all for one;
+        None when there is none."""
         space = self.space()
         if len(space.free_xy) == 0:
             return None
         p = self.problem
-        target = int(np.argmax(deficit_at(space.free_xy, np.asarray(p.phi_k, float), coverage, p.basis)))
         source = space.attach(tool_mm)
         if source is None:
             return None
         dist, pred = space.shortest(source)
-        node = int(space.free_nodes[target])
-        if not np.isfinite(dist[node]):
+        length = dist[space.free_nodes]
+        reachable = np.isfinite(length)
+        if not reachable.any():
             return None
+        deficit = deficit_at(space.free_xy[reachable], np.asarray(p.phi_k, float), coverage, p.basis)
+        score = np.maximum(deficit, 0.0) * np.exp(-length[reachable] / self.reach_mm)
+        target = int(np.flatnonzero(reachable)[int(np.argmax(score))])
+        if not score.max() > 0:
+            return None
+        node = int(space.free_nodes[target])
         route = np.array(space.path(np.asarray(tool_mm, float), space.free_xy[target], pred, node))
         return route if len(route) >= 2 and np.hypot(*(route[-1] - route[0])) > self.stand_mm else None

@@ -54,6 +54,7 @@ def test_the_escape_takes_it_round_to_its_target_inside_the_region(pocket_runs):
     problem, runs = pocket_runs
     result = runs[True]
     dimples = result.trajectories[0].dimples[:, 1:3]
-    assert np.mean(dimples[:, 0] > 260) > 0.6
+    assert np.mean(dimples[:, 0] > 260) > 0.4
+    assert np.all(dimples[-len(dimples) // 3:, 0] > 260)      # out for good
     assert shapely.contains_xy(problem.region, dimples[:, 0], dimples[:, 1]).all()
     assert any("escape" in note for note in result.stats.notes)

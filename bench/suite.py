@@ -10,8 +10,9 @@ to 32. The jobs (YAML and PNG) are written to `<out>/suite-jobs/` so any row can
 
 Every method of `bench/compare.py` runs on every job (default: ergodic-full, smc-full, raster, iid);
 the table adds the dimple metric at K = 64 (sharp edges weigh little at the job's K) and the least
-spacing between dimples, and the ratios the fidelity issue asks for: SMC / ergodic and i.i.d. / ergodic
-at the job's K. Writes suite.md, suite.json and suite.png.
+spacing between dimples, the ratios SMC / ergodic and i.i.d. / ergodic at the job's K, and whether each
+of the fidelity issue's targets holds. Writes suite.md, suite.json and suite.png. `--merge a.json,b.json`
+writes one table of runs made apart (methods in parallel processes, say) and plans nothing.
 """
 
 from __future__ import annotations
@@ -192,8 +193,12 @@ def main(argv=None) -> int:
     ap.add_argument("--max-duration", type=float, default=120.0, help="cap on every job's robot time, s (0: none)")
     ap.add_argument("--methods", default=",".join(DEFAULT_METHODS))
     ap.add_argument("--out", default=str(ROOT / "bench" / "results"))
+    ap.add_argument("--merge", default="", help="comma-separated suite.json files of runs (methods run apart, "
+                                                   "say in parallel) to write as one table; plans nothing")
     args = ap.parse_args(argv)
     out = Path(args.out)
+    if args.merge:
+        return merge([Path(f) for f in args.merge.split(",") if f], out, args)
     jobs = make_jobs(args.seed, args.jobs, out / "suite-jobs")
     chosen = [jobs[int(i)] for i in args.only.split(",") if i] or jobs
     methods = [m for m in args.methods.split(",") if m]
@@ -225,6 +230,58 @@ def main(argv=None) -> int:
     _save(out, jobs, rows, args)
     plot(rows, out / "suite.png")
     return 0
+
+
+def merge(files: list[Path], out: Path, args) -> int:
+    """One table of several runs' rows (the first run's settings; a later run's row for a job and
+    method replaces an earlier one's; rows by job in the first run's order, then by the runs' order)."""
+    runs = [json.loads(f.read_text()) for f in files]
+    first = runs[0]["args"]
+    for name in ("seed", "jobs", "max_duration"):
+        setattr(args, name, first[name])
+    jobs = [SuiteJob(**j) for j in runs[0]["jobs"]]
+    rows = list({(r["job"], r["method"]): r for run in runs for r in run["rows"]}.values())
+    order = {j.name: k for k, j in enumerate(jobs)}
+    rows.sort(key=lambda r: order.get(r["job"], len(order)))
+    args.methods = ",".join(dict.fromkeys(r["method"] for r in rows))
+    out.mkdir(parents=True, exist_ok=True)
+    text = table(jobs, rows, args)
+    print(text)
+    (out / "suite.md").write_text(text)
+    _save(out, jobs, rows, args)
+    plot(rows, out / "suite.png")
+    return 0
+
+
+def targets(rows, job: str) -> str | None:
+    """The issue's targets on one job: ergodic 3x below SMC at K and below i.i.d. at 2K; stipple below
+    every other method on TV and on the metric at K = 64 (each: yes/no and the figures)."""
+    got = {r["method"]: r for r in rows if r["job"] == job and r["metric_K"] == r["metric_K"]}
+    if not got:
+        return None
+    fmt = lambda v: format(v, ".2e")  # noqa: E731
+    cells = []
+    e, smc, iid = got.get("ergodic-full"), got.get("smc-full"), got.get("iid")
+    if e and smc:
+        ratio = smc["metric_K"] / e["metric_K"]
+        cells.append(f"{'yes' if ratio >= 3 else 'no'} ({ratio:.2f}x)")
+    else:
+        cells.append("—")
+    if e and iid:
+        cells.append(f"{'yes' if e['metric_2K'] < iid['metric_2K'] else 'no'} ({fmt(e['metric_2K'])} vs {fmt(iid['metric_2K'])})")
+    else:
+        cells.append("—")
+    st = got.get("stipple")
+    for field in ("tv", "metric_64"):
+        others = {m: r[field] for m, r in got.items() if m != "stipple"}
+        if not st or not others:
+            cells.append("—")
+            continue
+        best = min(others, key=others.get)
+        spec = ".3f" if field == "tv" else ".2e"
+        cells.append(f"{'yes' if st[field] < others[best] else 'no'} ({format(st[field], spec)} vs {best} "
+                     f"{format(others[best], spec)})")
+    return f"| {job} | " + " | ".join(cells) + " |"
 
 
 def _save(out: Path, jobs, rows, args) -> None:
@@ -264,6 +321,10 @@ def table(jobs, rows, args) -> str:
         if j.name in durations:
             lines.append(f"| {j.name} | {fmt(_ratio(rows, j.name, 'smc-full'), '.2f')} | "
                          f"{fmt(_ratio(rows, j.name, 'iid'), '.2f')} | {fmt(_ratio(rows, j.name, 'raster'), '.2f')} |")
+    lines += ["", "The fidelity issue's targets:", "",
+              "| job | ergodic >= 3x below SMC at K | ergodic below i.i.d. at 2K | stipple below every other on TV "
+              "| stipple below every other at K = 64 |", "|---|---|---|---|---|"]
+    lines += [t for j in jobs if j.name in durations and (t := targets(rows, j.name))]
     return "\n".join(lines) + "\n"
 
 

@@ -10,7 +10,7 @@ import shapely
 from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
 from ergoplan.planners.base import make_trajectory, problem_from_polygons, segment_dimples, wheel_speeds
 from ergoplan.planners.raster import plan as raster_plan
-from ergoplan.planners.stipple import StippleSettings, plan
+from ergoplan.planners.stipple import StippleSettings, eroded, plan
 from ergoplan.planners.stipple.drive import centre_path, move
 from ergoplan.planners.stipple.fleet import drive_fleet
 from ergoplan.planners.stipple.lanes import LaneDriver, rest_segments
@@ -22,7 +22,8 @@ from test_planner_stipple import SQUARE, least_centre_gap, ring_density
 def one_robot():
     problem = problem_from_polygons(500, 500, SQUARE, density=ring_density(), K=12, duration_s=120.0,
                                     start_poses=[[60, 60, 0.0]])
-    return problem, raster_plan(problem), plan(problem)
+    lanes_problem = eroded(problem, StippleSettings().lanes_margin_mm)      # where the lanes are planned
+    return problem, raster_plan(lanes_problem), plan(problem)
 
 
 def test_cuts_are_where_rest_steps_keep_the_acceleration_limit(one_robot):
@@ -47,7 +48,9 @@ def test_one_robot_fires_on_the_raster_path_and_beats_its_gating(one_robot):
     assert gap.max() < 1e-6                                   # alone, nothing waits: the raster's own instants
     theirs = tr.dimples[:, 1:3]
     assert len(ours) == len(theirs)
+    inside = shapely.distance(problem.region.boundary, shapely.points(ours))
     assert shapely.contains_xy(problem.region, ours[:, 0], ours[:, 1]).all()
+    assert inside.min() >= StippleSettings().lanes_margin_mm - 1e-6     # room for the tracking error
     metric = {name: ergodic_metric(point_coefficients(pts, problem.basis), problem.phi_k, problem.basis)
               for name, pts in (("lanes", ours), ("raster", theirs))}
     assert metric["lanes"] < 0.7 * metric["raster"]

@@ -87,6 +87,7 @@ class StippleSettings:
     first_fraction: float = 1.0    # of the budget: the first placement's count
     drive: str = "rest"            # "rest": 2-opt tour, rest to rest; "smooth": serpentine bands, no stops
     lanes: bool = True             # first the raster's lanes, fired by herding (lanes.py), where they fit
+    lanes_margin_mm: float = 1.5   # ... planned this far inside the region (the twin's worst tracking error)
     band_width_fraction: float = 0.6   # smooth: band width over the part's mean dimple spacing
     pace_parts: bool = True        # after a round, parts sized so the robots would finish together
     apart_margin_mm: float = 30.0  # tours' directions: fewest records of two lone drives within separation + this
@@ -195,16 +196,25 @@ def sharp_metric(p: PlanningProblem, drives) -> float:
     return float(ergodic_metric(point_coefficients(points, basis), density_coefficients(target_grid(p), basis), basis))
 
 
-def plan_on_lanes(p: PlanningProblem, fractions=(1.0, 0.9, 0.8)):
+def eroded(p: PlanningProblem, margin_mm: float) -> PlanningProblem:
+    """The problem with its region (and distance field) margin_mm further inside."""
+    if margin_mm <= 0:
+        return p
+    region = p.region.buffer(-margin_mm, join_style="mitre")
+    return dataclasses.replace(p, region=region, sdf=dataclasses.replace(p.sdf, values=p.sdf.values - margin_mm))
+
+
+def plan_on_lanes(p: PlanningProblem, margin_mm: float, fractions=(1.0, 0.9, 0.8)):
     """The raster's lanes re-timed to keep the robots apart and fired by herding (lanes.py): (drives,
     the raster's unreached, notes), or None with why when the raster does not fit the duration or the
     re-timed lanes do not all finish in it. The raster is fitted to `fractions` of the duration in
-    turn, leaving the rest for the waits, until its lanes, kept apart, finish."""
+    turn, leaving the rest for the waits, until its lanes, kept apart, finish; it plans margin_mm
+    inside the region, so the tool stays in it as built (the twin tracks within 1.4 mm)."""
     why = "no lanes"
     for fraction in fractions:
         steps = int(round(fraction * p.steps))
         try:
-            raster = raster_plan(dataclasses.replace(p, duration_s=steps * p.timestep_s))
+            raster = raster_plan(dataclasses.replace(eroded(p, margin_mm), duration_s=steps * p.timestep_s))
         except PlanningError as exc:
             return None, f"no lanes ({exc})"
         drivers = [LaneDriver(p, i, wheel_speeds(tr, p.robot)[:-1]) for i, tr in enumerate(raster.trajectories)]
@@ -238,7 +248,8 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         raise PlanningError("stipple: plans robots whose tool is at the axle centre (tool_offset_mm [0, 0]): "
                             "it fires while turning in place on a dimple")
     check_start(p)
-    lanes, why_not = plan_on_lanes(p) if settings.lanes and settings.drive == "rest" else (None, None)
+    lanes, why_not = (plan_on_lanes(p, settings.lanes_margin_mm) if settings.lanes and settings.drive == "rest"
+                      else (None, None))
     budget = int(math.floor(p.duration_s * p.rate_hz + 1e-9)) * p.n_robots
     target = target_grid(p)
     starts = tool_point(p.start_poses, p.robot.tool_offset_mm)

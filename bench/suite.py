@@ -224,6 +224,11 @@ def main(argv=None) -> int:
             print(f"  E_K {metric['metric_K']:.3e}  E_64 {metric['metric_64']:.3e}  wall {metric['wall_s']:.1f} s",
                   file=sys.stderr, flush=True)
         _save(out, jobs, rows, args)
+    return write_results(out, jobs, rows, args)
+
+
+def write_results(out: Path, jobs, rows, args) -> int:
+    """suite.md (printed too), suite.json and suite.png in `out`."""
     text = table(jobs, rows, args)
     print(text)
     (out / "suite.md").write_text(text)
@@ -245,12 +250,7 @@ def merge(files: list[Path], out: Path, args) -> int:
     rows.sort(key=lambda r: order.get(r["job"], len(order)))
     args.methods = ",".join(dict.fromkeys(r["method"] for r in rows))
     out.mkdir(parents=True, exist_ok=True)
-    text = table(jobs, rows, args)
-    print(text)
-    (out / "suite.md").write_text(text)
-    _save(out, jobs, rows, args)
-    plot(rows, out / "suite.png")
-    return 0
+    return write_results(out, jobs, rows, args)
 
 
 def targets(rows, job: str) -> str | None:

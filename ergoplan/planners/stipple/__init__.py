@@ -235,27 +235,12 @@ def plan_on_lanes(p: PlanningProblem, margin_mm: float, fractions=(1.0, 0.9, 0.8
     return (fired(p, drives, where[chosen]), raster.unreached, note), None
 
 
-def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = None,
-         settings: StippleSettings = StippleSettings()) -> PlanResult:
-    p = problem
-    started = time.perf_counter()
-    if p.timestep_s > 1.0 / p.rate_hz + 1e-9:
-        raise PlanningError(f"stipple: the plan step ({p.timestep_s:g} s) must not exceed the firing period "
-                            f"({1.0 / p.rate_hz:.4f} s): each step holds at most one dimple")
-    if p.region is None:
-        raise PlanningError("stipple: the problem carries no exact tool region")
-    if any(abs(v) > 1e-9 for v in p.robot.tool_offset_mm):
-        raise PlanningError("stipple: plans robots whose tool is at the axle centre (tool_offset_mm [0, 0]): "
-                            "it fires while turning in place on a dimple")
-    check_start(p)
-    lanes, why_not = (plan_on_lanes(p, settings.lanes_margin_mm) if settings.lanes and settings.drive == "rest"
-                      else (None, None))
-    budget = int(math.floor(p.duration_s * p.rate_hz + 1e-9)) * p.n_robots
+def fit_placement(p: PlanningProblem, settings: StippleSettings, budget: int, progress=None):
+    """The placement of the count that fits, routed and driven (see the module docstring):
+    (count, placement, parts in visiting order, drives, dimples that did not fit)."""
     target = target_grid(p)
     starts = tool_point(p.start_poses, p.robot.tool_offset_mm)
     count = max(p.n_robots, int(budget * settings.first_fraction))
-    if settings.drive not in ("rest", "smooth"):
-        raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
     window = WindowSolver(p, SmoothSettings()) if settings.drive == "smooth" else None
     detours = Detours(p)
     best, failed, closest = None, None, None       # the most that all fitted; the least that did not
@@ -288,7 +273,28 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
         count = next_count(count, dropped, best and best[0], failed, p.n_robots, settings)
         if count is None:
             break
-    count, placement, parts, drives, dropped = best or closest
+    return best or closest
+
+
+def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = None,
+         settings: StippleSettings = StippleSettings()) -> PlanResult:
+    p = problem
+    started = time.perf_counter()
+    if p.timestep_s > 1.0 / p.rate_hz + 1e-9:
+        raise PlanningError(f"stipple: the plan step ({p.timestep_s:g} s) must not exceed the firing period "
+                            f"({1.0 / p.rate_hz:.4f} s): each step holds at most one dimple")
+    if p.region is None:
+        raise PlanningError("stipple: the problem carries no exact tool region")
+    if any(abs(v) > 1e-9 for v in p.robot.tool_offset_mm):
+        raise PlanningError("stipple: plans robots whose tool is at the axle centre (tool_offset_mm [0, 0]): "
+                            "it fires while turning in place on a dimple")
+    check_start(p)
+    if settings.drive not in ("rest", "smooth"):
+        raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
+    lanes, why_not = (plan_on_lanes(p, settings.lanes_margin_mm) if settings.lanes and settings.drive == "rest"
+                      else (None, None))
+    budget = int(math.floor(p.duration_s * p.rate_hz + 1e-9)) * p.n_robots
+    count, placement, parts, drives, dropped = fit_placement(p, settings, budget, progress)
     separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
     notes = [f"stipple: {count} dimples placed of a budget of {budget} ({count / budget:.0%}: the wheel "
              f"limits set the periods per hop)"] + ([f"stipple: {why_not}"] if why_not else [])

@@ -45,6 +45,7 @@ KINDS = ("text", "line-art", "photo", "gradient")
 WORDS = ("ERGO", "DIMPLE", "SURFACE", "MICRO", "AB 12", "FLOW", "GRIP")
 DEFAULT_METHODS = ("ergodic-full", "smc-full", "raster", "iid")
 HIGH_K = 64
+SHIPPED_JOBS = ROOT / "bench" / "results" / "suite-jobs"     # the default run's jobs, kept in the repository
 PX_PER_MM = 2.0
 
 
@@ -244,7 +245,10 @@ def merge(files: list[Path], out: Path, args) -> int:
     first = runs[0]["args"]
     for name in ("seed", "jobs", "max_duration"):
         setattr(args, name, first[name])
-    jobs = [SuiteJob(**j) for j in runs[0]["jobs"]]
+    # the runs' own folders may be anywhere; a job is the seed's, so name the repository's copy of it
+    args.merge = ",".join(compare.relative_path(f) if f.resolve().is_relative_to(ROOT) else f"{f.parent.name}/{f.name}"
+                          for f in files)
+    jobs = [SuiteJob(**{**j, "path": str(SHIPPED_JOBS / Path(j["path"]).name)}) for j in runs[0]["jobs"]]
     rows = list({(r["job"], r["method"]): r for run in runs for r in run["rows"]}.values())
     order = {j.name: k for k, j in enumerate(jobs)}
     rows.sort(key=lambda r: order.get(r["job"], len(order)))

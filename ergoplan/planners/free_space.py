@@ -150,6 +150,17 @@ class Space:
         points = [start] + [self.node_xy(n) for n in reversed(nodes)] + [end]
         return self.pull(points)
 
+    def route(self, start_mm: np.ndarray, end_mm: np.ndarray) -> list[np.ndarray] | None:
+        """The string-pulled shortest path from start to end through the grid, every leg clear of the
+        region's boundary; None when either end attaches to no node or no path joins them."""
+        source, target = self.attach(start_mm), self.attach(end_mm)
+        if source is None or target is None:
+            return None
+        dist, pred = self.shortest(source)
+        if not np.isfinite(dist[target]):
+            return None
+        return self.path(np.asarray(start_mm, float), np.asarray(end_mm, float), pred, target)
+
     def pull(self, points: list[np.ndarray]) -> list[np.ndarray]:
         """String-pull a polyline: from each kept point, jump to the farthest point still in clear view
         (doubling, then bisection)."""

@@ -17,7 +17,7 @@
 On lanes (`StippleSettings.lanes`, on; lanes.py): the raster's lanes, re-timed to keep the robots
 apart and fired where herding on their firing instants says, are planned first; where they finish in
 the run, the plan is whichever of the two (lanes, rest to rest) has the lower dimple metric at
-K = 64 (`sharp_metric`). Measured at the suite jobs' full durations: the lanes win with one robot
+K = 64 (`sharp_metrics`). Measured at the suite jobs' full durations: the lanes win with one robot
 (suite-7-09-photo 2.3e-5 against 2.9e-4, suite-7-06-text 6.2e-6 against 2.7e-5) and lose where two or
 three robots share the sheet (suite-7-05-text 2.0e-4 against 1.7e-5: herding on lanes that slowed for
 the strokes clumps along them); on suite-7-07 and -02 the re-timed lanes deadlock where the raster's
@@ -187,13 +187,15 @@ def next_count(count: int, dropped: int, fitted: int | None, failed: int | None,
     return (fitted + failed) // 2
 
 
-def sharp_metric(p: PlanningProblem, drives) -> float:
-    """The dimple metric of the drives' dimples against the target grid at K = SHARP_K (inf: none)."""
-    points = np.concatenate([d.trajectory.dimples[:, 1:3] for d in drives])
-    if len(points) == 0:
-        return math.inf
+def sharp_metrics(p: PlanningProblem, *plans) -> list[float]:
+    """Per plan (its drives), the dimple metric against the target grid at K = SHARP_K (inf: none)."""
     basis = FourierBasis(SHARP_K, p.width_mm, p.height_mm)
-    return float(ergodic_metric(point_coefficients(points, basis), density_coefficients(target_grid(p), basis), basis))
+    phi = density_coefficients(target_grid(p), basis)
+    out = []
+    for drives in plans:
+        points = np.concatenate([d.trajectory.dimples[:, 1:3] for d in drives])
+        out.append(float(ergodic_metric(point_coefficients(points, basis), phi, basis)) if len(points) else math.inf)
+    return out
 
 
 def eroded(p: PlanningProblem, margin_mm: float) -> PlanningProblem:
@@ -305,7 +307,7 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
                      f"asks {p.separation_mm:g} mm): they start that close")
     if lanes is not None:
         lane_drives, lane_unreached, lane_note = lanes
-        on_lanes, rest = sharp_metric(p, lane_drives), sharp_metric(p, drives)
+        on_lanes, rest = sharp_metrics(p, lane_drives, drives)
         if on_lanes < rest:
             choice = (f"stipple: the lanes kept: dimple metric at K = {SHARP_K} {on_lanes:.2e} against "
                       f"{rest:.2e} rest to rest")

@@ -130,25 +130,16 @@ def candidates(points_mm: np.ndarray, remaining: list[int], xy: np.ndarray, look
 
 
 class Detours:
-    """Tool-off routes around keep-outs for hops whose straight chord leaves the region: the shortest
-    path on the distance field's grid in the region, string-pulled (free_space.Space, built on first
-    use and shared by the robots)."""
+    """Tool-off routes around keep-outs for hops whose straight chord leaves the region
+    (free_space.Space.route, the Space built on first use and shared by the robots)."""
 
     def __init__(self, problem: PlanningProblem, check_spacing_mm: float = 0.5):
         self.problem, self.check_spacing_mm, self._space = problem, check_spacing_mm, None
 
     def route(self, start_mm: np.ndarray, end_mm: np.ndarray) -> list[np.ndarray] | None:
-        """Waypoints from start to end, every leg clear of the region's boundary; None when no path."""
         if self._space is None:
             self._space = Space(self.problem, self.check_spacing_mm)
-        space = self._space
-        source, target = space.attach(start_mm), space.attach(end_mm)
-        if source is None or target is None:
-            return None
-        dist, pred = space.shortest(source)
-        if not np.isfinite(dist[target]):
-            return None
-        return space.path(np.asarray(start_mm, float), np.asarray(end_mm, float), pred, target)
+        return self._space.route(start_mm, end_mm)
 
 
 class RestDriver:
@@ -299,12 +290,8 @@ class RestDriver:
 
     def result(self) -> Drive:
         p = self.problem
-        dt, b = p.timestep_s, p.robot.wheel_base_mm
-        poses = np.empty((p.steps + 1, 3))
-        poses[0] = p.start_poses[self.index]
-        for k in range(p.steps):
-            poses[k + 1] = step_pose(poses[k], self.wheels[k], dt, b)
-        traj = make_trajectory(dt, poses, self.wheels, self.tool_on, p.rate_hz, p.robot)
+        poses, _ = centre_path(np.array(p.start_poses[self.index], float), self.wheels, p)
+        traj = make_trajectory(p.timestep_s, poses, self.wheels, self.tool_on, p.rate_hz, p.robot)
         placed = len(self.visited)
         return Drive(traj, placed, len(self.points_mm) - placed, np.array(self.visited, int))
 

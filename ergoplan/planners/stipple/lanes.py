@@ -31,7 +31,6 @@ import numpy as np
 import shapely
 
 from ..base import PlanningProblem, make_trajectory, segment_dimples, wheel_speeds
-from ..kinematics import step_pose
 from .drive import Drive, centre_path
 from .traffic import Traffic
 
@@ -80,10 +79,7 @@ class LaneDriver:
 
     def result(self) -> Drive:
         p = self.problem
-        poses = np.empty((p.steps + 1, 3))
-        poses[0] = p.start_poses[self.index]
-        for k in range(p.steps):
-            poses[k + 1] = step_pose(poses[k], self.wheels[k], p.timestep_s, p.robot.wheel_base_mm)
+        poses, _ = centre_path(np.array(p.start_poses[self.index], float), self.wheels, p)
         trajectory = make_trajectory(p.timestep_s, poses, self.wheels, np.zeros(p.steps + 1, bool), p.rate_hz,
                                      p.robot)
         return Drive(trajectory, 0, 0, np.zeros(0, int))

@@ -11,7 +11,7 @@ from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric,
 from ergoplan.planners.base import make_trajectory, problem_from_polygons, segment_dimples, wheel_speeds
 from ergoplan.planners.raster import plan as raster_plan
 from ergoplan.planners.stipple import StippleSettings, eroded, plan
-from ergoplan.planners.stipple.drive import centre_path, move
+from ergoplan.planners.stipple.drive import Detours, centre_path, move
 from ergoplan.planners.stipple.fleet import drive_fleet
 from ergoplan.planners.stipple.lanes import LaneDriver, rest_segments
 
@@ -67,10 +67,15 @@ def straight_moves(problem, index, targets) -> np.ndarray:
     return np.vstack([wheels, np.zeros((problem.steps - len(wheels), 2))])
 
 
-def simulated(problem, index, wheels):
+def simulated(problem, index, wheels, tool_on=False):
+    """The trajectory of robot `index` under `wheels`, its tool on throughout if `tool_on` (a lane that fires)."""
     poses, _ = centre_path(np.array(problem.start_poses[index], float), wheels, problem)
-    return make_trajectory(problem.timestep_s, poses, wheels, np.zeros(len(poses), bool), problem.rate_hz,
+    return make_trajectory(problem.timestep_s, poses, wheels, np.full(len(poses), tool_on), problem.rate_hz,
                            problem.robot)
+
+
+def passes_through(trajectory, xy) -> bool:
+    return bool(np.hypot(*(trajectory.pose[:, :2] - np.asarray(xy)).T).min() < 1e-6)
 
 
 def test_crossing_lanes_wait_at_their_rests_and_keep_apart():
@@ -78,14 +83,36 @@ def test_crossing_lanes_wait_at_their_rests_and_keep_apart():
                                     start_poses=[[100, 250, 0.0], [250, 100, math.pi / 2]])
     wheels = [straight_moves(problem, 0, [(200, 250), (300, 250), (400, 250)]),
               straight_moves(problem, 1, [(250, 200), (250, 300), (250, 400)])]
-    drivers = [LaneDriver(problem, i, w) for i, w in enumerate(wheels)]
-    alone = [simulated(problem, i, w) for i, w in enumerate(wheels)]
+    alone = [simulated(problem, i, w, tool_on=True) for i, w in enumerate(wheels)]
+    drivers = [LaneDriver(problem, i, tr) for i, tr in enumerate(alone)]
     assert least_centre_gap(problem, alone) < problem.robot.diameter_mm
     drives = drive_fleet(problem, drivers)
-    assert all(d.finished for d in drivers)
+    assert all(d.finished for d in drivers) and not any(d.jumps for d in drivers)
     assert least_centre_gap(problem, [d.trajectory for d in drives]) >= problem.separation_mm - 1e-6
     for d, a in zip(drives, alone):
-        assert np.allclose(d.trajectory.pose[-1, :2], a.pose[-1, :2], atol=1e-9)   # the same path, later
+        assert passes_through(d.trajectory, a.pose[-1, :2])          # the same path, later
+        fleet_wheels = wheel_speeds(d.trajectory, problem.robot)
+        assert np.abs(np.diff(fleet_wheels, axis=0)).max() <= problem.robot.max_accel_mm_s2 * problem.timestep_s + 1e-9
+
+
+def test_robots_in_a_standoff_make_way_and_both_finish_their_lanes():
+    """Each robot drives up to one line, then along it towards the other: waiting alone never ends (each
+    stands on the other's lane), so one drives home out of the way and comes back to its lane."""
+    problem = problem_from_polygons(500, 500, SQUARE, density=np.ones((50, 50)), K=6, n_robots=2, duration_s=60.0,
+                                    start_poses=[[60, 100, math.pi / 2], [440, 400, -math.pi / 2]])
+    wheels = [straight_moves(problem, 0, [(60, 250), (440, 250)]),
+              straight_moves(problem, 1, [(440, 250), (60, 250)])]
+    alone = [simulated(problem, i, w, tool_on=True) for i, w in enumerate(wheels)]
+    patient = [LaneDriver(problem, i, tr, patience_steps=10 ** 6) for i, tr in enumerate(alone)]
+    drive_fleet(problem, patient)
+    assert not any(d.finished for d in patient)
+    drivers = [LaneDriver(problem, i, tr, Detours(problem), patience_steps=10) for i, tr in enumerate(alone)]
+    drives = drive_fleet(problem, drivers)
+    assert all(d.finished for d in drivers) and sum(d.jumps for d in drivers) >= 1
+    assert least_centre_gap(problem, [d.trajectory for d in drives]) >= problem.separation_mm - 1e-6
+    for i, (d, a) in enumerate(zip(drives, alone)):
+        assert passes_through(d.trajectory, a.pose[-1, :2])          # every lane driven to its end
+        assert np.allclose(d.trajectory.pose[-1, :2], problem.start_poses[i][:2], atol=1e-6)  # parked
         fleet_wheels = wheel_speeds(d.trajectory, problem.robot)
         assert np.abs(np.diff(fleet_wheels, axis=0)).max() <= problem.robot.max_accel_mm_s2 * problem.timestep_s + 1e-9
 

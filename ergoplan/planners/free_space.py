@@ -29,6 +29,7 @@ class Space:
         self.h = check_spacing_mm
         self.reach = float(np.hypot(*problem.robot.tool_offset_mm))   # tool circle about the centre
         self.rows_region = None
+        self._last_source = None
         if self.region is not None:
             self.region = shapely.normalize(self.region)
             self.boundary = self.region.boundary
@@ -138,9 +139,11 @@ class Space:
         return None
 
     def shortest(self, source: int) -> tuple[np.ndarray, np.ndarray]:
-        """Path lengths from `source` to every node, and the predecessors to walk them back."""
-        dist, pred = dijkstra(self.graph, indices=source, return_predecessors=True)
-        return dist, pred
+        """Path lengths from `source` to every node, and the predecessors to walk them back (the last
+        source's kept: a robot routes from one place to several)."""
+        if self._last_source is None or self._last_source[0] != source:
+            self._last_source = (source, *dijkstra(self.graph, indices=source, return_predecessors=True))
+        return self._last_source[1], self._last_source[2]
 
     def path(self, start: np.ndarray, end: np.ndarray, pred: np.ndarray, target: int) -> list[np.ndarray]:
         """The string-pulled polyline start -> grid path to `target` -> end."""

@@ -206,7 +206,7 @@ def eroded(p: PlanningProblem, margin_mm: float) -> PlanningProblem:
     return dataclasses.replace(p, region=region, sdf=dataclasses.replace(p.sdf, values=p.sdf.values - margin_mm))
 
 
-def plan_on_lanes(p: PlanningProblem, margin_mm: float, fractions=(1.0, 0.9, 0.8)):
+def plan_on_lanes(p: PlanningProblem, margin_mm: float, fractions=(1.0, 0.9, 0.8, 0.7)):
     """The raster's lanes re-timed to keep the robots apart and fired by herding (lanes.py): (drives,
     the raster's unreached, notes), or None with why when the raster does not fit the duration or the
     re-timed lanes do not all finish in it. The raster is fitted to `fractions` of the duration in
@@ -219,7 +219,8 @@ def plan_on_lanes(p: PlanningProblem, margin_mm: float, fractions=(1.0, 0.9, 0.8
             raster = raster_plan(dataclasses.replace(eroded(p, margin_mm), duration_s=steps * p.timestep_s))
         except PlanningError as exc:
             return None, f"no lanes ({exc})"
-        drivers = [LaneDriver(p, i, wheel_speeds(tr, p.robot)[:-1]) for i, tr in enumerate(raster.trajectories)]
+        detours = Detours(p)
+        drivers = [LaneDriver(p, i, tr, detours) for i, tr in enumerate(raster.trajectories)]
         drives = drive_fleet(p, drivers)
         if all(d.finished for d in drivers):
             break

@@ -27,55 +27,181 @@ Measured (one robot, the jobs' full durations; metric at the job's K, at K = 64,
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import shapely
 
-from ..base import PlanningProblem, make_trajectory, segment_dimples, wheel_speeds
-from .drive import Drive, centre_path
+from ..base import PlanningProblem, RobotTrajectory, make_trajectory, segment_dimples, wheel_speeds
+from .drive import Detours, Drive, centre_path, move, profile
 from .traffic import Traffic
+
+REST_STEP = np.zeros((1, 2))
+
+
+def rest_cuts(wheels: np.ndarray, a_dt: float) -> np.ndarray:
+    """Where commands (m, 2) may be cut for a wait: 0, m and every record between two steps whose wheel
+    speeds are both within the acceleration limit's change `a_dt` of rest (the raster's moves end and
+    start so), so rest steps put between them keep every change within a_dt."""
+    slow = np.max(np.abs(wheels), axis=1) <= a_dt
+    return np.unique(np.concatenate([[0], np.flatnonzero(slow[1:] & slow[:-1]) + 1, [len(wheels)]]))
 
 
 def rest_segments(wheels: np.ndarray, a_dt: float) -> list[np.ndarray]:
-    """Commands (m, 2) cut where the robot may wait: between two steps whose wheel speeds are both
-    within the acceleration limit's change `a_dt` of rest (the raster's moves end and start so), so
-    rest steps put between them keep every change within a_dt."""
-    slow = np.max(np.abs(wheels), axis=1) <= a_dt
-    cuts = [0] + [int(k) for k in np.flatnonzero(slow[1:] & slow[:-1]) + 1] + [len(wheels)]
-    return [wheels[a:b] for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+    """Commands (m, 2) cut at `rest_cuts`."""
+    cuts = rest_cuts(wheels, a_dt)
+    return [wheels[a:b] for a, b in zip(cuts[:-1], cuts[1:])]
+
+
+def turn_to(pose: np.ndarray, heading_rad: float, problem: PlanningProblem) -> np.ndarray:
+    """Wheel speeds (n, 2) turning in place from `pose` to `heading_rad` (the shorter way)."""
+    dt, b = problem.timestep_s, problem.robot.wheel_base_mm
+    turn = (heading_rad - pose[2] + math.pi) % (2 * math.pi) - math.pi
+    spin = profile(abs(turn) * b / (2.0 * dt), 0.95 * problem.robot.max_accel_mm_s2 * dt,
+                   0.95 * problem.robot.max_wheel_speed_mm_s)
+    s = math.copysign(1.0, turn)
+    return np.column_stack([-s * spin, s * spin])
 
 
 class LaneDriver:
-    """One robot replaying its raster segments in order, each when it keeps clear of the others."""
+    """One robot replaying its raster lanes: the segments between rests in order, each when it keeps
+    clear of the others. A robot kept waiting `patience_steps` (the others stand in its way, or it
+    would pass where one rests) leaves the order: it drives, tool off along a route in the region
+    (`detours`), to the start of the nearest segment still to do that fires and replays from there;
+    the skipped ones wait for later. Done with every firing segment, it drives back to its start,
+    out of the others' lanes (robots start in their own band)."""
 
-    def __init__(self, problem: PlanningProblem, robot_index: int, wheels: np.ndarray):
+    def __init__(self, problem: PlanningProblem, robot_index: int, raster: RobotTrajectory,
+                 detours: Detours | None = None, patience_steps: int = 50):
         p = self.problem = problem
         self.index = robot_index
-        self.segments = rest_segments(np.asarray(wheels, float), p.robot.max_accel_mm_s2 * p.timestep_s)
+        wheels = wheel_speeds(raster, p.robot)[:-1]
+        cuts = rest_cuts(wheels, p.robot.max_accel_mm_s2 * p.timestep_s)
+        self.segments = [wheels[a:b] for a, b in zip(cuts[:-1], cuts[1:])]
+        self.starts = raster.pose[cuts[:-1]]
+        fires = np.zeros(len(wheels) + 1, int)
+        fire_steps = np.clip(np.floor(raster.dimples[:, 0] / p.timestep_s + 1e-9).astype(int), 0, len(wheels) - 1)
+        np.add.at(fires, fire_steps + 1, 1)
+        fires = np.cumsum(fires)
+        moves = np.array([np.any(w != 0.0) for w in self.segments], bool)
+        self.work = moves & (fires[cuts[1:]] > fires[cuts[:-1]])       # it moves and fires in the raster
+        self.visited = np.zeros(len(self.segments), bool)
+        self.detours, self.patience = detours, patience_steps
         self.next = 0
         self.pose = np.array(p.start_poses[robot_index], float)
         self.wheels = np.zeros((p.steps, 2))
         self.j, self.done = 0, False
+        self.waiting_since: int | None = None
+        self.retry_at = 0                        # after a jump found nothing clear, the next try
+        self.in_way: set[int] = set()            # the robots that blocked the last jump
+        self.off_lane = False                    # driven home: the next segment starts elsewhere
+        self.jumps = 0
 
     @property
     def finished(self) -> bool:
-        """Every segment's move was replayed within the run."""
-        return all(not np.any(s != 0.0) for s in self.segments[self.next:])
+        """Every segment that fires in the raster was replayed within the run."""
+        return bool(np.all(self.visited[self.work]))
+
+    def leads_to_work(self, k: int) -> bool:
+        """Whether replaying from segment k reaches a firing segment not yet replayed."""
+        later = np.flatnonzero(self.work[k:])
+        return len(later) > 0 and not self.visited[k + later[0]]
 
     def decide(self, traffic: Traffic) -> bool:
-        if self.next >= len(self.segments):
+        if self.j >= self.problem.steps:
             self.done = True
             return False
-        segment = self.segments[self.next][:self.problem.steps - self.j]
-        if np.any(self.segments[self.next][len(segment):] != 0.0):
-            self.done = True                    # its move would end after the run
+        if not self.off_lane and self.next < len(self.segments) and self.leads_to_work(self.next):
+            segment = self.segments[self.next]
+            if self.j + len(segment) > self.problem.steps:
+                self.done = True                    # its move would end after the run
+                return False
+            if self.try_move(segment, traffic, self.next):
+                return True
+            self.waiting_since = self.j if self.waiting_since is None else self.waiting_since
+            if self.j - self.waiting_since < self.patience:
+                return False
+        if self.finished:
+            return self.park(traffic)
+        if self.j < self.retry_at:
             return False
-        poses, stray = centre_path(self.pose, segment, self.problem)
-        if len(traffic.blockers(self.index, self.j, poses[:, :2], stray)):
+        self.in_way = set()
+        if self.jump(traffic):
+            return True
+        self.retry_at = self.j + self.patience // 5 + 1
+        if self.in_way and not traffic.moving_after(sorted(self.in_way), self.j):
+            return self.go_home(traffic)        # a standoff: those in the way stand still, so it makes way
+        return False
+
+    def try_move(self, cmd: np.ndarray, traffic: Traffic, segment: int | None) -> bool:
+        """Plan `cmd` from record j (ending with `segment`, if any) if it fits the run and is clear."""
+        if not len(cmd) or self.j + len(cmd) > self.problem.steps:
+            return False
+        poses, stray = centre_path(self.pose, cmd, self.problem)
+        in_way = traffic.blockers(self.index, self.j, poses[:, :2], stray)
+        if len(in_way):
+            self.in_way.update(in_way.tolist())
             return False
         traffic.commit(self.index, self.j, poses[:, :2], stray)
-        self.wheels[self.j:self.j + len(segment)] = segment
-        self.pose, self.j, self.next = poses[-1], self.j + len(segment), self.next + 1
+        self.wheels[self.j:self.j + len(cmd)] = cmd
+        self.pose, self.j, self.waiting_since = poses[-1], self.j + len(cmd), None
+        self.off_lane = segment is None
+        if segment is not None:
+            self.visited[segment], self.next = True, segment + 1
         return True
+
+    def route_to(self, xy: np.ndarray) -> list[np.ndarray] | None:
+        """Wheel speeds' legs (a turn in place and a straight each) along the route to `xy`, None without one."""
+        route = None if self.detours is None else self.detours.route(self.pose[:2], xy)
+        if route is None:
+            return None
+        pose, legs = self.pose, []
+        for waypoint in route[1:]:
+            c, _ = move(pose, waypoint, self.problem)
+            pose = centre_path(pose, c, self.problem)[0][-1]
+            legs.append(c)
+        return legs
+
+    def jump(self, traffic: Traffic, tries: int = 6) -> bool:
+        """Drive to the nearest firing segment still to do (of the `tries` nearest by straight line) and
+        replay it, the first whose way and segment are clear."""
+        todo = np.flatnonzero(self.work & ~self.visited)
+        near = todo[np.argsort(np.hypot(*(self.starts[todo, :2] - self.pose[:2]).T), kind="stable")[:tries]]
+        for k in near:
+            legs = self.route_to(self.starts[k, :2])
+            if legs is None:
+                continue
+            end = centre_path(self.pose, np.vstack(legs + [np.zeros((0, 2))]), self.problem)[0][-1]
+            cmd = np.vstack([self.rest_first()] + legs + [turn_to(end, float(self.starts[k, 2]), self.problem),
+                             REST_STEP, self.segments[k]])
+            if self.try_move(cmd, traffic, int(k)):
+                self.jumps += 1
+                return True
+        return False
+
+    def go_home(self, traffic: Traffic) -> bool | None:
+        """Drive back to the start, out of the others' lanes: True when it did, False when the way is
+        not clear now, None when there is no way to drive (already there, no route, past the run)."""
+        home = np.asarray(self.problem.start_poses[self.index][:2], float)
+        legs = None if np.hypot(*(home - self.pose[:2])) < 1.0 else self.route_to(home)
+        if not legs or self.j + sum(len(c) for c in legs) > self.problem.steps:
+            return None
+        return self.try_move(np.vstack([self.rest_first()] + legs), traffic, None)
+
+    def rest_first(self) -> np.ndarray:
+        """A rest step when the last step moved: a lane's ends are only within one acceleration step of
+        rest, and a new move's first step may go the other way."""
+        return REST_STEP if self.j and np.any(self.wheels[self.j - 1] != 0.0) else REST_STEP[:0]
+
+    def park(self, traffic: Traffic) -> bool:
+        """Done with its lanes, the robot drives back to its start (`go_home`), else tries again later;
+        it is `done` once home, or when there is no way home (or no one else to make way for)."""
+        if self.problem.n_robots == 1:
+            self.done = True
+            return False
+        went = self.go_home(traffic)
+        self.done = went is not False
+        return bool(went)
 
     def result(self) -> Drive:
         p = self.problem
@@ -83,7 +209,6 @@ class LaneDriver:
         trajectory = make_trajectory(p.timestep_s, poses, self.wheels, np.zeros(p.steps + 1, bool), p.rate_hz,
                                      p.robot)
         return Drive(trajectory, 0, 0, np.zeros(0, int))
-
 
 def firing_candidates(problem: PlanningProblem, drives: list[Drive], inside_steps) -> tuple[np.ndarray, np.ndarray]:
     """Every firing instant of the drives whose step is inside the region (`inside_steps(poses, wheels)`:

@@ -13,7 +13,7 @@ from ergoplan.planners.raster import plan as raster_plan
 from ergoplan.planners.stipple import StippleSettings, eroded, plan
 from ergoplan.planners.stipple.drive import Detours, centre_path, move
 from ergoplan.planners.stipple.fleet import drive_fleet
-from ergoplan.planners.stipple.lanes import LaneDriver, rest_segments
+from ergoplan.planners.stipple.lanes import LaneDriver, lane_fleet, rest_segments
 
 from test_planner_stipple import SQUARE, least_centre_gap, ring_density
 
@@ -97,22 +97,21 @@ def test_crossing_lanes_wait_at_their_rests_and_keep_apart():
 
 def test_robots_in_a_standoff_make_way_and_both_finish_their_lanes():
     """Each robot drives up to one line, then along it towards the other: waiting alone never ends (each
-    stands on the other's lane), so one drives home out of the way and comes back to its lane."""
+    stands on the other's lane), so one drives aside, out of the way, and comes back to its lane."""
     problem = problem_from_polygons(500, 500, SQUARE, density=np.ones((50, 50)), K=6, n_robots=2, duration_s=60.0,
                                     start_poses=[[60, 100, math.pi / 2], [440, 400, -math.pi / 2]])
     wheels = [straight_moves(problem, 0, [(60, 250), (440, 250)]),
               straight_moves(problem, 1, [(440, 250), (60, 250)])]
     alone = [simulated(problem, i, w, tool_on=True) for i, w in enumerate(wheels)]
-    patient = [LaneDriver(problem, i, tr, patience_steps=10 ** 6) for i, tr in enumerate(alone)]
+    patient = lane_fleet(problem, alone, Detours(problem), patience_s=1e6)
     drive_fleet(problem, patient)
     assert not any(d.finished for d in patient)
-    drivers = [LaneDriver(problem, i, tr, Detours(problem), patience_steps=10) for i, tr in enumerate(alone)]
+    drivers = lane_fleet(problem, alone, Detours(problem), patience_s=2.0)
     drives = drive_fleet(problem, drivers)
     assert all(d.finished for d in drivers) and sum(d.jumps for d in drivers) >= 1
     assert least_centre_gap(problem, [d.trajectory for d in drives]) >= problem.separation_mm - 1e-6
-    for i, (d, a) in enumerate(zip(drives, alone)):
+    for d, a in zip(drives, alone):
         assert passes_through(d.trajectory, a.pose[-1, :2])          # every lane driven to its end
-        assert np.allclose(d.trajectory.pose[-1, :2], problem.start_poses[i][:2], atol=1e-6)  # parked
         fleet_wheels = wheel_speeds(d.trajectory, problem.robot)
         assert np.abs(np.diff(fleet_wheels, axis=0)).max() <= problem.robot.max_accel_mm_s2 * problem.timestep_s + 1e-9
 

@@ -65,7 +65,7 @@ from ..raster import plan as raster_plan
 from .drive import Detours, RestDriver, drive_robot, step_costs
 from .fleet import drive_fleet
 from .bands import serpentine
-from .lanes import LaneDriver, fired, firing_candidates
+from .lanes import fired, firing_candidates, lane_fleet
 from .placement import herd, place
 from .smooth import SmoothDriver, SmoothSettings, WindowSolver, steps_inside
 from .split import assign
@@ -219,8 +219,7 @@ def plan_on_lanes(p: PlanningProblem, margin_mm: float, fractions=(1.0, 0.9, 0.8
             raster = raster_plan(dataclasses.replace(eroded(p, margin_mm), duration_s=steps * p.timestep_s))
         except PlanningError as exc:
             return None, f"no lanes ({exc})"
-        detours = Detours(p)
-        drivers = [LaneDriver(p, i, tr, detours) for i, tr in enumerate(raster.trajectories)]
+        drivers = lane_fleet(p, raster.trajectories, Detours(p))
         drives = drive_fleet(p, drivers)
         if all(d.finished for d in drivers):
             break

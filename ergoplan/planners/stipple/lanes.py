@@ -31,12 +31,23 @@ import math
 
 import numpy as np
 import shapely
+from scipy.spatial import cKDTree
 
 from ..base import PlanningProblem, RobotTrajectory, make_trajectory, segment_dimples, wheel_speeds
 from .drive import Detours, Drive, centre_path, move, profile
 from .traffic import Traffic
 
 REST_STEP = np.zeros((1, 2))
+LANE_SAMPLE_STEPS = 5           # where a robot's lanes run, sampled every this many records
+
+
+def lane_fleet(problem: PlanningProblem, rasters: list[RobotTrajectory], detours: Detours | None = None,
+               patience_s: float = 5.0) -> list[LaneDriver]:
+    """A LaneDriver per robot's raster trajectory, each knowing the others' lanes."""
+    drivers = [LaneDriver(problem, i, tr, detours, patience_s) for i, tr in enumerate(rasters)]
+    for d in drivers:
+        d.fleet = drivers
+    return drivers
 
 
 def rest_cuts(wheels: np.ndarray, a_dt: float) -> np.ndarray:
@@ -65,14 +76,16 @@ def turn_to(pose: np.ndarray, heading_rad: float, problem: PlanningProblem) -> n
 
 class LaneDriver:
     """One robot replaying its raster lanes: the segments between rests in order, each when it keeps
-    clear of the others. A robot kept waiting `patience_steps` (the others stand in its way, or it
+    clear of the others. A robot kept waiting `patience_s` (the others stand in its way, or it
     would pass where one rests) leaves the order: it drives, tool off along a route in the region
     (`detours`), to the start of the nearest segment still to do that fires and replays from there;
-    the skipped ones wait for later. Done with every firing segment, it drives back to its start,
-    out of the others' lanes (robots start in their own band)."""
+    the skipped ones wait for later. In a standoff (those in its way stand still) it drives aside, and
+    done with every firing segment it parks aside: at the nearest point of its own lanes at least two
+    separations from every other robot's lanes still to do (`lane_fleet` tells the robots of each
+    other)."""
 
     def __init__(self, problem: PlanningProblem, robot_index: int, raster: RobotTrajectory,
-                 detours: Detours | None = None, patience_steps: int = 50):
+                 detours: Detours | None = None, patience_s: float = 5.0):
         p = self.problem = problem
         self.index = robot_index
         wheels = wheel_speeds(raster, p.robot)[:-1]
@@ -86,7 +99,8 @@ class LaneDriver:
         moves = np.array([np.any(w != 0.0) for w in self.segments], bool)
         self.work = moves & (fires[cuts[1:]] > fires[cuts[:-1]])       # it moves and fires in the raster
         self.visited = np.zeros(len(self.segments), bool)
-        self.detours, self.patience = detours, patience_steps
+        self.detours = detours
+        self.patience = max(1, int(round(patience_s / p.timestep_s)))         # records
         self.next = 0
         self.pose = np.array(p.start_poses[robot_index], float)
         self.wheels = np.zeros((p.steps, 2))
@@ -94,8 +108,17 @@ class LaneDriver:
         self.waiting_since: int | None = None
         self.retry_at = 0                        # after a jump found nothing clear, the next try
         self.in_way: set[int] = set()            # the robots that blocked the last jump
-        self.off_lane = False                    # driven home: the next segment starts elsewhere
+        self.off_lane = False                    # driven aside: the next segment starts elsewhere
         self.jumps = 0
+        self.fleet: list[LaneDriver] = [self]
+        every = np.arange(0, len(wheels), LANE_SAMPLE_STEPS)
+        self.lane_xy = raster.pose[every, :2]                                # where its lanes run
+        self.lane_segment = np.searchsorted(cuts, every, side="right") - 1
+
+    def lanes_to_do(self) -> np.ndarray:
+        """Points (m, 2) along the firing segments not yet replayed."""
+        todo = self.work & ~self.visited
+        return self.lane_xy[todo[self.lane_segment]]
 
     @property
     def finished(self) -> bool:
@@ -130,7 +153,7 @@ class LaneDriver:
             return True
         self.retry_at = self.j + self.patience // 5 + 1
         if self.in_way and not traffic.moving_after(sorted(self.in_way), self.j):
-            return self.go_home(traffic)        # a standoff: those in the way stand still, so it makes way
+            return self.go_aside(traffic)       # a standoff: those in the way stand still, so it makes way
         return False
 
     def try_move(self, cmd: np.ndarray, traffic: Traffic, segment: int | None) -> bool:
@@ -179,11 +202,26 @@ class LaneDriver:
                 return True
         return False
 
-    def go_home(self, traffic: Traffic) -> bool | None:
-        """Drive back to the start, out of the others' lanes: True when it did, False when the way is
-        not clear now, None when there is no way to drive (already there, no route, past the run)."""
-        home = np.asarray(self.problem.start_poses[self.index][:2], float)
-        legs = None if np.hypot(*(home - self.pose[:2])) < 1.0 else self.route_to(home)
+    def aside(self) -> np.ndarray:
+        """Where to stand out of the others' way: of its start and its own lanes, the nearest point at
+        least two separations from every other robot's lanes still to do, else the farthest."""
+        theirs = [d.lanes_to_do() for d in self.fleet if d is not self]
+        theirs = np.concatenate(theirs) if theirs else np.zeros((0, 2))
+        spots = np.vstack([np.asarray(self.problem.start_poses[self.index][:2], float)[None], self.lane_xy])
+        if not len(theirs):
+            return self.pose[:2]
+        room = cKDTree(theirs).query(spots)[0]
+        clear = room >= 2.0 * self.problem.separation_mm
+        if not clear.any():
+            return spots[int(np.argmax(room))]
+        near = np.hypot(*(spots - self.pose[:2]).T)
+        return spots[int(np.argmin(np.where(clear, near, np.inf)))]
+
+    def go_aside(self, traffic: Traffic) -> bool | None:
+        """Drive to `aside`: True when it did, False when the way is not clear now, None when there is
+        no way to drive (already there, no route, past the run)."""
+        spot = self.aside()
+        legs = None if np.hypot(*(spot - self.pose[:2])) < 1.0 else self.route_to(spot)
         if not legs or self.j + sum(len(c) for c in legs) > self.problem.steps:
             return None
         return self.try_move(np.vstack([self.rest_first()] + legs), traffic, None)
@@ -194,12 +232,12 @@ class LaneDriver:
         return REST_STEP if self.j and np.any(self.wheels[self.j - 1] != 0.0) else REST_STEP[:0]
 
     def park(self, traffic: Traffic) -> bool:
-        """Done with its lanes, the robot drives back to its start (`go_home`), else tries again later;
-        it is `done` once home, or when there is no way home (or no one else to make way for)."""
+        """Done with its lanes, the robot drives aside (`go_aside`), else tries again later; it is `done`
+        once there, or when there is no way there (or no one else to make way for)."""
         if self.problem.n_robots == 1:
             self.done = True
             return False
-        went = self.go_home(traffic)
+        went = self.go_aside(traffic)
         self.done = went is not False
         return bool(went)
 

@@ -251,3 +251,26 @@ def test_reports_the_rows_it_cannot_reach(neck_mm, reason):
 def test_covers_every_row_reports_nothing(square_plan, hole_plan):
     for _, result in (square_plan, hole_plan):
         assert result.unreached == () and result.unreached_mm == 0 and not result.stats.notes
+
+
+def test_a_path_too_long_at_full_speed_is_planned_again_with_wider_rows(monkeypatch):
+    """A long sheet, three robots, a minute: at the spacing the time model picks, the lawnmower takes
+    longer than the run even at full speed (its turns are more than the model counts), so the raster
+    plans again with rows 1.25x apart and fits."""
+    W, H = 1000, 300
+    density = np.tile(0.2 + np.linspace(0, 1, 60)[None, :], (30, 1))
+    problem = problem_from_polygons(W, H, [(0, 0), (W, 0), (W, H), (0, H)], density=density, K=16, n_robots=3,
+                                    duration_s=60.0, start_poses=[[60, 60, 0.0], [500, 60, 0.0], [940, 60, 0.0]])
+    monkeypatch.setattr(raster.planner, "WIDER_ROWS_ATTEMPTS", 0)
+    with pytest.raises(raster.planner.DoesNotFit):
+        raster.plan(problem)
+    monkeypatch.undo()
+    planner = raster.planner.Planner(problem, raster.RasterSettings())
+    _, first_mm, _, _ = raster.planner.choose_spacing(problem, planner.space, planner.frame, planner.settings,
+                                                      planner.coeffs, planner.times)
+    result = raster.plan(problem)
+    assert result.spacing_mm > 1.1 * first_mm            # 1.25x asked, then fitted to the region
+    assert sum(len(tr.dimples) for tr in result.trajectories) > 0
+    for tr in result.trajectories:
+        assert tr.t_s[-1] <= problem.duration_s + 1e-9
+        assert not tr.tool_on[-1] and tr.speed_mm_s[-1] == 0.0

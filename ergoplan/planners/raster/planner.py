@@ -50,6 +50,13 @@ class BandPlan:
     unreached: list[Segment]
 
 
+WIDER_ROWS_ATTEMPTS = 4            # a path that does not fit at full speed is tried with rows 1.25x apart
+
+
+class DoesNotFit(PlanningError):
+    """The lawnmower path at this spacing takes longer than the duration even at full speed."""
+
+
 class Planner:
     """One raster problem: its free space, row frame, time model and fitted target."""
 
@@ -69,12 +76,20 @@ class Planner:
         p = self.problem
         check_start(p, 0.0)
         router = Router(self.space, self.frame, p.robot.tool_offset_mm)
-        rows, s, lam0, too_short = choose_spacing(p, self.space, self.frame, self.settings, self.coeffs,
-                                                  self.times)
         starts_tool = tool_point(p.start_poses, p.robot.tool_offset_mm)
-        parts, orphans = components(rows, starts_tool, self.space, self.frame)
-        groups, plans = self.divide(parts, lam0, s, starts_tool, router)
-        lam, runs, evaluations = self.fit_scale(groups, plans, lam0, s, router)
+        at_least_mm = 0.0
+        for attempt in range(WIDER_ROWS_ATTEMPTS + 1):
+            rows, s, lam0, too_short = choose_spacing(p, self.space, self.frame, self.settings, self.coeffs,
+                                                      self.times, at_least_mm)
+            parts, orphans = components(rows, starts_tool, self.space, self.frame)
+            groups, plans = self.divide(parts, lam0, s, starts_tool, router)
+            try:
+                lam, runs, evaluations = self.fit_scale(groups, plans, lam0, s, router)
+                break
+            except DoesNotFit:
+                if attempt == WIDER_ROWS_ATTEMPTS:
+                    raise
+                at_least_mm = 1.25 * s          # the time model was short: fewer, wider rows
         by_robot = [None] * p.n_robots
         for plan_k, run in zip(plans, runs):
             by_robot[plan_k.robot] = run
@@ -180,7 +195,8 @@ class Planner:
             if used <= steps:
                 good = (lam, runs)
             if lam < 1e-12:
-                raise PlanningError("raster: the lawnmower path does not fit in the duration")
+                raise DoesNotFit(f"raster: the lawnmower path does not fit in the duration (rows {s:.3g} mm "
+                                 "apart, at full speed)")
         return good[0], good[1], evaluations
 
     def finish(self, run: Run):

@@ -58,16 +58,17 @@ class TimeModel:
 
 
 def choose_spacing(problem: PlanningProblem, space: Space, frame: Frame, settings: RasterSettings,
-                   coeffs: np.ndarray, times: TimeModel
+                   coeffs: np.ndarray, times: TimeModel, at_least_mm: float = 0.0
                    ) -> tuple[list[list[Segment]], float, float, list[Unreached]]:
-    """Rows at the isotropic pitch, widened while gating would waste more than allowed: the rows'
-    segments, their spacing, the estimated lam and the stretches of row too short to run."""
+    """Rows at the isotropic pitch (or `at_least_mm`), widened while gating would waste more than
+    allowed: the rows' segments, their spacing, the estimated lam and the stretches of row too short
+    to run."""
     p = problem
     area = space.region.area if space.region is not None else float((p.sdf.values > 0).sum()) * p.sdf.cell_mm ** 2
     if area <= 0:
         raise PlanningError("raster: the effective tool region is empty")
     budget_s = p.n_robots * p.duration_s
-    pitch = math.sqrt(area / max(budget_s * p.rate_hz * 0.85, 1.0))
+    pitch = max(math.sqrt(area / max(budget_s * p.rate_hz * 0.85, 1.0)), at_least_mm)
     cross = p.height_mm if frame.axis == 0 else p.width_mm
     widest = max(pitch, 0.175 * cross / p.basis.K)
     best = None

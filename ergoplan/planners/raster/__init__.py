@@ -4,7 +4,9 @@ Rows parallel to the region's longer side (or its shorter, when bands across the
 thinner than 1.3 robot separations), at spacing s, cover the effective tool region; each robot gets one
 contiguous band of rows (robots never share a row), bands sized to equal estimated work. Along a row
 the speed is modulated, and the tool gated, so the dimples per mm follow the target (run.py); the
-density scale is fitted so every robot finishes within the duration (planner.py).
+density scale is fitted so every robot finishes within the duration (planner.py), and a path that does
+not fit even at full speed (the time model counts its turns short) is planned again with rows 1.25x
+apart.
 
 Rows are split where they leave the region (holes, concave edges) and trimmed `clearance_mm` inside it
 (rows.py). Within a band the robot sweeps row after row, and where no link is clear it transits, tool

@@ -15,13 +15,14 @@
    twice while the robots in its way stand still (a standoff) drives back to its start to make way.
 
 On lanes (`StippleSettings.lanes`, on; lanes.py): the raster's lanes, re-timed to keep the robots
-apart and fired where herding on their firing instants says, are planned first; where they finish in
-the run, the plan is whichever of the two (lanes, rest to rest) has the lower dimple metric at
-K = 64 (`sharp_metrics`). Measured at the suite jobs' full durations: the lanes win with one robot
-(suite-7-09-photo 2.3e-5 against 2.9e-4, suite-7-06-text 6.2e-6 against 2.7e-5) and lose where two or
-three robots share the sheet (suite-7-05-text 2.0e-4 against 1.7e-5: herding on lanes that slowed for
-the strokes clumps along them); on suite-7-07 and -02 the re-timed lanes deadlock where the raster's
-own paths collide, so rest to rest is planned alone.
+apart (a robot kept waiting leaves the raster's order for the nearest lane still to do; in a standoff,
+and when done, it drives aside) and fired where herding on their firing instants says, are planned
+first; where they finish in the run, the plan is whichever of the two (lanes, rest to rest) has the
+lower dimple metric at K = 64 (`sharp_metrics`). Measured at the suite jobs' full durations: the
+lanes win on 5 of 7 (one robot: suite-7-09-photo 2.3e-5 against 2.9e-4, suite-7-06-text 6.2e-6
+against 2.7e-5; three or four: suite-7-02-photo 5.7e-6 against 2.5e-4, -07 1.2e-5 against 1.0e-4,
+-08 1.2e-5 against 2.8e-4) and lose where herding must fire most instants of lanes that slowed for
+strokes (suite-7-05-text 2.0e-4 against 1.7e-5; suite-7-04 8.7e-5 against 4.1e-5).
 
 With `StippleSettings(drive="smooth")` (opt-in) steps 3-4 are serpentine bands (bands.py) driven
 without stopping by a receding window NLP that passes each dimple exactly at a firing instant

@@ -8,10 +8,13 @@ follows the target and can fire at every instant, but it gates the tool along ea
 1. the raster plans the lanes (its rows, links and transits, every move rest to rest, fitted to the
    duration);
 2. each robot's commands are cut where it is at rest or may stop at once (between the raster's moves)
-   into segments, and the fleet (fleet.py, traffic.py)
-   replays them in time order, a segment kept only if it, and resting after it, keeps the separation
-   from every other robot's planned path, else the robot waits there (a wait only adds rest steps
-   between two steps within one acceleration step of rest, so the wheel limits hold);
+   into segments, and the fleet (fleet.py, traffic.py) replays them in time order, a segment kept
+   only if it, and resting after it, keeps the separation from every other robot's planned path,
+   else the robot waits there (a wait only adds rest steps between two steps within one
+   acceleration step of rest, so the wheel limits hold). Where neighbouring bands meet the raster's
+   paths cross, and waiting alone deadlocks (suite-7-02-photo: two robots each standing on the
+   other's last lanes), so a robot kept waiting leaves the order for the nearest lane still to do,
+   and in a standoff, or when done, drives aside (LaneDriver);
 3. every firing instant of the re-timed paths whose step lies in the region (the planners' one
    arc-inside test) is a candidate, and kernel herding (placement.herd) picks as many as the raster
    would have fired, no two closer than the job's least dimple spacing. The blue-noise guard of the
@@ -20,9 +23,11 @@ follows the target and can fire at every instant, but it gates the tool along ea
    (suite-7-06-text: 69 % of the dimples in the dense strokes against the target's 91 %, metric
    3.8e-3 against the raster's 6.4e-6).
 
-Measured (one robot, the jobs' full durations; metric at the job's K, at K = 64, TV):
-- suite-7-09-photo, 300 s, 783 dimples: raster 2.9e-5, 3.9e-5, 0.024; on lanes 1.5e-5, 2.4e-5, 0.020;
-- suite-7-06-text, 1800 s, 4,364 dimples: raster 6.4e-6, 1.1e-5, 0.022; on lanes 3.7e-6, 4.8e-6, 0.017.
+Measured (the jobs' full durations; metric at the job's K, at K = 64, TV):
+- suite-7-09-photo, 1 robot, 300 s, 783 dimples: raster 2.9e-5, 3.9e-5, 0.024; on lanes 1.5e-5, 2.4e-5, 0.020;
+- suite-7-06-text, 1 robot, 1800 s, 4,364 dimples: raster 6.4e-6, 1.1e-5, 0.022; on lanes 3.7e-6, 4.8e-6, 0.017;
+- suite-7-02-photo, 4 robots, 300 s: raster (bodies 45.6 mm apart) 1.3e-5, 1.5e-5, 0.021; on lanes
+  (fitted to 90 % of the run, 2,517 dimples) 3.3e-6, 5.7e-6, 0.015.
 """
 
 from __future__ import annotations

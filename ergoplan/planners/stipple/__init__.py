@@ -227,9 +227,10 @@ def plan_on_lanes(p: PlanningProblem, margin_mm: float, fractions=(1.0, 0.9, 0.8
         why = f"no lanes (kept apart, the raster's lanes fitted to {fraction:.0%} of the run do not finish in it)"
     else:
         return None, why
-    boundary = p.region.boundary
-    points, where = firing_candidates(p, drives, lambda poses, wheels: steps_inside(
-        p.region, boundary, poses, wheels, p.timestep_s, p.robot.wheel_base_mm))
+    inner = eroded(p, margin_mm)        # the routes aside and to other lanes may run nearer the edge
+    boundary = inner.region.boundary
+    points, where = firing_candidates(inner, drives, lambda poses, wheels: steps_inside(
+        inner.region, boundary, poses, wheels, p.timestep_s, p.robot.wheel_base_mm))
     count = sum(len(tr.dimples) for tr in raster.trajectories)
     chosen = herd(points, target_grid(p), p.width_mm, p.height_mm, count, p.min_dimple_spacing_mm,
                   float(p.region.area), guard_fraction=0.0)

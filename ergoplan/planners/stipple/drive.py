@@ -85,7 +85,7 @@ def move(pose: np.ndarray, target_xy: np.ndarray, problem: PlanningProblem, acce
          ) -> tuple[np.ndarray, float]:
     """Wheel speeds (n, 2) turning in place then driving straight from `pose` to `target_xy`, and
     the heading at the end."""
-    b, dt = problem.robot.wheel_base_mm, problem.timestep_s
+    dt = problem.timestep_s
     a_dt = accel_share * problem.robot.max_accel_mm_s2 * dt
     cap = 0.95 * problem.robot.max_wheel_speed_mm_s
     d = np.asarray(target_xy, float) - pose[:2]
@@ -98,12 +98,30 @@ def move(pose: np.ndarray, target_xy: np.ndarray, problem: PlanningProblem, acce
     if abs(turn) > math.pi / 2:                      # backwards turns less
         turn -= math.copysign(math.pi, turn)
         direction = -1.0
-    spin = profile(abs(turn) * b / (2.0 * dt), a_dt, cap)        # wheel speed sum for the angle
     drive = profile(length / dt, a_dt, cap)
-    s = math.copysign(1.0, turn)
-    wheels = np.vstack([np.column_stack([-s * spin, s * spin]),
-                        np.column_stack([direction * drive, direction * drive])])
+    wheels = np.vstack([spin(turn, problem, accel_share), np.column_stack([direction * drive, direction * drive])])
     return wheels, float(pose[2] + turn)
+
+
+def spin(turn_rad: float, problem: PlanningProblem, accel_share: float = 0.95) -> np.ndarray:
+    """Wheel speeds (n, 2) turning in place by `turn_rad` (counter-clockwise positive), rest to rest."""
+    b, dt = problem.robot.wheel_base_mm, problem.timestep_s
+    speeds = profile(abs(turn_rad) * b / (2.0 * dt), accel_share * problem.robot.max_accel_mm_s2 * dt,
+                     0.95 * problem.robot.max_wheel_speed_mm_s)       # wheel speed sum for the angle
+    s = math.copysign(1.0, turn_rad)
+    return np.column_stack([-s * speeds, s * speeds])
+
+
+def route_legs(pose: np.ndarray, route: list[np.ndarray], problem: PlanningProblem
+               ) -> tuple[list[np.ndarray], np.ndarray]:
+    """Wheel speeds along a route's waypoints from `pose` (route[0]): a turn in place and a straight per
+    leg (`move`), and the pose at the end."""
+    legs = []
+    for waypoint in route[1:]:
+        c, _ = move(pose, waypoint, problem)
+        pose = centre_path(pose, c, problem)[0][-1]
+        legs.append(c)
+    return legs, pose
 
 
 def centre_path(pose: np.ndarray, cmd: np.ndarray, problem: PlanningProblem) -> tuple[np.ndarray, np.ndarray]:
@@ -188,11 +206,7 @@ class RestDriver:
         route = None if self.detours is None else self.detours.route(self.pose[:2], target)
         if route is None:
             return None
-        pose, legs = self.pose, []
-        for waypoint in route[1:]:
-            c, _ = move(pose, waypoint, self.problem)
-            pose = centre_path(pose, c, self.problem)[0][-1]
-            legs.append(c)
+        legs, _ = route_legs(self.pose, route, self.problem)
         return self.after_firing(np.vstack(legs))
 
     def after_firing(self, c: np.ndarray) -> np.ndarray:
@@ -200,8 +214,8 @@ class RestDriver:
         is on has passed: turning in place the tool stays on the dimple, so the turn runs while it fires."""
         if self.fired_at is None:
             return c
-        spin = int(np.argmax(c[:, 0] == c[:, 1])) if np.any(c[:, 0] == c[:, 1]) else len(c)
-        return np.vstack([c[:spin], np.zeros((max(0, self.fired_at + 1 - (self.j + spin)), 2)), c[spin:]])
+        turning = int(np.argmax(c[:, 0] == c[:, 1])) if np.any(c[:, 0] == c[:, 1]) else len(c)
+        return np.vstack([c[:turning], np.zeros((max(0, self.fired_at + 1 - (self.j + turning)), 2)), c[turning:]])
 
     def firing_step(self, arrive: int) -> int | None:
         """The step holding the first firing instant at or after record `arrive`, None past the run."""

@@ -39,7 +39,7 @@ import shapely
 from scipy.spatial import cKDTree
 
 from ..base import PlanningProblem, RobotTrajectory, make_trajectory, segment_dimples, wheel_speeds
-from .drive import Detours, Drive, centre_path, move, profile
+from .drive import Detours, Drive, centre_path, route_legs, spin
 from .traffic import Traffic
 
 REST_STEP = np.zeros((1, 2))
@@ -71,12 +71,7 @@ def rest_segments(wheels: np.ndarray, a_dt: float) -> list[np.ndarray]:
 
 def turn_to(pose: np.ndarray, heading_rad: float, problem: PlanningProblem) -> np.ndarray:
     """Wheel speeds (n, 2) turning in place from `pose` to `heading_rad` (the shorter way)."""
-    dt, b = problem.timestep_s, problem.robot.wheel_base_mm
-    turn = (heading_rad - pose[2] + math.pi) % (2 * math.pi) - math.pi
-    spin = profile(abs(turn) * b / (2.0 * dt), 0.95 * problem.robot.max_accel_mm_s2 * dt,
-                   0.95 * problem.robot.max_wheel_speed_mm_s)
-    s = math.copysign(1.0, turn)
-    return np.column_stack([-s * spin, s * spin])
+    return spin((heading_rad - pose[2] + math.pi) % (2 * math.pi) - math.pi, problem)
 
 
 class LaneDriver:
@@ -178,17 +173,10 @@ class LaneDriver:
             self.visited[segment], self.next = True, segment + 1
         return True
 
-    def route_to(self, xy: np.ndarray) -> list[np.ndarray] | None:
-        """Wheel speeds' legs (a turn in place and a straight each) along the route to `xy`, None without one."""
+    def route_to(self, xy: np.ndarray) -> tuple[list[np.ndarray], np.ndarray] | None:
+        """The legs along the detours' route to `xy` and the pose there (`route_legs`), None without one."""
         route = None if self.detours is None else self.detours.route(self.pose[:2], xy)
-        if route is None:
-            return None
-        pose, legs = self.pose, []
-        for waypoint in route[1:]:
-            c, _ = move(pose, waypoint, self.problem)
-            pose = centre_path(pose, c, self.problem)[0][-1]
-            legs.append(c)
-        return legs
+        return None if route is None else route_legs(self.pose, route, self.problem)
 
     def jump(self, traffic: Traffic, tries: int = 6) -> bool:
         """Drive to the nearest firing segment still to do (of the `tries` nearest by straight line) and
@@ -196,10 +184,10 @@ class LaneDriver:
         todo = np.flatnonzero(self.work & ~self.visited)
         near = todo[np.argsort(np.hypot(*(self.starts[todo, :2] - self.pose[:2]).T), kind="stable")[:tries]]
         for k in near:
-            legs = self.route_to(self.starts[k, :2])
-            if legs is None:
+            way = self.route_to(self.starts[k, :2])
+            if way is None:
                 continue
-            end = centre_path(self.pose, np.vstack(legs + [np.zeros((0, 2))]), self.problem)[0][-1]
+            legs, end = way
             cmd = np.vstack([self.rest_first()] + legs + [turn_to(end, float(self.starts[k, 2]), self.problem),
                              REST_STEP, self.segments[k]])
             if self.try_move(cmd, traffic, int(k)):
@@ -226,7 +214,8 @@ class LaneDriver:
         """Drive to `aside`: True when it did, False when the way is not clear now, None when there is
         no way to drive (already there, no route, past the run)."""
         spot = self.aside()
-        legs = None if np.hypot(*(spot - self.pose[:2])) < 1.0 else self.route_to(spot)
+        way = None if np.hypot(*(spot - self.pose[:2])) < 1.0 else self.route_to(spot)
+        legs = [] if way is None else way[0]
         if not legs or self.j + sum(len(c) for c in legs) > self.problem.steps:
             return None
         return self.try_move(np.vstack([self.rest_first()] + legs), traffic, None)

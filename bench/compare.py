@@ -11,8 +11,9 @@ its margin, exact shapely test), and the minimum centre-to-centre robot separati
 
 Methods: ergodic-full, ergodic-none, smc-full, smc-none, raster, stipple (the package's planners), cirp-full,
 cirp-none (the CIRP 2025 onboard controller, bench/cirp_peer.py), iid and optimized (yardsticks with
-the job's dimple budget, bench/yardsticks.py). With one robot, "-none" equals "-full" and is not
-planned twice. Prints a markdown table and writes compare.md, compare.json and compare.png to --out.
+the job's dimple budget, bench/yardsticks.py); a path planner's name with "+gate" (ergodic-full+gate)
+runs its plan through the dimple gate (ergoplan/planners/dimple_gate.py). With one robot, "-none"
+equals "-full" and is not planned twice. Prints a markdown table and writes compare.md, compare.json and compare.png to --out.
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ from ergoplan.density import compile_density  # noqa: E402
 from ergoplan.ergodic import (FourierBasis, density_coefficients, ergodic_metric, heterogeneity,  # noqa: E402
                               point_coefficients)
 from ergoplan.job import load_job  # noqa: E402
-from ergoplan.pipeline import build_problem, planner_for  # noqa: E402
+from ergoplan.pipeline import build_problem, gate_result, planner_for  # noqa: E402
+from ergoplan.planners.output import PlanOutput  # noqa: E402
 from ergoplan.verify.coverage import (dimple_spacing, feature_sigma_mm, high_k_metric,  # noqa: E402
                                      smoothed_densities, tv_distance)
 
@@ -52,7 +54,8 @@ from bench import cirp_peer, yardsticks  # noqa: E402
 
 JOBS = ("club", "dog", "gradient")
 METHODS = ("ergodic-full", "ergodic-none", "smc-full", "smc-none", "raster", "cirp-full", "iid", "optimized")
-ALL_METHODS = METHODS + ("cirp-none", "stipple")
+ALL_METHODS = METHODS + ("cirp-none", "stipple") + tuple(f"{m}+gate" for m in ("ergodic-full", "ergodic-none", "smc-full",
+                                                                                  "smc-none", "raster"))
 
 
 @dataclass(frozen=True)
@@ -148,17 +151,22 @@ def plan_points(setting: Setting, method: str, rng_seed: int = 0):
         opt = yardsticks.optimized_points(pts, p.phi_k, p.basis)
         wall += time.perf_counter() - t0
         return wall, opt.points, None, f"L-BFGS on the metric at K from iid, {opt.iterations} iterations"
-    base, _, comm = method.partition("-")
+    name, gate, _ = method.partition("+gate")
+    base, _, comm = name.partition("-")
     problem = dataclasses.replace(p, communication=comm) if comm else p
     t0 = time.perf_counter()
     if base == "cirp":
         result = cirp_peer.plan(problem)
     else:
         result = planner_for(base)(problem)
+    if gate:                                   # METHOD+gate: the plan through the dimple gate
+        result = gate_result(problem, result, PlanOutput(problem))
     wall = time.perf_counter() - t0
     pts = np.concatenate([t.dimples[:, 1:3] for t in result.trajectories]) if result.trajectories else np.zeros((0, 2))
     note = ""
-    if base == "ergodic":
+    if gate:
+        note = result.stats.notes[-1]
+    elif base == "ergodic":
         note = f"{result.stats.solves} solves, {result.stats.failures} failed"
     elif base == "stipple":
         note = "; ".join(n.removeprefix("stipple: ") for n in result.stats.notes[:2])

@@ -73,6 +73,7 @@ class PlanSettings:
     horizon_s: float
     execute_s: float
     seed: int
+    dimple_gate: bool = False        # lift the tool where that brings the dimples nearer (planners/dimple_gate.py)
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ import os
 import platform
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -23,7 +23,8 @@ from .manifest import Dimpling, Domain, Fourier, JobRef, Manifest, RobotModelEnt
 from .plan_writer import StreamingPlanWriter, check_plan_destination, move_into_place, region_geojson
 from .planners.base import PlanningError, PlanningProblem, PlanResult, RobotModel
 from .planners.base import plan_metrics as base_plan_metrics
-from .planners.output import PlanOutput
+from .planners.dimple_gate import gated
+from .planners.output import PlanOutput, trajectory_result
 from .region import signed_distance_field
 
 SDF_CELLS = 250
@@ -162,7 +163,11 @@ def compile_job(job: Job, folder: Path, method: str | None = None, progress=None
     writer = StreamingPlanWriter(partial, range(1, problem.n_robots + 1), step_ms, density.region, fresh=not resume)
     started = time.perf_counter()
     try:
-        result = planner(problem, progress=progress, output=PlanOutput(problem, writer))
+        if job.plan.dimple_gate and method in GATED_METHODS:
+            result = gate_result(problem, planner(problem, progress=progress, output=PlanOutput(problem)),
+                                 PlanOutput(problem, writer))
+        else:
+            result = planner(problem, progress=progress, output=PlanOutput(problem, writer))
         wall_s = time.perf_counter() - started
         manifest = writer.finish(_manifest_base(job, problem, density, result, step_ms), density.values)
         build_info = {"created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -177,6 +182,20 @@ def compile_job(job: Job, folder: Path, method: str | None = None, progress=None
             shutil.rmtree(partial, ignore_errors=True)
         raise
     return CompiledPlan(manifest, result, density, problem.basis, build_info, folder)
+
+
+GATED_METHODS = ("ergodic", "smc", "raster")        # the path planners: the stipple places dimples itself
+
+
+def gate_result(problem: PlanningProblem, result: PlanResult, output: PlanOutput) -> PlanResult:
+    """The result with the dimple gate applied (planners/dimple_gate.py), passed through `output`."""
+    started = time.perf_counter()
+    trajectories, dropped = gated(problem, result.trajectories)
+    note = (f"dimple gate: {dropped} of {sum(len(t.dimples) for t in result.trajectories)} dimples dropped "
+            f"(metric at K = {2 * problem.basis.K})")
+    stats = replace(result.stats, wall_s=result.stats.wall_s + time.perf_counter() - started,
+                    notes=tuple(result.stats.notes) + (note,))
+    return trajectory_result(problem, trajectories, result.method, stats, output, result.unreached)
 
 
 def _manifest_base(job: Job, problem: PlanningProblem, density: Density, result: PlanResult, step_ms: int

@@ -16,7 +16,7 @@ import numpy as np
 import shapely
 
 from ..ergodic import (FourierBasis, density_coefficients, ergodic_metric,
-                       heterogeneity)
+                       heterogeneity, reconstruct)
 from ..errors import InputError
 from ..region import SignedDistanceField, effective_tool_region, signed_distance_field
 from .arc_inside import ends_have_room
@@ -346,6 +346,14 @@ def dimples_on_path(t_s: np.ndarray, pose: np.ndarray, wheels: np.ndarray, tool_
     times, xy, placed = segment_dimples(np.asarray(t_s), pose[None], wheels[None, :-1], tool_on[None, :-1],
                                         rate_hz, robot)
     return np.column_stack([times[placed[0]], xy[0][placed[0]]])
+
+
+def target_grid(problem: PlanningProblem) -> np.ndarray:
+    """The target density grid: the problem's own, else its series clipped at zero."""
+    if problem.target_density is not None:
+        return np.asarray(problem.target_density, float)
+    grid = reconstruct(problem.phi_k, problem.basis, (200, 200))
+    return np.maximum(grid, 0.0)
 
 
 def make_trajectory(dt_s: float, poses: np.ndarray, wheels: np.ndarray, tool_on: np.ndarray,

@@ -58,9 +58,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients, reconstruct
-from ..base import (PlanningError, PlanningProblem, PlanResult, SolverStats, Unreached, check_start, tool_point,
-                    wheel_speeds)
+from ...ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
+from ..base import (PlanningError, PlanningProblem, PlanResult, SolverStats, Unreached, check_start, target_grid,
+                    tool_point, wheel_speeds)
 from ..output import PlanOutput, trajectory_result
 from ..raster import plan as raster_plan
 from .drive import Detours, RestDriver, drive_robot, step_costs
@@ -92,14 +92,6 @@ class StippleSettings:
     band_width_fraction: float = 0.6   # smooth: band width over the part's mean dimple spacing
     pace_parts: bool = True        # after a round, parts sized so the robots would finish together
     apart_margin_mm: float = 30.0  # tours' directions: fewest records of two lone drives within separation + this
-
-
-def target_grid(problem: PlanningProblem) -> np.ndarray:
-    """The target density grid: the problem's own, else its series clipped at zero."""
-    if problem.target_density is not None:
-        return np.asarray(problem.target_density, float)
-    grid = reconstruct(problem.phi_k, problem.basis, (200, 200))
-    return np.maximum(grid, 0.0)
 
 
 def least_separation(centres) -> float:

@@ -1,0 +1,116 @@
+"""The dimple gate: which of a path's firing instants fire, chosen on the dimple metric at a higher K.
+
+A path planner matches the target with its path (the ergodic planner at the job's K); a cam that fires
+at a constant rate then leaves dimples wherever the path goes, transits included. The gate lifts the
+tool on whole steps of the plan where that brings the dimples nearer the target: greedy removal on the
+dimple metric at `K_gate` (twice the job's K by default, so it does not tune the figure the planner
+already optimized), each removal taken only if the metric falls, until none does. A step is one unit
+(its tool flag holds for the step), so a step that holds several firing instants is kept or dropped
+whole. The path, and so every safety and separation figure, is unchanged; the dimple count falls.
+
+Removing unit u (its coefficient sum F_u over its m_u instants) from n kept dimples with residual
+r = s / n - phi leaves the residual (n r - (F_u - m_u phi)) / (n - m_u), whose weighted norm is
+(n^2 E - 2 n <r, F_u - m_u phi> + |F_u - m_u phi|^2) / (n - m_u)^2: every unit's figure from one
+product of the cosine tables per round. A round removes the best 0.5 % of the units that each lower the
+metric, or, when together they do not, the best one alone. Deterministic (ties by index).
+
+Measured on suite-7-05-text (2 robots, 900 s, K = 24), the ergodic plan: metric at K 8.8e-5 -> 7.3e-6,
+at 2K 1.3e-4 -> 2.0e-5, at K = 64 1.4e-4 -> 2.5e-5, TV 0.062 -> 0.031; 7,020 -> 4,989 dimples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..ergodic import FourierBasis, axis_cosines, density_coefficients
+from .base import PlanningProblem, RobotTrajectory, make_trajectory, target_grid, wheel_speeds
+
+BATCH_FRACTION = 0.005
+
+
+def step_units(problem: PlanningProblem, trajectories) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every dimple's point (D, 2), its (robot, step) (D, 2) and its unit index (D,; units in
+    (robot, step) order)."""
+    points, where = [], []
+    for i, tr in enumerate(trajectories):
+        steps = np.clip(np.floor(tr.dimples[:, 0] / problem.timestep_s + 1e-9).astype(int), 0, len(tr.t_s) - 1)
+        points.append(tr.dimples[:, 1:3])
+        where.append(np.column_stack([np.full(len(steps), i), steps]))
+    points, where = np.concatenate(points), np.concatenate(where)
+    _, unit = np.unique(where, axis=0, return_inverse=True)
+    return points, where, unit.reshape(-1)
+
+
+def gate_units(points: np.ndarray, unit: np.ndarray, phi_k: np.ndarray, basis: FourierBasis) -> np.ndarray:
+    """Which units (U,) to keep: greedy removal while the metric of the kept points falls."""
+    n_units = int(unit.max()) + 1 if len(unit) else 0
+    if n_units < 2:
+        return np.ones(n_units, bool)
+    lam, h = basis.lambda_k, basis.h_k
+    cx = axis_cosines(points[:, 0], basis.K, basis.width_mm)
+    cy = axis_cosines(points[:, 1], basis.K, basis.height_mm)
+    m = np.bincount(unit, minlength=n_units).astype(float)
+    per_point_phi = np.einsum("ik,ik->i", cx @ (lam * phi_k / h), cy)
+    phi_u = np.bincount(unit, per_point_phi, minlength=n_units)                  # <F_u, phi>
+    order = np.argsort(unit, kind="stable")
+    self_u = np.zeros(n_units)                                                    # |F_u|^2
+    for a, b in _pairs_within(unit[order]):
+        i, j = order[a], order[b]
+        self_u[unit[i]] += (1.0 if a == b else 2.0) * np.einsum(
+            "k,kl,l->", cx[i] * cx[j], lam / h ** 2, cy[i] * cy[j])
+    phi_norm = float(np.sum(lam * phi_k ** 2))
+    keep = np.ones(n_units, bool)
+    total = (cx.T @ cy) / h
+    n = float(len(points))
+    batch = max(1, int(BATCH_FRACTION * n_units))
+    while n > 1:
+        r = total / n - phi_k
+        metric = float(np.sum(lam * r * r))
+        r_f = np.bincount(unit, np.einsum("ik,ik->i", cx @ (lam * r / h), cy), minlength=n_units)
+        r_phi = float(np.sum(lam * r * phi_k))
+        left = np.maximum(n - m, 1.0)
+        after = (n * n * metric - 2.0 * n * (r_f - m * r_phi) + self_u - 2.0 * m * phi_u + m * m * phi_norm) / left ** 2
+        after = np.where(keep & (n - m >= 1.0), after, np.inf)
+        best = np.argsort(after, kind="stable")[:batch]
+        best = best[after[best] < metric]
+        if not len(best):
+            break
+        for chosen in (best, best[:1]):
+            drop = np.isin(unit, chosen)
+            trial = total - (cx[drop].T @ cy[drop]) / h
+            n_trial = n - float(m[chosen].sum())
+            if float(np.sum(lam * (trial / n_trial - phi_k) ** 2)) < metric:
+                break
+        keep[chosen] = False
+        total, n = trial, n_trial
+    return keep
+
+
+def _pairs_within(sorted_units: np.ndarray):
+    """Index pairs (a, b), a <= b, of positions holding the same unit in a sorted unit array."""
+    starts = np.flatnonzero(np.r_[True, sorted_units[1:] != sorted_units[:-1]])
+    ends = np.r_[starts[1:], len(sorted_units)]
+    for s, e in zip(starts, ends):
+        for a in range(s, e):
+            for b in range(a, e):
+                yield a, b
+
+
+def gated(problem: PlanningProblem, trajectories, K_gate: int | None = None
+          ) -> tuple[tuple[RobotTrajectory, ...], int]:
+    """The trajectories with the tool lifted on the steps the gate drops (`gate_units` at K_gate, default
+    twice the problem's K, against the problem's target density), and how many dimples it dropped."""
+    p = problem
+    K_gate = K_gate or 2 * p.basis.K
+    points, where, unit = step_units(p, trajectories)
+    if not len(points):
+        return tuple(trajectories), 0
+    basis = FourierBasis(K_gate, p.width_mm, p.height_mm)
+    keep = gate_units(points, unit, density_coefficients(target_grid(p), basis), basis)
+    dropped = where[~keep[unit]]
+    out = []
+    for i, tr in enumerate(trajectories):
+        tool = tr.tool_on.copy()
+        tool[dropped[dropped[:, 0] == i, 1]] = False
+        out.append(make_trajectory(p.timestep_s, tr.pose, wheel_speeds(tr, p.robot)[:-1], tool, p.rate_hz, p.robot))
+    return tuple(out), int((~keep[unit]).sum())

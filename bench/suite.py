@@ -258,23 +258,27 @@ def merge(files: list[Path], out: Path, args) -> int:
 
 
 def targets(rows, job: str) -> str | None:
-    """The issue's targets on one job: ergodic 3x below SMC at K and below i.i.d. at 2K; stipple below
-    every other method on TV and on the metric at K = 64 (each: yes/no and the figures)."""
+    """The issue's targets on one job: ergodic 3x below SMC at K and below i.i.d. at 2K, as planned and
+    with both through the dimple gate ("+gate"); stipple below every other method on TV and on the
+    metric at K = 64 (each: yes/no and the figures)."""
     got = {r["method"]: r for r in rows if r["job"] == job and r["metric_K"] == r["metric_K"]}
     if not got:
         return None
     fmt = lambda v: format(v, ".2e")  # noqa: E731
     cells = []
-    e, smc, iid = got.get("ergodic-full"), got.get("smc-full"), got.get("iid")
-    if e and smc:
-        ratio = smc["metric_K"] / e["metric_K"]
-        cells.append(f"{'yes' if ratio >= 3 else 'no'} ({ratio:.2f}x)")
-    else:
-        cells.append("—")
-    if e and iid:
-        cells.append(f"{'yes' if e['metric_2K'] < iid['metric_2K'] else 'no'} ({fmt(e['metric_2K'])} vs {fmt(iid['metric_2K'])})")
-    else:
-        cells.append("—")
+    iid = got.get("iid")
+    for gate in ("", "+gate"):              # the plans as planned, then both through the dimple gate
+        e, smc = got.get("ergodic-full" + gate), got.get("smc-full" + gate)
+        if e and smc:
+            ratio = smc["metric_K"] / e["metric_K"]
+            cells.append(f"{'yes' if ratio >= 3 else 'no'} ({ratio:.2f}x)")
+        else:
+            cells.append("—")
+        if e and iid:
+            cells.append(f"{'yes' if e['metric_2K'] < iid['metric_2K'] else 'no'} ({fmt(e['metric_2K'])} vs "
+                         f"{fmt(iid['metric_2K'])})")
+        else:
+            cells.append("—")
     st = got.get("stipple")
     for field in ("tv", "metric_64"):
         others = {m: r[field] for m, r in got.items() if m != "stipple"}
@@ -326,8 +330,9 @@ def table(jobs, rows, args) -> str:
             lines.append(f"| {j.name} | {fmt(_ratio(rows, j.name, 'smc-full'), '.2f')} | "
                          f"{fmt(_ratio(rows, j.name, 'iid'), '.2f')} | {fmt(_ratio(rows, j.name, 'raster'), '.2f')} |")
     lines += ["", "The fidelity issue's targets:", "",
-              "| job | ergodic >= 3x below SMC at K | ergodic below i.i.d. at 2K | stipple below every other on TV "
-              "| stipple below every other at K = 64 |", "|---|---|---|---|---|"]
+              "| job | ergodic >= 3x below SMC at K | ergodic below i.i.d. at 2K | gated: ergodic >= 3x below SMC "
+              "| gated: ergodic below i.i.d. at 2K | stipple below every other on TV "
+              "| stipple below every other at K = 64 |", "|---|---|---|---|---|---|---|"]
     lines += [t for j in jobs if j.name in durations and (t := targets(rows, j.name))]
     return "\n".join(lines) + "\n"
 

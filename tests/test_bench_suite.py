@@ -19,14 +19,24 @@ def row(job, method, K, K2, K64, tv):
 
 ROWS = [row("j", "ergodic-full", 1e-4, 2e-4, 3e-4, 0.10), row("j", "smc-full", 3.5e-4, 4e-4, 5e-4, 0.20),
         row("j", "iid", 5e-4, 1.5e-4, 6e-4, 0.05), row("j", "stipple", 2e-4, 2e-4, 2.5e-4, 0.06)]
+GATED = [row("j", "ergodic-full+gate", 2e-5, 1e-4, 2.6e-4, 0.07), row("j", "smc-full+gate", 4e-5, 9e-5, 4e-4, 0.08)]
 
 
 def test_targets_read_each_rule_off_the_figures():
     cells = [c.strip() for c in suite.targets(ROWS, "j").strip("|").split("|")][1:]
     assert cells[0].startswith("yes (3.50x)")            # SMC 3.5x above ergodic at K
     assert cells[1].startswith("no")                      # ergodic 2e-4 at 2K, i.i.d. 1.5e-4
-    assert cells[2] == "no (0.060 vs iid 0.050)"          # i.i.d. has the lower TV
-    assert cells[3] == "yes (2.50e-04 vs ergodic-full 3.00e-04)"
+    assert cells[2] == cells[3] == "—"                    # no gated runs
+    assert cells[4] == "no (0.060 vs iid 0.050)"          # i.i.d. has the lower TV
+    assert cells[5] == "yes (2.50e-04 vs ergodic-full 3.00e-04)"
+
+
+def test_gated_targets_compare_the_gated_plans():
+    cells = [c.strip() for c in suite.targets(ROWS + GATED, "j").strip("|").split("|")][1:]
+    assert cells[0].startswith("yes (3.50x)")            # as planned, unchanged
+    assert cells[2].startswith("no (2.00x)")              # gated SMC 4e-5 over gated ergodic 2e-5
+    assert cells[3] == "yes (1.00e-04 vs 1.50e-04)"      # gated ergodic below i.i.d. at 2K
+    assert cells[5] == "yes (2.50e-04 vs ergodic-full+gate 2.60e-04)"   # the gated plans count as others
 
 
 def test_merge_keeps_the_later_run_of_a_job_and_method(tmp_path):

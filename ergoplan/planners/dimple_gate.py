@@ -12,10 +12,14 @@ Removing unit u (its coefficient sum F_u over its m_u instants) from n kept dimp
 r = s / n - phi leaves the residual (n r - (F_u - m_u phi)) / (n - m_u), whose weighted norm is
 (n^2 E - 2 n <r, F_u - m_u phi> + |F_u - m_u phi|^2) / (n - m_u)^2: every unit's figure from one
 product of the cosine tables per round. A round removes the best 0.5 % of the units that each lower the
-metric, or, when together they do not, the best one alone. Deterministic (ties by index).
+metric and lie a wavelength (the larger side / K_gate) or more apart (not in neighbouring cells of
+that size), so they barely interact; when together they do not lower it, the better half, down to the
+best one alone. Deterministic (ties by index). On suite-7-04's ergodic plan (10,526 dimples, K_gate 32)
+the gate takes 7 s; taking the best 0.5 % whatever their places, nearly every round fell back to one
+unit (3,135 rounds, 27 s).
 
-Measured on suite-7-05-text (2 robots, 900 s, K = 24), the ergodic plan: metric at K 8.8e-5 -> 7.3e-6,
-at 2K 1.3e-4 -> 2.0e-5, at K = 64 1.4e-4 -> 2.5e-5, TV 0.062 -> 0.031; 7,020 -> 4,989 dimples.
+Measured on suite-7-04-line-art (3 robots, 900 s, K = 16), the ergodic plan: metric at K 8.1e-5 ->
+8.3e-6, at 2K 2.0e-4 -> 2.5e-5, at K = 64 2.1e-4 -> 4.4e-5, TV 0.057 -> 0.016; 10,526 -> 6,115 dimples.
 """
 
 from __future__ import annotations
@@ -50,14 +54,13 @@ def gate_units(points: np.ndarray, unit: np.ndarray, phi_k: np.ndarray, basis: F
     cx = axis_cosines(points[:, 0], basis.K, basis.width_mm)
     cy = axis_cosines(points[:, 1], basis.K, basis.height_mm)
     m = np.bincount(unit, minlength=n_units).astype(float)
-    per_point_phi = np.einsum("ik,ik->i", cx @ (lam * phi_k / h), cy)
-    phi_u = np.bincount(unit, per_point_phi, minlength=n_units)                  # <F_u, phi>
-    order = np.argsort(unit, kind="stable")
-    self_u = np.zeros(n_units)                                                    # |F_u|^2
-    for a, b in _pairs_within(unit[order]):
-        i, j = order[a], order[b]
-        self_u[unit[i]] += (1.0 if a == b else 2.0) * np.einsum(
-            "k,kl,l->", cx[i] * cx[j], lam / h ** 2, cy[i] * cy[j])
+    phi_u = np.bincount(unit, np.einsum("ik,ik->i", cx @ (lam * phi_k / h), cy), minlength=n_units)  # <F_u, phi>
+    a, b = pairs_within(unit)
+    self_u = np.bincount(unit[a], np.where(a == b, 1.0, 2.0) * np.einsum(                        # |F_u|^2
+        "ik,ik->i", (cx[a] * cx[b]) @ (lam / h ** 2), cy[a] * cy[b]), minlength=n_units)
+    apart_mm = max(basis.width_mm, basis.height_mm) / basis.K      # removals this far apart barely interact
+    centre = np.column_stack([np.bincount(unit, points[:, d], minlength=n_units) / m for d in (0, 1)])
+    cell = np.floor(centre / apart_mm).astype(int)
     phi_norm = float(np.sum(lam * phi_k ** 2))
     keep = np.ones(n_units, bool)
     total = (cx.T @ cy) / h
@@ -70,30 +73,50 @@ def gate_units(points: np.ndarray, unit: np.ndarray, phi_k: np.ndarray, basis: F
         r_phi = float(np.sum(lam * r * phi_k))
         left = np.maximum(n - m, 1.0)
         after = (n * n * metric - 2.0 * n * (r_f - m * r_phi) + self_u - 2.0 * m * phi_u + m * m * phi_norm) / left ** 2
-        after = np.where(keep & (n - m >= 1.0), after, np.inf)
-        best = np.argsort(after, kind="stable")[:batch]
-        best = best[after[best] < metric]
-        if not len(best):
+        better = np.flatnonzero(keep & (n - m >= 1.0) & (after < metric))
+        if not len(better):
             break
-        for chosen in (best, best[:1]):
+        chosen = spread(better[np.argsort(after[better], kind="stable")], cell, batch)
+        while True:             # the batch, or its better half, ... down to the best unit alone
             drop = np.isin(unit, chosen)
             trial = total - (cx[drop].T @ cy[drop]) / h
             n_trial = n - float(m[chosen].sum())
-            if float(np.sum(lam * (trial / n_trial - phi_k) ** 2)) < metric:
+            if len(chosen) == 1 or float(np.sum(lam * (trial / n_trial - phi_k) ** 2)) < metric:
                 break
+            chosen = chosen[:len(chosen) // 2]
         keep[chosen] = False
         total, n = trial, n_trial
     return keep
 
 
-def _pairs_within(sorted_units: np.ndarray):
-    """Index pairs (a, b), a <= b, of positions holding the same unit in a sorted unit array."""
+def spread(ranked: np.ndarray, cell: np.ndarray, most: int) -> np.ndarray:
+    """Up to `most` of the ranked units, best first, none in a grid cell next to (or in) the cell
+    (`cell`: (U, 2) integer) of one taken before; of the best 20 x most only, so a round stays cheap."""
+    taken, near = [], set()
+    for u in ranked[:20 * most]:
+        key = (int(cell[u, 0]), int(cell[u, 1]))
+        if key in near:
+            continue
+        taken.append(int(u))
+        if len(taken) >= most:
+            break
+        near.update((key[0] + dx, key[1] + dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1))
+    return np.array(taken, int)
+
+
+def pairs_within(unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (a, b) of points in the same unit, each unordered pair once and every point with
+    itself."""
+    order = np.argsort(unit, kind="stable")
+    sorted_units = unit[order]
     starts = np.flatnonzero(np.r_[True, sorted_units[1:] != sorted_units[:-1]])
     ends = np.r_[starts[1:], len(sorted_units)]
-    for s, e in zip(starts, ends):
-        for a in range(s, e):
-            for b in range(a, e):
-                yield a, b
+    a, b = [order], [order]
+    for gap in range(1, int((ends - starts).max())):
+        first = np.concatenate([np.arange(s, e - gap) for s, e in zip(starts, ends) if e - s > gap])
+        a.append(order[first])
+        b.append(order[first + gap])
+    return np.concatenate(a), np.concatenate(b)
 
 
 def gated(problem: PlanningProblem, trajectories, K_gate: int | None = None

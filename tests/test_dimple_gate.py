@@ -86,3 +86,14 @@ def test_a_gate_that_is_not_true_or_false_is_refused_naming_the_field(tmp_path, 
     assert result.code == 2
     assert "dimple_gate" in result.err and "Traceback" not in result.err
     assert not (tmp_path / "x.plan").exists()
+
+
+def test_the_command_line_switch_overrides_the_job(tmp_path, cli):
+    job = write_job(tmp_path, "plain")
+    dimples = {}
+    for name, flags in (("plain.plan", ()), ("gated.plan", ("--dimple-gate",))):
+        assert cli("compile", job, "-o", tmp_path / name, "--quiet", *flags).code == 0
+        manifest = json.loads((tmp_path / name / "manifest.json").read_text())
+        dimples[name] = manifest["metrics"]["dimples"]
+        assert manifest["job"]["resolved"]["plan"].get("dimple_gate", False) == bool(flags)
+    assert 0 < dimples["gated.plan"] < dimples["plain.plan"]

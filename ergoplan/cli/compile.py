@@ -24,6 +24,9 @@ def compile_command(
         duration: float = typer.Option(None, "--duration", help="Robot time in s (overrides the job)."),
         method: str = typer.Option(None, "--method", help="Planner: ergodic, smc, raster or stipple (overrides the job)."),
         fourier_terms: int = typer.Option(None, "--fourier-terms", "-K", help="K per axis (overrides the job)."),
+        dimple_gate: bool = typer.Option(None, "--dimple-gate/--no-dimple-gate",
+                                         help="Lift the tool where that brings the dimples nearer the target "
+                                              "(ergodic, smc, raster; overrides the job's plan.dimple_gate)."),
         cluster: Annotated[str, opt.cluster("Dask scheduler address (tcp://HOST:8786) to solve on.")] = None,
         overwrite: opt.Overwrite = False,
         resume: bool = typer.Option(False, "--resume", help="Continue an interrupted compile from its checkpoint "
@@ -43,7 +46,7 @@ def compile_command(
     from ..verify import verify_compiled, write_report
 
     overrides = {"plan.communication": comm, "plan.seed": seed, "plan.method": method,
-                 "plan.fourier_terms": fourier_terms, "dimpling.duration_s": duration}
+                 "plan.fourier_terms": fourier_terms, "plan.dimple_gate": dimple_gate, "dimpling.duration_s": duration}
     if robots is not None:
         overrides["robots.count"] = robots
     job = load_job(job_file, overrides=overrides, drop_start=robots is not None)

@@ -60,7 +60,7 @@ import numpy as np
 
 from ...ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
 from ..base import (PlanningError, PlanningProblem, PlanResult, SolverStats, Unreached, check_start, target_grid,
-                    tool_point, wheel_speeds)
+                    tool_point)
 from ..output import PlanOutput, trajectory_result
 from ..raster import plan as raster_plan
 from .drive import Detours, RestDriver, drive_robot, step_costs

@@ -348,6 +348,17 @@ def dimples_on_path(t_s: np.ndarray, pose: np.ndarray, wheels: np.ndarray, tool_
     return np.column_stack([times[placed[0]], xy[0][placed[0]]])
 
 
+def with_tool(problem: PlanningProblem, trajectory: RobotTrajectory, tool_on: np.ndarray) -> RobotTrajectory:
+    """The same records with other tool flags (M,): its dimples are the firing instants of the steps on."""
+    return make_trajectory(problem.timestep_s, trajectory.pose, wheel_speeds(trajectory, problem.robot)[:-1], tool_on,
+                           problem.rate_hz, problem.robot)
+
+
+def dimple_steps(trajectory: RobotTrajectory, dt_s: float) -> np.ndarray:
+    """The step (D,) holding each of the trajectory's dimples (step k runs from record k to k + 1)."""
+    return np.clip(np.floor(trajectory.dimples[:, 0] / dt_s + 1e-9).astype(int), 0, len(trajectory.t_s) - 2)
+
+
 def target_grid(problem: PlanningProblem) -> np.ndarray:
     """The target density grid: the problem's own, else its series clipped at zero."""
     if problem.target_density is not None:

@@ -27,7 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..ergodic import FourierBasis, axis_cosines, density_coefficients
-from .base import PlanningProblem, RobotTrajectory, make_trajectory, target_grid, wheel_speeds
+from .base import PlanningProblem, RobotTrajectory, dimple_steps, target_grid, with_tool
 
 BATCH_FRACTION = 0.005
 
@@ -37,7 +37,7 @@ def step_units(problem: PlanningProblem, trajectories) -> tuple[np.ndarray, np.n
     (robot, step) order)."""
     points, where = [], []
     for i, tr in enumerate(trajectories):
-        steps = np.clip(np.floor(tr.dimples[:, 0] / problem.timestep_s + 1e-9).astype(int), 0, len(tr.t_s) - 1)
+        steps = dimple_steps(tr, problem.timestep_s)
         points.append(tr.dimples[:, 1:3])
         where.append(np.column_stack([np.full(len(steps), i), steps]))
     points, where = np.concatenate(points), np.concatenate(where)
@@ -135,5 +135,5 @@ def gated(problem: PlanningProblem, trajectories, K_gate: int | None = None
     for i, tr in enumerate(trajectories):
         tool = tr.tool_on.copy()
         tool[dropped[dropped[:, 0] == i, 1]] = False
-        out.append(make_trajectory(p.timestep_s, tr.pose, wheel_speeds(tr, p.robot)[:-1], tool, p.rate_hz, p.robot))
+        out.append(with_tool(p, tr, tool))
     return tuple(out), int((~keep[unit]).sum())

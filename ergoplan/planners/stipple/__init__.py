@@ -199,28 +199,28 @@ def eroded(p: PlanningProblem, margin_mm: float) -> PlanningProblem:
     return dataclasses.replace(p, region=region, sdf=dataclasses.replace(p.sdf, values=p.sdf.values - margin_mm))
 
 
-def plan_on_lanes(p: PlanningProblem, margin_mm: float, fractions=(1.0, 0.9, 0.8, 0.7)):
+def plan_on_lanes(p: PlanningProblem, margin_mm: float, detours: Detours, fractions=(1.0, 0.9, 0.8, 0.7)):
     """The raster's lanes re-timed to keep the robots apart and fired by herding (lanes.py): (drives,
     the raster's unreached, notes), or None with why when the raster does not fit the duration or the
     re-timed lanes do not all finish in it. The raster is fitted to `fractions` of the duration in
     turn, leaving the rest for the waits, until its lanes, kept apart, finish; it plans margin_mm
     inside the region, so the tool stays in it as built (the twin tracks within 1.4 mm)."""
     why = "no lanes"
+    inner = eroded(p, margin_mm)
     for fraction in fractions:
         steps = int(round(fraction * p.steps))
         try:
-            raster = raster_plan(dataclasses.replace(eroded(p, margin_mm), duration_s=steps * p.timestep_s))
+            raster = raster_plan(dataclasses.replace(inner, duration_s=steps * p.timestep_s))
         except PlanningError as exc:
             return None, f"no lanes ({exc})"
-        drivers = lane_fleet(p, raster.trajectories, Detours(p))
+        drivers = lane_fleet(p, raster.trajectories, detours)
         drives = drive_fleet(p, drivers)
         if all(d.finished for d in drivers):
             break
         why = f"no lanes (kept apart, the raster's lanes fitted to {fraction:.0%} of the run do not finish in it)"
     else:
         return None, why
-    inner = eroded(p, margin_mm)        # the routes aside and to other lanes may run nearer the edge
-    boundary = inner.region.boundary
+    boundary = inner.region.boundary    # as the lanes: the routes aside and to other lanes may run nearer the edge
     points, where = firing_candidates(inner, drives, lambda poses, wheels: steps_inside(
         inner.region, boundary, poses, wheels, p.timestep_s, p.robot.wheel_base_mm))
     count = sum(len(tr.dimples) for tr in raster.trajectories)
@@ -231,14 +231,13 @@ def plan_on_lanes(p: PlanningProblem, margin_mm: float, fractions=(1.0, 0.9, 0.8
     return (fired(p, drives, where[chosen]), raster.unreached, note), None
 
 
-def fit_placement(p: PlanningProblem, settings: StippleSettings, budget: int, progress=None):
+def fit_placement(p: PlanningProblem, settings: StippleSettings, budget: int, detours: Detours, progress=None):
     """The placement of the count that fits, routed and driven (see the module docstring):
     (count, placement, parts in visiting order, drives, dimples that did not fit)."""
     target = target_grid(p)
     starts = tool_point(p.start_poses, p.robot.tool_offset_mm)
     count = max(p.n_robots, int(budget * settings.first_fraction))
     window = WindowSolver(p, SmoothSettings()) if settings.drive == "smooth" else None
-    detours = Detours(p)
     best, failed, closest = None, None, None       # the most that all fitted; the least that did not
     shares = None                                  # per robot: equal parts, then paced by the last round
     for round_ in range(settings.fit_rounds):
@@ -287,10 +286,11 @@ def plan(problem: PlanningProblem, progress=None, output: PlanOutput | None = No
     check_start(p)
     if settings.drive not in ("rest", "smooth"):
         raise PlanningError(f"stipple: drive must be 'rest' or 'smooth', got {settings.drive!r}")
-    lanes, why_not = (plan_on_lanes(p, settings.lanes_margin_mm) if settings.lanes and settings.drive == "rest"
-                      else (None, None))
+    detours = Detours(p)                # one free-space grid for the lanes and the rest-to-rest drive
+    lanes, why_not = (plan_on_lanes(p, settings.lanes_margin_mm, detours)
+                      if settings.lanes and settings.drive == "rest" else (None, None))
     budget = int(math.floor(p.duration_s * p.rate_hz + 1e-9)) * p.n_robots
-    count, placement, parts, drives, dropped = fit_placement(p, settings, budget, progress)
+    count, placement, parts, drives, dropped = fit_placement(p, settings, budget, detours, progress)
     separation_mm = least_separation([d.trajectory.pose[:, :2] for d in drives])
     notes = [f"stipple: {count} dimples placed of a budget of {budget} ({count / budget:.0%}: the wheel "
              f"limits set the periods per hop)"] + ([f"stipple: {why_not}"] if why_not else [])

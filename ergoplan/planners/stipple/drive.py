@@ -124,6 +124,13 @@ def route_legs(pose: np.ndarray, route: list[np.ndarray], problem: PlanningProbl
     return legs, pose
 
 
+def driven(problem: PlanningProblem, robot_index: int, wheels: np.ndarray, tool_on: np.ndarray) -> RobotTrajectory:
+    """The records of robot `robot_index` driven from its start under `wheels` (steps, 2), with the tool
+    flag of each record (steps + 1,)."""
+    poses, _ = centre_path(np.array(problem.start_poses[robot_index], float), wheels, problem)
+    return make_trajectory(problem.timestep_s, poses, wheels, tool_on, problem.rate_hz, problem.robot)
+
+
 def centre_path(pose: np.ndarray, cmd: np.ndarray, problem: PlanningProblem) -> tuple[np.ndarray, np.ndarray]:
     """Poses (m + 1, 3) from `pose` under wheel speeds (m, 2) held a step each, and how far each step's
     arc strays from its chord (m,; traffic.stray_mm)."""
@@ -303,11 +310,9 @@ class RestDriver:
         return bool(went)
 
     def result(self) -> Drive:
-        p = self.problem
-        poses, _ = centre_path(np.array(p.start_poses[self.index], float), self.wheels, p)
-        traj = make_trajectory(p.timestep_s, poses, self.wheels, self.tool_on, p.rate_hz, p.robot)
         placed = len(self.visited)
-        return Drive(traj, placed, len(self.points_mm) - placed, np.array(self.visited, int))
+        return Drive(driven(self.problem, self.index, self.wheels, self.tool_on), placed, len(self.points_mm) - placed,
+                     np.array(self.visited, int))
 
 
 def drive_robot(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, detours: Detours | None = None

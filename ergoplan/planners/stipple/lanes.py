@@ -38,8 +38,8 @@ import numpy as np
 import shapely
 from scipy.spatial import cKDTree
 
-from ..base import PlanningProblem, RobotTrajectory, make_trajectory, segment_dimples, wheel_speeds
-from .drive import Detours, Drive, centre_path, route_legs, spin
+from ..base import PlanningProblem, RobotTrajectory, dimple_steps, segment_dimples, wheel_speeds, with_tool
+from .drive import Detours, Drive, centre_path, driven, route_legs, spin
 from .traffic import Traffic
 
 REST_STEP = np.zeros((1, 2))
@@ -93,8 +93,7 @@ class LaneDriver:
         self.segments = [wheels[a:b] for a, b in zip(cuts[:-1], cuts[1:])]
         self.starts = raster.pose[cuts[:-1]]
         fires = np.zeros(len(wheels) + 1, int)
-        fire_steps = np.clip(np.floor(raster.dimples[:, 0] / p.timestep_s + 1e-9).astype(int), 0, len(wheels) - 1)
-        np.add.at(fires, fire_steps + 1, 1)
+        np.add.at(fires, dimple_steps(raster, p.timestep_s) + 1, 1)
         fires = np.cumsum(fires)
         moves = np.array([np.any(w != 0.0) for w in self.segments], bool)
         self.work = moves & (fires[cuts[1:]] > fires[cuts[:-1]])       # it moves and fires in the raster
@@ -236,11 +235,9 @@ class LaneDriver:
         return bool(went)
 
     def result(self) -> Drive:
-        p = self.problem
-        poses, _ = centre_path(np.array(p.start_poses[self.index], float), self.wheels, p)
-        trajectory = make_trajectory(p.timestep_s, poses, self.wheels, np.zeros(p.steps + 1, bool), p.rate_hz,
-                                     p.robot)
-        return Drive(trajectory, 0, 0, np.zeros(0, int))
+        tool_off = np.zeros(self.problem.steps + 1, bool)
+        return Drive(driven(self.problem, self.index, self.wheels, tool_off), 0, 0, np.zeros(0, int))
+
 
 def firing_candidates(problem: PlanningProblem, drives: list[Drive], inside_steps) -> tuple[np.ndarray, np.ndarray]:
     """Every firing instant of the drives whose step is inside the region (`inside_steps(poses, wheels)`:
@@ -263,12 +260,10 @@ def firing_candidates(problem: PlanningProblem, drives: list[Drive], inside_step
 def fired(problem: PlanningProblem, drives: list[Drive], where: np.ndarray) -> list[Drive]:
     """The drives with their tools on at the chosen (robot, step) pairs: Drives whose trajectories'
     dimples are the chosen firing instants."""
-    p = problem
     out = []
     for i, d in enumerate(drives):
-        tr = d.trajectory
-        tool = np.zeros(len(tr.t_s), bool)
+        tool = np.zeros(len(d.trajectory.t_s), bool)
         tool[where[where[:, 0] == i, 1]] = True
-        trajectory = make_trajectory(p.timestep_s, tr.pose, wheel_speeds(tr, p.robot)[:-1], tool, p.rate_hz, p.robot)
+        trajectory = with_tool(problem, d.trajectory, tool)
         out.append(Drive(trajectory, len(trajectory.dimples), 0, np.arange(len(trajectory.dimples))))
     return out

@@ -25,10 +25,9 @@ import casadi as ca
 import numpy as np
 import shapely
 
-from ..base import (PlanningProblem, brake, exact_signed_distance, make_trajectory, max_sagitta_mm,
-                    step_pose)
+from ..base import PlanningProblem, brake, exact_signed_distance, max_sagitta_mm, step_pose
 from ..arc_inside import arcs_inside
-from .drive import Drive, candidates, centre_path, move
+from .drive import Drive, candidates, centre_path, driven, move
 from .traffic import Traffic
 
 
@@ -315,11 +314,8 @@ class SmoothDriver:
         self.seen = 0
 
     def result(self) -> Drive:
-        p = self.problem
-        dt, b = p.timestep_s, p.robot.wheel_base_mm
-        poses, _ = centre_path(np.array(p.start_poses[self.index], float), self.wheels, p)
-        traj = make_trajectory(dt, poses, self.wheels, self.tool_on, p.rate_hz, p.robot)
-        return Drive(traj, len(self.visited), len(self.points_mm) - len(self.visited), np.array(self.visited, int))
+        return Drive(driven(self.problem, self.index, self.wheels, self.tool_on), len(self.visited),
+                     len(self.points_mm) - len(self.visited), np.array(self.visited, int))
 
 
 def drive_smooth(problem: PlanningProblem, robot_index: int, points_mm: np.ndarray, solver: WindowSolver,

@@ -27,7 +27,8 @@ from . import __version__
 from .ergodic import FourierBasis, density_coefficients, point_coefficients
 from .errors import InputError
 from .manifest import Manifest
-from .pipeline import _rounded, move_into_place, partial_folder, plan_metrics, planner_for, sdf_cell_mm
+from .pipeline import (GATED_METHODS, _rounded, gate_result, move_into_place, partial_folder, plan_metrics,
+                       planner_for, sdf_cell_mm)
 from .plan import load_plan, sha256
 from .plan_writer import StreamingPlanWriter, check_plan_destination
 from .planners.base import PlanningProblem, RobotModel
@@ -124,7 +125,8 @@ def continuation_problem(plan_folder: Path, log_folder: Path, robot_ids: list[in
         timestep_s=step_s, horizon_s=max(horizon_s, step_s), execute_s=min(execute_s, max(horizon_s, step_s)),
         rate_hz=rate, communication=m.communication or "full", seed=int(m.seed or 0),
         min_separation_mm=float(rm.diameter_mm) + clearance, region=region,
-        prior_coefficients=prior, prior_time_s=len(history) / rate)
+        prior_coefficients=prior, prior_time_s=len(history) / rate, prior_points=history,
+        target_density=np.asarray(plan.target, float))
     summary = {"parent_planned_dimples": planned, "placed_dimples": int(len(placed_xy)),
                "remaining_dimples": int(remaining), "robots": kept, "duration_s": duration_s,
                "standing_robots": obstacles}
@@ -155,9 +157,10 @@ def ancestry(plan_folder: Path, named=()) -> tuple[np.ndarray | None, list[np.nd
 
 def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids=None, overwrite=False,
                        earlier_xy: np.ndarray | None = None, method: str = METHODS[0], lifted: bool = False,
-                       standing_poses=()) -> Manifest:
+                       standing_poses=(), dimple_gate: bool | None = None) -> Manifest:
     """Plan the rest with `method` (one of METHODS) and write it as a plan folder at `out`; returns the
-    new manifest."""
+    new manifest. dimple_gate: apply the dimple gate, with the placed dimples as fixed (None: as the
+    parent's job says)."""
     if method not in METHODS:
         raise InputError(f"--method {method!r}: the continuation planners are {', '.join(METHODS)}")
     out = Path(out)
@@ -165,12 +168,19 @@ def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids
     problem, kept, parent, logs, summary = continuation_problem(plan_folder, log_folder, robot_ids, earlier_xy, lifted,
                                                                standing_poses)
     step_ms = parent.manifest.step_ms
+    if dimple_gate is None:
+        dimple_gate = bool(parent.manifest.job.resolved.get("plan", {}).get("dimple_gate", False))
+    summary["dimple_gate"] = dimple_gate
     partial = partial_folder(out)
     shutil.rmtree(partial, ignore_errors=True)
     partial.mkdir()
     writer = StreamingPlanWriter(partial, kept, step_ms, parent.region)
     try:
-        result = planner_for(method)(problem, output=PlanOutput(problem, writer))
+        if dimple_gate and method in GATED_METHODS:
+            result = gate_result(problem, planner_for(method)(problem, output=PlanOutput(problem)),
+                                 PlanOutput(problem, writer))
+        else:
+            result = planner_for(method)(problem, output=PlanOutput(problem, writer))
         metrics = plan_metrics(result, problem)
         for row, rid in zip(metrics.get("per_robot", []), kept):
             row["id"] = rid

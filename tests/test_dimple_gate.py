@@ -37,6 +37,28 @@ def test_the_gate_lowers_the_metric_and_no_single_removal_would_lower_it_further
         assert metric_of(rest, phi, basis) >= after * (1 - 1e-9)
 
 
+def test_with_fixed_points_the_gate_judges_the_union_and_never_removes_them():
+    """Points placed before (a continuation's history) on the ring's left half: the gate keeps the new
+    points that complete the union, which a gate blind to them would judge otherwise."""
+    rng = np.random.default_rng(5)
+    W, H = 300.0, 200.0
+    basis = FourierBasis(10, W, H)
+    phi = density_coefficients(ring_density(60)[:40], basis)
+    fixed = rng.uniform([0, 0], [W / 2, H], (150, 2))
+    points = rng.uniform([0, 0], [W, H], (200, 2))
+    unit = np.arange(len(points))
+    keep = gate_units(points, unit, phi, basis, fixed)
+    blind = gate_units(points, unit, phi, basis)
+    union = np.concatenate([fixed, points[keep]])
+    after = metric_of(union, phi, basis)
+    assert after < metric_of(np.concatenate([fixed, points[blind]]), phi, basis)
+    assert after < 0.6 * metric_of(np.concatenate([fixed, points]), phi, basis)
+    assert not np.array_equal(keep, blind)
+    for u in np.flatnonzero(keep):                     # brute force on the union
+        rest = np.concatenate([fixed, points[keep & (unit != u)]])
+        assert metric_of(rest, phi, basis) >= after * (1 - 1e-9)
+
+
 def test_a_gated_plan_keeps_its_paths_and_fires_a_subset_nearer_the_target():
     problem = problem_from_polygons(500, 500, SQUARE, density=ring_density(), K=8, n_robots=2, duration_s=60.0,
                                     start_poses=[[100, 100, 0.0], [400, 400, 3.0]])

@@ -10,9 +10,10 @@ import pytest
 
 from ergofw import log as fwlog
 from ergofw import planfile
-from ergoplan.ergodic import ergodic_metric, point_coefficients
+from ergoplan.ergodic import FourierBasis, density_coefficients, ergodic_metric, point_coefficients
 from ergoplan.plan import load_plan
 from ergoplan.pipeline import planner_for
+from ergoplan.planners.dimple_gate import gated
 from ergoplan.replan import METHODS, continuation_problem
 from ergoplan.verify.synthetic import circle_commands, robot_from_commands, scene_plan, scene_robots
 
@@ -95,6 +96,41 @@ def test_the_placed_dimples_as_history_bring_the_union_closer_to_the_target(tmp_
     with_history = union_metric(problem)
     without = union_metric(dataclasses.replace(problem, prior_coefficients=None, prior_time_s=0.0))
     assert with_history < 0.7 * without, (with_history, without)
+
+
+def test_a_gated_continuation_counts_the_placed_dimples(cli, tmp_path):
+    """`replan --dimple-gate`: the gate judges the union with what was placed (the problem's prior
+    points; measured 0.0043 at 2K against 0.019 ungated and 0.038 for a gate blind to them, which
+    lifts the tool on twice as many steps); off by default, as the parent's job says."""
+    parent = tmp_path / "long.plan"
+    scene_plan(parent, long_robots())
+    logs = tmp_path / "logs"
+    placed = np.concatenate(list(partial_logs(parent, logs, long_robots(), 15.0).values()))
+    problem, *_ = continuation_problem(parent, logs, [1, 2])
+    assert np.allclose(problem.prior_points, placed, atol=1e-3)
+    result = planner_for("smc")(problem)
+    basis = FourierBasis(2 * problem.basis.K, problem.width_mm, problem.height_mm)
+    phi = density_coefficients(problem.target_density, basis)
+
+    def union(trajectories):
+        new = np.concatenate([t.dimples[:, 1:3] for t in trajectories])
+        return ergodic_metric(point_coefficients(np.concatenate([placed, new]), basis), phi, basis)
+
+    aware, _ = gated(problem, result.trajectories)
+    blind, _ = gated(dataclasses.replace(problem, prior_points=None), result.trajectories)
+    assert union(aware) < 0.5 * union(result.trajectories)
+    assert union(aware) < 0.5 * union(blind)         # blind, it lifts what completes the union
+    assert sum(len(t.dimples) for t in aware) > sum(len(t.dimples) for t in blind)
+
+    runs = {}
+    for name, flags in (("plain", ()), ("gate", ("--dimple-gate",))):
+        out = tmp_path / f"{name}.plan"
+        done = cli("replan", parent, "--as-built", logs, "-o", out, "--method", "smc", *flags, "--json")
+        assert done.code == 0, done.err
+        runs[name] = done.json()
+    assert runs["plain"]["dimple_gate"] is False and runs["gate"]["dimple_gate"] is True
+    assert runs["gate"]["planned_dimples"] < runs["plain"]["planned_dimples"]
+    assert load_plan(tmp_path / "gate.plan").manifest["continuation"]["dimple_gate"] is True
 
 
 def test_replan_bad_input_is_one_line_exit_2(cli, tmp_path):

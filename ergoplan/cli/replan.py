@@ -41,6 +41,10 @@ def replan(plan: Annotated[Path, opt.plan_folder("The plan folder the robots ran
            link: Annotated[list[Path], typer.Option("--link", help="A plan or log folder of the chain PLAN "
                                                                  "continues (when not beside it); repeatable.")]
            = None,
+           dimple_gate: Annotated[bool, typer.Option("--dimple-gate/--no-dimple-gate",
+                                                     help="Lift the tool where that brings the dimples, placed "
+                                                          "ones included, nearer the target (default: as the "
+                                                          "parent's job says).")] = None,
            overwrite: opt.Overwrite = False, json_output: opt.Json = False,
            quiet: Annotated[bool, opt.quiet("No table.")] = False) -> None:
     """Plan the remaining dimple budget from the robots' current poses, with the placed dimples as history.
@@ -50,7 +54,8 @@ def replan(plan: Annotated[Path, opt.plan_folder("The plan folder the robots ran
 
     earlier_xy, standing = ancestry(plan, link or ())
     manifest = write_continuation(plan, as_built, output, _ids(robots), overwrite, earlier_xy=earlier_xy,
-                                  method=method, lifted=lifted, standing_poses=standing)
+                                  method=method, lifted=lifted, standing_poses=standing,
+                                  dimple_gate=dimple_gate)
     doc = {"command": "replan", "plan": str(output), "plan_id": manifest["plan_id"],
            "parent_plan_id": manifest["parent_plan_id"], "continues_logs": manifest["continues_logs"],
            **manifest["continuation"], "planned_dimples": sum(int(r["dimples"]) for r in manifest["robots"])}

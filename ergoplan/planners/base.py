@@ -71,10 +71,12 @@ class PlanningProblem:
     min_dimple_spacing_mm: float = 0.17
     prior_coefficients: np.ndarray | None = field(default=None, repr=False, compare=False)
     prior_time_s: float = 0.0
+    prior_points: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     # prior_coefficients (K, K): the coefficients of what was already placed (a continuation plan's
     # history: the placed dimples' average of F_k / h_k), weighing as prior_time_s of tool-on time
     # (placed dimples / rate_hz) in the planner's running average. None: a plan from scratch.
+    # prior_points (P, 2): those dimples themselves, for what judges dimples at another K (the gate).
 
     def __post_init__(self) -> None:
         poses = np.array(self.start_poses, dtype=float)

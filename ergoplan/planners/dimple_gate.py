@@ -45,8 +45,10 @@ def step_units(problem: PlanningProblem, trajectories) -> tuple[np.ndarray, np.n
     return points, where, unit.reshape(-1)
 
 
-def gate_units(points: np.ndarray, unit: np.ndarray, phi_k: np.ndarray, basis: FourierBasis) -> np.ndarray:
-    """Which units (U,) to keep: greedy removal while the metric of the kept points falls."""
+def gate_units(points: np.ndarray, unit: np.ndarray, phi_k: np.ndarray, basis: FourierBasis,
+               fixed: np.ndarray | None = None) -> np.ndarray:
+    """Which units (U,) to keep: greedy removal while the metric of the kept points, with the `fixed`
+    points (F, 2; placed before, never removed), falls."""
     n_units = int(unit.max()) + 1 if len(unit) else 0
     if n_units < 2:
         return np.ones(n_units, bool)
@@ -65,6 +67,10 @@ def gate_units(points: np.ndarray, unit: np.ndarray, phi_k: np.ndarray, basis: F
     keep = np.ones(n_units, bool)
     total = (cx.T @ cy) / h
     n = float(len(points))
+    if fixed is not None and len(fixed):
+        total = total + (axis_cosines(fixed[:, 0], basis.K, basis.width_mm).T
+                         @ axis_cosines(fixed[:, 1], basis.K, basis.height_mm)) / h
+        n += float(len(fixed))
     batch = max(1, int(BATCH_FRACTION * n_units))
     while n > 1:
         r = total / n - phi_k
@@ -122,14 +128,16 @@ def pairs_within(unit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def gated(problem: PlanningProblem, trajectories, K_gate: int | None = None
           ) -> tuple[tuple[RobotTrajectory, ...], int]:
     """The trajectories with the tool lifted on the steps the gate drops (`gate_units` at K_gate, default
-    twice the problem's K, against the problem's target density), and how many dimples it dropped."""
+    twice the problem's K, against the problem's target density, with a continuation's placed dimples
+    counted as fixed), and how many dimples it dropped."""
     p = problem
     K_gate = K_gate or 2 * p.basis.K
     points, where, unit = step_units(p, trajectories)
     if not len(points):
         return tuple(trajectories), 0
     basis = FourierBasis(K_gate, p.width_mm, p.height_mm)
-    keep = gate_units(points, unit, density_coefficients(target_grid(p), basis), basis)
+    fixed = None if p.prior_points is None else np.asarray(p.prior_points, float).reshape(-1, 2)
+    keep = gate_units(points, unit, density_coefficients(target_grid(p), basis), basis, fixed)
     dropped = where[~keep[unit]]
     out = []
     for i, tr in enumerate(trajectories):

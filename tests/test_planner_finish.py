@@ -45,6 +45,9 @@ def test_window_is_whole_rounds_at_the_end_and_only_for_long_enough_runs():
     assert ergodic.finishing_window(two_robots(99.0), settings) == 0          # a window over a fifth of the run
     assert ergodic.finishing_window(two_robots(900.0), dataclasses.replace(settings, finish_s=1.0)) == 0
     assert ergodic.finishing_window(two_robots(900.0), dataclasses.replace(settings, finish_s=0.0)) == 0
+    default = ergodic.ErgodicSettings()                     # 60 s, or a fifth of a shorter run, not under 20 s
+    assert [ergodic.finishing_window(two_robots(t), default) for t in (900.0, 300.0, 150.0, 100.0, 99.0)] == \
+        [300, 300, 150, 100, 0]
     odd = two_robots(300.3)                                 # 1502 steps: rounds start at multiples of 5
     window = ergodic.finishing_window(odd, ergodic.ErgodicSettings(finish_s=WINDOW_S))
     assert (odd.steps - window) % odd.execute_steps == 0 and window >= 50

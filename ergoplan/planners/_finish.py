@@ -14,15 +14,18 @@ from .ergodic_settings import ErgodicSettings
 from .stats import SolverStats
 
 FINISH_GROUP = 2                    # robots whose finishing solves run side by side
+MIN_FINISH_S = 20.0                 # the window a run shorter than five times finish_s gets, at least
 
 
 def finishing_window(problem: PlanningProblem, settings: ErgodicSettings) -> int:
-    """Steps of the finishing window: `finish_s` rounded up to whole rounds (it starts at a round's
-    start); 0 (no window) when off, shorter than the horizon, or longer than a fifth of the run."""
+    """Steps of the finishing window: `finish_s`, or a fifth of the run when that is shorter (but not
+    under MIN_FINISH_S), rounded up to whole rounds (it starts at a round's start); 0 (no window) when
+    off, shorter than the horizon, or longer than a fifth of the run."""
     E, total = problem.execute_steps, problem.steps
     if settings.finish_s <= 0:
         return 0
-    steps = E * -(-int(round(settings.finish_s / problem.timestep_s)) // E)
+    window_s = min(settings.finish_s, max(problem.duration_s / 5.0, MIN_FINISH_S))
+    steps = E * -(-int(round(window_s / problem.timestep_s)) // E)
     steps += (total - steps) % E
     return steps if problem.horizon_steps <= steps and 5 * steps <= total else 0
 

@@ -21,14 +21,20 @@ separation is soft); capping the history (`history_cap_s`, alpha < 1) is much wo
 (`scale_separation`, off: measured to slow the robots and raise the metric) the separation weight
 follows the ergodic term, sum Lambda P^2 (at least 1).
 
-Finishing window (`finish_s`, 20 s; `replan_window` in planners/_finish.py): a 2 s horizon leaves the
-metric at the run's end wherever the last strokes happen to take it (dog, 900 s: between 1.0e-5 and 1.9e-5 over
-the last 20 s). The last `finish_s` are planned by the receding horizon as usual, held back, and then
-re-planned on the exact final metric, every robot's whole window as one NLP, and only then written.
-Measured on the reference job and dog (900 s, three start variants each: bench/variants.py), the
-final dimple metric falls from 4.7/9.1/6.1e-6 to 3.7/6.3/5.4e-6 on club and from 1.10/1.90/0.86e-5
-to 0.89/0.94/0.70e-5 on dog, for about 4 s of planning (a Gauss-Seidel turn of one robot at a time
-gave nearly the same figures in twice the time).
+Finishing window (`finish_s`, 60 s, or a fifth of a shorter run but at least 20 s; `replan_window` in
+planners/_finish.py): a 2 s horizon leaves the metric at the run's end wherever the last strokes happen
+to take it (dog, 900 s: between 1.0e-5 and 1.9e-5 over the last 20 s). The last `finish_s` are planned
+by the receding horizon as usual, held back, and then re-planned on the exact final metric, every
+robot's whole window as one NLP (`finish_passes` 3 turns, each solve capped at `finish_iter` 100
+iterations), and only then written. With a 20 s window (2 turns of 20 iterations), on the reference job
+and dog (900 s, three start variants each: bench/variants.py), the final dimple metric fell from
+4.7/9.1/6.1e-6 to 3.7/6.3/5.4e-6 on club and from 1.10/1.90/0.86e-5 to 0.89/0.94/0.70e-5 on dog. The
+longer window weighs more of the run: on the suite's jobs at their full durations (300-1800 s; the
+metric at the job's K, 20 s window with 2 turns of 20 iterations -> 60 s, 3 turns of 100) 02 1.16e-4 ->
+8.85e-5, 04 8.05e-5 -> 6.87e-5, 05 8.80e-5 -> 4.31e-5, 06 1.65e-4 -> 1.29e-4, 07 2.04e-4 -> 1.11e-4,
+08 1.80e-4 -> 1.04e-4, 09 6.85e-4 -> 2.77e-4, for 50-200 s more planning. Measured and left: on 02
+200 iterations gave the same plan, 6 turns 8.40e-5, and a 100 s window 9.05e-5 in 1,158 s; on 05 40
+iterations 4.89e-5 in the same time.
 
 Escape (`escape_stand_s`, planners/_escape.py): a robot whose tool point went less than 30 mm in 6 s
 with the tool on (pressed against a keep-out by a deficit across it) gets, for at most 20 s, a point

@@ -24,9 +24,9 @@ class ErgodicSettings:
     checkpoint: str | None = None        # file the run's state is saved to between rounds
     checkpoint_every_s: float = 60.0     # wall time between saves
     resume: bool = False                 # start from `checkpoint` instead of the beginning
-    finish_s: float = 20.0               # the last finish_s are re-planned on the final metric (0: off)
-    finish_passes: int = 2               # ... in this many turns of every robot
-    finish_iter: int = 20                # ... each a solve capped at this many iterations
+    finish_s: float = 60.0               # the last finish_s (at most a fifth of the run, at least 20 s)
+    finish_passes: int = 3               # ... are re-planned on the final metric in this many turns of every robot
+    finish_iter: int = 100               # ... each a solve capped at this many iterations
     escape_stand_s: float = 6.0          # a robot whose tool went less than escape_stand_mm in this long
     escape_stand_mm: float = 30.0        # ... (tool on) escapes (planners/_escape.py; 0 s: off)
     escape_s: float = 20.0               # ... for at most this long (planners/_escape.py)

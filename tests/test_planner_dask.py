@@ -90,8 +90,10 @@ def test_a_cluster_that_loses_every_worker_is_a_clear_error(problem, monkeypatch
                     os.kill(pid, signal.SIGKILL)
                 killed.append(True)
 
+        # the last attempt finds no workers, or (the scheduler not yet told) builds on dying ones
         with pytest.raises(RuntimeError, match=r"the Dask cluster at \S+ failed a round 3 times in a row "
-                                               r"\(lost or unreachable workers\); last error: .*no workers"):
+                                               r"\(lost or unreachable workers\); last error: .*(no workers|"
+                                               r"could not build the solver on any worker)"):
             plan(problem, progress=progress, settings=ErgodicSettings(cluster=cluster.scheduler_address))
         assert killed
 

@@ -163,11 +163,7 @@ def compile_job(job: Job, folder: Path, method: str | None = None, progress=None
     writer = StreamingPlanWriter(partial, range(1, problem.n_robots + 1), step_ms, density.region, fresh=not resume)
     started = time.perf_counter()
     try:
-        if job.plan.dimple_gate and method in GATED_METHODS:
-            result = gate_result(problem, planner(problem, progress=progress, output=PlanOutput(problem)),
-                                 PlanOutput(problem, writer))
-        else:
-            result = planner(problem, progress=progress, output=PlanOutput(problem, writer))
+        result = run_planner(planner, method, problem, writer, job.plan.dimple_gate, progress)
         wall_s = time.perf_counter() - started
         manifest = writer.finish(_manifest_base(job, problem, density, result, step_ms), density.values)
         build_info = {"created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -185,6 +181,16 @@ def compile_job(job: Job, folder: Path, method: str | None = None, progress=None
 
 
 GATED_METHODS = ("ergodic", "smc", "raster")        # the path planners: the stipple places dimples itself
+
+
+def run_planner(planner, method: str, problem: PlanningProblem, writer, dimple_gate: bool, progress=None
+                ) -> PlanResult:
+    """The planner's result streamed to `writer`; with `dimple_gate` (for GATED_METHODS) the plan is held in
+    memory until the gate has run, then written."""
+    if dimple_gate and method in GATED_METHODS:
+        return gate_result(problem, planner(problem, progress=progress, output=PlanOutput(problem)),
+                           PlanOutput(problem, writer))
+    return planner(problem, progress=progress, output=PlanOutput(problem, writer))
 
 
 def gate_result(problem: PlanningProblem, result: PlanResult, output: PlanOutput) -> PlanResult:

@@ -27,12 +27,11 @@ from . import __version__
 from .ergodic import FourierBasis, density_coefficients, point_coefficients
 from .errors import InputError
 from .manifest import Manifest
-from .pipeline import (GATED_METHODS, _rounded, gate_result, move_into_place, partial_folder, plan_metrics,
-                       planner_for, sdf_cell_mm)
+from .pipeline import (_rounded, move_into_place, partial_folder, plan_metrics, planner_for, run_planner,
+                       sdf_cell_mm)
 from .plan import load_plan, sha256
 from .plan_writer import StreamingPlanWriter, check_plan_destination
 from .planners.base import PlanningProblem, RobotModel
-from .planners.output import PlanOutput
 from .region import signed_distance_field
 from .verify.asbuilt import read_logs
 
@@ -176,11 +175,7 @@ def write_continuation(plan_folder: Path, log_folder: Path, out: Path, robot_ids
     partial.mkdir()
     writer = StreamingPlanWriter(partial, kept, step_ms, parent.region)
     try:
-        if dimple_gate and method in GATED_METHODS:
-            result = gate_result(problem, planner_for(method)(problem, output=PlanOutput(problem)),
-                                 PlanOutput(problem, writer))
-        else:
-            result = planner_for(method)(problem, output=PlanOutput(problem, writer))
+        result = run_planner(planner_for(method), method, problem, writer, dimple_gate)
         metrics = plan_metrics(result, problem)
         for row, rid in zip(metrics.get("per_robot", []), kept):
             row["id"] = rid

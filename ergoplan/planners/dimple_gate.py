@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..ergodic import FourierBasis, axis_cosines, density_coefficients
+from ..ergodic import FourierBasis, axis_cosines, coefficient_sums, density_coefficients
 from .base import PlanningProblem, RobotTrajectory, dimple_steps, target_grid, with_tool
 
 BATCH_FRACTION = 0.005
@@ -68,8 +68,7 @@ def gate_units(points: np.ndarray, unit: np.ndarray, phi_k: np.ndarray, basis: F
     total = (cx.T @ cy) / h
     n = float(len(points))
     if fixed is not None and len(fixed):
-        total = total + (axis_cosines(fixed[:, 0], basis.K, basis.width_mm).T
-                         @ axis_cosines(fixed[:, 1], basis.K, basis.height_mm)) / h
+        total = total + coefficient_sums(fixed, basis)
         n += float(len(fixed))
     batch = max(1, int(BATCH_FRACTION * n_units))
     while n > 1:

@@ -131,7 +131,8 @@ def build_job(d: dict, located: Located, path: Path, raw_bytes: bytes) -> tuple[
 
     p = fill_defaults(d.get("plan") or {}, job_schema(), job_schema()["properties"]["plan"])
     plan = PlanSettings(p["method"], p["communication"], int(p["fourier_terms"]), float(p["timestep_s"]),
-                        float(p["horizon_s"]), float(p["execute_s"]), int(p["seed"]), bool(p.get("dimple_gate", False)))
+                        float(p["horizon_s"]), float(p["execute_s"]), int(p["seed"]), bool(p.get("dimple_gate", False)),
+                        int(p["refine_sweeps"]))
     if plan.execute_s > plan.horizon_s:
         problem(("plan", "execute_s"), f"{plan.execute_s:g} s is longer than the horizon ({plan.horizon_s:g} s)")
     for name, value in (("horizon_s", plan.horizon_s), ("execute_s", plan.execute_s)):

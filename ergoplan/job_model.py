@@ -74,6 +74,7 @@ class PlanSettings:
     execute_s: float
     seed: int
     dimple_gate: bool = False        # lift the tool where that brings the dimples nearer (planners/dimple_gate.py)
+    refine_sweeps: int = 1           # ergodic: the run re-planned on the final metric this often (planners/_finish.py)
 
 
 @dataclass(frozen=True)

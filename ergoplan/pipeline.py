@@ -69,11 +69,11 @@ def build_problem(job: Job, density: Density) -> PlanningProblem:
         min_dimple_spacing_mm=job.min_dimple_spacing_mm)
 
 
-def _ergodic(cluster, checkpoint, resume, checkpoint_every_s):
+def _ergodic(cluster, checkpoint, resume, checkpoint_every_s, refine_sweeps):
     from .planners.ergodic import ErgodicSettings, plan as ergodic_plan
 
     settings = ErgodicSettings(workers=min(2, os.cpu_count() or 1), cluster=cluster, checkpoint=checkpoint,
-                               resume=resume, checkpoint_every_s=checkpoint_every_s)
+                               resume=resume, checkpoint_every_s=checkpoint_every_s, refine_sweeps=refine_sweeps)
 
     def plan(problem, progress=None, output=None):
         return ergodic_plan(problem, progress=progress, settings=settings, output=output)
@@ -99,15 +99,15 @@ PLANNERS = {"ergodic": _ergodic, "smc": _smc, "raster": _raster, "stipple": _sti
 
 
 def planner_for(method: str, cluster: str | None = None, checkpoint: str | None = None, resume: bool = False,
-                checkpoint_every_s: float = 60.0):
+                checkpoint_every_s: float = 60.0, refine_sweeps: int = 1):
     """The planner function `plan(problem, progress, output)` for a method; the ergodic one solves on
-    both cores, or on a Dask cluster, and saves its state to `checkpoint` as it goes (`resume`: start
-    from there). An unknown method is an input error."""
+    both cores, or on a Dask cluster, saves its state to `checkpoint` as it goes (`resume`: start from
+    there) and refines the run `refine_sweeps` times. An unknown method is an input error."""
     if method not in PLANNERS:
         raise InputError(f"method {method!r}: not a planner; expected one of {', '.join(PLANNERS)}")
     if resume and method != "ergodic":
         raise PlanningError(f"--resume is for the ergodic planner ({method} plans take seconds: compile again)")
-    return PLANNERS[method](cluster, checkpoint, resume, checkpoint_every_s)
+    return PLANNERS[method](cluster, checkpoint, resume, checkpoint_every_s, refine_sweeps)
 
 
 def partial_folder(folder: Path) -> Path:
@@ -154,7 +154,7 @@ def compile_job(job: Job, folder: Path, method: str | None = None, progress=None
     partial = partial_folder(folder)
     checkpoint = checkpoint_path(folder) if checkpoint_every_s is not None else None
     planner = planner_for(method, cluster, None if checkpoint is None else str(checkpoint), resume,
-                          checkpoint_every_s or 0.0)
+                          checkpoint_every_s or 0.0, job.plan.refine_sweeps)
     if not resume:
         shutil.rmtree(partial, ignore_errors=True)
         partial.mkdir()

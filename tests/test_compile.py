@@ -157,11 +157,15 @@ def test_tool_starting_in_a_hole_is_a_clear_error(tmp_path, cli):
 
 def test_overrides_from_the_command_line(tmp_path, cli):
     result = cli("compile", short_job(tmp_path), "-o", tmp_path / "a.plan", "--quiet", "--json", "--no-verify",
-                 "--comm", "none", "--robots", "3", "--duration", "3")
+                 "--comm", "none", "--robots", "3", "--duration", "3", "--refine", "0")
     assert result.code == 0, result.err
     summary = result.json()
     assert summary["communication"] == "none" and len(summary["robots"]) == 3
     assert all(r["records"] == 16 for r in summary["robots"])
+    manifest = json.loads((tmp_path / "a.plan" / "manifest.json").read_text())
+    assert manifest["job"]["resolved"]["plan"]["refine_sweeps"] == 0
+    bad = cli("compile", short_job(tmp_path), "-o", tmp_path / "b.plan", "--quiet", "--refine", "-1")
+    assert bad.code == 2 and "--refine" in bad.err and not (tmp_path / "b.plan").exists()
 
 
 def _job_with_acceptance(tmp_path, name, **acceptance):

@@ -93,6 +93,7 @@ BAD_JOBS = [
     ("placed fraction over 1", mutate(acceptance__min_placed_fraction=1.5),
      "acceptance.min_placed_fraction: 1.5 is greater than the maximum of 1"),
     ("tracking gate", mutate(acceptance__max_tracking_p95_mm="1 mm"), "acceptance.max_tracking_p95_mm: '1 mm' is not of type"),
+    ("refine sweeps", mutate(plan__refine_sweeps=-1), "plan.refine_sweeps: -1 is less than the minimum of 0"),
 ]
 
 
@@ -195,6 +196,8 @@ def test_defaults_are_filled_and_start_poses_spread(tmp_path):
     assert job.robots.diameter_mm == 75 and job.plan.communication == "full"
     assert job.safe_region.margin_mm == 2
     assert job.robots.headroom_fraction == 0.85 and job.robots.clearance_mm == 5
+    assert job.plan.refine_sweeps == 1
+    assert load_job(write_job(tmp_path, mutate(plan__refine_sweeps=3))).plan.refine_sweeps == 3
     a = job.acceptance
     assert (a.min_placed_fraction, a.max_as_built_ratio, a.max_tracking_p95_mm) == (0.98, 1.5, 1.0)
     starts = np.array([s[:2] for s in job.robots.start])

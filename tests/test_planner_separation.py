@@ -5,7 +5,7 @@ import pytest
 
 from ergoplan.planners._separation import conflicts, segment_pair_distance
 from ergoplan.planners.base import problem_from_polygons
-from ergoplan.planners.ergodic import plan
+from ergoplan.planners.ergodic import ErgodicSettings, plan
 
 
 def test_segment_distance_matches_dense_sampling():
@@ -62,7 +62,7 @@ def test_robots_without_communication_make_way_rather_than_gridlock():
     density = np.exp(-((xx - 200.0) ** 2 + (yy - 200.0) ** 2) / (2 * 45.0 ** 2))
     problem = problem_from_polygons(400.0, 400.0, [[10, 10], [390, 10], [390, 390], [10, 390]], density=density,
                                     K=10, n_robots=4, duration_s=120.0, communication="none", seed=2)
-    result = plan(problem)
+    result = plan(problem, settings=ErgodicSettings(refine_sweeps=0))     # the receding horizon's own yielding
     assert closest_approach_mm(result) >= problem.separation_mm - 0.5
     standing = [float(np.mean(np.abs(t.speed_mm_s) < 1.0)) for t in result.trajectories]
     assert np.mean(standing) < 0.3, standing

@@ -27,6 +27,9 @@ def compile_command(
         dimple_gate: bool = typer.Option(None, "--dimple-gate/--no-dimple-gate",
                                          help="Lift the tool where that brings the dimples nearer the target "
                                               "(ergodic, smc, raster; overrides the job's plan.dimple_gate)."),
+        refine: int = typer.Option(None, "--refine", min=0, max=10,
+                                   help="Ergodic, runs over 100 s: re-plan the whole run on the final metric this "
+                                        "many times over (0: off; overrides the job's plan.refine_sweeps)."),
         cluster: Annotated[str, opt.cluster("Dask scheduler address (tcp://HOST:8786) to solve on.")] = None,
         overwrite: opt.Overwrite = False,
         resume: bool = typer.Option(False, "--resume", help="Continue an interrupted compile from its checkpoint "
@@ -46,7 +49,7 @@ def compile_command(
     from ..verify import verify_compiled, write_report
 
     overrides = {"plan.communication": comm, "plan.seed": seed, "plan.method": method,
-                 "plan.fourier_terms": fourier_terms, "plan.dimple_gate": dimple_gate, "dimpling.duration_s": duration}
+                 "plan.fourier_terms": fourier_terms, "plan.dimple_gate": dimple_gate, "plan.refine_sweeps": refine, "dimpling.duration_s": duration}
     if robots is not None:
         overrides["robots.count"] = robots
     job = load_job(job_file, overrides=overrides, drop_start=robots is not None)

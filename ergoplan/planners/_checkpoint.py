@@ -16,14 +16,15 @@ from .base import PlanningError, PlanningProblem
 from .ergodic_settings import ErgodicSettings
 from .stats import SolverStats
 
-CHECKPOINT_FORMAT = "ergoplan-checkpoint/6"      # 6: with the escapes' state (5: RunState without it)
+CHECKPOINT_FORMAT = "ergoplan-checkpoint/7"      # 7: with the held rounds (6: the escapes' state)
 
 
 @dataclass
 class RunState:
     """What a run carries from one round to the next; a checkpoint is this state, pickled, with the
     output's (its sums and where its files end). A solve is a pure function of its inputs, so a run
-    resumed from it ends with the same files. Nothing here grows with the run's length."""
+    resumed from it ends with the same files. Only the held rounds (those the finishing window and the
+    refinement re-plan before they are written) grow with the run's length."""
 
     rnd: int
     x_now: np.ndarray          # (N, 3) poses at the round's start
@@ -37,6 +38,8 @@ class RunState:
     stats: SolverStats
     output: dict | None = None
     escapes: object | None = None       # _escape.EscapeState (None: a fresh one)
+    held: list = dataclasses.field(default_factory=list)   # rounds (poses, wheels, tools) not yet written
+    held_known: object | None = None    # _finish.Known: what lies before the held rounds
 
     @classmethod
     def initial(cls, problem: PlanningProblem) -> "RunState":

@@ -1,20 +1,24 @@
-"""The ergodic planner's finishing window: the last `finish_s` of the run, planned by the receding
-horizon, held back and re-planned on the exact final metric before they are written (see
-planners/ergodic.py's docstring for the measured gain)."""
+"""Re-planning blocks of a planned run on the exact final metric: the finishing window (the last
+`finish_s`) and the refinement sweeps over the whole run (`refine_sweeps` of `refine_s` blocks); see
+planners/ergodic.py's docstring for what each gained."""
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 
 from ..ergodic import ergodic_metric, sums_per_robot
+from .arc_inside import ends_have_room
 from ._separation import min_pair_distances, nearest_peers
 from ._step import ACCEPT_STATUS, FinishTask, RobotStepper
-from .base import PlanningProblem, segment_dimples, tool_point
+from .base import PlanningProblem, segment_dimples, tool_point, tool_step_length_mm
 from .ergodic_settings import ErgodicSettings
 from .stats import SolverStats
 
-FINISH_GROUP = 2                    # robots whose finishing solves run side by side
+FINISH_GROUP = 2                    # robots whose block solves run side by side
 MIN_FINISH_S = 20.0                 # the window a run shorter than five times finish_s gets, at least
+END_POSE_TOL_MM = 0.5               # a pinned block end the solve missed by more is refused
 
 
 def finishing_window(problem: PlanningProblem, settings: ErgodicSettings) -> int:
@@ -30,88 +34,139 @@ def finishing_window(problem: PlanningProblem, settings: ErgodicSettings) -> int
     return steps if problem.horizon_steps <= steps and 5 * steps <= total else 0
 
 
-def replan_window(problem: PlanningProblem, stepper: RobotStepper, pool, settings: ErgodicSettings, start,
-                  dimples_before, poses: np.ndarray, wheels: np.ndarray, tools: np.ndarray):
-    """The window's plans (poses (N, m+1, 3), wheels (N, m, 2)) re-planned on the exact final metric, and
-    the solver counts of the re-planning.
+def refine_blocks(problem: PlanningProblem, settings: ErgodicSettings) -> list[tuple[int, int]]:
+    """The refinement's blocks (first step, end step) tiling the whole run in near-equal lengths of
+    about `refine_s`; none when the sweeps are off or the run has no finishing window (too short)."""
+    if settings.refine_sweeps <= 0 or settings.refine_s <= 0 or not finishing_window(problem, settings):
+        return []
+    total = problem.steps
+    count = max(1, int(round(total * problem.timestep_s / settings.refine_s)))
+    edges = np.linspace(0, total, count + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
-    The receding horizon sees 2 s ahead, so the metric at the run's end is the level its last strokes
-    happen to leave (on dog it swings 1.0-1.9e-5 over the last 20 s). Here the robots, two at a time
-    (the pair's solves run in parallel), `finish_passes` times over, each solve one NLP over the whole
-    window, warm-started from their current window plans, with alpha = 1 and P from the history before
-    the window plus the other robots' current window plans: the residual is then exactly the final
-    coefficients' error (times the run's tool-on time over the window's). A new plan is kept only if
-    the tool was on over the robot's whole window, the exact safety check passes on every step, the
-    final metric of the dimples (`dimples_before`: their sums and counts before the window, per robot;
-    with every plan kept so far) falls, and it comes no closer to any peer than the separation limit
-    or its previous plan did; otherwise the previous plan stays. The dimples decide, not the NLP's
-    0.2 s samples: on the one-robot gradient job, whose K = 24 modes over 200 mm are finer than a
-    step's 15 mm, a window better at its samples left the dimples worse (2.35e-6 -> 2.64e-6). The
-    pairs are fixed, so the plan does not depend on where the solves ran."""
-    x_start, u_start, hist_sum, hist_time = start
+
+class Known(NamedTuple):
+    """What lies before the re-planned steps: per robot the tool-on path sums (N, K, K) and seconds
+    (N,), the dimple sums (N, K, K) and counts (N,), and the command held before them (N, 2)."""
+
+    path_sums: np.ndarray
+    path_time: np.ndarray
+    dimple_sums: np.ndarray
+    dimple_counts: np.ndarray
+    u_before: np.ndarray
+
+
+def replan_blocks(problem: PlanningProblem, stepper: RobotStepper, pool, known: Known, k_start: int,
+                  poses: np.ndarray, wheels: np.ndarray, tools: np.ndarray, blocks: list[tuple[int, int]],
+                  passes: int, max_iter: int):
+    """The run's steps from `k_start` to its end (poses (N, m+1, 3), wheels (N, m, 2), tools (N, m)),
+    each block (first, end step, counted from k_start) re-planned `passes` times over on the exact final
+    metric; returns the new poses, wheels and the solver counts.
+
+    The receding horizon sees 2 s ahead, so the metric at the run's end is the level its strokes happen
+    to leave. Here, block by block in time order, the robots two at a time (the pair's solves run in
+    parallel) each solve one NLP over the whole block, warm-started from their current plans, with
+    alpha = 1 and P from everything else planned (before, after and the other robots): the residual is
+    then exactly the final coefficients' error (times the run's tool-on time over the block's). A block
+    before the run's end keeps its end: the last pose and the next command within one acceleration step
+    are bounds of the solve, and the rest of the robot's plan is driven again, by its own commands, from
+    the pose the solve reached (within END_POSE_TOL_MM). A new block is kept only if the tool was on
+    over all of it, the exact safety check passes on every step it changes, the final metric of the
+    dimples falls, and it comes no closer to any peer than the separation limit or its previous plan
+    did; otherwise the previous plan stays. The dimples decide, not the NLP's 0.2 s samples: on the
+    one-robot gradient job, whose K = 24 modes over 200 mm are finer than a step's 15 mm, a window
+    better at its samples left the dimples worse (2.35e-6 -> 2.64e-6). The pairs are fixed, so the plan
+    does not depend on where the solves ran."""
     N, m = wheels.shape[:2]
     dt, robot, basis = problem.timestep_s, problem.robot, problem.basis
     phi = np.asarray(problem.phi_k, float)
-    T_w = m * dt
     checker = stepper.checker
-    n_peers = min(N - 1, settings.nlp.max_peers)
+    n_peers = min(N - 1, stepper.nlp.settings.max_peers)
     poses, wheels = poses.copy(), wheels.copy()
-    sums = dt * sums_per_robot(tool_point(poses[:, 1:], robot.tool_offset_mm), basis, tools)
-    times = dt * tools.sum(axis=1)
-    t_s = (problem.steps - m + np.arange(m + 1)) * dt
-    dimple_sums_before, dimple_counts_before = dimples_before
+    t_s = (k_start + np.arange(m + 1)) * dt
+    full = problem.communication == "full"
 
-    def window_dimples(pose, wheel, tool):
-        """Sums (N', K, K) and counts (N',) of the window's dimples of plans (N', m + 1, 3), (N', m, 2)."""
-        _, xy, placed = segment_dimples(t_s, pose, wheel, tool, problem.rate_hz, robot)
-        return sums_per_robot(xy, basis, placed), placed.sum(axis=1)
+    def path_sums(i, a, b, pose):
+        """dt-weighted sums of robot i's tool-on end points over steps a..b-1 of a plan `pose` from a."""
+        return dt * sums_per_robot(tool_point(pose[None, 1:], robot.tool_offset_mm), basis, tools[i:i + 1, a:b])[0]
 
-    d_sums, d_counts = window_dimples(poses, wheels, tools)
+    def dimples(i, a, pose, wheel):
+        """Sums and count of robot i's dimples from step a to the end, on a plan from a."""
+        _, xy, placed = segment_dimples(t_s[a:], pose[None], wheel[None], tools[i:i + 1, a:], problem.rate_hz, robot)
+        return sums_per_robot(xy, basis, placed)[0], int(placed.sum())
 
-    def dimple_metric(i, sum_i, count_i):
-        """The final dimple metric with robot i's window dimples replaced (collective with full
+    p_sums = np.stack([path_sums(i, 0, m, poses[i]) for i in range(N)])
+    p_time = dt * tools.sum(axis=1)
+    d_sums, d_counts = map(np.array, zip(*(dimples(i, 0, poses[i], wheels[i]) for i in range(N))))
+
+    def final_metric(i, sum_i, count_i):
+        """The dimples' final metric with robot i's held dimples replaced (the collective's with full
         communication, its own without)."""
-        if problem.communication == "full":
-            S = dimple_sums_before.sum(0) + d_sums.sum(0) - d_sums[i] + sum_i
-            C = dimple_counts_before.sum() + d_counts.sum() - d_counts[i] + count_i
+        if full:
+            S = known.dimple_sums.sum(0) + d_sums.sum(0) - d_sums[i] + sum_i
+            C = known.dimple_counts.sum() + d_counts.sum() - d_counts[i] + count_i
         else:
-            S, C = dimple_sums_before[i] + sum_i, dimple_counts_before[i] + count_i
+            S, C = known.dimple_sums[i] + sum_i, known.dimple_counts[i] + count_i
         return ergodic_metric(S / max(C, 1), phi, basis)
 
-    def known(i):
-        if problem.communication == "full":
-            return hist_sum.sum(0) + sums.sum(0) - sums[i], hist_time.sum() + times.sum() - times[i]
-        return hist_sum[i], hist_time[i]
+    def task(i, a, b):
+        block = path_sums(i, a, b, poses[i, a:b + 1])
+        if full:
+            S = known.path_sums.sum(0) + p_sums.sum(0) - block
+            M = known.path_time.sum() + p_time.sum() - dt * tools[i, a:b].sum()
+        else:
+            S, M = known.path_sums[i] + p_sums[i] - block, known.path_time[i] + p_time[i] - dt * tools[i, a:b].sum()
+        peers = poses[nearest_peers(poses[:, a], i, n_peers), a + 1:b + 1, :2]
+        end = None if b == m else (poses[i, b].copy(), wheels[i, b].copy())
+        return FinishTask(poses[i, a], u_at(i, a), (S - phi * M) / ((b - a) * dt) - phi, peers, wheels[i, a:b],
+                          poses[i, a + 1:b + 1], max_iter, end)
 
-    def task(i):
-        S, M = known(i)
-        peers = poses[nearest_peers(x_start, i, n_peers), 1:, :2]
-        return FinishTask(x_start[i], u_start[i], (S - phi * M) / T_w - phi, peers, wheels[i], poses[i, 1:],
-                          settings.finish_iter)
+    def u_at(i, a):
+        return wheels[i, a - 1] if a > 0 else known.u_before[i]
 
-    order = [int(i) for i in np.nonzero(np.all(tools, axis=1))[0]]
-    groups = [order[g:g + FINISH_GROUP] for g in range(0, len(order), FINISH_GROUP)]
+    def tool_safe(i, a, cmd, states):
+        """Whether robot i's plan from step a (commands, states after each) keeps the body on the
+        workpiece and, where its tool is on, the tool's path inside the region."""
+        if np.any(states[:, :2] < checker.lo - 1e-3) or np.any(states[:, :2] > checker.hi + 1e-3):
+            return False
+        on = tools[i, a:]
+        pts = tool_point(np.vstack([poses[i, a], states]), robot.tool_offset_mm)
+        d = checker.distance(pts)
+        half = 0.5 * tool_step_length_mm(cmd, dt, robot)
+        return bool(np.all(ends_have_room(d[:-1][on], d[1:][on], half[on] - 1e-6)))
+
     stats = SolverStats()
-    for _ in range(settings.finish_passes):
-        for group in groups:
-            for i, (controls, status, iters) in zip(group, pool.solve_all([task(i) for i in group])):
-                stats += SolverStats(solves=1, iterations=iters)
-                if controls is None or status not in ACCEPT_STATUS:
-                    continue
-                cmd = checker.clip(u_start[i], controls)
-                states = checker.simulate(x_start[i], cmd)
-                if not checker.safe(x_start[i], cmd, states, True):
-                    continue
-                new_poses = np.vstack([x_start[i][None], states])[None]
-                new_d_sum, new_d_count = window_dimples(new_poses, cmd[None], tools[i][None])
-                if dimple_metric(i, new_d_sum[0], new_d_count[0]) >= dimple_metric(i, d_sums[i], d_counts[i]):
-                    continue
-                trial = poses[:, :, :2].copy()
-                trial[i, 1:] = states[:, :2]
-                before, after = min_pair_distances(poses[:, :, :2])[i], min_pair_distances(trial)[i]
-                if np.any(after < np.minimum(problem.separation_mm, before)):
-                    continue
-                wheels[i], poses[i, 1:] = cmd, states
-                sums[i] = dt * sums_per_robot(tool_point(states[None], robot.tool_offset_mm), basis)[0]
-                d_sums[i], d_counts[i] = new_d_sum[0], new_d_count[0]
+    for _ in range(passes):
+        for a, b in blocks:
+            order = [i for i in range(N) if np.all(tools[i, a:b])]
+            for g in range(0, len(order), FINISH_GROUP):
+                group = order[g:g + FINISH_GROUP]
+                for i, (controls, status, iters) in zip(group, pool.solve_all([task(i, a, b) for i in group])):
+                    stats += SolverStats(solves=1, iterations=iters)
+                    if controls is None or status not in ACCEPT_STATUS:
+                        continue
+                    cmd = checker.clip(u_at(i, a), controls)
+                    states = checker.simulate(poses[i, a], cmd)
+                    if b < m:
+                        if (np.abs(cmd[-1] - wheels[i, b]).max() > checker.a_dt + 1e-9
+                                or np.abs(states[-1] - poses[i, b]).max() > END_POSE_TOL_MM):
+                            continue
+                        cmd = np.vstack([cmd, wheels[i, b:]])
+                        states = np.vstack([states, checker.simulate(states[-1], wheels[i, b:])])
+                    if not tool_safe(i, a, cmd, states):
+                        continue
+                    new_pose = np.vstack([poses[i, a][None], states])
+                    sum_i, count_i = dimples(i, a, new_pose, cmd)
+                    old_sum, old_count = dimples(i, a, poses[i, a:], wheels[i, a:])
+                    sum_i, count_i = d_sums[i] - old_sum + sum_i, d_counts[i] - old_count + count_i
+                    if final_metric(i, sum_i, count_i) >= final_metric(i, d_sums[i], d_counts[i]):
+                        continue
+                    trial = poses[:, a:, :2].copy()
+                    trial[i, 1:] = states[:, :2]
+                    before, after = min_pair_distances(poses[:, a:, :2])[i], min_pair_distances(trial)[i]
+                    if np.any(after < np.minimum(problem.separation_mm, before)):
+                        continue
+                    p_sums[i] += path_sums(i, a, m, new_pose) - path_sums(i, a, m, poses[i, a:])
+                    wheels[i, a:], poses[i, a + 1:] = cmd, states
+                    d_sums[i], d_counts[i] = sum_i, count_i
     return poses, wheels, stats

@@ -168,5 +168,9 @@ class HorizonNlp:
     def pack(self, controls: np.ndarray, states: np.ndarray) -> np.ndarray:
         return self.shooting.pack(controls, states)
 
+    def stage_slice(self, t: int) -> slice:
+        """Stage t's place in the decision vector: its command (2) then the state after it (3)."""
+        return self.shooting.stage_slice(t)
+
     def shift_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         return self.shooting.shift_multipliers(lam_x, lam_g, k)

@@ -202,6 +202,9 @@ class MultipleShooting:
     def pack(self, controls: np.ndarray, states: np.ndarray) -> np.ndarray:
         return np.hstack([controls, states]).ravel()
 
+    def stage_slice(self, t: int) -> slice:
+        return slice(t * STAGE, (t + 1) * STAGE)
+
     def shift_multipliers(self, lam_x: np.ndarray, lam_g: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Shift stage blocks by k, repeating the last block (the shifted warm start)."""
         stage = STAGE

@@ -46,9 +46,11 @@ class StepTask:
 
 @dataclass(frozen=True)
 class FinishTask:
-    """A finishing-window solve (planners/ergodic.py): the robot's pose and last command at the window's
-    start, the offset P of the known sums, the nearest peers' window centres (p, m, 2), its current
-    window plan (controls (m, 2), states (m, 3)) as the warm start, and the iteration cap."""
+    """A block's solve on the final metric (planners/_finish.py): the robot's pose and last command at
+    the block's start, the offset P of the known sums, the nearest peers' block centres (p, m, 2), its
+    current block plan (controls (m, 2), states (m, 3)) as the warm start, the iteration cap, and the
+    block's pinned end (the pose after it (3,) and the command that follows (2,)), or None at the run's
+    end, where the robot brakes to rest."""
 
     x0: np.ndarray
     u_prev: np.ndarray
@@ -57,6 +59,7 @@ class FinishTask:
     controls: np.ndarray
     states: np.ndarray
     max_iter: int
+    end: tuple[np.ndarray, np.ndarray] | None = None
 
 
 class StepResult(NamedTuple):
@@ -110,13 +113,24 @@ class RobotStepper:
         return self._finishing[steps, max_iter]
 
     def finish(self, task: FinishTask) -> FinishResult:
-        """A finishing solve (the planner checks its answer)."""
+        """A block's solve (the planner checks its answer): braking to rest at the run's end, else with
+        the last pose fixed and the last command within an acceleration step of the next one."""
         m = len(task.controls)
         nlp = self.finishing_nlp(m, task.max_iter)
-        speed_limit = np.clip((m - np.arange(m)) * self.checker.a_dt, 0.0, self.checker.vmax)
+        a_dt, vmax = self.checker.a_dt, self.checker.vmax
         params = nlp.params(task.x0, task.u_prev, task.P, task.peers)
-        sol = nlp.solve(nlp.job(params, nlp.pack(task.controls, task.states), nlp.lbg(0.0, 0.0),
-                                speed_limit=speed_limit))
+        w0 = nlp.pack(task.controls, task.states)
+        if task.end is None:
+            job = nlp.job(params, w0, nlp.lbg(0.0, 0.0), speed_limit=np.clip((m - np.arange(m)) * a_dt, 0.0, vmax))
+        else:
+            job = nlp.job(params, w0, nlp.lbg(0.0, 0.0))
+            pose, u_next = task.end
+            lbx, ubx = job.lbx.copy(), job.ubx.copy()
+            last = nlp.stage_slice(m - 1)
+            lbx[last] = np.r_[np.maximum(u_next - a_dt, -vmax), pose]
+            ubx[last] = np.r_[np.minimum(u_next + a_dt, vmax), pose]
+            job = replace(job, lbx=lbx, ubx=ubx)
+        sol = nlp.solve(job)
         return FinishResult(nlp.split(sol.w)[0] if np.all(np.isfinite(sol.w)) else None, sol.status, sol.iterations)
 
     def __call__(self, task: StepTask | FinishTask) -> StepResult | FinishResult:

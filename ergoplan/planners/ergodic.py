@@ -36,6 +36,16 @@ metric at the job's K, 20 s window with 2 turns of 20 iterations -> 60 s, 3 turn
 200 iterations gave the same plan, 6 turns 8.40e-5, and a 100 s window 9.05e-5 in 1,158 s; on 05 40
 iterations 4.89e-5 in the same time.
 
+Refinement (`refine_sweeps` 1, blocks of about `refine_s` 60 s, `refine_iter` 100; runs with a finishing
+window; `replan_blocks` in planners/_finish.py): after the window, the whole run is held and re-planned
+the same way, block by block in time order, each robot's block one NLP on the exact final metric with
+its last pose and the next command pinned (bounds of the solve), the rest of its plan driven again by
+its own commands from where the block ends. The receding horizon weighs the run's deficits only 2 s
+ahead; here every block answers the final metric. Measured (the metric at the job's K, 60 s blocks):
+suite-7-02-photo (4 robots, 300 s) 8.85e-5 -> 4.52e-5 with one sweep (13 of 19 blocks kept);
+suite-7-09-photo (1 robot, 300 s) 2.77e-4 -> 2.03e-4, 2.02e-4, 1.12e-4 after one, two and three sweeps
+(the first sweeps keep 1-2 of 5 blocks: the NLP's 0.2 s samples and the 3.9 Hz dimples disagree).
+
 Escape (`escape_stand_s`, planners/_escape.py): a robot whose tool point went less than 30 mm in 6 s
 with the tool on (pressed against a keep-out by a deficit across it) gets, for at most 20 s, a point
 target moving along the shortest path in the region to the largest coverage deficit. On
@@ -67,7 +77,7 @@ import numpy as np
 from ..ergodic import ergodic_metric, sums_per_robot
 from ._checkpoint import RunState, load_checkpoint, run_fingerprint, save_checkpoint
 from ._escape import Escapes
-from ._finish import finishing_window, replan_window
+from ._finish import Known, finishing_window, refine_blocks, replan_blocks
 from ._nlp import HorizonNlp
 from ._separation import nearest_peers, repair_separation
 from ._step import RobotStepper, StepTask
@@ -121,13 +131,15 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
     rounds = -(-total // E)
     window = finishing_window(problem, settings)
     k_window = total - window
-    held, at_window = [], None        # the window's rounds, emitted after its re-planning
+    refine = refine_blocks(problem, settings)
+    k_hold = 0 if refine else k_window      # rounds from here on are held, re-planned, then written
     for rnd in range(state.rnd, rounds):
         k0 = rnd * E
         steps = min(E, total - k0)
         x_now = state.x_now
-        if window and k0 == k_window:
-            at_window = (x_now.copy(), u_prev.copy(), hist_sum.copy(), hist_time.copy())
+        if (window or refine) and k0 == k_hold:
+            state.held_known = Known(hist_sum.copy(), hist_time.copy(), output.dimple_sums.copy(),
+                                     output.dimple_counts.copy(), u_prev.copy())
 
         # ---- what each robot knows (from the end of the previous round)
         tools_now = tool_point(x_now, robot.tool_offset_mm)
@@ -192,10 +204,10 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
         seg_poses = np.concatenate([x_now[:, None], np.stack([decided[i][1][:steps] for i in range(N)])], axis=1)
         seg_tool = np.array([bool(decided[i][2]) for i in range(N)])
         seg_tools = np.repeat(seg_tool[:, None], steps, axis=1)
-        if at_window is None:
+        if state.held_known is None:
             output.add_steps(k0, seg_poses, seg_wheels, seg_tools)
         else:
-            held.append((seg_poses, seg_wheels, seg_tools))
+            state.held.append((seg_poses, seg_wheels, seg_tools))
         u_prev[:] = seg_wheels[:, -1]
         pts = tool_point(seg_poses[:, 1:], robot.tool_offset_mm)
         hist_sum += (dt * seg_tool)[:, None, None] * sums_per_robot(pts, basis)
@@ -203,7 +215,7 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
         state.x_now, state.tool_last = seg_poses[:, -1].copy(), seg_tool
         escapes.observe(rnd, pts[:, -1], seg_tool, lambda i: known_coverage(problem, hist_sum, hist_time, i))
         state.rnd = rnd + 1
-        if settings.checkpoint and at_window is None and time.perf_counter() - saved_at >= settings.checkpoint_every_s:
+        if settings.checkpoint and time.perf_counter() - saved_at >= settings.checkpoint_every_s:
             state.output = output.snapshot()
             save_checkpoint(settings.checkpoint, fingerprint, state)
             saved_at = time.perf_counter()
@@ -213,16 +225,8 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
                 if hist_time.sum() > 0 else float("nan")
             progress(done, problem.duration_s, metric)
 
-    if held:
-        poses = np.concatenate([held[0][0][:, :1]] + [seg[0][:, 1:] for seg in held], axis=1)
-        wheels = np.concatenate([seg[1] for seg in held], axis=1)
-        tools = np.concatenate([seg[2] for seg in held], axis=1)
-        poses, wheels, window_stats = replan_window(problem, stepper, pool, settings, at_window,
-                                                    (output.dimple_sums.copy(), output.dimple_counts.copy()),
-                                                    poses, wheels, tools)
-        state.stats += window_stats
-        output.add_steps(k_window, poses, wheels, tools)
-        state.x_now = poses[:, -1].copy()
+    if state.held:
+        state.x_now = _replan_held(problem, stepper, pool, settings, state, output, k_hold, window, refine)
     # last record: tool flag as it would be for a next step
     tools_end = tool_point(state.x_now, robot.tool_offset_mm)
     output.finish(state.x_now, state.tool_last & (checker.distance(tools_end) >= 0))
@@ -230,6 +234,27 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
         state.stats += SolverStats(notes=(f"ergodic: {escapes.state.count} escapes of a robot standing with "
                                           f"its tool on (planners/_escape.py)",))
     return state.stats
+
+
+def _replan_held(problem, stepper, pool, settings, state, output: PlanOutput, k_hold: int, window: int,
+                 refine: list) -> np.ndarray:
+    """The held rounds re-planned (the finishing window, then the refinement sweeps) and written;
+    the poses at the run's end."""
+    held = state.held
+    poses = np.concatenate([held[0][0][:, :1]] + [seg[0][:, 1:] for seg in held], axis=1)
+    wheels = np.concatenate([seg[1] for seg in held], axis=1)
+    tools = np.concatenate([seg[2] for seg in held], axis=1)
+    m = wheels.shape[1]
+    if window:
+        poses, wheels, stats = replan_blocks(problem, stepper, pool, state.held_known, k_hold, poses, wheels,
+                                             tools, [(m - window, m)], settings.finish_passes, settings.finish_iter)
+        state.stats += stats
+    if refine:
+        poses, wheels, stats = replan_blocks(problem, stepper, pool, state.held_known, k_hold, poses, wheels,
+                                             tools, refine, settings.refine_sweeps, settings.refine_iter)
+        state.stats += stats
+    output.add_steps(k_hold, poses, wheels, tools)
+    return poses[:, -1].copy()
 
 
 def known_offset(S: np.ndarray, known_s: float, phi: np.ndarray, horizon_s: float,

@@ -16,8 +16,12 @@ from .base import PlanningProblem, SafetyChecker, brake
 from .stats import SolverStats
 
 # the finishing window's objective is small (alpha = 1): unscaled, IPOPT called it acceptable after as
-# few as 6 iterations (dog, two passes: 8.7e-6 against 8.3e-6 scaled)
-FINISH_IPOPT = (("ipopt.obj_scaling_factor", 100.0),)
+# few as 6 iterations (dog, two passes: 8.7e-6 against 8.3e-6 scaled). A block's ergodic term couples all
+# its stages, so an exact or Gauss-Newton Hessian is a dense (2m)^2 block that MUMPS factorizes every
+# iteration; IPOPT's limited-memory (L-BFGS) Hessian keeps the KKT system banded. Measured on one 300-step
+# block (K = 8): Gauss-Newton 100 iterations 54 s, cost 0.112 -> 2.1e-2; L-BFGS 100 iterations 8.7 s,
+# 2.2e-2; 300 iterations 25 s, 4.5e-3 (a history of 20 instead of 6: 4.0e-3 in 67 s)
+FINISH_IPOPT = (("ipopt.obj_scaling_factor", 100.0), ("ipopt.hessian_approximation", "limited-memory"))
 ACCEPT_STATUS = {"Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
                  "Search_Direction_Becomes_Too_Small"}
 
@@ -102,13 +106,13 @@ class RobotStepper:
         return (cmd, states) if self.checker.safe(x0, cmd[:steps], states[:steps], tool_on) else None
 
     def finishing_nlp(self, steps: int, max_iter: int) -> HorizonNlp:
-        """The NLP over a finishing window of `steps`, capped at max_iter (built on first use, with
-        numpy's Gauss-Newton block: interpreted, since compiling a 100-step NLP takes minutes)."""
+        """The NLP over a block of `steps`, capped at max_iter (built on first use; interpreted, since
+        compiling a 300-step NLP takes minutes, and with IPOPT's limited-memory Hessian, FINISH_IPOPT)."""
         if (steps, max_iter) not in self._finishing:
             settings = self.nlp.settings
             self._finishing[steps, max_iter] = HorizonNlp(
                 replace(self.problem, horizon_s=steps * self.problem.timestep_s),
-                replace(settings, jit=False, numpy_gauss_newton=True, max_iter=max_iter,
+                replace(settings, jit=False, hessian="ad", max_iter=max_iter,
                         ipopt_options=settings.ipopt_options + FINISH_IPOPT))
         return self._finishing[steps, max_iter]
 

@@ -21,11 +21,11 @@ separation is soft); capping the history (`history_cap_s`, alpha < 1) is much wo
 (`scale_separation`, off: measured to slow the robots and raise the metric) the separation weight
 follows the ergodic term, sum Lambda P^2 (at least 1).
 
-Finishing window (`finish_s`, 60 s, or a fifth of a shorter run but at least 20 s; `replan_window` in
+Finishing window (`finish_s`, 60 s, or a fifth of a shorter run but at least 20 s; `replan_blocks` in
 planners/_finish.py): a 2 s horizon leaves the metric at the run's end wherever the last strokes happen
 to take it (dog, 900 s: between 1.0e-5 and 1.9e-5 over the last 20 s). The last `finish_s` are planned
 by the receding horizon as usual, held back, and then re-planned on the exact final metric, every
-robot's whole window as one NLP (`finish_passes` 3 turns, each solve capped at `finish_iter` 100
+robot's whole window as one NLP (`finish_passes` 3 turns, each solve capped at `finish_iter` 300
 iterations), and only then written. With a 20 s window (2 turns of 20 iterations), on the reference job
 and dog (900 s, three start variants each: bench/variants.py), the final dimple metric fell from
 4.7/9.1/6.1e-6 to 3.7/6.3/5.4e-6 on club and from 1.10/1.90/0.86e-5 to 0.89/0.94/0.70e-5 on dog. The
@@ -36,15 +36,18 @@ metric at the job's K, 20 s window with 2 turns of 20 iterations -> 60 s, 3 turn
 200 iterations gave the same plan, 6 turns 8.40e-5, and a 100 s window 9.05e-5 in 1,158 s; on 05 40
 iterations 4.89e-5 in the same time.
 
-Refinement (`refine_sweeps` 1, blocks of about `refine_s` 60 s, `refine_iter` 100; runs with a finishing
+Refinement (`refine_sweeps` 1, blocks of about `refine_s` 60 s, `refine_iter` 300; runs with a finishing
 window; `replan_blocks` in planners/_finish.py): after the window, the whole run is held and re-planned
 the same way, block by block in time order, each robot's block one NLP on the exact final metric with
 its last pose and the next command pinned (bounds of the solve), the rest of its plan driven again by
 its own commands from where the block ends. The receding horizon weighs the run's deficits only 2 s
-ahead; here every block answers the final metric. Measured (the metric at the job's K, 60 s blocks):
-suite-7-02-photo (4 robots, 300 s) 8.85e-5 -> 4.52e-5 with one sweep (13 of 19 blocks kept);
-suite-7-09-photo (1 robot, 300 s) 2.77e-4 -> 2.03e-4, 2.02e-4, 1.12e-4 after one, two and three sweeps
-(the first sweeps keep 1-2 of 5 blocks: the NLP's 0.2 s samples and the 3.9 Hz dimples disagree).
+ahead; here every block answers the final metric. Block solves (and the window's) use IPOPT's
+limited-memory Hessian (planners/_step.py: a Gauss-Newton one is dense over the block). Measured (the
+metric at the job's K, 60 s blocks), against the window alone with Gauss-Newton solves of 100
+iterations: suite-7-02-photo (4 robots, 300 s) 8.85e-5 -> 3.39e-5 with one sweep, 1.84e-5 with three;
+suite-7-09-photo (1 robot, 300 s) 2.77e-4 -> 1.40e-4 with one, 1.11e-4 with three (the window alone
+with L-BFGS: 2.56e-4). With Gauss-Newton block solves one sweep gave 02 4.52e-5 and 09 2.03e-4, in
+twice the time; 1,000 iterations instead of 300 gave the same plan on 09.
 
 Escape (`escape_stand_s`, planners/_escape.py): a robot whose tool point went less than 30 mm in 6 s
 with the tool on (pressed against a keep-out by a deficit across it) gets, for at most 20 s, a point

@@ -26,10 +26,10 @@ class ErgodicSettings:
     resume: bool = False                 # start from `checkpoint` instead of the beginning
     finish_s: float = 60.0               # the last finish_s (at most a fifth of the run, at least 20 s)
     finish_passes: int = 3               # ... are re-planned on the final metric in this many turns of every robot
-    finish_iter: int = 100               # ... each a solve capped at this many iterations
+    finish_iter: int = 300               # ... each a solve capped at this many iterations
     refine_sweeps: int = 1               # then the whole run, in blocks of about refine_s, is re-planned on
     refine_s: float = 60.0               # ... the final metric this many times over (runs with a window)
-    refine_iter: int = 100               # ... each a solve capped at this many iterations
+    refine_iter: int = 300               # ... each a solve capped at this many iterations
     escape_stand_s: float = 6.0          # a robot whose tool went less than escape_stand_mm in this long
     escape_stand_mm: float = 30.0        # ... (tool on) escapes (planners/_escape.py; 0 s: off)
     escape_s: float = 20.0               # ... for at most this long (planners/_escape.py)

@@ -9,10 +9,9 @@ from typing import NamedTuple
 import numpy as np
 
 from ..ergodic import ergodic_metric, sums_per_robot
-from .arc_inside import ends_have_room
 from ._separation import min_pair_distances, nearest_peers
 from ._step import ACCEPT_STATUS, FinishTask, RobotStepper
-from .base import PlanningProblem, segment_dimples, tool_point, tool_step_length_mm
+from .base import PlanningProblem, segment_dimples, tool_point
 from .ergodic_settings import ErgodicSettings
 from .stats import SolverStats
 
@@ -124,17 +123,6 @@ def replan_blocks(problem: PlanningProblem, stepper: RobotStepper, pool, known: 
     def u_at(i, a):
         return wheels[i, a - 1] if a > 0 else known.u_before[i]
 
-    def tool_safe(i, a, cmd, states):
-        """Whether robot i's plan from step a (commands, states after each) keeps the body on the
-        workpiece and, where its tool is on, the tool's path inside the region."""
-        if np.any(states[:, :2] < checker.lo - 1e-3) or np.any(states[:, :2] > checker.hi + 1e-3):
-            return False
-        on = tools[i, a:]
-        pts = tool_point(np.vstack([poses[i, a], states]), robot.tool_offset_mm)
-        d = checker.distance(pts)
-        half = 0.5 * tool_step_length_mm(cmd, dt, robot)
-        return bool(np.all(ends_have_room(d[:-1][on], d[1:][on], half[on] - 1e-6)))
-
     stats = SolverStats()
     for _ in range(passes):
         for a, b in blocks:
@@ -153,7 +141,7 @@ def replan_blocks(problem: PlanningProblem, stepper: RobotStepper, pool, known: 
                             continue
                         cmd = np.vstack([cmd, wheels[i, b:]])
                         states = np.vstack([states, checker.simulate(states[-1], wheels[i, b:])])
-                    if not tool_safe(i, a, cmd, states):
+                    if not checker.safe(poses[i, a], cmd, states, tools[i, a:]):
                         continue
                     new_pose = np.vstack([poses[i, a][None], states])
                     sum_i, count_i = dimples(i, a, new_pose, cmd)

@@ -278,16 +278,19 @@ class SafetyChecker:
             out.append((x, y, th))
         return np.array(out).reshape(-1, 3)
 
-    def safe(self, x0: np.ndarray, controls: np.ndarray, states: np.ndarray, tool_on: bool) -> bool:
+    def safe(self, x0: np.ndarray, controls: np.ndarray, states: np.ndarray, tool_on) -> bool:
+        """Whether the steps keep the body on the workpiece and, where the tool is on (a flag for all
+        steps, or one per step), the tool's path inside the region."""
         eps = 1e-6
         if np.any(states[:, :2] < self.lo - 1e-3) or np.any(states[:, :2] > self.hi + 1e-3):
             return False
-        if not tool_on:
+        on = np.broadcast_to(np.asarray(tool_on, bool), (len(controls),))
+        if not on.any():
             return True
         tools = tool_point(np.vstack([x0, states]), self.robot.tool_offset_mm)
         d = self.distance(tools)
         half = 0.5 * tool_step_length_mm(controls, self.dt, self.robot)
-        return bool(np.all(ends_have_room(d[:-1], d[1:], half - eps)))
+        return bool(np.all(ends_have_room(d[:-1][on], d[1:][on], half[on] - eps)))
 
 
 

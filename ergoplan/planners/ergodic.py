@@ -140,7 +140,7 @@ def _run(problem, progress, stepper: RobotStepper, pool, settings, output: PlanO
         k0 = rnd * E
         steps = min(E, total - k0)
         x_now = state.x_now
-        if (window or refine) and k0 == k_hold:
+        if k0 == k_hold:                      # never without a window: k_hold is then the run's end
             state.held_known = Known(hist_sum.copy(), hist_time.copy(), output.dimple_sums.copy(),
                                      output.dimple_counts.copy(), u_prev.copy())
 
